@@ -1,0 +1,46 @@
+# One entry point for users and CI. `make demo` and `make test` each set everything up.
+SHELL := /bin/bash
+VENV ?= .venv
+PY := $(VENV)/bin/python
+PIP := $(VENV)/bin/pip
+PACKAGES := v2x_msgs_py v2x_channel_sim v2x_estimator v2x_tracker v2x_bringup
+STAMP := $(VENV)/.installed
+
+# DDS stays on the loopback unless the user says otherwise; BLAS on one thread (SPEC 9).
+export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
+export OPENBLAS_NUM_THREADS ?= 1
+export OMP_NUM_THREADS ?= 1
+export MKL_NUM_THREADS ?= 1
+export PYTHONDONTWRITEBYTECODE := 1
+
+.PHONY: setup demo test lint colcon bench clean
+
+setup: $(STAMP)
+
+$(PY):
+	python3 -m venv $(VENV)
+
+$(STAMP): requirements.txt $(foreach p,$(PACKAGES),src/$(p)/setup.py) | $(PY)
+	$(PIP) install --quiet --disable-pip-version-check -r requirements.txt
+	$(PIP) install --quiet --disable-pip-version-check --no-deps --no-build-isolation $(foreach p,$(PACKAGES),-e src/$(p))
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/v2x-demo
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check src test bench
+	$(VENV)/bin/mypy
+
+colcon: $(STAMP)
+	rm -rf build install log
+	source $(VENV)/bin/activate && colcon --log-base log build --base-paths src --build-base build --install-base install
+
+test: lint colcon
+	$(PY) -m pytest
+
+bench: $(STAMP)
+	@for b in bench/*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+
+clean:
+	rm -rf build install log .mypy_cache .ruff_cache .pytest_cache

@@ -1,0 +1,1 @@
+"""Pipeline harness, MCAP recorder and player, scoring and Monte Carlo study."""

@@ -1,0 +1,1 @@
+"""Channel-parameter estimation (SA-CPD and ML) and estimator_node."""

@@ -1,0 +1,1 @@
+"""ROS-free numerics shared by every package: geometry and the observation model."""

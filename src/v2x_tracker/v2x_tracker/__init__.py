@@ -1,0 +1,1 @@
+"""LoS fix, EECLB covariance, gating, Kalman filter and tracker_node."""

@@ -18,7 +18,6 @@ setup(
     description="Shared vocabulary: core types, observation model, ROS message conversions",
     license="Apache-2.0",
     entry_points={
-        "console_scripts": [
-        ],
+        "console_scripts": [],
     },
 )

@@ -74,7 +74,8 @@ def _require_finite(field: str, values: npt.NDArray[Any]) -> None:
     bad = ~np.isfinite(values)
     if np.any(bad):
         idx = tuple(int(i) for i in np.argwhere(bad)[0])
-        raise NonFiniteError(f"{field} holds a non-finite value {values[idx]!r} at index {idx}")
+        value = values[idx].item()
+        raise NonFiniteError(f"{field} holds a non-finite value {value!r} at index {idx}")
 
 
 def _frame_link(frame_id: str, what: str) -> Link:
@@ -128,7 +129,7 @@ def observation_from_ros(msg: Any, *, n_z: int = 2, exchange_index: int = -1) ->
             raise ShapeError(f"Image.height={height} is not a multiple of n_z={n_z}")
         nz, nx = n_z, height // n_z
     rows = np.frombuffer(raw, dtype=_LE_C128).reshape(height, width)
-    _require_finite("Image.data", rows.view(np.float64))
+    _require_finite("Image.data (row, subcarrier)", rows)
     data = rows.reshape(nx, nz, width).transpose(1, 0, 2).astype(np.complex128)
     return ChannelObservation(link, stamp_from_ros(msg.header.stamp), data, exchange_index)
 
@@ -189,10 +190,14 @@ def paths_from_ros(msg: Any, *, allow_nonfinite: bool = False) -> PathSet:
         offsets[name] = int(f.offset)
     raw = _bytes(msg.data)
     if int(msg.row_step) != point_step * width:
-        raise ShapeError(f"PointCloud2.row_step={int(msg.row_step)} does not match point_step * width = {point_step * width}")
+        raise ShapeError(
+            f"PointCloud2.row_step={int(msg.row_step)} does not match point_step * width = {point_step * width}"
+        )
     if len(raw) != point_step * n:
         raise ShapeError(f"PointCloud2.data has {len(raw)} bytes, expected point_step * width = {point_step * n}")
-    buf = np.frombuffer(raw, dtype=np.uint8).reshape(n, point_step) if n else np.zeros((0, max(point_step, 1)), np.uint8)
+    buf = (
+        np.frombuffer(raw, dtype=np.uint8).reshape(n, point_step) if n else np.zeros((0, max(point_step, 1)), np.uint8)
+    )
     cols = {
         name: np.ascontiguousarray(buf[:, off : off + 8]).view(_LE_F64).reshape(n).astype(np.float64)
         for name, off in offsets.items()
@@ -219,7 +224,9 @@ def _cov6(msg_cov: Any, what: str) -> npt.NDArray[np.float64]:
     _require_finite(what, cov)
     if not np.array_equal(cov, cov.T):
         i, j = np.unravel_index(int(np.argmax(np.abs(cov - cov.T))), (6, 6))
-        raise CovarianceError(f"{what} is not symmetric: [{i},{j}]={cov[i, j]!r} but [{j},{i}]={cov[j, i]!r}")
+        raise CovarianceError(
+            f"{what} is not symmetric: [{i},{j}]={float(cov[i, j])!r} but [{j},{i}]={float(cov[j, i])!r}"
+        )
     return cov
 
 
@@ -245,11 +252,11 @@ def fix_to_ros(fix: PositionFix) -> Any:
     return msg
 
 
-def fix_from_ros(
-    msg: Any, *, dl_index: int = -1, ul_index: int = -1, covariance_mode: str = ""
-) -> PositionFix:
+def fix_from_ros(msg: Any, *, dl_index: int = -1, ul_index: int = -1, covariance_mode: str = "") -> PositionFix:
     if str(msg.header.frame_id) != FRAME_MAP:
-        raise EncodingError(f"PoseWithCovarianceStamped.header.frame_id={msg.header.frame_id!r}, expected {FRAME_MAP!r}")
+        raise EncodingError(
+            f"PoseWithCovarianceStamped.header.frame_id={msg.header.frame_id!r}, expected {FRAME_MAP!r}"
+        )
     p = msg.pose.pose.position
     pos = np.array([p.x, p.y, p.z], dtype=np.float64)
     _require_finite("pose.pose.position", pos)
@@ -437,4 +444,3 @@ __all__ = [
     "truth_from_ros",
     "truth_to_ros",
 ]
-

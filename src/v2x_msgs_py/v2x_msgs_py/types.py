@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields
-from enum import Enum
+from enum import IntEnum, StrEnum
 from typing import Any
 
 import numpy as np
@@ -22,7 +22,7 @@ FloatArray = npt.NDArray[np.float64]
 ComplexArray = npt.NDArray[np.complex128]
 
 
-class Link(str, Enum):
+class Link(StrEnum):
     """Which side receives: ``ul`` = CRU -> RSU (array), ``dl`` = RSU -> CRU (one antenna)."""
 
     UL = "ul"
@@ -43,16 +43,13 @@ def link_from_frame(frame_id: str) -> Link:
         if frame == frame_id:
             return link
     raise ValueCheckError(
-        f"header.frame_id={frame_id!r} names no link (expected {FRAME_RSU_ARRAY!r} or "
-        f"{FRAME_CRU_ANTENNA!r})"
+        f"header.frame_id={frame_id!r} names no link (expected {FRAME_RSU_ARRAY!r} or {FRAME_CRU_ANTENNA!r})"
     )
 
 
 def _frozen_array(name: str, value: Any, dtype: Any, shape: tuple[int | None, ...]) -> Any:
     arr = np.array(value, dtype=dtype, copy=True)
-    if arr.ndim != len(shape) or any(
-        s is not None and s != a for s, a in zip(shape, arr.shape, strict=True)
-    ):
+    if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape, strict=True)):
         raise ValueCheckError(f"{name} has shape {arr.shape}, expected {shape}")
     arr.setflags(write=False)
     return arr
@@ -61,7 +58,7 @@ def _frozen_array(name: str, value: Any, dtype: Any, shape: tuple[int | None, ..
 def _check_finite(name: str, arr: Any) -> None:
     if not np.all(np.isfinite(arr)):
         bad = np.argwhere(~np.isfinite(np.asarray(arr)))[0]
-        raise ValueCheckError(f"{name} holds a non-finite value {np.asarray(arr)[tuple(bad)]!r} at {tuple(bad)}")
+        raise ValueCheckError(f"{name} holds a non-finite value {np.asarray(arr)[tuple(bad)].item()!r} at {tuple(bad)}")
 
 
 def _check_stamp(stamp_ns: int) -> None:
@@ -133,10 +130,10 @@ class SystemConfig:
             if value is not None and not (math.isfinite(value) and value > 0):
                 raise ValueCheckError(f"{name}={value!r} must be a positive length or None")
         for name in ("rsu_position_m", "rsu_rpy_rad"):
-            value = tuple(float(v) for v in getattr(self, name))
-            if len(value) != 3 or not all(math.isfinite(v) for v in value):
+            triple = tuple(float(v) for v in getattr(self, name))
+            if len(triple) != 3 or not all(math.isfinite(v) for v in triple):
                 raise ValueCheckError(f"{name}={getattr(self, name)!r} must be three finite numbers")
-            object.__setattr__(self, name, value)
+            object.__setattr__(self, name, triple)
 
     @property
     def wavelength_m(self) -> float:
@@ -178,7 +175,7 @@ class SystemConfig:
         unknown = sorted(set(data) - known)
         if unknown:
             raise ValueCheckError(f"unknown SystemConfig key {unknown[0]!r} (known: {sorted(known)})")
-        kwargs = {k: (tuple(v) if isinstance(v, list) else v) for k, v in data.items()}
+        kwargs: dict[str, Any] = {k: (tuple(v) if isinstance(v, list) else v) for k, v in data.items()}
         return cls(**kwargs)
 
 
@@ -341,7 +338,7 @@ class GroundTruth(_ArrayEq):
         object.__setattr__(self, "velocity_mps", vel)
 
 
-class DiagnosticLevel(int, Enum):
+class DiagnosticLevel(IntEnum):
     OK = 0
     WARN = 1
     ERROR = 2
@@ -379,5 +376,9 @@ class SceneMarkers(_ArrayEq):
         c = _frozen_array("centres_m", self.centres_m, np.float64, (None, 3))
         object.__setattr__(self, "centres_m", c)
         object.__setattr__(self, "sizes_m", _frozen_array("sizes_m", self.sizes_m, np.float64, (c.shape[0], 3)))
-        object.__setattr__(self, "rsu_position_m", _frozen_array("rsu_position_m", self.rsu_position_m, np.float64, (3,)))
-        object.__setattr__(self, "lane_points_m", _frozen_array("lane_points_m", self.lane_points_m, np.float64, (None, 3)))
+        object.__setattr__(
+            self, "rsu_position_m", _frozen_array("rsu_position_m", self.rsu_position_m, np.float64, (3,))
+        )
+        object.__setattr__(
+            self, "lane_points_m", _frozen_array("lane_points_m", self.lane_points_m, np.float64, (None, 3))
+        )

@@ -157,7 +157,8 @@ def fisher_information(
     if not noise_variance_w > 0:
         raise ValueError(f"noise_variance_w={noise_variance_w!r} must be positive")
     jac = mu_jacobian(delay_s, azimuth_rad, elevation_rad, gain, cfg, link)
-    return (2.0 / noise_variance_w) * np.real(jac.conj().T @ jac)
+    fim = (2.0 / noise_variance_w) * np.real(jac.conj().T @ jac)
+    return 0.5 * (fim + fim.T)  # exactly symmetric (the product is only up to rounding)
 
 
 def crb(
@@ -171,4 +172,4 @@ def crb(
 ) -> FloatArray:
     """Cramer-Rao bound Xi^{-1} [n P, n P] (paper eq. FIMCRB)."""
     fim = fisher_information(delay_s, azimuth_rad, elevation_rad, gain, cfg, link, noise_variance_w)
-    return np.linalg.inv(fim)
+    return np.asarray(np.linalg.inv(fim), dtype=np.float64)

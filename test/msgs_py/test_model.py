@@ -1,0 +1,135 @@
+"""The shared observation model against its definitions (SPEC sections 2, 3, 5)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from v2x_msgs_py.core import geometry, model
+from v2x_msgs_py.core.constants import SPEED_OF_LIGHT_MPS
+from v2x_msgs_py.types import Link, SystemConfig
+
+CFG = SystemConfig()
+RNG = np.random.default_rng(20261213)
+
+
+@pytest.mark.parametrize("trial", range(20))
+def test_steering_vector_is_plane_wave_at_element_positions(trial: int) -> None:
+    """[a]_{n_x N_z + n_z} = exp(j 2 pi / lambda p(n_x, n_z) . u) to 1e-12 (SPEC section 2)."""
+    az, el = RNG.uniform(-np.pi / 2, np.pi / 2), RNG.uniform(-np.pi / 2, np.pi / 2)
+    a = model.steering_vector(az, el, CFG)
+    u = geometry.direction_local(az, el)
+    for n_x in range(CFG.n_x):
+        for n_z in range(CFG.n_z):
+            p = np.array([n_x * CFG.d_x_m, 0.0, n_z * CFG.d_z_m])
+            expected = np.exp(1j * 2 * np.pi / CFG.wavelength_m * p @ u)
+            assert abs(a[n_x * CFG.n_z + n_z] - expected) < 1e-12
+
+
+def test_mu_is_sum_of_outer_products() -> None:
+    tau, az, el, g = [1e-7, 1.3e-7], [0.2, -0.4], [-0.3, 0.1], [1 + 2j, -0.5j]
+    y = model.mu(tau, az, el, g, CFG, Link.UL)
+    k = np.arange(CFG.n_subcarriers)
+    ref = np.zeros((CFG.n_z, CFG.n_x, CFG.n_subcarriers), dtype=complex)
+    for i in range(2):
+        a_z = model.steering_z(el[i], CFG)[0]
+        a_x = model.steering_x(az[i], el[i], CFG)[0]
+        d = np.exp(-2j * np.pi * k * CFG.subcarrier_spacing_hz * tau[i])
+        ref += g[i] * np.einsum("z,x,k->zxk", a_z, a_x, d)
+    np.testing.assert_allclose(y, ref, rtol=0, atol=1e-12)
+    dl = model.mu(tau, az, el, g, CFG, Link.DL)
+    assert dl.shape == (1, 1, CFG.n_subcarriers)
+    np.testing.assert_allclose(dl[0, 0], ref[0, 0], atol=1e-12)  # element (0, 0) = reference point
+
+
+def _real_params(link: Link, tau: np.ndarray, az: np.ndarray, el: np.ndarray, g: np.ndarray) -> np.ndarray:
+    rows = [tau, az, el, g.real, g.imag] if link is Link.UL else [tau, g.real, g.imag]
+    return np.stack(rows, axis=1).ravel()
+
+
+def _mu_of(link: Link, xi: np.ndarray) -> np.ndarray:
+    n = model.params_per_path(link)
+    p = xi.reshape(-1, n)
+    if link is Link.UL:
+        return model.mu(p[:, 0], p[:, 1], p[:, 2], p[:, 3] + 1j * p[:, 4], CFG, link).ravel()
+    zero = np.zeros(p.shape[0])
+    return model.mu(p[:, 0], zero, zero, p[:, 1] + 1j * p[:, 2], CFG, link).ravel()
+
+
+@pytest.mark.parametrize("link", list(Link))
+def test_jacobian_matches_central_differences(link: Link) -> None:
+    tau = np.array([1.0e-7, 1.2e-7, 2.1e-7])
+    az = np.array([0.3, -0.7, 1.1])
+    el = np.array([-0.2, 0.15, 0.05])
+    g = np.array([1e-6 + 2e-6j, -3e-7j, 5e-7])
+    jac = model.mu_jacobian(tau, az, el, g, CFG, link)
+    xi = _real_params(link, tau, az, el, g)
+    steps = np.where(np.arange(xi.size) % model.params_per_path(link) == 0, 1e-12, 1e-6)
+    if link is Link.UL:
+        steps = np.tile([1e-12, 1e-6, 1e-6, 1e-9, 1e-9], 3)
+    else:
+        steps = np.tile([1e-12, 1e-9, 1e-9], 3)
+    for col in range(xi.size):
+        e = np.zeros_like(xi)
+        e[col] = steps[col]
+        fd = (_mu_of(link, xi + e) - _mu_of(link, xi - e)) / (2 * steps[col])
+        scale = np.max(np.abs(jac[:, col]))
+        assert np.max(np.abs(fd - jac[:, col])) <= 1e-6 * scale, f"column {col}"
+
+
+def test_fisher_information_single_path_delay_closed_form() -> None:
+    """For one path the delay block of the FIM is 2|rho|^2/sigma^2 N_ant sum_k (2 pi k df)^2."""
+    g, sigma2 = 3e-7 + 1e-7j, CFG.noise_variance_w
+    fim = model.fisher_information([1e-7], [0.3], [-0.2], [g], CFG, Link.UL, sigma2)
+    k = np.arange(CFG.n_subcarriers)
+    expected = 2 * abs(g) ** 2 / sigma2 * CFG.n_z * CFG.n_x * np.sum((2 * np.pi * k * CFG.subcarrier_spacing_hz) ** 2)
+    assert fim[0, 0] == pytest.approx(expected, rel=1e-12)
+    np.testing.assert_allclose(fim, fim.T, rtol=0, atol=0)
+    assert np.all(np.linalg.eigvalsh(fim) > 0)
+
+
+def test_noise_variance_is_link_budget() -> None:
+    """-174 dBm/Hz + 10 log10(60 kHz) + 8 dB - 10 log10(12) in watts."""
+    expected_dbm = -174 + 10 * np.log10(60e3) + 8 - 10 * np.log10(12)
+    assert 10 * np.log10(CFG.noise_variance_w) + 30 == pytest.approx(expected_dbm, abs=1e-12)
+    assert CFG.tx_power_per_subcarrier_w == pytest.approx(1e-2 / 288, rel=1e-15)
+
+
+def test_rotation_and_boresight() -> None:
+    rot = geometry.rotation_matrix(*CFG.rsu_rpy_rad)
+    np.testing.assert_allclose(rot @ rot.T, np.eye(3), atol=1e-15)
+    np.testing.assert_allclose(rot @ [0.0, 1.0, 0.0], [1.0, 0.0, 0.0], atol=1e-15)  # boresight +x
+    r, az, el = geometry.range_azel([10.0, 0.0, 10.0], CFG.rsu_position, rot)
+    assert (r, az, el) == pytest.approx((10.0, 0.0, 0.0), abs=1e-14)
+
+
+@pytest.mark.parametrize("pos", [[1.6, -70.0, 1.5], [1.6, 3.0, 1.5], [25.0, 40.0, 1.5], [5.0, -12.0, 7.0]])
+def test_geometry_jacobians_match_central_differences(pos: list[float]) -> None:
+    rot = geometry.rotation_matrix(0.05, -0.1, -np.pi / 2 + 0.2)
+    x0 = np.array(pos)
+    m = geometry.range_azel_jacobian(x0, CFG.rsu_position, rot)
+    j4 = geometry.los_channel_jacobian(x0, CFG.rsu_position, rot)
+    h = 1e-6
+    for i in range(3):
+        e = np.zeros(3)
+        e[i] = h
+        fd = (
+            geometry.range_azel(x0 + e, CFG.rsu_position, rot) - geometry.range_azel(x0 - e, CFG.rsu_position, rot)
+        ) / (2 * h)
+        np.testing.assert_allclose(m[:, i], fd, rtol=1e-6, atol=1e-12)
+        fd4 = (
+            geometry.los_channel_parameters(x0 + e, CFG.rsu_position, rot, 3e-8)
+            - geometry.los_channel_parameters(x0 - e, CFG.rsu_position, rot, 3e-8)
+        ) / (2 * h)
+        np.testing.assert_allclose(j4[:, i], fd4, rtol=1e-6, atol=1e-15)
+    np.testing.assert_array_equal(j4[:, 3], [1.0, -1.0, 0.0, 0.0])
+
+
+def test_fix_inverts_range_azel_and_rtt_cancels_bias() -> None:
+    rot = geometry.rotation_matrix(*CFG.rsu_rpy_rad)
+    x = np.array([1.6, 33.3, 1.5])
+    tau_dl, tau_ul, az, el = geometry.los_channel_parameters(x, CFG.rsu_position, rot, 2.5e-7)
+    r = geometry.rtt_range_m(tau_dl, tau_ul)
+    assert r == pytest.approx(np.linalg.norm(x - CFG.rsu_position), rel=1e-14)
+    assert tau_dl - tau_ul == pytest.approx(5e-7, rel=1e-9)
+    np.testing.assert_allclose(geometry.position_from_range_azel(r, az, el, CFG.rsu_position, rot), x, atol=1e-12)
+    assert r / SPEED_OF_LIGHT_MPS == pytest.approx((tau_dl + tau_ul) / 2, rel=1e-15)

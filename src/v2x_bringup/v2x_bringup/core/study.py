@@ -1,0 +1,434 @@
+"""The paper's Monte Carlo study (Section V), on the core code alone (no ROS transport).
+
+M runs over the same geometry (the ray tracing is done once); the channel noise and the
+clock bias differ per run. Run ``i`` uses the simulator seed ``seed + i`` (the same seed a
+``v2x-pipeline --seed`` run takes), and its tracker prior is the true initial state
+perturbed by a draw from P_0 = diag(1 m^2, 1 m^2, 1 (m/s)^2, 1 (m/s)^2) (SPEC section 6),
+drawn from ``default_rng([seed_i, PRIOR_STREAM])``.
+
+Per run, pass 1 simulates every exchange, estimates both links once (the estimate does not
+depend on the tracker) and runs the trackers whose covariance comes from the data:
+EECLB-LOS and EECLB-NLOS, each with ``earliest`` and ``gated`` LoS identification. The fixes
+that feed the MSE benchmarks are the ``earliest`` snapshot fixes (no gating) and the fixes
+chosen by the gated EECLB-LOS tracker (gating). Between the passes the per-exchange error
+second moment E[e e^T] over the runs gives BM1's R_k (non-stationary MSE) and its average over
+exchanges and runs BM2's R (stationary MSE). Pass 2 runs BM1 and BM2; BM3 (snapshot) is the
+fixes themselves and BM4 (dead reckoning) the prediction from the prior.
+
+Everything is deterministic given the seed; the per-run results are cached on disk so that an
+interrupted study resumes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Callable, Iterable
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from v2x_channel_sim.core.scene import Scene
+from v2x_channel_sim.core.simulate import RunSimulator
+from v2x_estimator.core.estimator import ChannelEstimator, EstimatorParams
+from v2x_msgs_py.core.geometry import rtt_range_m
+from v2x_msgs_py.types import Link, PathSet, SystemConfig
+from v2x_tracker.core.tracker import Tracker, TrackerParams
+
+from . import metrics
+from ..errors import StudyError
+
+FloatArray = npt.NDArray[np.float64]
+
+#: Stream id of the prior perturbation (kept apart from the simulator's streams).
+PRIOR_STREAM = 7919
+#: P_0 of SPEC section 6.
+PRIOR_COVARIANCE = np.diag([1.0, 1.0, 1.0, 1.0])
+#: A fix is a correct LoS identification when its RTT range is within this of the true
+#: range [m]: far below the gap to any other resolvable path, far above the CRB (cm).
+LOS_RANGE_TOLERANCE_M = 1.0
+
+#: Method name -> tracker covariance mode (the paper's six).
+METHODS: dict[str, str] = {
+    "eeclb-los": "eeclb-los",
+    "eeclb-nlos": "eeclb-nlos",
+    "bm1-nonstationary-mse": "per-exchange",
+    "bm2-stationary-mse": "fixed",
+    "bm3-snapshot": "snapshot",
+    "bm4-dead-reckoning": "dead-reckoning",
+}
+IDENTIFICATIONS: tuple[str, ...] = ("earliest", "gated")
+
+
+def prior_for_run(initial_state: npt.ArrayLike, run_seed: int) -> tuple[FloatArray, FloatArray]:
+    """(m_0|0, P_0|0): the true initial state plus a draw from P_0 (SPEC section 6)."""
+    rng = np.random.default_rng([int(run_seed), PRIOR_STREAM])
+    chol = np.linalg.cholesky(PRIOR_COVARIANCE)
+    mean = np.asarray(initial_state, dtype=np.float64) + chol @ rng.standard_normal(4)
+    return mean, PRIOR_COVARIANCE.copy()
+
+
+# --------------------------------------------------------------------------- pass 1 data
+@dataclass(frozen=True)
+class RunEstimates:
+    """What the simulator and the estimator give for one run (K exchanges)."""
+
+    seed: int
+    stamps_ns: npt.NDArray[np.int64]  # [K]
+    truth_state: FloatArray  # [K, 4] x, y, vx, vy
+    true_range_m: FloatArray  # [K] RSU reference point -> CRU antenna
+    dl: tuple[PathSet, ...]
+    ul: tuple[PathSet, ...]
+
+    @property
+    def n_exchanges(self) -> int:
+        return int(self.stamps_ns.shape[0])
+
+
+def estimate_run(
+    scene: Scene,
+    seed: int,
+    estimator_params: EstimatorParams,
+    *,
+    traced: Any = None,
+    max_exchanges: int | None = None,
+    warm_start: bool = True,
+) -> RunEstimates:
+    """Simulate one run and estimate both links at every exchange (warm start from the
+    previous exchange, as estimator_node does)."""
+    cfg = scene.system
+    sim = RunSimulator(scene, seed=seed, traced=traced)
+    n = sim.n_exchanges if max_exchanges is None else min(sim.n_exchanges, max_exchanges)
+    est = {link: ChannelEstimator(cfg, estimator_params) for link in Link}
+    prev: dict[Link, PathSet | None] = {Link.UL: None, Link.DL: None}
+    stamps, states, ranges = [], [], []
+    out: dict[Link, list[PathSet]] = {Link.UL: [], Link.DL: []}
+    rsu = cfg.rsu_position
+    for k in range(n):
+        ex = sim.exchange(k)
+        for link, obs in ((Link.DL, ex.dl), (Link.UL, ex.ul)):
+            paths = est[link].estimate(obs, warm_start=prev[link] if warm_start else None).paths
+            prev[link] = paths
+            out[link].append(paths)
+        t = ex.truth
+        stamps.append(t.stamp_ns)
+        states.append([t.position_m[0], t.position_m[1], t.velocity_mps[0], t.velocity_mps[1]])
+        ranges.append(float(np.linalg.norm(t.position_m - rsu)))
+    return RunEstimates(
+        seed,
+        np.array(stamps, dtype=np.int64),
+        np.array(states, dtype=np.float64),
+        np.array(ranges, dtype=np.float64),
+        tuple(out[Link.DL]),
+        tuple(out[Link.UL]),
+    )
+
+
+@dataclass(frozen=True)
+class TrackOutcome:
+    """One tracker over one run: per exchange [K] arrays (NaN where there is none)."""
+
+    track_state: FloatArray  # [K, 4]
+    track_cov_xy: FloatArray  # [K, 2, 2]
+    fix_xy: FloatArray  # [K, 2]
+    fix_cov: FloatArray  # [K, 2, 2]
+    fix_range_m: FloatArray  # [K]
+    updated: npt.NDArray[np.bool_]  # [K]
+    nis: FloatArray  # [K]
+
+
+def track_run(cfg: SystemConfig, params: TrackerParams, run: RunEstimates) -> TrackOutcome:
+    """Run one tracker configuration over a run's estimates (SPEC section 6)."""
+    tracker = Tracker(cfg, params)
+    k_n = run.n_exchanges
+    st = np.full((k_n, 4), np.nan)
+    pc = np.full((k_n, 2, 2), np.nan)
+    fx = np.full((k_n, 2), np.nan)
+    fc = np.full((k_n, 2, 2), np.nan)
+    fr = np.full(k_n, np.nan)
+    up = np.zeros(k_n, dtype=bool)
+    ni = np.full(k_n, np.nan)
+    for k in range(k_n):
+        step = tracker.step(int(run.stamps_ns[k]), run.dl[k], run.ul[k], exchange_index=k)
+        st[k] = step.track.state
+        pc[k] = step.track.covariance[:2, :2]
+        up[k] = step.track.updated
+        if step.nis is not None:
+            ni[k] = step.nis
+        if step.fix is not None:
+            fx[k] = step.fix.position_m[:2]
+            fc[k] = step.fix.covariance_m2
+            i, j = step.fix.dl_index, step.fix.ul_index
+            fr[k] = rtt_range_m(float(run.dl[k].delay_s[i]), float(run.ul[k].delay_s[j]))
+    return TrackOutcome(st, pc, fx, fc, fr, up, ni)
+
+
+# --------------------------------------------------------------------------- configuration
+@dataclass(frozen=True)
+class StudyConfig:
+    runs: int = 100
+    seed: int = 1
+    max_exchanges: int | None = None
+    estimator: dict[str, Any] = field(default_factory=dict)
+    tracker: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if int(self.runs) != self.runs or self.runs < 1:
+            raise StudyError(f"runs={self.runs!r} must be an int >= 1")
+        if self.max_exchanges is not None and self.max_exchanges < 2:
+            raise StudyError(f"max_exchanges={self.max_exchanges!r} must be >= 2 or None")
+
+    def key(self, scene: Scene) -> str:
+        """Cache key of a run's pass-1 result: everything that changes it but the seed."""
+        blob = json.dumps(
+            {"scene": repr(scene), "max_exchanges": self.max_exchanges, "estimator": self.estimator,
+             "tracker": self.tracker, "version": 1},
+            sort_keys=True, default=str,
+        )
+        return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def tracker_params(
+    base: dict[str, Any], scene: Scene, mode: str, identification: str, prior: tuple[FloatArray, FloatArray], **extra: Any
+) -> TrackerParams:
+    kw = dict(base)
+    kw.update(
+        identification=identification,
+        covariance_mode=mode,
+        prior="parameters",
+        prior_mean=tuple(float(v) for v in prior[0]),
+        prior_covariance=tuple(tuple(float(v) for v in row) for row in prior[1]),
+        antenna_height_m=float(scene.trajectory_height_m),
+    )
+    kw.update(extra)
+    return TrackerParams(**kw)
+
+
+# --------------------------------------------------------------------------- pass 1 / pass 2 per run
+PASS1 = (("eeclb-los", "earliest"), ("eeclb-nlos", "earliest"), ("eeclb-los", "gated"), ("eeclb-nlos", "gated"),
+         ("bm3-snapshot", "earliest"), ("bm4-dead-reckoning", "earliest"))
+
+
+def pass1(scene: Scene, cfg: StudyConfig, run_index: int, traced: Any) -> dict[str, Any]:
+    """Estimate one run and run the data-driven trackers; returns plain arrays (cacheable)."""
+    seed = cfg.seed + run_index
+    est_params = EstimatorParams(**cfg.estimator)
+    run = estimate_run(scene, seed, est_params, traced=traced, max_exchanges=cfg.max_exchanges)
+    prior = prior_for_run(run.truth_state[0], seed)
+    out: dict[str, Any] = {"run": run}
+    for method, ident in PASS1:
+        params = tracker_params(cfg.tracker, scene, METHODS[method], ident, prior)
+        out[f"{method}/{ident}"] = track_run(scene.system, params, run)
+    return out
+
+
+def pass2(
+    scene: Scene, cfg: StudyConfig, run: RunEstimates, r_per_exchange: dict[str, FloatArray], r_fixed: dict[str, FloatArray]
+) -> dict[str, TrackOutcome]:
+    prior = prior_for_run(run.truth_state[0], run.seed)
+    out: dict[str, TrackOutcome] = {}
+    for ident in IDENTIFICATIONS:
+        p1 = tracker_params(cfg.tracker, scene, "per-exchange", ident, prior,
+                            per_exchange_covariance_m2=r_per_exchange[ident])
+        out[f"bm1-nonstationary-mse/{ident}"] = track_run(scene.system, p1, run)
+        p2 = tracker_params(cfg.tracker, scene, "fixed", ident, prior,
+                            fixed_covariance_m2=tuple(float(v) for v in r_fixed[ident].ravel()))
+        out[f"bm2-stationary-mse/{ident}"] = track_run(scene.system, p2, run)
+    return out
+
+
+def mse_covariances(fix_xy: FloatArray, truth_xy: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """BM1 R_k = E[e e^T] over the runs at each exchange [K, 2, 2], BM2 R = its average over
+    every (run, exchange) [2, 2]; ``fix_xy``, ``truth_xy``: [M, K, 2] (NaN = no fix).
+
+    An exchange with fewer than two fixes takes the stationary R (no MSE can be formed)."""
+    err = fix_xy - truth_xy
+    ok = np.all(np.isfinite(err), axis=2)  # [M, K]
+    if not np.any(ok):
+        raise StudyError("no exchange of any run produced a fix: the MSE benchmarks are undefined")
+    outer = np.einsum("mki,mkj->mkij", np.where(ok[..., None], err, 0.0), np.where(ok[..., None], err, 0.0))
+    r_fixed = outer.sum(axis=(0, 1)) / ok.sum()
+    counts = ok.sum(axis=0)  # [K]
+    r_k = np.where(counts[:, None, None] >= 2, outer.sum(axis=0) / np.maximum(counts, 1)[:, None, None], r_fixed)
+    floor = 1e-6 * np.eye(2)  # an exchange where every run's fix was exact must stay invertible
+    return r_k + floor, r_fixed + floor
+
+
+# --------------------------------------------------------------------------- aggregation
+def aggregate(
+    runs: list[RunEstimates], outcomes: list[dict[str, TrackOutcome]], *, snapshot_keys: dict[str, str]
+) -> dict[str, Any]:
+    """Per-method, per-identification statistics (SPEC section 7)."""
+    truth = np.stack([r.truth_state for r in runs])  # [M, K, 4]
+    true_range = np.stack([r.true_range_m for r in runs])  # [M, K]
+    m_runs, k_n = true_range.shape
+    y = truth[0, :, 1]
+    result: dict[str, Any] = {"y_m": y, "runs": m_runs, "exchanges": k_n, "methods": {}}
+    keys = sorted(outcomes[0])
+    for key in keys:
+        oc = [o[key] for o in outcomes]
+        est = np.stack([o.track_state for o in oc])
+        err = np.hypot(est[..., 0] - truth[..., 0], est[..., 1] - truth[..., 1])  # [M, K]
+        cov = np.stack([o.track_cov_xy for o in oc])
+        e_xy = (est[..., :2] - truth[..., :2]).reshape(-1, 2)
+        ok = np.all(np.isfinite(cov.reshape(-1, 4)), axis=1) & (np.linalg.det(cov.reshape(-1, 2, 2)) > 0)
+        nees_all = np.full(e_xy.shape[0], np.nan)
+        if np.any(ok):
+            nees_all[ok] = metrics.nees(e_xy[ok], cov.reshape(-1, 2, 2)[ok])
+        nees_k = np.nanmean(nees_all.reshape(m_runs, k_n), axis=0)
+        fix_range = np.stack([o.fix_range_m for o in oc])
+        range_err = fix_range - true_range
+        los_ok = np.abs(range_err) <= LOS_RANGE_TOLERANCE_M
+        updated = np.stack([o.updated for o in oc])
+        nis = np.stack([o.nis for o in oc])
+        with np.errstate(invalid="ignore"):
+            rmse_k = np.sqrt(np.nanmean(err**2, axis=0))
+            range_rmse_k = np.sqrt(np.nanmean(range_err**2, axis=0))
+        entry = {
+            "rmse_along_lane_m": rmse_k,
+            "range_rmse_along_lane_m": range_rmse_k,
+            "nees_along_lane": nees_k,
+            "errors_m": err.ravel(),
+            "summary": metrics.summary(err.ravel()),
+            "los_identification_rate": float(np.mean(los_ok)),
+            "fraction_without_update": float(1.0 - np.mean(updated)),
+            "range_rmse_m": metrics.rmse(range_err.ravel()),
+            "average_nees": float(np.nanmean(nees_all)) if np.any(np.isfinite(nees_all)) else float("nan"),
+            "average_nis": float(np.nanmean(nis)) if np.any(np.isfinite(nis)) else float("nan"),
+            "nees_band_95": metrics.chi2_band(2, m_runs),
+        }
+        result["methods"][key] = entry
+    result["snapshot_keys"] = snapshot_keys
+    return result
+
+
+def run_study(
+    scene: Scene,
+    cfg: StudyConfig,
+    *,
+    traced: Any,
+    map_runs: Callable[[Callable[[int], Any], Iterable[int]], Iterable[Any]] = map,
+    cache_dir: Path | None = None,
+) -> tuple[list[RunEstimates], list[dict[str, TrackOutcome]], dict[str, Any]]:
+    """Both passes and the aggregation. ``map_runs(fn, indices)`` may be a process pool's map
+    (the functions are module-level so they pickle); ``cache_dir`` holds pass-1 results."""
+    pass1_results = list(map_runs(_Pass1Task(scene, cfg, traced, cache_dir), range(cfg.runs)))
+    runs = [p["run"] for p in pass1_results]
+    truth_xy = np.stack([r.truth_state[:, :2] for r in runs])
+    r_k: dict[str, FloatArray] = {}
+    r_fixed: dict[str, FloatArray] = {}
+    snapshot_source = {"earliest": "bm3-snapshot/earliest", "gated": "eeclb-los/gated"}
+    for ident, src in snapshot_source.items():
+        fix_xy = np.stack([p[src].fix_xy for p in pass1_results])
+        r_k[ident], r_fixed[ident] = mse_covariances(fix_xy, truth_xy)
+    pass2_results = list(map_runs(_Pass2Task(scene, cfg, r_k, r_fixed), runs))
+    outcomes: list[dict[str, TrackOutcome]] = []
+    for p1, p2 in zip(pass1_results, pass2_results, strict=True):
+        merged = {k: v for k, v in p1.items() if k != "run"}
+        merged.update(p2)
+        # BM3 and BM4 under gating: the snapshot is the gated EECLB-LOS tracker's fixes; dead
+        # reckoning uses no measurement, so it is the same in both.
+        gated_fix = merged["eeclb-los/gated"]
+        merged["bm3-snapshot/gated"] = _snapshot_from_fixes(gated_fix)
+        merged["bm4-dead-reckoning/gated"] = merged["bm4-dead-reckoning/earliest"]
+        outcomes.append(merged)
+    summary = aggregate(runs, outcomes, snapshot_keys=snapshot_source)
+    summary["r_stationary_m2"] = {k: v.tolist() for k, v in r_fixed.items()}
+    return runs, outcomes, summary
+
+
+def _snapshot_from_fixes(o: TrackOutcome) -> TrackOutcome:
+    state = np.full_like(o.track_state, np.nan)
+    state[:, :2] = o.fix_xy
+    return replace(o, track_state=state, track_cov_xy=o.fix_cov, updated=np.all(np.isfinite(o.fix_xy), axis=1))
+
+
+@dataclass
+class _Pass1Task:
+    scene: Scene
+    cfg: StudyConfig
+    traced: Any
+    cache_dir: Path | None
+
+    def __call__(self, run_index: int) -> dict[str, Any]:
+        path = None
+        if self.cache_dir is not None:
+            path = self.cache_dir / f"run_{self.cfg.key(self.scene)}_{self.cfg.seed + run_index:06d}.npz"
+            if path.exists():
+                try:
+                    return load_pass1(path)
+                except (OSError, ValueError, KeyError):
+                    path.unlink(missing_ok=True)  # a partial file from an interrupted write
+        result = pass1(self.scene, self.cfg, run_index, self.traced)
+        if path is not None:
+            save_pass1(path, result)
+        return result
+
+
+@dataclass
+class _Pass2Task:
+    scene: Scene
+    cfg: StudyConfig
+    r_k: dict[str, FloatArray]
+    r_fixed: dict[str, FloatArray]
+
+    def __call__(self, run: RunEstimates) -> dict[str, TrackOutcome]:
+        return pass2(self.scene, self.cfg, run, self.r_k, self.r_fixed)
+
+
+# --------------------------------------------------------------------------- cache
+def _pack_paths(paths: tuple[PathSet, ...]) -> dict[str, npt.NDArray[Any]]:
+    return {
+        "count": np.array([len(p) for p in paths], dtype=np.int64),
+        "stamp": np.array([p.stamp_ns for p in paths], dtype=np.int64),
+        "delay": np.concatenate([p.delay_s for p in paths]) if paths else np.zeros(0),
+        "az": np.concatenate([p.azimuth_rad for p in paths]) if paths else np.zeros(0),
+        "el": np.concatenate([p.elevation_rad for p in paths]) if paths else np.zeros(0),
+        "gain": np.concatenate([p.gain for p in paths]) if paths else np.zeros(0, dtype=np.complex128),
+    }
+
+
+def _unpack_paths(link: Link, data: Any, prefix: str) -> tuple[PathSet, ...]:
+    counts = data[f"{prefix}count"]
+    edges = np.concatenate([[0], np.cumsum(counts)])
+    return tuple(
+        PathSet(link, int(data[f"{prefix}stamp"][i]), data[f"{prefix}delay"][a:b], data[f"{prefix}az"][a:b],
+                data[f"{prefix}el"][a:b], data[f"{prefix}gain"][a:b])
+        for i, (a, b) in enumerate(zip(edges[:-1], edges[1:], strict=True))
+    )
+
+
+def save_pass1(path: Path, result: dict[str, Any]) -> None:
+    """Write atomically (temporary file + rename) so an interrupted study never leaves a
+    truncated cache entry behind."""
+    run: RunEstimates = result["run"]
+    arrays: dict[str, npt.NDArray[Any]] = {
+        "seed": np.array(run.seed), "stamps": run.stamps_ns, "truth": run.truth_state, "range": run.true_range_m,
+    }
+    for prefix, paths in (("dl_", run.dl), ("ul_", run.ul)):
+        arrays.update({prefix + k: v for k, v in _pack_paths(paths).items()})
+    for key, oc in result.items():
+        if key == "run":
+            continue
+        for name, value in asdict(oc).items():
+            arrays[f"{key}:{name}"] = value
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez(tmp, **arrays)
+    tmp.replace(path)
+
+
+def load_pass1(path: Path) -> dict[str, Any]:
+    with np.load(path) as data:
+        run = RunEstimates(
+            int(data["seed"]), data["stamps"], data["truth"], data["range"],
+            _unpack_paths(Link.DL, data, "dl_"), _unpack_paths(Link.UL, data, "ul_"),
+        )
+        out: dict[str, Any] = {"run": run}
+        for method, ident in PASS1:
+            key = f"{method}/{ident}"
+            out[key] = TrackOutcome(**{n: data[f"{key}:{n}"] for n in TrackOutcome.__dataclass_fields__})
+    return out

@@ -1,0 +1,357 @@
+"""``v2x-pipeline``: the whole graph without ros2 launch.
+
+channel_sim_node -> estimator_node (UL) + estimator_node (DL) -> tracker_node, with
+recorder_node writing every topic to an MCAP bag. Either all nodes in this process on one
+SingleThreadedExecutor (default) or one process per node talking over DDS on the loopback
+(``--processes``), exactly as ``ros2 run`` would start them. It stops when the trajectory
+ends, closes the bag and prints the score. Ctrl-C stops everything with the bag finished.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import datetime as _dt  # noqa: E402
+import signal  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from dataclasses import dataclass, field  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
+
+import yaml  # noqa: E402
+
+from .errors import PipelineError  # noqa: E402
+
+#: Node name -> (package, executable, remappings). The names are the sections of the
+#: parameter file (config/intersection.yaml).
+GRAPH: dict[str, tuple[str, str, tuple[str, ...]]] = {
+    "channel_sim": ("v2x_channel_sim", "channel_sim_node", ()),
+    "estimator_ul": ("v2x_estimator", "estimator_node", ("csi:=/v2x/rsu/csi", "paths:=/v2x/rsu/paths")),
+    "estimator_dl": ("v2x_estimator", "estimator_node", ("csi:=/v2x/cru/csi", "paths:=/v2x/cru/paths")),
+    "tracker": ("v2x_tracker", "tracker_node", ()),
+    "recorder": ("v2x_bringup", "recorder_node", ()),
+}
+#: Parameters the harness sets on top of the parameter file (they win over it).
+DEFAULT_PARAMS = Path("config/intersection.yaml")
+
+
+@dataclass
+class RunOptions:
+    params_file: Path | None
+    bag_path: Path
+    rate_factor: float
+    seed: int | None = None
+    max_exchanges: int = 0
+    study_prior: bool = False
+    processes: bool = False
+    drain_timeout_s: float = 10.0
+    extra: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def overrides(self) -> dict[str, dict[str, Any]]:
+        """Per-node parameters set by the harness (they beat the parameter file)."""
+        sim: dict[str, Any] = {"loop": False}
+        if self.rate_factor > 1.0:
+            sim.update(use_sim_clock=True, rate_factor=float(self.rate_factor))
+        elif self.rate_factor > 0:
+            sim.update(use_sim_clock=False, rate_factor=float(self.rate_factor))
+        if self.seed is not None:
+            sim["seed"] = int(self.seed)
+        if self.max_exchanges:
+            sim["max_exchanges"] = int(self.max_exchanges)
+        out = {"channel_sim": sim, "recorder": {"bag_path": str(self.bag_path)}}
+        for node, params in self.extra.items():
+            out.setdefault(node, {}).update(params)
+        return out
+
+
+def _section(params_file: Path | None, node: str) -> dict[str, Any]:
+    if params_file is None:
+        return {}
+    data = yaml.safe_load(params_file.read_text()) or {}
+    return dict((data.get(node) or {}).get("ros__parameters", {}))
+
+
+def expected_exchanges(opts: RunOptions) -> int:
+    """How many exchanges the simulator will publish (trajectory length, capped)."""
+    from v2x_channel_sim.core.scene import default_scene, load_scene
+
+    sim = _section(opts.params_file, "channel_sim")
+    scene_file = str(sim.get("scene_file", "") or "")
+    scene = load_scene(Path(scene_file)) if scene_file else default_scene()
+    n = scene.trajectory.n_exchanges
+    cap = opts.max_exchanges or int(sim.get("max_exchanges", 0) or 0)
+    return min(n, cap) if cap else n
+
+
+def study_prior_params(opts: RunOptions) -> dict[str, Any]:
+    """Tracker prior equal to the Monte Carlo study's for this seed (batch == graph)."""
+    from v2x_channel_sim.core.scene import default_scene, load_scene
+    from v2x_channel_sim.core.simulate import RunSimulator
+
+    from .core.study import prior_for_run
+
+    sim_sec = _section(opts.params_file, "channel_sim")
+    scene_file = str(sim_sec.get("scene_file", "") or "")
+    scene = load_scene(Path(scene_file)) if scene_file else default_scene()
+    seed = int(opts.seed if opts.seed is not None else sim_sec.get("seed", 1))
+    t0 = RunSimulator(scene, seed=seed).truth(0)
+    mean, cov = prior_for_run([t0.position_m[0], t0.position_m[1], t0.velocity_mps[0], t0.velocity_mps[1]], seed)
+    return {"prior": "parameters", "prior_mean": [float(v) for v in mean],
+            "prior_covariance_diag": [float(cov[i, i]) for i in range(4)]}
+
+
+# --------------------------------------------------------------------------- one process
+def run_in_process(opts: RunOptions, *, stop_after_s: float | None = None) -> dict[str, int]:
+    """All nodes on one SingleThreadedExecutor; returns the recorder's per-topic counts."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    from v2x_channel_sim.node import ChannelSimNode
+    from v2x_estimator.node import EstimatorNode
+    from v2x_tracker.node import TrackerNode
+
+    from .recorder import RecorderNode
+
+    classes = {"channel_sim": ChannelSimNode, "estimator_ul": EstimatorNode, "estimator_dl": EstimatorNode,
+               "tracker": TrackerNode, "recorder": RecorderNode}
+    n_expected = expected_exchanges(opts)
+    overrides = opts.overrides()
+    context = Context()
+    rclpy.init(context=context)
+    executor = SingleThreadedExecutor(context=context)
+    nodes: dict[str, Any] = {}
+    counts: dict[str, int] = {}
+    try:
+        # Recorder first so that it matches every publisher before data flows.
+        for name in ("recorder", "tracker", "estimator_ul", "estimator_dl", "channel_sim"):
+            _pkg, _exe, remaps = GRAPH[name]
+            cli = ["--ros-args", "-r", f"__node:={name}"]
+            for r in remaps:
+                cli += ["-r", r]
+            if opts.params_file is not None:
+                cli += ["--params-file", str(opts.params_file)]
+            params = [Parameter(k, value=v) for k, v in overrides.get(name, {}).items()]
+            nodes[name] = classes[name](context=context, cli_args=cli, parameter_overrides=params)
+            executor.add_node(nodes[name])
+        recorder, sim = nodes["recorder"], nodes["channel_sim"]
+        t_start = time.monotonic()
+        t_done: float | None = None
+        from v2x_msgs_py import topics
+
+        while context.ok():
+            executor.spin_once(timeout_sec=0.01)
+            c = recorder.counts
+            if c.get(topics.TRACK, 0) >= n_expected and c.get(topics.TRUTH, 0) >= n_expected:
+                break
+            if sim.finished and t_done is None:
+                t_done = time.monotonic()
+            if t_done is not None and time.monotonic() - t_done > opts.drain_timeout_s:
+                print(f"v2x-pipeline: {topics.TRACK} has {c.get(topics.TRACK, 0)} of {n_expected} messages "
+                      f"{opts.drain_timeout_s:.0f} s after the last exchange; stopping", file=sys.stderr)
+                break
+            if stop_after_s is not None and time.monotonic() - t_start > stop_after_s:
+                raise KeyboardInterrupt
+        # Let the last diagnostics reach the recorder.
+        t_end = time.monotonic() + 0.2
+        while context.ok() and time.monotonic() < t_end:
+            executor.spin_once(timeout_sec=0.01)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        print("v2x-pipeline: interrupted, finishing the bag", file=sys.stderr)
+    finally:
+        if "recorder" in nodes:
+            counts = nodes["recorder"].close()
+        for node in nodes.values():
+            executor.remove_node(node)
+            node.destroy_node()
+        executor.shutdown()
+        if context.ok():
+            rclpy.shutdown(context=context)
+    return counts
+
+
+# --------------------------------------------------------------------------- one process per node
+def _executable(pkg: str, exe: str) -> list[str]:
+    """The installed console script (what ``ros2 run pkg exe`` starts)."""
+    bindir = Path(sys.executable).parent
+    if (bindir / exe).exists():
+        return [str(bindir / exe)]
+    raise PipelineError(f"executable {exe!r} of package {pkg!r} is not installed in {bindir}")
+
+
+def run_processes(opts: RunOptions, *, stop_after_s: float | None = None) -> dict[str, int]:
+    """One OS process per node; this process watches /v2x/track and stops the graph."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+
+    from v2x_msgs_py import qos, topics
+
+    from .core.bagio import topic_counts
+
+    n_expected = expected_exchanges(opts)
+    overrides = opts.overrides()
+    procs: dict[str, subprocess.Popen[bytes]] = {}
+    env = dict(os.environ)
+    context = Context()
+    rclpy.init(context=context)
+    watcher = Node("pipeline_watch", context=context)
+    seen = {"track": 0, "truth": 0}
+    from nav_msgs.msg import Odometry
+
+    watcher.create_subscription(Odometry, topics.TRACK, lambda _m: seen.__setitem__("track", seen["track"] + 1), qos.DATA)
+    watcher.create_subscription(Odometry, topics.TRUTH, lambda _m: seen.__setitem__("truth", seen["truth"] + 1), qos.DATA)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(watcher)
+    interrupted = False
+    try:
+        for name in ("recorder", "tracker", "estimator_ul", "estimator_dl", "channel_sim"):
+            pkg, exe, remaps = GRAPH[name]
+            cmd = [*_executable(pkg, exe), "--ros-args", "-r", f"__node:={name}"]
+            for r in remaps:
+                cmd += ["-r", r]
+            if opts.params_file is not None:
+                cmd += ["--params-file", str(opts.params_file)]
+            for k, v in overrides.get(name, {}).items():
+                cmd += ["-p", f"{k}:={_param_text(v)}"]
+            procs[name] = subprocess.Popen(cmd, env=env)
+            if name == "recorder":
+                _wait_for_node(executor, watcher, "recorder", 15.0)
+        t_start = time.monotonic()
+        t_last_change, last = time.monotonic(), -1
+        while True:
+            executor.spin_once(timeout_sec=0.05)
+            if seen["track"] >= n_expected:
+                break
+            if seen["track"] != last:
+                last, t_last_change = seen["track"], time.monotonic()
+            dead = [n for n, p in procs.items() if p.poll() is not None and n != "channel_sim"]
+            if dead:
+                raise PipelineError(f"node process(es) {dead} exited early (codes {[procs[n].returncode for n in dead]})")
+            if seen["truth"] >= n_expected and time.monotonic() - t_last_change > opts.drain_timeout_s:
+                print(f"v2x-pipeline: only {seen['track']} of {n_expected} tracks arrived", file=sys.stderr)
+                break
+            if time.monotonic() - t_last_change > 60.0:
+                raise PipelineError("no track for 60 s: the graph is stalled")
+            if stop_after_s is not None and time.monotonic() - t_start > stop_after_s:
+                raise KeyboardInterrupt
+    except KeyboardInterrupt:
+        interrupted = True
+        print("v2x-pipeline: interrupted, finishing the bag", file=sys.stderr)
+    finally:
+        # The recorder first, with SIGINT, so that it finishes the bag; then everyone else.
+        order = ["channel_sim", "estimator_ul", "estimator_dl", "tracker"]
+        time.sleep(0.0 if interrupted else 0.3)
+        _stop(procs.get("recorder"), "recorder")
+        for name in order:
+            _stop(procs.get(name), name)
+        executor.remove_node(watcher)
+        watcher.destroy_node()
+        executor.shutdown()
+        if context.ok():
+            rclpy.shutdown(context=context)
+    return topic_counts(opts.bag_path)
+
+
+def _param_text(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value)  # always with a decimal point (a float parameter refuses 20)
+    if isinstance(value, (list, tuple)):
+        return "[" + ",".join(_param_text(v) for v in value) + "]"
+    return str(value)
+
+
+def _wait_for_node(executor: Any, node: Any, name: str, timeout_s: float) -> None:
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        if name in node.get_node_names():
+            return
+        executor.spin_once(timeout_sec=0.05)
+    raise PipelineError(f"node {name!r} did not appear on the graph within {timeout_s:.0f} s")
+
+
+def _stop(proc: subprocess.Popen[bytes] | None, name: str, timeout_s: float = 10.0) -> None:
+    if proc is None or proc.poll() is not None:
+        return
+    proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        print(f"v2x-pipeline: {name} ignored SIGINT for {timeout_s:.0f} s; terminating it", file=sys.stderr)
+        proc.terminate()
+        try:
+            proc.wait(timeout=5.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+# --------------------------------------------------------------------------- command line
+def default_bag_path(name: str | None) -> Path:
+    stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
+    return Path("bags") / (name or f"run_{stamp}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="v2x-pipeline", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--params", type=Path, default=None,
+                        help=f"ROS parameter file (default {DEFAULT_PARAMS} when it exists)")
+    parser.add_argument("--bag", default=None, help="bag name under bags/ (default: UTC timestamp)")
+    parser.add_argument("--rate-factor", type=float, default=1.0,
+                        help="1 = real time at 10 Hz; > 1 = that many times faster on simulated time")
+    parser.add_argument("--processes", action="store_true", help="one process per node over DDS (loopback)")
+    parser.add_argument("--seed", type=int, default=None, help="simulator seed (overrides the parameter file)")
+    parser.add_argument("--max-exchanges", type=int, default=0, help="stop after N exchanges (0 = whole pass)")
+    parser.add_argument("--study-prior", action="store_true",
+                        help="tracker prior as v2x-study draws it for this seed (batch == graph)")
+    parser.add_argument("--no-score", action="store_true", help="do not score the bag at the end")
+    parser.add_argument("--force", action="store_true", help="overwrite an existing bag of that name")
+    args = parser.parse_args(argv)
+    params = args.params if args.params is not None else (DEFAULT_PARAMS if DEFAULT_PARAMS.exists() else None)
+    bag = default_bag_path(args.bag)
+    if args.rate_factor <= 0:
+        print(f"v2x-pipeline: --rate-factor={args.rate_factor} must be > 0", file=sys.stderr)
+        return 2
+    if params is not None and not params.exists():
+        print(f"v2x-pipeline: parameter file {params} does not exist", file=sys.stderr)
+        return 2
+    if bag.exists():
+        if not args.force:
+            print(f"v2x-pipeline: {bag} exists; choose another --bag or pass --force", file=sys.stderr)
+            return 2
+        import shutil
+
+        shutil.rmtree(bag)
+    bag.parent.mkdir(parents=True, exist_ok=True)
+    opts = RunOptions(params, bag, args.rate_factor, args.seed, args.max_exchanges, args.study_prior, args.processes)
+    if args.study_prior:
+        opts.extra["tracker"] = study_prior_params(opts)
+    mode = "one process per node" if args.processes else "one process, one executor"
+    print(f"v2x-pipeline: {expected_exchanges(opts)} exchanges, {mode}, rate factor {args.rate_factor:g}, "
+          f"params {params}, bag {bag}")
+    try:
+        counts = run_processes(opts) if args.processes else run_in_process(opts)
+    except PipelineError as exc:
+        print(f"v2x-pipeline: {exc}", file=sys.stderr)
+        return 1
+    print("v2x-pipeline: bag written: " + ", ".join(f"{t} {n}" for t, n in sorted(counts.items())))
+    if args.no_score:
+        return 0
+    from .score import main as score_main
+
+    return score_main([str(bag), "--force"])
+
+
+if __name__ == "__main__":
+    sys.exit(main())

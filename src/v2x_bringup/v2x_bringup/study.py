@@ -1,0 +1,297 @@
+"""``v2x-study``: the paper's Monte Carlo study (Section V) with the core code.
+
+Writes into ``--out`` (default ``study/``): ``fig_rmse_methods.png`` (RMSE along the lane,
+six methods, no gating), ``fig_range_rmse_gating.png`` (LoS-range RMSE with and without
+gating), ``fig_cdf_gating.png`` (error CDFs with and without gating), the numbers behind
+each as CSV, ``summary.json`` and ``report.md``. Runs go in parallel over processes with
+BLAS pinned to one thread each; per-run results are cached in ``<out>/cache`` so an
+interrupted study resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")  # before numpy loads BLAS, here and in the workers
+
+import argparse  # noqa: E402
+import csv  # noqa: E402
+import json  # noqa: E402
+import multiprocessing  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from collections.abc import Callable, Iterable, Iterator  # noqa: E402
+from concurrent.futures import ProcessPoolExecutor  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any, TextIO  # noqa: E402
+
+import numpy as np  # noqa: E402
+import yaml  # noqa: E402
+
+from v2x_channel_sim.core.scene import Scene, default_scene, load_scene  # noqa: E402
+from v2x_channel_sim.core.simulate import trace_trajectory  # noqa: E402
+
+from .core import metrics  # noqa: E402
+from .core.study import IDENTIFICATIONS, METHODS, StudyConfig, run_study  # noqa: E402
+from .errors import StudyError  # noqa: E402
+
+LABELS = {
+    "eeclb-los": "EECLB-LOS",
+    "eeclb-nlos": "EECLB-NLOS",
+    "bm1-nonstationary-mse": "BM1 tracking, non-stat. MSE",
+    "bm2-stationary-mse": "BM2 tracking, stat. MSE",
+    "bm3-snapshot": "BM3 snapshot",
+    "bm4-dead-reckoning": "BM4 dead reckoning",
+}
+
+
+class Progress:
+    """A one-line progress bar on stderr (no dependency)."""
+
+    def __init__(self, total: int, label: str, stream: TextIO = sys.stderr) -> None:
+        self.total, self.label, self.stream, self.done, self.t0 = total, label, stream, 0, time.monotonic()
+
+    def tick(self) -> None:
+        self.done += 1
+        width = 30
+        filled = int(width * self.done / max(self.total, 1))
+        elapsed = time.monotonic() - self.t0
+        eta = elapsed / self.done * (self.total - self.done) if self.done else 0.0
+        self.stream.write(
+            f"\r{self.label} [{'#' * filled}{'.' * (width - filled)}] {self.done}/{self.total} "
+            f"{elapsed:6.1f} s (eta {eta:5.1f} s)"
+        )
+        if self.done == self.total:
+            self.stream.write("\n")
+        self.stream.flush()
+
+
+def _ordered_map(pool: ProcessPoolExecutor | None, label: str) -> Callable[[Callable[[Any], Any], Iterable[Any]], Iterator[Any]]:
+    def mapper(fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Any]:
+        items = list(items)
+        bar = Progress(len(items), label)
+        if pool is None:
+            for item in items:
+                result = fn(item)
+                bar.tick()
+                yield result
+            return
+        futures = [pool.submit(fn, item) for item in items]
+        for fut in futures:
+            fut.add_done_callback(lambda _f: bar.tick())
+        for fut in futures:
+            yield fut.result()
+
+    return mapper
+
+
+def _load_params(path: Path | None) -> dict[str, Any]:
+    """Estimator and tracker settings from a ROS parameter file (the estimator_ul and tracker
+    sections), so that the study and the graph run the same configuration."""
+    if path is None:
+        return {"estimator": {}, "tracker": {}}
+    data = yaml.safe_load(path.read_text()) or {}
+    est = dict((data.get("estimator_ul") or {}).get("ros__parameters", {}))
+    trk = dict((data.get("tracker") or {}).get("ros__parameters", {}))
+    est_keys = {"mode", "max_paths", "glrt_threshold"}
+    trk_keys = {"sigma_a_mps2", "predict_step_s", "gate_probability"}
+    return {
+        "estimator": {k: v for k, v in est.items() if k in est_keys},
+        "tracker": {k: v for k, v in trk.items() if k in trk_keys},
+    }
+
+
+def write_outputs(summary: dict[str, Any], out: Path) -> dict[str, Path]:
+    """The three figures, their CSVs, summary.json and report.md."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    y = np.asarray(summary["y_m"])
+    methods = summary["methods"]
+    files: dict[str, Path] = {}
+
+    # Figure 1: RMSE along the lane, six methods, no gating (paper Fig. "Withoutgating").
+    fig, ax = plt.subplots(figsize=(8, 4))
+    rows: dict[str, Any] = {"y_m": y}
+    for m in METHODS:
+        r = np.asarray(methods[f"{m}/earliest"]["rmse_along_lane_m"])
+        ax.semilogy(y, r, label=LABELS[m])
+        rows[m] = r
+    ax.set_xlabel("Position of the vehicle on the y-axis [m]")
+    ax.set_ylabel("Position RMSE [m]")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+    ax.set_title(f"Tracking without gating ({summary['runs']} runs)")
+    files["fig_rmse_methods"] = _save(fig, out / "fig_rmse_methods.png")
+    files["rmse_methods_csv"] = _csv(out / "rmse_methods.csv", rows)
+
+    # Figure 2: LoS-range RMSE with and without gating (paper Fig. rmse_gating).
+    fig, ax = plt.subplots(figsize=(8, 4))
+    rows = {"y_m": y}
+    for ident, style in (("earliest", ":"), ("gated", "-")):
+        key = "bm3-snapshot/earliest" if ident == "earliest" else "eeclb-los/gated"
+        r = np.asarray(methods[key]["range_rmse_along_lane_m"])
+        ax.semilogy(y, r, style, label="Without gating" if ident == "earliest" else "Gating")
+        rows[f"range_rmse_{ident}_m"] = r
+    ax.set_xlabel("Position of the vehicle on the y-axis [m]")
+    ax.set_ylabel("RMSE on ToA [m]")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    files["fig_range_rmse_gating"] = _save(fig, out / "fig_range_rmse_gating.png")
+    files["range_rmse_gating_csv"] = _csv(out / "range_rmse_gating.csv", rows)
+
+    # Figure 3: CDF of the absolute position error, EECLBs with and without gating.
+    fig, ax = plt.subplots(figsize=(8, 4))
+    cdf_rows: list[tuple[str, float, float]] = []
+    for m in ("eeclb-los", "eeclb-nlos"):
+        for ident, style in (("earliest", "-"), ("gated", "--")):
+            x, f = metrics.empirical_cdf(np.asarray(methods[f"{m}/{ident}"]["errors_m"]))
+            ax.semilogx(np.maximum(x, 1e-4), f, style, label=f"{LABELS[m]}, {'gating' if ident == 'gated' else 'no gating'}")
+            cdf_rows.extend((f"{m}/{ident}", float(a), float(b)) for a, b in zip(x, f, strict=True))
+    ax.set_xlabel("Absolute position error [m]")
+    ax.set_ylabel("CDF")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    files["fig_cdf_gating"] = _save(fig, out / "fig_cdf_gating.png")
+    path = out / "cdf_gating.csv"
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["method", "error_m", "cdf"])
+        w.writerows(cdf_rows)
+    files["cdf_gating_csv"] = path
+
+    files["summary_json"] = out / "summary.json"
+    files["summary_json"].write_text(json.dumps(_jsonable(summary), indent=2, allow_nan=True))
+    files["report_md"] = out / "report.md"
+    files["report_md"].write_text(report_markdown(summary))
+    return files
+
+
+def report_markdown(summary: dict[str, Any]) -> str:
+    lo, hi = metrics.chi2_band(2, int(summary["runs"]))
+    lines = [
+        f"# Monte Carlo study: {summary['runs']} runs x {summary['exchanges']} exchanges",
+        "",
+        f"Position error of the track against the truth (horizontal, m). NEES: average position "
+        f"NEES (2 dof); 95 % band of an average over {summary['runs']} runs: [{lo:.2f}, {hi:.2f}] "
+        f"per exchange.",
+        "",
+        "| method | LoS identification | RMSE | p68 | p90 | p95 | LoS id. rate | no update | NEES |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for ident in IDENTIFICATIONS:
+        for m in METHODS:
+            e = summary["methods"][f"{m}/{ident}"]
+            s = e["summary"]
+            lines.append(
+                f"| {LABELS[m]} | {ident} | {s['rmse_m']:.3f} | {s['p68_m']:.3f} | {s['p90_m']:.3f} | "
+                f"{s['p95_m']:.3f} | {e['los_identification_rate']:.3f} | {e['fraction_without_update']:.3f} | "
+                f"{e['average_nees']:.2f} |"
+            )
+    lines += ["", "Orderings (paper Section V-B):", ""]
+    lines += [f"- {text}: {'yes' if ok else 'NO'}" for text, ok in orderings(summary)]
+    return "\n".join(lines) + "\n"
+
+
+def orderings(summary: dict[str, Any]) -> list[tuple[str, bool]]:
+    """The paper's qualitative claims, checked on this study's overall RMSEs."""
+    r = {k: v["summary"]["rmse_m"] for k, v in summary["methods"].items()}
+    e = "earliest"
+    trackers = [f"{m}/{e}" for m in ("eeclb-los", "eeclb-nlos", "bm1-nonstationary-mse", "bm2-stationary-mse")]
+    rr = {k: summary["methods"][k]["range_rmse_m"] for k in ("bm3-snapshot/earliest", "eeclb-los/gated")}
+    return [
+        ("non-stationary MSE best among trackers", r[trackers[2]] <= min(r[t] for t in trackers)),
+        ("EECLB-LOS better than EECLB-NLOS", r[trackers[0]] < r[trackers[1]]),
+        ("stationary MSE worst among trackers", r[trackers[3]] >= max(r[t] for t in trackers)),
+        ("every tracker better than snapshot and dead reckoning",
+         max(r[t] for t in trackers) < min(r[f"bm3-snapshot/{e}"], r[f"bm4-dead-reckoning/{e}"])),
+        ("gating lowers the LoS-range RMSE", rr["eeclb-los/gated"] < rr["bm3-snapshot/earliest"]),
+        ("gating moves the EECLB-LOS error CDF left (lower p90)",
+         summary["methods"]["eeclb-los/gated"]["summary"]["p90_m"] < summary["methods"]["eeclb-los/earliest"]["summary"]["p90_m"]),
+    ]
+
+
+def _save(fig: Any, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return path
+
+
+def _csv(path: Path, cols: dict[str, Any]) -> Path:
+    names = list(cols)
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(names)
+        for row in zip(*(np.asarray(cols[n]) for n in names), strict=True):
+            w.writerow([f"{float(v):.9g}" for v in row])
+    return path
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items() if k != "errors_m"}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return [_jsonable(v) for v in obj.tolist()]
+    if isinstance(obj, (np.floating, float)):
+        return None if not np.isfinite(obj) else float(obj)
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="v2x-study", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--runs", type=int, default=100, help="Monte Carlo runs (default 100)")
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="worker processes")
+    parser.add_argument("--out", type=Path, default=Path("study"), help="output directory (default study/)")
+    parser.add_argument("--seed", type=int, default=1, help="seed of run 0; run i uses seed + i")
+    parser.add_argument("--scene", type=Path, default=None, help="scene YAML (default: built-in intersection)")
+    parser.add_argument("--params", type=Path, default=None, help="ROS parameter file (estimator/tracker settings)")
+    parser.add_argument("--max-exchanges", type=int, default=None, help="truncate each run (for quick looks)")
+    parser.add_argument("--no-cache", action="store_true", help="recompute every run")
+    args = parser.parse_args(argv)
+    try:
+        if args.workers < 1:
+            raise StudyError(f"--workers={args.workers} must be >= 1")
+        scene: Scene = load_scene(args.scene) if args.scene else default_scene()
+        params = _load_params(args.params)
+        cfg = StudyConfig(runs=args.runs, seed=args.seed, max_exchanges=args.max_exchanges, **params)
+    except (StudyError, OSError, ValueError) as exc:
+        print(f"v2x-study: {exc}", file=sys.stderr)
+        return 2
+    t0 = time.monotonic()
+    traced = trace_trajectory(scene)
+    cache = None if args.no_cache else args.out / "cache"
+    pool = None
+    if args.workers > 1:
+        pool = ProcessPoolExecutor(max_workers=args.workers, mp_context=multiprocessing.get_context("fork"))
+    try:
+        _, _, summary = run_study(scene, cfg, traced=traced, map_runs=_ordered_map(pool, "v2x-study"), cache_dir=cache)
+    except KeyboardInterrupt:
+        print(f"\nv2x-study: interrupted; finished runs are cached in {cache} and resume next time", file=sys.stderr)
+        return 130
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
+    wall_s = time.monotonic() - t0
+    summary["wall_time_s"] = wall_s
+    summary["workers"] = args.workers
+    files = write_outputs(summary, args.out)
+    print(report_markdown(summary))
+    print(f"wall time {wall_s:.1f} s with {args.workers} worker(s); outputs in {args.out}/:")
+    for name, path in files.items():
+        print(f"  {name}: {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -18,7 +18,6 @@ setup(
     description="Scene, exact image-method ray tracer, OFDM round-trip observations, channel_sim_node",
     license="Apache-2.0",
     entry_points={
-        "console_scripts": [
-        ],
+        "console_scripts": [],
     },
 )

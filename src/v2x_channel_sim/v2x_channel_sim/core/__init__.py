@@ -1,0 +1,1 @@
+"""Functional core of the channel simulator (numpy/scipy only, never rclpy)."""

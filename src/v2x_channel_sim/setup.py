@@ -18,6 +18,9 @@ setup(
     description="Scene, exact image-method ray tracer, OFDM round-trip observations, channel_sim_node",
     license="Apache-2.0",
     entry_points={
-        "console_scripts": [],
+        "console_scripts": [
+            "channel_sim_node = v2x_channel_sim.node:main",
+            "v2x-trace = v2x_channel_sim.trace_cli:main",
+        ],
     },
 )

@@ -338,9 +338,9 @@ def trace(scene: Scene, tx_m: npt.ArrayLike, rx_m: npt.ArrayLike, *, max_order: 
         n, c = faces.normal[f], faces.offset[f]
         s_tgt = np.einsum("ij,ij->i", target, n) - c
         s_img = np.einsum("ij,ij->i", images[:, j], n) - c  # < 0 on real slots
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore"):  # unused slots give 0 / 0
             t = s_img / (s_img - s_tgt)
-        q = images[:, j] + t[:, None] * (target - images[:, j])
+            q = images[:, j] + t[:, None] * (target - images[:, j])
         cu = np.einsum("ij,ij->i", q, faces.u[f])
         cv = np.einsum("ij,ij->i", q, faces.v[f])
         good = (

@@ -157,6 +157,7 @@ GRID = [
     [1.6, -70.0, 1.5], [1.6, -50.0, 1.5], [1.6, -30.0, 1.5], [1.6, 0.0, 1.5], [1.6, 24.0, 1.5], [1.6, 50.0, 1.5],
     [1.6, 70.0, 1.5], [-5.0, 46.0, 1.5], [10.0, -60.0, 2.0], [15.0, 30.0, 1.5], [-15.0, -26.0, 3.0], [5.0, 5.0, 1.5],
     [-18.0, 55.0, 20.0], [40.0, 10.0, 1.5], [-60.0, -5.0, 6.0], [30.0, -18.0, 35.0],
+    [-14.7, 66.7, 1.5], [15.3, 69.7, 8.0],  # wall-wall bounces across the street
 ]  # fmt: skip
 # (-5, 45, 1.5) and (-15, -25, 3) are avoided on purpose: a wall reflection point of each falls exactly on
 # a building edge (|y| = 20), where "inside the face" is a matter of rounding.

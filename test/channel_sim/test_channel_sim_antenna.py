@@ -33,6 +33,6 @@ def test_separable_sum_below_floor() -> None:
 
 def test_isotropic_and_names() -> None:
     assert np.all(gain_db("iso", np.ones(5), np.zeros(5)) == 0.0)
-    assert gain_lin("tr38901", 0.0, 0.0) == pytest.approx(10 ** 0.8)
+    assert gain_lin("tr38901", 0.0, 0.0) == pytest.approx(10**0.8)
     with pytest.raises(ValueError, match="dipole"):
         gain_db("dipole", 0.0, 0.0)

@@ -31,8 +31,9 @@ def test_node_publishes_exchanges_with_equal_stamps(ros_context: Any) -> None:
     from v2x_channel_sim.core.scene import default_scene
     from v2x_channel_sim.core.simulate import RunSimulator
     from v2x_channel_sim.node import ChannelSimNode
-    from v2x_msgs_py import conversions, qos
     from visualization_msgs.msg import MarkerArray
+
+    from v2x_msgs_py import conversions, qos
 
     n_wanted = 5
     sim_node = ChannelSimNode(

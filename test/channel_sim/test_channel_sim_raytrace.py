@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from v2x_channel_sim.core.materials import ITU_MATERIALS
 from v2x_channel_sim.core.raytrace import trace
 from v2x_channel_sim.core.scene import Box, default_scene, make_scene
 from v2x_channel_sim.errors import TraceError
@@ -90,7 +91,7 @@ def test_blocking_and_higher_order() -> None:
 
 def test_metal_wall_is_polarisation_exact() -> None:
     # horizontal propagation at a vertical PEC-like wall: vertical E is TE, Gamma_TE -> -1
-    metal = Box((45.0, 0.0, 15.0), (50.0, 200.0, 30.0), default_scene().boxes[0].material.__class__("metal", 1.0, 0.0, 1e7, 0.0))
+    metal = Box((45.0, 0.0, 15.0), (50.0, 200.0, 30.0), ITU_MATERIALS["metal"])
     s = make_scene(ground_material=SCENE.ground_material, boxes=(metal,), trajectory=None)
     tx, rx = np.array([0.0, 0.0, 5.0]), np.array([0.0, 10.0, 5.0])
     wall = next(p for p in trace(s, tx, rx) if p.type == "wall(x=+20)")

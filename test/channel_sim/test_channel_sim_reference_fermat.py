@@ -37,7 +37,14 @@ TX = np.array([0.0, 0.0, 10.0])
 def _faces() -> list[dict[str, object]]:
     """(axis, value, outward sign, bounds on the two other axes, eta, label)."""
     out: list[dict[str, object]] = [
-        {"axis": 2, "value": 0.0, "sign": 1.0, "bounds": [(-1e4, 1e4), (-1e4, 1e4)], "eta": ETA_CONCRETE, "label": "ground"}
+        {
+            "axis": 2,
+            "value": 0.0,
+            "sign": 1.0,
+            "bounds": [(-1e4, 1e4), (-1e4, 1e4)],
+            "eta": ETA_CONCRETE,
+            "label": "ground",
+        }
     ]
     for centre, size in BOXES:
         lo = [c - s / 2 for c, s in zip(centre, size, strict=True)]
@@ -121,8 +128,10 @@ def reference_trace(rx: npt.NDArray[np.float64], max_order: int = 2) -> list[dic
             if not (_in_front(faces[0], TX) and _in_front(faces[-1], rx)):
                 continue
 
-            def length(x: npt.NDArray[np.float64], faces: list[dict[str, object]] = faces) -> tuple[float, npt.NDArray[np.float64]]:
-                pts = [TX] + [_point(f, x[2 * i:2 * i + 2]) for i, f in enumerate(faces)] + [rx]
+            def length(
+                x: npt.NDArray[np.float64], faces: list[dict[str, object]] = faces
+            ) -> tuple[float, npt.NDArray[np.float64]]:
+                pts = [TX] + [_point(f, x[2 * i : 2 * i + 2]) for i, f in enumerate(faces)] + [rx]
                 total, grad = 0.0, np.zeros_like(x)
                 for i in range(len(pts) - 1):
                     d = pts[i + 1] - pts[i]
@@ -131,7 +140,7 @@ def reference_trace(rx: npt.NDArray[np.float64], max_order: int = 2) -> list[dic
                     for end, sgn in ((i, -1.0), (i + 1, 1.0)):
                         if 1 <= end <= len(faces):
                             axis = int(faces[end - 1]["axis"])  # type: ignore[call-overload]
-                            grad[2 * (end - 1):2 * end] += sgn * (d / n)[[a for a in range(3) if a != axis]]
+                            grad[2 * (end - 1) : 2 * end] += sgn * (d / n)[[a for a in range(3) if a != axis]]
                 return total, grad
 
             bounds = [b for f in faces for b in f["bounds"]]  # type: ignore[attr-defined]
@@ -143,7 +152,7 @@ def reference_trace(rx: npt.NDArray[np.float64], max_order: int = 2) -> list[dic
             margin = min(min(xi - lo, hi - xi) for xi, (lo, hi) in zip(x, bounds, strict=True))
             if margin < 1e-6 or np.max(np.abs(res.jac)) > 1e-6:
                 continue
-            pts = [TX] + [_point(f, x[2 * i:2 * i + 2]) for i, f in enumerate(faces)] + [rx]
+            pts = [TX] + [_point(f, x[2 * i : 2 * i + 2]) for i, f in enumerate(faces)] + [rx]
             if not all(_in_front(f, pts[i]) and _in_front(f, pts[i + 2]) for i, f in enumerate(faces)):
                 continue
             if any(_blocked(a, b) for a, b in itertools.pairwise(pts)):
@@ -170,7 +179,9 @@ def _angle_deg(a: npt.NDArray[np.float64], b: npt.NDArray[np.float64]) -> float:
 @pytest.mark.parametrize("rx", GRID, ids=[f"{x:g},{y:g},{z:g}" for x, y, z in GRID])
 def test_image_method_matches_fermat_reference(rx: list[float]) -> None:
     rx_a = np.array(rx)
-    ref = sorted(reference_trace(rx_a), key=lambda p: sum(np.linalg.norm(b - a) for a, b in itertools.pairwise(p["pts"])))
+    ref = sorted(
+        reference_trace(rx_a), key=lambda p: sum(np.linalg.norm(b - a) for a, b in itertools.pairwise(p["pts"]))
+    )
     got = trace(default_scene(), TX, rx_a)
     assert sorted(p.type for p in got) == sorted(str(p["type"]) for p in ref)
     for r in ref:

@@ -93,7 +93,9 @@ def test_missing_file_and_bad_yaml(tmp_path: Path) -> None:
 
 
 def test_other_trajectories_load(tmp_path: Path) -> None:
-    raw = _set(_raw(), ["trajectory"], {"kind": "waypoints", "points_m": [[1.6, -30, 1.5], [1.6, 30, 1.5]], "speed_mps": 10})
+    raw = _set(
+        _raw(), ["trajectory"], {"kind": "waypoints", "points_m": [[1.6, -30, 1.5], [1.6, 30, 1.5]], "speed_mps": 10}
+    )
     s = scene_from_dict(raw)
     assert s.build_trajectory().n_exchanges == 61
     raw = _set(

@@ -31,10 +31,11 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Image
-from v2x_msgs_py import conversions, qos
 from v2x_msgs_py.errors import V2xError
 from v2x_msgs_py.types import DiagnosticLevel, DiagnosticReport
 from visualization_msgs.msg import MarkerArray
+
+from v2x_msgs_py import conversions, qos
 
 from .core.raytrace import MAX_ORDER_LIMIT
 from .core.scene import Scene, default_scene, load_scene, scene_markers

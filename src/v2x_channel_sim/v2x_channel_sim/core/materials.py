@@ -116,4 +116,4 @@ def fresnel_te_tm(
     root = np.sqrt(eta - (1.0 - cos_t * cos_t))
     gamma_te = (cos_t - root) / (cos_t + root)
     gamma_tm = (eta * cos_t - root) / (eta * cos_t + root)
-    return gamma_te, gamma_tm
+    return np.asarray(gamma_te, dtype=np.complex128), np.asarray(gamma_tm, dtype=np.complex128)

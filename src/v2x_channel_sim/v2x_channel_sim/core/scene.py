@@ -157,6 +157,14 @@ class Scene:
         ):
             raise SceneError("system disagrees with the scene's RSU pose or array; build scenes with make_scene()")
 
+    def __hash__(self) -> int:
+        # the tracer's caches look the scene up on every call: hash the fields once
+        cached = self.__dict__.get("_hash")
+        if cached is None:
+            cached = hash(tuple(getattr(self, f.name) for f in fields(self)))
+            object.__setattr__(self, "_hash", cached)
+        return int(cached)
+
     @property
     def rotation(self) -> npt.NDArray[np.float64]:
         """RSU orientation R = Rz(yaw) Ry(pitch) Rx(roll), array local -> map [3, 3]."""
@@ -222,7 +230,8 @@ def _material(key: str, value: Any, carrier_hz: float) -> Material:
     f_ghz = carrier_hz / 1e9
     if not mat.f_min_ghz <= f_ghz <= mat.f_max_ghz:
         raise SceneError(
-            f"{key}={value!r} is tabulated for {mat.f_min_ghz:g}..{mat.f_max_ghz:g} GHz, not at the carrier {f_ghz:g} GHz"
+            f"{key}={value!r} is tabulated for {mat.f_min_ghz:g}..{mat.f_max_ghz:g} GHz, "
+            f"not at the carrier {f_ghz:g} GHz"
         )
     return mat
 
@@ -342,7 +351,7 @@ def _trajectory(raw: Any) -> TrajectorySpec:
         kw = {k: _float(f"trajectory.{k}", v) for k, v in d.items() if k != "kind"}
         if kw.get("speed_mps", 14.0) <= 0:
             raise SceneError(f"trajectory.speed_mps={d['speed_mps']!r} must be > 0")
-        return LanePassSpec(**kw)
+        return LanePassSpec(**kw)  # type: ignore[arg-type]
     if kind == "random_acceleration":
         d = _mapping(
             "trajectory",

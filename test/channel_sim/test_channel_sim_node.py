@@ -125,3 +125,30 @@ def test_bad_scene_file_names_the_key(ros_context: Any, tmp_path: Path) -> None:
     bad.write_text(src.read_text().replace("n_z: 2", "n_z: 0"))
     with pytest.raises(ParameterError, match=r"scene_file=.*rsu\.array\.n_z=0"):
         ChannelSimNode(context=ros_context, parameter_overrides=[Parameter("scene_file", value=str(bad))])
+
+
+def test_parameter_file_is_accepted(ros_context: Any) -> None:
+    from v2x_channel_sim.node import ChannelSimNode
+
+    params = Path(__file__).resolve().parents[2] / "config" / "intersection.yaml"
+    node = ChannelSimNode(context=ros_context, cli_args=["--ros-args", "--params-file", str(params)])
+    try:
+        assert node.get_parameter("rate_hz").value == 10.0
+        assert node.get_parameter("clock_bias_std_s").value == 1e-7
+        assert not node.finished
+    finally:
+        node.destroy_node()
+
+
+def test_main_refuses_to_start_with_exit_code() -> None:
+    import os
+    import subprocess
+    import sys
+
+    code = "import sys; from v2x_channel_sim.node import main; sys.exit(main())"
+    res = subprocess.run(
+        [sys.executable, "-c", code, "--ros-args", "-p", "rate_hz:=-2.0"],
+        capture_output=True, text=True, timeout=60, check=False, env=dict(os.environ),
+    )  # fmt: skip
+    assert res.returncode == 2
+    assert "rate_hz" in res.stderr + res.stdout

@@ -165,6 +165,14 @@ class Scene:
             object.__setattr__(self, "_hash", cached)
         return int(cached)
 
+    def __getstate__(self) -> dict[str, Any]:
+        # str hashes differ between processes: never ship the cached hash to another one
+        return {k: v for k, v in self.__dict__.items() if k != "_hash"}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        for k, v in state.items():
+            object.__setattr__(self, k, v)
+
     @property
     def rotation(self) -> npt.NDArray[np.float64]:
         """RSU orientation R = Rz(yaw) Ry(pitch) Rx(roll), array local -> map [3, 3]."""

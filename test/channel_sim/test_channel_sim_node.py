@@ -152,3 +152,46 @@ def test_main_refuses_to_start_with_exit_code() -> None:
     )  # fmt: skip
     assert res.returncode == 2
     assert "rate_hz" in res.stderr + res.stdout
+
+
+def test_loop_continues_stamps_with_a_new_seed(ros_context: Any, tmp_path: Path) -> None:
+    import yaml
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import Image
+    from v2x_channel_sim.core.scene import load_scene
+    from v2x_channel_sim.core.simulate import RunSimulator
+    from v2x_channel_sim.node import ChannelSimNode
+    from v2x_msgs_py import conversions, qos
+
+    src = Path(__file__).resolve().parents[2] / "config" / "scenes" / "intersection.yaml"
+    raw = yaml.safe_load(src.read_text())
+    raw["trajectory"] = {"kind": "waypoints", "points_m": [[1.6, -1.0, 1.5], [1.6, 1.0, 1.5]], "speed_mps": 10.0}
+    short = tmp_path / "short.yaml"
+    short.write_text(yaml.safe_dump(raw))  # 3 exchanges
+    node = ChannelSimNode(
+        context=ros_context,
+        parameter_overrides=[
+            Parameter("scene_file", value=str(short)), Parameter("loop", value=True),
+            Parameter("max_exchanges", value=7), Parameter("start_delay_s", value=0.0),
+            Parameter("rate_hz", value=200.0), Parameter("seed", value=9),
+        ],
+    )  # fmt: skip
+    probe = Node("probe_loop", context=ros_context)
+    got: list[Any] = []
+    probe.create_subscription(Image, "v2x/cru/csi", got.append, qos.DATA)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    executor.add_node(probe)
+    try:
+        assert _spin_until(executor, lambda: len(got) >= 7 and node.finished, 20.0)
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        probe.destroy_node()
+    stamps = [conversions.stamp_from_ros(m.header.stamp) for m in got]
+    assert stamps == [1_000_000_000 + i * 100_000_000 for i in range(7)]
+    scene = load_scene(short)
+    lap1 = RunSimulator(scene, seed=10, start_stamp_ns=1_300_000_000).exchange(0).dl
+    assert conversions.observation_from_ros(got[3], exchange_index=0) == lap1

@@ -161,6 +161,15 @@ class _Candidates:
     order: npt.NDArray[np.intp]
     label: tuple[str, ...]
     faces: tuple[tuple[int, ...], ...]
+    # per-slot face data gathered once (unused slots hold face 0's data, masked by ``active``)
+    active: npt.NDArray[np.bool_]  # [C, M]
+    normal: FloatArray  # [C, M, 3]
+    offset: FloatArray  # [C, M]
+    uv: FloatArray  # [C, M, 2, 3] in-plane axes
+    bound_lo: FloatArray  # [C, M, 2]
+    bound_hi: FloatArray  # [C, M, 2]
+    eta: npt.NDArray[np.complex128]  # [C, M]
+    s_img: FloatArray  # [C, M] signed distance of I_j to its own plane (< 0 on used slots)
 
 
 @lru_cache(maxsize=64)
@@ -202,7 +211,16 @@ def _candidates(scene: Scene, tx: tuple[float, float, float], max_order: int) ->
         row += n
     labels = tuple("+".join(faces.label[f] for f in r if f >= 0) or "los" for r in seq_all.tolist())
     face_tuples = tuple(tuple(f for f in r if f >= 0) for r in seq_all.tolist())
-    return _Candidates(seq=seq_all, images=img_all, order=order, label=labels, faces=face_tuples)
+    active = seq_all >= 0
+    f = np.where(active, seq_all, 0)
+    normal = faces.normal[f]
+    offset = faces.offset[f]
+    s_img = np.einsum("ijk,ijk->ij", img_all, normal) - offset
+    return _Candidates(
+        seq=seq_all, images=img_all, order=order, label=labels, faces=face_tuples, active=active,
+        normal=normal, offset=offset, uv=np.stack([faces.u[f], faces.v[f]], axis=2),
+        bound_lo=faces.bound_lo[f], bound_hi=faces.bound_hi[f], eta=faces.eta[f], s_img=s_img,
+    )  # fmt: skip
 
 
 def _blocked(a: FloatArray, b: FloatArray, box_lo: FloatArray, box_hi: FloatArray) -> npt.NDArray[np.bool_]:
@@ -233,12 +251,9 @@ def _unit(v: FloatArray) -> FloatArray:
 
 
 def _cross(a: npt.NDArray[np.float64], b: npt.NDArray[np.float64]) -> FloatArray:
-    """Row-wise cross product of [P, 3] arrays (np.cross is slow for small arrays)."""
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
-    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
-    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
-    return out
+    """Cross product over the last axis (np.cross is slow for small arrays)."""
+    i1, i2 = [1, 2, 0], [2, 0, 1]
+    return np.asarray(a[..., i1] * b[..., i2] - a[..., i2] * b[..., i1])
 
 
 def _vertical_basis(k: FloatArray) -> FloatArray:
@@ -262,6 +277,9 @@ def polarimetric_factor(
     points [P, M + 2, 3] (tx, Q_1..Q_M, rx), normals [P, M, 3], eta [P, M]; ``active`` [P, M]
     marks the slots that are real bounces (default all). Unused slots must be leading and
     hold the transmitter position (as the tracer lays them out). Returns [P] complex.
+
+    M_j = Gamma_TE e_s e_s^T + Gamma_TM e_p,r e_p,i^T with e_s = k_i x n / |k_i x n|,
+    e_p = e_s x k (computed for every slot at once; unused slots get the identity).
     """
     n_p, n_slots = normals.shape[0], normals.shape[1]
     if active is None:
@@ -270,48 +288,59 @@ def polarimetric_factor(
     seg_len = _norm(seg)
     k = seg / np.where(seg_len > 0.0, seg_len, 1.0)[..., None]
     first = np.argmax(seg_len > 0.0, axis=1)
-    field = _vertical_basis(k[np.arange(n_p), first]).astype(np.complex128)
-    for j in range(n_slots):
-        act = active[:, j]
-        if not np.any(act):
-            continue
-        ki, kr, n = k[:, j], k[:, j + 1], normals[:, j]
-        cos_t = -np.einsum("ij,ij->i", ki, n)
-        s = _cross(ki, n)
+    basis = _vertical_basis(np.concatenate([k[np.arange(n_p), first], k[:, -1]]))
+    e_tx, e_rx = basis[:n_p], basis[n_p:]
+    if n_slots == 0:
+        return np.asarray(np.einsum("ij,ij->i", e_tx, e_rx), dtype=np.complex128)
+    ki, kr = k[:, :-1], k[:, 1:]
+    cos_t = -np.einsum("...j,...j->...", ki, normals)
+    s = _cross(ki, normals)
+    s_norm = _norm(s)
+    normal_inc = active & (s_norm < 1e-12)
+    if np.any(normal_inc):  # any TE direction normal to k will do
+        kn = ki[normal_inc]
+        alt = _cross(kn, np.array([1.0, 0.0, 0.0]))
+        alt_bad = _norm(alt) < 1e-6
+        alt[alt_bad] = _cross(kn[alt_bad], np.array([0.0, 1.0, 0.0]))
+        s[normal_inc] = alt
         s_norm = _norm(s)
-        normal_inc = act & (s_norm < 1e-12)
-        if np.any(normal_inc):  # any TE direction normal to k will do
-            alt = _cross(ki[normal_inc], np.array([1.0, 0.0, 0.0]))
-            alt_bad = _norm(alt) < 1e-6
-            alt[alt_bad] = _cross(ki[normal_inc][alt_bad], np.array([0.0, 1.0, 0.0]))
-            s[normal_inc] = alt
-            s_norm = _norm(s)
-        s = s / np.where(s_norm > 0.0, s_norm, 1.0)[:, None]
-        p_i = _cross(s, ki)
-        p_r = _cross(s, kr)
-        g_te, g_tm = fresnel_te_tm(eta[:, j], cos_t)
-        e_s = np.einsum("ij,ij->i", field, s)
-        e_p = np.einsum("ij,ij->i", field, p_i)
-        new = (g_te * e_s)[:, None] * s + (g_tm * e_p)[:, None] * p_r
-        field = np.where(act[:, None], new, field)
-    e_rx = _vertical_basis(k[:, -1])
+    s = s / np.where(s_norm > 0.0, s_norm, 1.0)[..., None]
+    p = _cross(s[:, :, None, :], np.stack([ki, kr], axis=2))  # [P, M, 2, 3]: e_p,i and e_p,r
+    g_te, g_tm = fresnel_te_tm(eta, cos_t)
+    mat = g_te[..., None, None] * (s[..., :, None] * s[..., None, :]) + g_tm[..., None, None] * (
+        p[:, :, 1, :, None] * p[:, :, 0, None, :]
+    )
+    mat = np.where(active[..., None, None], mat, np.eye(3))
+    field = e_tx.astype(np.complex128)
+    for j in range(n_slots):
+        field = np.einsum("pab,pb->pa", mat[:, j], field)
     return np.asarray(np.einsum("ij,ij->i", field, e_rx), dtype=np.complex128)
 
 
-def _check_point(name: str, p: FloatArray, scene: Scene, faces: Faces) -> None:
-    if p.shape != (3,) or not np.all(np.isfinite(p)):
-        raise TraceError(f"{name}={p.tolist()!r} must be three finite coordinates [m]")
-    if p[2] <= scene.ground_z_m:
-        raise TraceError(f"{name}={p.tolist()!r} is not above the ground z={scene.ground_z_m!r} m")
-    inside = np.all((p >= faces.box_lo - BLOCK_TOL_M) & (p <= faces.box_hi + BLOCK_TOL_M), axis=1)
+def _check_points(points: FloatArray, scene: Scene, faces: Faces) -> None:
+    """tx and rx ([2, 3]) must be finite, above the ground and outside every building."""
+    for name, p in zip(("tx_m", "rx_m"), points, strict=True):
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            raise TraceError(f"{name}={p.tolist()!r} must be three finite coordinates [m]")
+    if np.any(points[:, 2] <= scene.ground_z_m):
+        i = int(np.argmax(points[:, 2] <= scene.ground_z_m))
+        raise TraceError(
+            f"{('tx_m', 'rx_m')[i]}={points[i].tolist()!r} is not above the ground z={scene.ground_z_m!r} m"
+        )
+    lo, hi = faces.box_lo - BLOCK_TOL_M, faces.box_hi + BLOCK_TOL_M
+    inside = np.all((points[:, None, :] >= lo[None]) & (points[:, None, :] <= hi[None]), axis=2)  # [2, B]
     if np.any(inside):
-        raise TraceError(f"{name}={p.tolist()!r} lies inside buildings[{int(np.argmax(inside))}]")
+        i, b = (int(v) for v in np.argwhere(inside)[0])
+        raise TraceError(f"{('tx_m', 'rx_m')[i]}={points[i].tolist()!r} lies inside buildings[{b}]")
 
 
 def trace(scene: Scene, tx_m: npt.ArrayLike, rx_m: npt.ArrayLike, *, max_order: int = 2) -> list[RayPath]:
     """All specular paths tx -> rx of order 0..max_order (module doc), sorted by length."""
     tx = np.asarray(tx_m, dtype=np.float64).reshape(-1)
     rx = np.asarray(rx_m, dtype=np.float64).reshape(-1)
+    if tx.shape != (3,) or rx.shape != (3,):
+        bad, name = (tx, "tx_m") if tx.shape != (3,) else (rx, "rx_m")
+        raise TraceError(f"{name}={bad.tolist()!r} must be three finite coordinates [m]")
     if (
         isinstance(max_order, bool)
         or not isinstance(max_order, (int, np.integer))
@@ -319,41 +348,31 @@ def trace(scene: Scene, tx_m: npt.ArrayLike, rx_m: npt.ArrayLike, *, max_order: 
     ):
         raise TraceError(f"max_order={max_order!r} must be an int in 0..{MAX_ORDER_LIMIT}")
     faces = scene_faces(scene)
-    _check_point("tx_m", tx, scene, faces)
-    _check_point("rx_m", rx, scene, faces)
+    _check_points(np.stack([tx, rx]), scene, faces)
     lam = SPEED_OF_LIGHT_MPS / scene.system.carrier_hz
     cand = _candidates(scene, (float(tx[0]), float(tx[1]), float(tx[2])), int(max_order))
-    seq, images = cand.seq, cand.images
-    n_c, n_slots = seq.shape
-    active = seq >= 0
-    fidx = np.where(active, seq, 0)
-    # backtrack from the receiver through the slots (unused leading slots hold tx)
+    images = cand.images
+    n_c, n_slots = cand.seq.shape
+    active = cand.active
+    # back-track from the receiver through the slots (unused leading slots hold tx)
     ok = np.ones(n_c, dtype=bool)
     pts = np.empty((n_c, n_slots + 2, 3))
     pts[:, 0] = tx
     pts[:, n_slots + 1] = rx
     target = np.broadcast_to(rx, (n_c, 3))
     for j in range(n_slots - 1, -1, -1):
-        f, act = fidx[:, j], active[:, j]
-        n, c = faces.normal[f], faces.offset[f]
-        s_tgt = np.einsum("ij,ij->i", target, n) - c
-        s_img = np.einsum("ij,ij->i", images[:, j], n) - c  # < 0 on real slots
+        act = active[:, j]
+        s_tgt = np.einsum("ij,ij->i", target, cand.normal[:, j]) - cand.offset[:, j]
+        s_img = cand.s_img[:, j]
         with np.errstate(divide="ignore", invalid="ignore"):  # unused slots give 0 / 0
             t = s_img / (s_img - s_tgt)
             q = images[:, j] + t[:, None] * (target - images[:, j])
-        cu = np.einsum("ij,ij->i", q, faces.u[f])
-        cv = np.einsum("ij,ij->i", q, faces.v[f])
-        good = (
-            (s_tgt > FRONT_TOL_M)
-            & (cu >= faces.bound_lo[f, 0])
-            & (cu <= faces.bound_hi[f, 0])
-            & (cv >= faces.bound_lo[f, 1])
-            & (cv <= faces.bound_hi[f, 1])
-        )
-        ok &= good | ~act
+        uv = np.einsum("ij,ikj->ik", q, cand.uv[:, j])
+        inside = np.all((uv >= cand.bound_lo[:, j]) & (uv <= cand.bound_hi[:, j]), axis=1)
+        ok &= ((s_tgt > FRONT_TOL_M) & inside) | ~act
         q = np.where(act[:, None], q, tx)
         pts[:, j + 1] = q
-        target = np.where(act[:, None], q, target)
+        target = q if j == 0 else np.where(act[:, None], q, target)
     # blocking test on every segment (zero-length padding segments are never blocked)
     idx = np.flatnonzero(ok)
     pts = pts[idx]
@@ -362,8 +381,7 @@ def trace(scene: Scene, tx_m: npt.ArrayLike, rx_m: npt.ArrayLike, *, max_order: 
     idx, pts = idx[free], pts[free]
     seg = np.diff(pts, axis=1)
     lengths = _norm(seg).sum(axis=1)
-    act = active[idx]
-    pol = polarimetric_factor(pts, faces.normal[fidx[idx]], faces.eta[fidx[idx]], act)
+    pol = polarimetric_factor(pts, cand.normal[idx], cand.eta[idx], active[idx])
     first = n_slots - cand.order[idx] + 1  # index in pts of the first point after tx
     rows = np.arange(idx.shape[0])
     dep = _unit(pts[rows, first] - tx)

@@ -163,6 +163,7 @@ def test_loop_continues_stamps_with_a_new_seed(ros_context: Any, tmp_path: Path)
     from v2x_channel_sim.core.scene import load_scene
     from v2x_channel_sim.core.simulate import RunSimulator
     from v2x_channel_sim.node import ChannelSimNode
+
     from v2x_msgs_py import conversions, qos
 
     src = Path(__file__).resolve().parents[2] / "config" / "scenes" / "intersection.yaml"

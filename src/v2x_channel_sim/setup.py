@@ -19,6 +19,8 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
+            "channel_sim_node = v2x_channel_sim.node:main",
+            "v2x-trace = v2x_channel_sim.trace_cli:main",
         ],
     },
 )

@@ -85,7 +85,7 @@ def expected_exchanges(opts: RunOptions) -> int:
     sim = _section(opts.params_file, "channel_sim")
     scene_file = str(sim.get("scene_file", "") or "")
     scene = load_scene(Path(scene_file)) if scene_file else default_scene()
-    n = scene.trajectory.n_exchanges
+    n = scene.build_trajectory().n_exchanges
     cap = opts.max_exchanges or int(sim.get("max_exchanges", 0) or 0)
     return min(n, cap) if cap else n
 
@@ -180,11 +180,12 @@ def run_in_process(opts: RunOptions, *, stop_after_s: float | None = None) -> di
 
 # --------------------------------------------------------------------------- one process per node
 def _executable(pkg: str, exe: str) -> list[str]:
-    """The installed console script (what ``ros2 run pkg exe`` starts)."""
-    bindir = Path(sys.executable).parent
-    if (bindir / exe).exists():
-        return [str(bindir / exe)]
-    raise PipelineError(f"executable {exe!r} of package {pkg!r} is not installed in {bindir}")
+    """The installed console script: ``<prefix>/lib/<pkg>/<exe>``, where ``ros2 run pkg exe``
+    looks (ament_python's setup.cfg installs it there), else on the venv's bin/."""
+    for candidate in (Path(sys.prefix) / "lib" / pkg / exe, Path(sys.executable).parent / exe):
+        if candidate.exists():
+            return [str(candidate)]
+    raise PipelineError(f"executable {exe!r} of package {pkg!r} is not installed under {sys.prefix}")
 
 
 def run_processes(opts: RunOptions, *, stop_after_s: float | None = None) -> dict[str, int]:

@@ -191,6 +191,22 @@ class StudyConfig:
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
+def estimator_params(scene: Scene, overrides: dict[str, Any]) -> EstimatorParams:
+    """Estimator settings with the scene's known heights (for the image-method bounce seed)."""
+    kw: dict[str, Any] = {
+        "ground_z_m": float(scene.ground_z_m),
+        "rsu_height_m": float(scene.rsu_position_m[2] - scene.ground_z_m),
+        "cru_height_m": antenna_height_m(scene) - float(scene.ground_z_m),
+    }
+    kw.update(overrides)
+    return EstimatorParams(**kw)
+
+
+def antenna_height_m(scene: Scene) -> float:
+    """The known CRU antenna height of the 2-D problem: the trajectory's first height [m]."""
+    return float(scene.build_trajectory().position_m(0)[2])
+
+
 def tracker_params(
     base: dict[str, Any], scene: Scene, mode: str, identification: str, prior: tuple[FloatArray, FloatArray], **extra: Any
 ) -> TrackerParams:
@@ -201,7 +217,7 @@ def tracker_params(
         prior="parameters",
         prior_mean=tuple(float(v) for v in prior[0]),
         prior_covariance=tuple(tuple(float(v) for v in row) for row in prior[1]),
-        antenna_height_m=float(scene.trajectory_height_m),
+        antenna_height_m=antenna_height_m(scene),
     )
     kw.update(extra)
     return TrackerParams(**kw)
@@ -215,7 +231,7 @@ PASS1 = (("eeclb-los", "earliest"), ("eeclb-nlos", "earliest"), ("eeclb-los", "g
 def pass1(scene: Scene, cfg: StudyConfig, run_index: int, traced: Any) -> dict[str, Any]:
     """Estimate one run and run the data-driven trackers; returns plain arrays (cacheable)."""
     seed = cfg.seed + run_index
-    est_params = EstimatorParams(**cfg.estimator)
+    est_params = estimator_params(scene, cfg.estimator)
     run = estimate_run(scene, seed, est_params, traced=traced, max_exchanges=cfg.max_exchanges)
     prior = prior_for_run(run.truth_state[0], seed)
     out: dict[str, Any] = {"run": run}

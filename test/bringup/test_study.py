@@ -1,0 +1,72 @@
+"""The Monte Carlo study: outputs, cache/resume, and the MSE benchmark covariances."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from matplotlib.image import imread
+
+from v2x_bringup.core.study import METHODS, mse_covariances, prior_for_run
+from v2x_bringup.study import main
+
+FILES = (
+    "fig_rmse_methods.png", "fig_range_rmse_gating.png", "fig_cdf_gating.png",
+    "rmse_methods.csv", "range_rmse_gating.csv", "cdf_gating.csv", "summary.json", "report.md",
+)
+
+
+def test_three_run_study_writes_every_output_and_resumes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "study"
+    args = ["--runs", "3", "--max-exchanges", "12", "--workers", "2", "--out", str(out)]
+    assert main(args) == 0
+    for name in FILES:
+        assert (out / name).is_file(), name
+    for png in FILES[:3]:
+        assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert imread(out / png).ndim == 3
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["runs"] == 3 and summary["exchanges"] == 12
+    for m in METHODS:
+        for ident in ("earliest", "gated"):
+            assert f"{m}/{ident}" in summary["methods"]
+    header = (out / "rmse_methods.csv").read_text().splitlines()[0].split(",")
+    assert header == ["y_m", *METHODS]
+    report = (out / "report.md").read_text()
+    assert "| EECLB-LOS | gated |" in report
+    cached = sorted((out / "cache").glob("*.npz"))
+    assert len(cached) == 3
+    capsys.readouterr()
+    assert main([*args, "--workers", "1"]) == 0  # from the cache: same numbers
+    again = json.loads((out / "summary.json").read_text())
+    for key, entry in summary["methods"].items():
+        assert again["methods"][key]["summary"] == entry["summary"]
+
+
+def test_mse_covariances_closed_form() -> None:
+    rng = np.random.default_rng(5)
+    truth = rng.normal(size=(4, 3, 2))
+    err = rng.normal(size=(4, 3, 2))
+    fix = truth + err
+    fix[0, 1] = np.nan  # run 0 had no fix at exchange 1
+    r_k, r_fixed = mse_covariances(fix, truth)
+    floor = 1e-6 * np.eye(2)
+    e1 = err[1:, 1]
+    np.testing.assert_allclose(r_k[1], e1.T @ e1 / 3 + floor, rtol=1e-12)
+    e0 = err[:, 0]
+    np.testing.assert_allclose(r_k[0], e0.T @ e0 / 4 + floor, rtol=1e-12)
+    ok = np.isfinite(fix[..., 0])
+    e_all = err[ok]
+    np.testing.assert_allclose(r_fixed, e_all.T @ e_all / ok.sum() + floor, rtol=1e-12)
+
+
+def test_prior_draw_is_deterministic_and_has_p0_spread() -> None:
+    m1, p = prior_for_run([0.0, 0.0, 0.0, 0.0], 4)
+    m2, _ = prior_for_run([0.0, 0.0, 0.0, 0.0], 4)
+    np.testing.assert_array_equal(m1, m2)
+    np.testing.assert_array_equal(p, np.eye(4))
+    draws = np.array([prior_for_run([0, 0, 0, 0], s)[0] for s in range(2000)])
+    # sample variance of 2000 N(0, 1) draws: within +-0.15 with overwhelming probability
+    assert np.all(np.abs(draws.var(axis=0) - 1.0) < 0.15)

@@ -1,0 +1,86 @@
+"""The graph end to end: a short pass in both modes, Ctrl-C, and batch == graph."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rosbags.highlevel import AnyReader
+
+from v2x_bringup.core.study import StudyConfig, pass1
+from v2x_bringup.pipeline import RunOptions, run_in_process, run_processes, study_prior_params
+from v2x_bringup.score import score_bag
+from v2x_channel_sim.core.scene import default_scene
+from v2x_channel_sim.core.simulate import trace_trajectory
+from v2x_msgs_py import conversions as cv
+from v2x_msgs_py import topics
+
+ROOT = Path(__file__).resolve().parents[2]
+PARAMS = ROOT / "config" / "intersection.yaml"
+N = 6
+
+
+def _read(bag: Path, topic: str) -> list[object]:
+    with AnyReader([bag]) as reader:
+        conns = [c for c in reader.connections if c.topic == topic]
+        return [reader.deserialize(raw, c.msgtype) for c, _t, raw in reader.messages(connections=conns)]
+
+
+@pytest.mark.parametrize("processes", [False, True], ids=["one-process", "processes"])
+def test_short_pass_records_and_scores(tmp_path: Path, processes: bool) -> None:
+    bag = tmp_path / "run"
+    opts = RunOptions(PARAMS, bag, rate_factor=5.0, seed=3, max_exchanges=N, processes=processes)
+    counts = run_processes(opts) if processes else run_in_process(opts)
+    for topic in (topics.RSU_CSI, topics.CRU_CSI, topics.TRUTH, topics.RSU_PATHS, topics.CRU_PATHS, topics.TRACK):
+        assert counts.get(topic, 0) == N, (topic, counts)
+    assert counts.get(topics.SCENE, 0) == 1
+    tracks = [cv.track_from_ros(m) for m in _read(bag, topics.TRACK)]
+    truths = [cv.truth_from_ros(m) for m in _read(bag, topics.TRUTH)]
+    assert [t.stamp_ns for t in tracks] == [t.stamp_ns for t in truths]
+    summary = score_bag(bag)
+    assert summary["track"]["n"] == N
+    assert summary["track"]["rmse_m"] < 5.0  # a working chain, not a precision claim
+
+
+def test_sigint_leaves_a_readable_bag(tmp_path: Path) -> None:
+    env = dict(os.environ)
+    cmd = [sys.executable, "-m", "v2x_bringup.pipeline", "--params", str(PARAMS), "--bag", "cut",
+           "--rate-factor", "1.0", "--no-score"]
+    proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    bag = tmp_path / "bags" / "cut"
+    t_end = time.monotonic() + 60
+    while time.monotonic() < t_end and not list(bag.glob("*.mcap")):
+        time.sleep(0.2)
+    time.sleep(3.0)  # about 20 exchanges in real time
+    proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 0, out.decode()[-2000:]
+    tracks = _read(bag, topics.TRACK)
+    truths = _read(bag, topics.TRUTH)
+    assert 3 <= len(truths) < 101
+    assert len(tracks) >= len(truths) - 2
+
+
+def test_batch_and_graph_give_identical_fixes_and_tracks(tmp_path: Path) -> None:
+    seed, n = 11, 8
+    scene = default_scene()
+    bag = tmp_path / "same"
+    opts = RunOptions(PARAMS, bag, rate_factor=5.0, seed=seed, max_exchanges=n)
+    opts.extra["tracker"] = study_prior_params(opts)
+    run_in_process(opts)
+    batch = pass1(scene, StudyConfig(runs=1, seed=seed, max_exchanges=n), 0, trace_trajectory(scene))
+    ref = batch["eeclb-los/gated"]
+    tracks = [cv.track_from_ros(m) for m in _read(bag, topics.TRACK)]
+    assert len(tracks) == n
+    np.testing.assert_array_equal(np.array([t.state for t in tracks]), ref.track_state)
+    fixes = [cv.fix_from_ros(m) for m in _read(bag, topics.FIX)]
+    have = np.isfinite(ref.fix_xy[:, 0])
+    assert len(fixes) == int(have.sum())
+    np.testing.assert_array_equal(np.array([f.position_m[:2] for f in fixes]), ref.fix_xy[have])
+    np.testing.assert_array_equal(np.array([f.covariance_m2 for f in fixes]), ref.fix_cov[have])

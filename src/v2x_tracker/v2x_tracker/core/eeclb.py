@@ -1,0 +1,411 @@
+"""Estimated error covariance lower bounds EECLB-LOS and EECLB-NLOS (paper Sec. III-B,
+SPEC section 5): the measurement covariance R_k of the position fix.
+
+Chain, per exchange:
+
+1. Per link l, the Fisher information of the observation (paper eq. FIM_compute),
+   Xi_l = 2 / sigma^2 Re{J_l^H J_l}, evaluated at the ESTIMATED path parameters (the set
+   G_k in place of the unknown truth). Parameters per path: (tau, az, el, Re rho, Im rho)
+   on the UL, (tau, Re rho, Im rho) on the DL (v2x_msgs_py.core.model ordering).
+2. Nuisance removal by Schur complement: the gains (and, in ``nlos`` mode, every parameter
+   of the other paths in the LoS resolution cell) are nuisance; what is kept is the
+   equivalent FIM of the LoS (tau_UL, az, el) on the UL and of tau_DL on the DL.
+3. The links are independent, so the FIM of eta = [tau_DL, tau_UL, az, el] is
+   block-diagonal: F_eta = diag(J_DL, J_UL).
+4. Map to the position: with T = d eta / d[x, y, z, b] (geometry.los_channel_jacobian at
+   the PREDICTED position m_{k|k-1}, antenna height as z), the position FIM is
+   T^T F_eta T [4, 4] in (x, y, z, b).
+5. R_k = [(T^T F_eta T)^{-1}]_{0:2, 0:2}: the clock bias b AND the height z are
+   marginalised (full 4 x 4 inverse, then the x-y block), the paper's ECLB of a block of
+   the inverse. Why not treat z as known: the fix of :mod:`.fix` does not use the known
+   height (it is x_RSU + r R u from (r, az, el) alone), and T is square and invertible, so
+   this inverse is exactly the first-order covariance of the horizontal part of the fix
+   that the filter receives, T^{-1} F_eta^{-1} T^{-T}. Conditioning on z would describe a
+   different (height-constrained) estimator and understate the fix's error.
+
+LoS resolution cell (``nlos`` mode): an estimated path j of the same link lies in the cell
+of the LoS path 0 when |tau_j - tau_0| < 1 / W (W = S df) and, on the UL, it is not
+resolvable in angle by the array: with the normalised spatial frequencies
+u_x = (2 d_x / lambda) cos(el) sin(az) and u_z = (2 d_z / lambda) sin(el),
+|u_x,j - u_x,0| < 2 / N_x AND |u_z,j - u_z,0| < 2 / N_z (half the null-to-null width of
+the array's beam, the Rayleigh resolution in u-space, per axis). The DL has no array:
+the delay condition alone. Paths outside the cell are omitted (paper).
+
+Speed: the FIM is built from separable moments instead of an [N_z N_x S, n P] Jacobian.
+Every Jacobian column of path i is atom_i (x) (c0 + c_z n_z + c_x n_x + c_k k) with complex
+coefficients C_i (d/dtau: c_k = -j 2 pi df rho; d/daz: c_x = j k0 d_x cos(el) cos(az) rho;
+d/del: c_x = -j k0 d_x sin(el) sin(az) rho, c_z = j k0 d_z cos(el) rho; gains: c0 = 1, j),
+and the atoms factorise over (n_z, n_x, k), so
+
+    [J^H J]_(i a),(j b) = sum_pq conj(C_i[a, p]) G_ij[p, q] C_j[b, q],
+    G_ij[p, q] = prod over axes of sum_n n^(o_axis(p, q)) conj(atom_i[n]) atom_j[n],
+
+with o_axis(p, q) in {0, 1, 2} the power of that axis' index in v_p v_q,
+v = [1, n_z, n_x, k]. Cost O(P^2 (N_z + N_x + S)); tested against
+v2x_msgs_py.core.model.fisher_information.
+"""
+
+from __future__ import annotations
+
+import cmath
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+from v2x_msgs_py.core import geometry, model
+from v2x_msgs_py.core.constants import SPEED_OF_LIGHT_MPS
+from v2x_msgs_py.types import Link, PathSet, SystemConfig
+
+from ..errors import TrackerError
+from .fix import rsu_rotation
+
+FloatArray = npt.NDArray[np.float64]
+ComplexArray = npt.NDArray[np.complex128]
+
+EeclbMode = Literal["los", "nlos"]
+
+#: Covariance returned when the information is singular (ill-posed geometry, zero gain) [m^2]:
+#: (1 km)^2 per axis, large but finite so that the filter effectively ignores the fix.
+SINGULAR_COVARIANCE_M2 = 1.0e6
+
+# Power of (n_z, n_x, k) in v_p v_q for v = [1, n_z, n_x, k].
+_AXIS_OF_V = np.array([-1, 0, 1, 2])
+_ORDER = np.zeros((3, 4, 4), dtype=np.int64)
+for _p in range(4):
+    for _q in range(4):
+        for _ax in range(3):
+            _ORDER[_ax, _p, _q] = int(_AXIS_OF_V[_p] == _ax) + int(_AXIS_OF_V[_q] == _ax)
+
+
+def _axis_moments(factor: ComplexArray) -> ComplexArray:
+    """M[i, j, o] = sum_n n^o conj(f_i[n]) f_j[n], o = 0, 1, 2, for factors f [P, N]."""
+    n = np.arange(factor.shape[1], dtype=np.float64)
+    powers = np.stack([np.ones_like(n), n, n * n], axis=1)  # [N, 3]
+    prod = factor.conj()[:, None, :] * factor[None, :, :]  # [P, P, N]
+    return prod @ powers
+
+
+def _coefficients(
+    delay_s: FloatArray, azimuth_rad: FloatArray, elevation_rad: FloatArray, gain: ComplexArray, cfg: SystemConfig,
+    link: Link,
+) -> ComplexArray:
+    """C [P, n, 4]: Jacobian columns as atom (x) (C . [1, n_z, n_x, k]) (module docstring)."""
+    n_paths = delay_s.shape[0]
+    d_tau = -2j * np.pi * cfg.subcarrier_spacing_hz * gain
+    if link is Link.DL:
+        c = np.zeros((n_paths, 3, 4), dtype=np.complex128)
+        c[:, 0, 3] = d_tau
+        c[:, 1, 0] = 1.0
+        c[:, 2, 0] = 1j
+        return c
+    k0 = 2.0 * np.pi / cfg.wavelength_m
+    ce, se = np.cos(elevation_rad), np.sin(elevation_rad)
+    ca, sa = np.cos(azimuth_rad), np.sin(azimuth_rad)
+    c = np.zeros((n_paths, 5, 4), dtype=np.complex128)
+    c[:, 0, 3] = d_tau
+    c[:, 1, 2] = 1j * k0 * cfg.d_x_m * ce * ca * gain
+    c[:, 2, 1] = 1j * k0 * cfg.d_z_m * ce * gain
+    c[:, 2, 2] = -1j * k0 * cfg.d_x_m * se * sa * gain
+    c[:, 3, 0] = 1.0
+    c[:, 4, 0] = 1j
+    return c
+
+
+def fisher_information(
+    delay_s: npt.ArrayLike,
+    azimuth_rad: npt.ArrayLike,
+    elevation_rad: npt.ArrayLike,
+    gain: npt.ArrayLike,
+    cfg: SystemConfig,
+    link: Link,
+    noise_variance_w: float,
+) -> FloatArray:
+    """Xi = 2 / sigma^2 Re{J^H J} [n P, n P] by separable moments (module docstring).
+
+    Same value and parameter order as v2x_msgs_py.core.model.fisher_information (paper eq.
+    FIM_compute), without building the Jacobian.
+    """
+    if not noise_variance_w > 0:
+        raise TrackerError(f"noise_variance_w={noise_variance_w!r} must be positive")
+    link = Link(link)
+    tau = np.atleast_1d(np.asarray(delay_s, dtype=np.float64))
+    az = np.atleast_1d(np.asarray(azimuth_rad, dtype=np.float64))
+    el = np.atleast_1d(np.asarray(elevation_rad, dtype=np.float64))
+    g = np.atleast_1d(np.asarray(gain, dtype=np.complex128))
+    d = model.delay_response(tau, cfg)
+    if link is Link.DL:
+        one = np.ones((tau.shape[0], 1), dtype=np.complex128)
+        a_z, a_x = one, one
+    else:
+        a_z, a_x = model.steering_z(el, cfg), model.steering_x(az, el, cfg)
+    mz, mx, mk = _axis_moments(a_z), _axis_moments(a_x), _axis_moments(d)
+    gram = mz[:, :, _ORDER[0]] * mx[:, :, _ORDER[1]] * mk[:, :, _ORDER[2]]  # [P, P, 4, 4]
+    c = _coefficients(tau, az, el, g, cfg, link)
+    jhj = np.einsum("iap,ijpq,jbq->iajb", c.conj(), gram, c)
+    n_par = c.shape[1]
+    size = tau.shape[0] * n_par
+    return (2.0 / noise_variance_w) * np.real(jhj).reshape(size, size)
+
+
+def los_equivalent_fim(
+    delay_s: float, azimuth_rad: float, elevation_rad: float, gain: complex, cfg: SystemConfig, link: Link,
+    noise_variance_w: float,
+) -> FloatArray:
+    """Equivalent FIM of one path's (tau, az, el) on the UL [3, 3], of tau on the DL [1, 1],
+    with the complex gain removed by Schur complement, in closed form.
+
+    Derivation: the gain columns span the complex multiples of the atom, so the Schur
+    complement is 2/sigma^2 Re{J_t^H (I - a a^H / N) J_t}. Every column of J_t is
+    atom (x) j rho L(n_z, n_x, k) with L real and linear (L_tau = -2 pi df k,
+    L_az = k0 d_x cos(el) cos(az) n_x, L_el = -k0 d_x sin(el) sin(az) n_x + k0 d_z cos(el) n_z),
+    and |atom| = 1, so the complement is (2 N |rho|^2 / sigma^2) Cov(L_a, L_b) over the uniform
+    grid of N = N_z N_x S entries, where the indices are independent with
+    Var(n) = (N_axis^2 - 1) / 12. The delay is therefore decoupled from the angles.
+    Tested against the Schur complement of v2x_msgs_py.core.model.fisher_information.
+    """
+    s = cfg.n_subcarriers
+    w0 = 2.0 * np.pi * cfg.subcarrier_spacing_hz
+    var_k = (s * s - 1) / 12.0
+    power = float(gain.real * gain.real + gain.imag * gain.imag)
+    if link is Link.DL or link == "dl":
+        return np.array([[(2.0 * s * power / noise_variance_w) * w0 * w0 * var_k]])
+    nz, nx = cfg.n_z, cfg.n_x
+    scale = 2.0 * nz * nx * s * power / noise_variance_w
+    var_x = (nx * nx - 1) / 12.0
+    var_z = (nz * nz - 1) / 12.0
+    k0 = 2.0 * np.pi / cfg.wavelength_m
+    ce, se = math.cos(elevation_rad), math.sin(elevation_rad)
+    ca, sa = math.cos(azimuth_rad), math.sin(azimuth_rad)
+    alpha = k0 * cfg.d_x_m * ce * ca
+    beta = -k0 * cfg.d_x_m * se * sa
+    gamma = k0 * cfg.d_z_m * ce
+    return scale * np.array(
+        [
+            [w0 * w0 * var_k, 0.0, 0.0],
+            [0.0, alpha * alpha * var_x, alpha * beta * var_x],
+            [0.0, alpha * beta * var_x, beta * beta * var_x + gamma * gamma * var_z],
+        ]
+    )
+
+
+def resolution_cell(paths: PathSet, index: int, cfg: SystemConfig) -> npt.NDArray[np.intp]:
+    """Indices of the paths of ``paths`` inside the LoS resolution cell of path ``index``
+    (module docstring), ``index`` first."""
+    dtau = np.abs(paths.delay_s - paths.delay_s[index])
+    inside = dtau < 1.0 / cfg.bandwidth_hz
+    if paths.link is Link.UL:
+        ux = (2.0 * cfg.d_x_m / cfg.wavelength_m) * np.cos(paths.elevation_rad) * np.sin(paths.azimuth_rad)
+        uz = (2.0 * cfg.d_z_m / cfg.wavelength_m) * np.sin(paths.elevation_rad)
+        inside &= np.abs(ux - ux[index]) < 2.0 / cfg.n_x
+        inside &= np.abs(uz - uz[index]) < 2.0 / cfg.n_z
+    others = [int(i) for i in np.flatnonzero(inside) if i != index]
+    return np.array([index, *others], dtype=np.intp)
+
+
+def _schur(fim: FloatArray, n_keep: int) -> FloatArray:
+    """Equivalent FIM of the first n_keep parameters: A - B D^{-1} B^T."""
+    a = fim[:n_keep, :n_keep]
+    b = fim[:n_keep, n_keep:]
+    dmat = fim[n_keep:, n_keep:]
+    return a - b @ np.linalg.solve(dmat, b.T)
+
+
+@dataclass(frozen=True)
+class EeclbResult:
+    """R_k and its intermediate quantities.
+
+    covariance_m2 [2, 2]: R_k (x-y block) [m^2]; fix_covariance_m2 [3, 3]: the bound on the
+    3-D fix (x, y, z); channel_fim [4, 4]: F_eta of eta = [tau_DL, tau_UL, az, el] (block
+    diagonal); well_posed False when the information was singular (then covariance_m2 is
+    SINGULAR_COVARIANCE_M2 I and ``reason`` says why); n_dl_in_cell / n_ul_in_cell count the
+    paths used per link (1 in ``los`` mode).
+    """
+
+    covariance_m2: FloatArray
+    fix_covariance_m2: FloatArray
+    channel_fim: FloatArray
+    well_posed: bool
+    reason: str
+    n_dl_in_cell: int
+    n_ul_in_cell: int
+
+
+def _equivalent_fim(paths: PathSet, idx: npt.NDArray[np.intp], cfg: SystemConfig, noise_variance_w: float,
+                    n_keep: int) -> FloatArray:
+    """Equivalent FIM of the LoS path idx[0] (n_keep parameters), all else nuisance."""
+    if idx.shape[0] == 1:
+        i = int(idx[0])
+        return los_equivalent_fim(float(paths.delay_s[i]), float(paths.azimuth_rad[i]), float(paths.elevation_rad[i]),
+                                  complex(paths.gain[i]), cfg, paths.link, noise_variance_w)
+    fim = fisher_information(paths.delay_s[idx], paths.azimuth_rad[idx], paths.elevation_rad[idx], paths.gain[idx],
+                             cfg, paths.link, noise_variance_w)
+    return _schur(fim, n_keep)
+
+
+def _ill_posed(reason: str, n_dl: int, n_ul: int) -> EeclbResult:
+    cov = SINGULAR_COVARIANCE_M2 * np.eye(2)
+    return EeclbResult(cov, np.full((3, 3), np.nan), np.full((4, 4), np.nan), False, reason, n_dl, n_ul)
+
+
+def fix_jacobian(predicted_position_m: FloatArray, cfg: SystemConfig) -> FloatArray:
+    """D = d x / d[r, az, el] [3, 3] of the fix x = x_RSU + r R u(az, el) at the predicted
+    position: D = R [u, r du/daz, r du/del]. D = M^{-1} with M = geometry.range_azel_jacobian,
+    so D Sigma_q D^T equals the x-y-z block of (T^T F_eta T)^{-1} (T = los_channel_jacobian)
+    when b is marginalised (module docstring, step 5)."""
+    rot = rsu_rotation(cfg)
+    # geometry.range_azel, unrolled: v = R^T (x - x_RSU), u = v / r.
+    vx, vy, vz = (rot.T @ (np.asarray(predicted_position_m, dtype=np.float64) - cfg.rsu_position)).tolist()
+    rho = math.hypot(vx, vy)
+    r = math.hypot(rho, vz)
+    ce, se = rho / r, vz / r
+    sa, ca = (vx / rho, vy / rho) if rho > 0.0 else (0.0, 1.0)
+    local = np.array([[ce * sa, r * ce * ca, -r * se * sa], [ce * ca, -r * ce * sa, -r * se * ca], [se, 0.0, r * ce]])
+    return rot @ local
+
+
+def eeclb_detail(
+    dl: PathSet,
+    ul: PathSet,
+    dl_index: int,
+    ul_index: int,
+    predicted_position_m: npt.ArrayLike,
+    cfg: SystemConfig,
+    *,
+    mode: EeclbMode = "los",
+    noise_variance_w: float | None = None,
+) -> EeclbResult:
+    """EECLB with diagnostics (module docstring); see :func:`eeclb`.
+
+    Evaluated as R_k = [D Sigma_q D^T]_{0:2, 0:2}, Sigma_q = L F_eta^{-1} L^T the bound on
+    q = [r, az, el] (L = d q / d eta, r = c (tau_DL + tau_UL) / 2) and D = :func:`fix_jacobian`:
+    the same number as the x-y block of (T^T F_eta T)^{-1} with T from
+    geometry.los_channel_jacobian (tested, see :func:`eeclb_reference`), at a fraction of the cost.
+    """
+    if mode not in ("los", "nlos"):
+        raise TrackerError(f"mode={mode!r} must be 'los' or 'nlos'")
+    if dl.link is not Link.DL or ul.link is not Link.UL:
+        raise TrackerError(f"dl.link={dl.link.value!r}, ul.link={ul.link.value!r}: expected 'dl' and 'ul'")
+    if not 0 <= dl_index < len(dl):
+        raise TrackerError(f"dl_index={dl_index!r} outside the {len(dl)} paths of the DL")
+    if not 0 <= ul_index < len(ul):
+        raise TrackerError(f"ul_index={ul_index!r} outside the {len(ul)} paths of the UL")
+    pos = np.asarray(predicted_position_m, dtype=np.float64)
+    if pos.shape != (3,) or not (math.isfinite(pos[0]) and math.isfinite(pos[1]) and math.isfinite(pos[2])):
+        raise TrackerError(f"predicted_position_m={pos!r} must be 3 finite numbers")
+    sigma2 = cfg.noise_variance_w if noise_variance_w is None else float(noise_variance_w)
+    if not (sigma2 > 0 and math.isfinite(sigma2)):
+        raise TrackerError(f"noise_variance_w={noise_variance_w!r} must be positive and finite")
+    if not (math.isfinite(dl.delay_s[dl_index]) and math.isfinite(ul.delay_s[ul_index])
+            and math.isfinite(ul.azimuth_rad[ul_index]) and math.isfinite(ul.elevation_rad[ul_index])
+            and cmath.isfinite(dl.gain[dl_index]) and cmath.isfinite(ul.gain[ul_index])):
+        raise TrackerError(f"non-finite parameters in the LoS pair (dl_index={dl_index}, ul_index={ul_index})")
+
+    if mode == "los":
+        idx_dl = np.array([dl_index], dtype=np.intp)
+        idx_ul = np.array([ul_index], dtype=np.intp)
+    else:
+        idx_dl = resolution_cell(dl, dl_index, cfg)
+        idx_ul = resolution_cell(ul, ul_index, cfg)
+    n_dl, n_ul = int(idx_dl.shape[0]), int(idx_ul.shape[0])
+    try:
+        j_dl = _equivalent_fim(dl, idx_dl, cfg, sigma2, 1)
+        j_ul = _equivalent_fim(ul, idx_ul, cfg, sigma2, 3)
+    except np.linalg.LinAlgError as exc:
+        return _ill_posed(f"singular nuisance information ({exc})", n_dl, n_ul)
+    f_dl = float(j_dl[0, 0])
+    if not (f_dl > 0.0 and j_ul[0, 0] > 0.0 and math.isfinite(f_dl) and math.isfinite(j_ul[0, 0])):
+        return _ill_posed(f"no delay information (DL {f_dl!r}, UL {float(j_ul[0, 0])!r})", n_dl, n_ul)
+    j_ul = 0.5 * (j_ul + j_ul.T)
+    if n_ul == 1:
+        # LoS alone: delay decoupled from the angles (los_equivalent_fim), invert by blocks.
+        a_, b_, c_ = float(j_ul[1, 1]), float(j_ul[1, 2]), float(j_ul[2, 2])
+        det_ul = float(j_ul[0, 0]) * (a_ * c_ - b_ * b_)
+    else:
+        det_ul = float(np.linalg.det(j_ul))
+    if not (math.isfinite(det_ul) and det_ul > 1e-12 * j_ul[0, 0] * j_ul[1, 1] * j_ul[2, 2]):
+        return _ill_posed(f"singular UL information (det {det_ul!r}): no angle information", n_dl, n_ul)
+    rsu = cfg.rsu_position
+    if math.hypot(float(pos[0] - rsu[0]), float(pos[1] - rsu[1])) < 1e-6:
+        return _ill_posed("predicted position straight below the RSU (azimuth undefined)", n_dl, n_ul)
+    if n_ul == 1:
+        det2 = a_ * c_ - b_ * b_
+        cov_ul = np.array([[1.0 / j_ul[0, 0], 0.0, 0.0], [0.0, c_ / det2, -b_ / det2], [0.0, -b_ / det2, a_ / det2]])
+    else:
+        cov_ul = np.linalg.inv(j_ul)
+    half_c = 0.5 * SPEED_OF_LIGHT_MPS
+    cov_q = np.empty((3, 3))
+    cov_q[0, 0] = half_c * half_c * (1.0 / f_dl + cov_ul[0, 0])
+    cov_q[0, 1:] = cov_q[1:, 0] = half_c * cov_ul[0, 1:]
+    cov_q[1:, 1:] = cov_ul[1:, 1:]
+    d = fix_jacobian(pos, cfg)
+    cov3 = d @ cov_q @ d.T
+    cov3 = 0.5 * (cov3 + cov3.T)
+    cov = cov3[:2, :2].copy()
+    # PD check of the 2x2 block without an eigen-decomposition: trace > 0 and det > 0.
+    tr = cov[0, 0] + cov[1, 1]
+    det = cov[0, 0] * cov[1, 1] - cov[0, 1] * cov[1, 0]
+    if not (math.isfinite(tr) and math.isfinite(det) and cov[0, 0] > 0.0 and det > 0.0) or tr > SINGULAR_COVARIANCE_M2:
+        return _ill_posed(f"ill-conditioned position information (R_k = {cov.tolist()})", n_dl, n_ul)
+    f_eta = np.zeros((4, 4))
+    f_eta[0, 0] = f_dl
+    f_eta[1:, 1:] = j_ul
+    return EeclbResult(cov, cov3, f_eta, True, "", n_dl, n_ul)
+
+
+def eeclb_reference(
+    dl: PathSet,
+    ul: PathSet,
+    dl_index: int,
+    ul_index: int,
+    predicted_position_m: npt.ArrayLike,
+    cfg: SystemConfig,
+    *,
+    mode: EeclbMode = "los",
+    noise_variance_w: float | None = None,
+) -> FloatArray:
+    """The literal chain of SPEC section 5, for tests: Jacobian-based FIM of each link
+    (v2x_msgs_py.core.model.fisher_information), Schur complement, F_eta, T =
+    geometry.los_channel_jacobian, [(T^T F_eta T)^{-1}]_{0:2, 0:2}. Slow; no singular handling."""
+    sigma2 = cfg.noise_variance_w if noise_variance_w is None else float(noise_variance_w)
+    if mode == "los":
+        idx_dl = np.array([dl_index], dtype=np.intp)
+        idx_ul = np.array([ul_index], dtype=np.intp)
+    else:
+        idx_dl = resolution_cell(dl, dl_index, cfg)
+        idx_ul = resolution_cell(ul, ul_index, cfg)
+    fims = []
+    for paths, idx, n_keep in ((dl, idx_dl, 1), (ul, idx_ul, 3)):
+        fim = model.fisher_information(paths.delay_s[idx], paths.azimuth_rad[idx], paths.elevation_rad[idx],
+                                       paths.gain[idx], cfg, paths.link, sigma2)
+        fims.append(_schur(fim, n_keep))
+    f_eta = np.zeros((4, 4))
+    f_eta[0, 0] = fims[0][0, 0]
+    f_eta[1:, 1:] = fims[1]
+    t = geometry.los_channel_jacobian(np.asarray(predicted_position_m, dtype=np.float64), cfg.rsu_position,
+                                      rsu_rotation(cfg))
+    crb = np.linalg.inv(t.T @ f_eta @ t)
+    return np.asarray(crb[:2, :2])
+
+
+def eeclb(
+    dl: PathSet,
+    ul: PathSet,
+    dl_index: int,
+    ul_index: int,
+    predicted_position_m: npt.ArrayLike,
+    cfg: SystemConfig,
+    *,
+    mode: EeclbMode = "los",
+    noise_variance_w: float | None = None,
+) -> FloatArray:
+    """R_k [2, 2] [m^2]: EECLB-LOS (``mode="los"``) or EECLB-NLOS (``"nlos"``).
+
+    dl, ul: estimated paths of the two links; dl_index, ul_index: the identified LoS pair;
+    predicted_position_m [3]: m_{k|k-1} (x, y, antenna height) [m]; noise_variance_w: the
+    per-entry noise variance [W] (default cfg.noise_variance_w). A singular information
+    returns SINGULAR_COVARIANCE_M2 I (see :func:`eeclb_detail` for the flag).
+    """
+    return eeclb_detail(dl, ul, dl_index, ul_index, predicted_position_m, cfg, mode=mode,
+                        noise_variance_w=noise_variance_w).covariance_m2

@@ -1,0 +1,41 @@
+"""Position fix from one (DL path, UL path) pair (SPEC section 5).
+
+The RTT range r = c (tau_DL + tau_UL) / 2 cancels the CRU clock bias b (tau = L/c +- b,
+SPEC section 3); the UL angles give the direction u(az, el) in the array frame, rotated to
+``map`` by the RSU orientation R = Rz(yaw) Ry(pitch) Rx(roll): x = x_RSU + r R u.
+The measurement of the 2-D filter is the horizontal part, H = [I_2 0].
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+import numpy.typing as npt
+from v2x_msgs_py.core import geometry
+from v2x_msgs_py.types import SystemConfig
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@lru_cache(maxsize=32)
+def rsu_rotation(cfg: SystemConfig) -> FloatArray:
+    """R (local -> map) [3, 3] of the RSU array (cached per configuration; read-only)."""
+    rot = geometry.rotation_matrix(*cfg.rsu_rpy_rad)
+    rot.setflags(write=False)
+    return rot
+
+
+def position_fix(
+    dl_delay_s: float, ul_delay_s: float, azimuth_rad: float, elevation_rad: float, cfg: SystemConfig
+) -> FloatArray:
+    """3-D fix x = x_RSU + r R u(az, el) [m], r = c (tau_DL + tau_UL) / 2 (SPEC section 5).
+
+    dl_delay_s, ul_delay_s [s]: delays of the chosen DL and UL paths; azimuth_rad,
+    elevation_rad [rad]: the UL path's angles in the array frame (SPEC section 2).
+    Returns float64 [3] in ``map``.
+    """
+    range_m = geometry.rtt_range_m(float(dl_delay_s), float(ul_delay_s))
+    return geometry.position_from_range_azel(
+        range_m, float(azimuth_rad), float(elevation_rad), cfg.rsu_position, rsu_rotation(cfg)
+    )

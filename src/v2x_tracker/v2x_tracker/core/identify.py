@@ -1,0 +1,170 @@
+"""LoS identification (paper Sec. III-C, eq. eq_gate; SPEC section 5).
+
+``earliest``: the earliest DL path with the earliest UL path (the usual rule, paper Sec. III).
+
+``gated`` (tracking-aided): every (DL i, UL j) pair gives q_ij = [r_ij, az_j, el_j] with the
+RTT range r_ij = c (tau_DL,i + tau_UL,j) / 2. From the predicted state m_{k|k-1} (x, y and the
+known antenna height) the predicted q = geometry.range_azel(...). The gate (paper eq. gate) is
+
+    H_k = { q : (q - q_pred)^T U_k^-1 (q - q_pred) <= beta },   beta = chi2.ppf(p_G, 3),
+
+and among the pairs inside it the one whose r is closest to the predicted range is taken
+(the paper: the closest ToA). No pair inside: no LoS, the update is skipped.
+
+U_k conditioning (a choice, the paper is silent). With the height known, the position
+covariance is P_pos = [[P_xy, 0], [0, 0]] (3 x 3), so M P_pos M^T (M =
+geometry.range_azel_jacobian) has rank 2: range and elevation both depend on the horizontal
+distance only, and the direction "range and elevation inconsistent with the known height" has
+zero predicted spread. Any real measurement error in that direction would be gated out, and
+when P is small (a converged filter) so would be the LoS itself. We therefore gate with
+
+    U_k = M P_pos M^T + diag(sigma_r^2, sigma_az^2, sigma_el^2),
+
+the floor (``gate_floor_std``) standing for the measurement error of q that the prediction
+does not carry (the estimator's noise plus the LoS/ground-bounce merging, SPEC section 9).
+Defaults: sigma_r = 0.5 m (about 3x the 17 cm bounce bias), sigma_az = 2 deg, sigma_el = 5 deg
+(the 2-element vertical aperture resolves elevation poorly and the bounce biases it
+downwards). The gate is therefore never narrower than about 3.4 sigma of the floor in each
+coordinate; a path 10 m shorter than the LoS is 20 floor sigmas away.
+Azimuth differences are wrapped to (-pi, pi].
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+from scipy.stats import chi2
+from v2x_msgs_py.core import geometry
+from v2x_msgs_py.core.constants import SPEED_OF_LIGHT_MPS
+from v2x_msgs_py.types import PathSet, SystemConfig
+
+from ..errors import TrackerError
+from .fix import rsu_rotation
+
+FloatArray = npt.NDArray[np.float64]
+Method = Literal["earliest", "gated"]
+
+#: Default floor of the gate covariance, std of [range m, azimuth rad, elevation rad].
+DEFAULT_GATE_FLOOR_STD: tuple[float, float, float] = (0.5, math.radians(2.0), math.radians(5.0))
+
+
+@dataclass(frozen=True)
+class Identification:
+    """Result of LoS identification.
+
+    dl_index / ul_index: chosen paths (None when there is no candidate); n_candidates: pairs
+    inside the gate (0 when no prediction was available); gate_d2: Mahalanobis distance^2 of
+    the chosen pair (nan without a prediction); in_gate: the chosen pair is inside the gate;
+    reason: why (e.g. "gated: nearest predicted range among 2 in gate", "no pair in gate");
+    method: the method asked for; predicted_q: [r m, az rad, el rad] of the prediction or None;
+    threshold: beta.
+    """
+
+    dl_index: int | None
+    ul_index: int | None
+    n_candidates: int
+    gate_d2: float
+    in_gate: bool
+    reason: str
+    method: str = "earliest"
+    predicted_q: FloatArray | None = None
+    threshold: float = math.nan
+
+    @property
+    def found(self) -> bool:
+        return self.dl_index is not None and self.ul_index is not None
+
+
+def gate_threshold(gate_probability: float) -> float:
+    """beta = chi-square 3-dof quantile of the gate probability."""
+    return float(chi2.ppf(gate_probability, 3))
+
+
+def _wrap(angle: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    return np.asarray((angle + np.pi) % (2.0 * np.pi) - np.pi)
+
+
+def gate_distances(
+    dl: PathSet,
+    ul: PathSet,
+    mean: FloatArray,
+    covariance: FloatArray,
+    cfg: SystemConfig,
+    *,
+    antenna_height_m: float = 1.5,
+    gate_floor_std: tuple[float, float, float] = DEFAULT_GATE_FLOOR_STD,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """(d2 [P_DL, P_UL], range_m [P_DL, P_UL], predicted q [3]) of every pair (module doc)."""
+    rot = rsu_rotation(cfg)
+    pos = np.array([mean[0], mean[1], antenna_height_m])
+    q_pred = geometry.range_azel(pos, cfg.rsu_position, rot)
+    m_jac = geometry.range_azel_jacobian(pos, cfg.rsu_position, rot)[:, :2]
+    u = m_jac @ covariance[:2, :2] @ m_jac.T + np.diag(np.square(np.asarray(gate_floor_std, dtype=np.float64)))
+    u_inv = np.linalg.inv(0.5 * (u + u.T))
+    rng = SPEED_OF_LIGHT_MPS * (dl.delay_s[:, None] + ul.delay_s[None, :]) / 2.0
+    dq = np.empty((len(dl), len(ul), 3))
+    dq[:, :, 0] = rng - q_pred[0]
+    dq[:, :, 1] = _wrap(ul.azimuth_rad - q_pred[1])[None, :]
+    dq[:, :, 2] = (ul.elevation_rad - q_pred[2])[None, :]
+    d2 = np.einsum("ijp,pq,ijq->ij", dq, u_inv, dq)
+    return d2, rng, q_pred
+
+
+def identify_los(
+    dl: PathSet,
+    ul: PathSet,
+    *,
+    method: Method = "earliest",
+    prediction: tuple[FloatArray, FloatArray] | None = None,
+    cfg: SystemConfig,
+    gate_probability: float = 0.99,
+    antenna_height_m: float = 1.5,
+    gate_floor_std: tuple[float, float, float] = DEFAULT_GATE_FLOOR_STD,
+) -> Identification:
+    """Choose the LoS (DL, UL) pair (module docstring).
+
+    prediction: (m_{k|k-1} [4], P_{k|k-1} [4, 4]) or None. ``gated`` without a prediction
+    (a first-fix prior before the first fix) falls back to ``earliest`` and says so.
+    With ``earliest`` and a prediction, the gate is still evaluated for the diagnostics.
+    Paths must be finite (the tracker drops NaN paths first).
+    """
+    if method not in ("earliest", "gated"):
+        raise TrackerError(f"method={method!r} must be 'earliest' or 'gated'")
+    if not 0.0 < gate_probability < 1.0:
+        raise TrackerError(f"gate_probability={gate_probability!r} must be in (0, 1)")
+    beta = gate_threshold(gate_probability)
+    if len(dl) == 0 or len(ul) == 0:
+        missing = "DL" if len(dl) == 0 else "UL"
+        return Identification(None, None, 0, math.nan, False, f"no {missing} path", method, None, beta)
+
+    d2: FloatArray | None = None
+    rng: FloatArray | None = None
+    q_pred: FloatArray | None = None
+    if prediction is not None:
+        mean, cov = prediction
+        d2, rng, q_pred = gate_distances(dl, ul, np.asarray(mean), np.asarray(cov), cfg,
+                                         antenna_height_m=antenna_height_m, gate_floor_std=gate_floor_std)
+    inside = d2 <= beta if d2 is not None else None
+    n_cand = int(np.count_nonzero(inside)) if inside is not None else 0
+
+    if method == "gated" and d2 is not None and rng is not None and q_pred is not None and inside is not None:
+        if n_cand == 0:
+            i_min, j_min = np.unravel_index(int(np.argmin(d2)), d2.shape)
+            return Identification(None, None, 0, float(d2[i_min, j_min]), False,
+                                  f"no pair in gate (smallest d2 = {float(d2[i_min, j_min]):.3g} > beta = {beta:.3g})",
+                                  method, q_pred, beta)
+        cost = np.where(inside, np.abs(rng - q_pred[0]), np.inf)
+        i_c, j_c = np.unravel_index(int(np.argmin(cost)), cost.shape)
+        return Identification(int(i_c), int(j_c), n_cand, float(d2[i_c, j_c]), True,
+                              f"gated: nearest predicted range among {n_cand} in gate", method, q_pred, beta)
+
+    i = int(np.argmin(dl.delay_s))
+    j = int(np.argmin(ul.delay_s))
+    if d2 is None:
+        reason = "earliest" if method == "earliest" else "earliest (gated without a prediction)"
+        return Identification(i, j, 0, math.nan, False, reason, method, None, beta)
+    return Identification(i, j, n_cand, float(d2[i, j]), bool(d2[i, j] <= beta), "earliest", method, q_pred, beta)

@@ -1,0 +1,413 @@
+"""The tracker: LoS identification -> position fix + R_k -> Kalman filter, one ``step`` per
+exchange (paper Sec. III, SPEC sections 5 and 6). Push-style like Stone Soup's trackers:
+``step(stamp_ns, dl, ul) -> TrackStep``; the components are the pure functions of
+:mod:`.identify`, :mod:`.fix`, :mod:`.eeclb` and :mod:`.kalman`.
+
+Covariance modes (``TrackerParams.covariance_mode``):
+- ``eeclb-los`` / ``eeclb-nlos``: R_k from :func:`.eeclb.eeclb_detail` at the estimated paths and
+  the predicted position (at the fix itself when there is no prediction yet, first-fix prior);
+- ``fixed``: a given R (the paper's BM2, stationary MSE);
+- ``per-exchange``: a given R_k indexed by ``exchange_index`` (BM1, non-stationary MSE);
+- ``snapshot`` (BM3): the track is the fix itself: position from the fix with covariance R
+  (EECLB-LOS evaluated at the fix), velocity from the difference of consecutive fixes
+  (z_k - z_j) / (t_k - t_j) with covariance (R_k + R_j) / dt^2 and cross term R_k / dt, or zero
+  with the prior velocity variance for the first fix; without a fix the snapshot state is
+  extrapolated by the motion model (``updated=False``);
+- ``dead-reckoning`` (BM4): predictions from the prior only; the fix (with EECLB-LOS) is still
+  produced for scoring, never used.
+
+Prior: ``parameters`` (prior_mean, prior_covariance; valid at ``prior_stamp_ns``, or at the
+first step's stamp when that is None, so the first step is an update without prediction), or
+``first-fix``: the state starts at the first fix ([x, y, 0, 0], covariance diag(R_k, v I)
+with v the prior velocity variance) and no track exists before it (``track`` is None).
+
+Time comes only from the stamps: a stamp <= the last processed one raises
+:class:`~v2x_tracker.errors.StampError` before any state changes. NaN paths are dropped and
+counted. The same inputs give bit-identical outputs (no randomness, no clock).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from v2x_msgs_py.types import Link, PathSet, PositionFix, SystemConfig, TrackEstimate
+
+from ..errors import StampError, TrackerError
+from . import kalman
+from .eeclb import EeclbMode, EeclbResult, eeclb_detail
+from .fix import position_fix
+from .identify import DEFAULT_GATE_FLOOR_STD, Identification, identify_los
+
+FloatArray = npt.NDArray[np.float64]
+
+IDENTIFICATIONS = ("earliest", "gated")
+COVARIANCE_MODES = ("eeclb-los", "eeclb-nlos", "fixed", "per-exchange", "snapshot", "dead-reckoning")
+PRIORS = ("parameters", "first-fix")
+NS_PER_S = 1_000_000_000
+
+
+def _spd(name: str, value: Any, shape: tuple[int, ...]) -> FloatArray:
+    try:
+        arr = np.array(value, dtype=np.float64, copy=True)
+    except (TypeError, ValueError) as exc:
+        raise TrackerError(f"{name}={value!r} is not numeric") from exc
+    if arr.shape != shape:
+        raise TrackerError(f"{name} has shape {arr.shape}, expected {shape}")
+    if not np.all(np.isfinite(arr)):
+        raise TrackerError(f"{name} holds non-finite values: {arr.tolist()}")
+    mats = arr.reshape(-1, shape[-2], shape[-1])
+    for k, mat in enumerate(mats):
+        where = f"{name}[{k}]" if arr.ndim == 3 else name
+        if not np.allclose(mat, mat.T, rtol=0.0, atol=1e-12 * max(1.0, float(np.max(np.abs(mat))))):
+            raise TrackerError(f"{where}={mat.tolist()} is not symmetric")
+        if np.linalg.eigvalsh(0.5 * (mat + mat.T))[0] <= 0.0:
+            raise TrackerError(f"{where}={mat.tolist()} is not positive definite")
+    arr = 0.5 * (arr + np.swapaxes(arr, -1, -2))
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class TrackerParams:
+    """Tracker configuration (validated; errors name the field).
+
+    identification: ``earliest`` | ``gated``; covariance_mode: see module docstring;
+    sigma_a_mps2 [m/s^2]: acceleration noise std; predict_step_s [s]: the maximum prediction
+    step T; gate_probability: p_G of beta = chi2.ppf(p_G, 3); gate_floor_std: (range m, az rad,
+    el rad) floor of the gate covariance (identify module); fixed_covariance_m2 [2, 2] [m^2];
+    per_exchange_covariance_m2 [K, 2, 2] [m^2]; antenna_height_m [m]: the known height;
+    prior: ``parameters`` | ``first-fix``; prior_mean [4] [m, m, m/s, m/s]; prior_covariance
+    [4, 4]; prior_stamp_ns: stamp of the prior (None = the first step's stamp);
+    first_fix_velocity_variance_m2ps2 [(m/s)^2]: velocity variance of a first-fix start (and of
+    the first snapshot) when prior_covariance is None; noise_variance_w [W]: the EECLB's noise
+    variance (None = cfg.noise_variance_w).
+    """
+
+    identification: str = "earliest"
+    covariance_mode: str = "eeclb-los"
+    sigma_a_mps2: float = 0.1
+    predict_step_s: float = 0.01
+    gate_probability: float = 0.99
+    gate_floor_std: tuple[float, float, float] = DEFAULT_GATE_FLOOR_STD
+    fixed_covariance_m2: Any = None
+    per_exchange_covariance_m2: Any = None
+    antenna_height_m: float = 1.5
+    prior: str = "parameters"
+    prior_mean: Any = None
+    prior_covariance: Any = None
+    prior_stamp_ns: int | None = None
+    first_fix_velocity_variance_m2ps2: float = 400.0
+    noise_variance_w: float | None = None
+
+    def __post_init__(self) -> None:
+        def choice(name: str, options: tuple[str, ...]) -> None:
+            if getattr(self, name) not in options:
+                raise TrackerError(f"{name}={getattr(self, name)!r} must be one of {list(options)}")
+
+        def positive(name: str, *, upper: float = math.inf) -> None:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 < float(v) < upper):
+                raise TrackerError(f"{name}={v!r} must be a number in (0, {upper})")
+            object.__setattr__(self, name, float(v))
+
+        choice("identification", IDENTIFICATIONS)
+        choice("covariance_mode", COVARIANCE_MODES)
+        choice("prior", PRIORS)
+        positive("sigma_a_mps2")
+        positive("predict_step_s")
+        positive("gate_probability", upper=1.0)
+        positive("first_fix_velocity_variance_m2ps2")
+        h = self.antenna_height_m
+        if isinstance(h, bool) or not isinstance(h, (int, float)) or not math.isfinite(h):
+            raise TrackerError(f"antenna_height_m={h!r} must be a finite number")
+        object.__setattr__(self, "antenna_height_m", float(h))
+        floor = tuple(float(v) for v in np.asarray(self.gate_floor_std, dtype=np.float64).ravel())
+        if len(floor) != 3 or not all(math.isfinite(v) and v > 0 for v in floor):
+            raise TrackerError(f"gate_floor_std={self.gate_floor_std!r} must be three positive numbers")
+        object.__setattr__(self, "gate_floor_std", floor)
+        if self.noise_variance_w is not None:
+            positive("noise_variance_w")
+        if self.prior_stamp_ns is not None and (
+            isinstance(self.prior_stamp_ns, bool) or not isinstance(self.prior_stamp_ns, (int, np.integer))
+            or self.prior_stamp_ns < 0
+        ):
+            raise TrackerError(f"prior_stamp_ns={self.prior_stamp_ns!r} must be a non-negative int or None")
+        if self.fixed_covariance_m2 is not None or self.covariance_mode == "fixed":
+            if self.fixed_covariance_m2 is None:
+                raise TrackerError("fixed_covariance_m2=None but covariance_mode='fixed' needs a 2x2 covariance")
+            fixed = _spd("fixed_covariance_m2", self.fixed_covariance_m2, (2, 2))
+            object.__setattr__(self, "fixed_covariance_m2", fixed)
+        if self.per_exchange_covariance_m2 is not None or self.covariance_mode == "per-exchange":
+            if self.per_exchange_covariance_m2 is None:
+                raise TrackerError(
+                    "per_exchange_covariance_m2=None but covariance_mode='per-exchange' needs a [K, 2, 2] array"
+                )
+            arr = np.asarray(self.per_exchange_covariance_m2, dtype=np.float64)
+            k = arr.shape[0] if arr.ndim == 3 else -1
+            if k < 1:
+                raise TrackerError(f"per_exchange_covariance_m2 has shape {arr.shape}, expected [K, 2, 2], K >= 1")
+            object.__setattr__(self, "per_exchange_covariance_m2",
+                               _spd("per_exchange_covariance_m2", arr, (k, 2, 2)))
+        if self.prior_mean is not None or self.prior == "parameters":
+            if self.prior_mean is None:
+                raise TrackerError("prior_mean=None but prior='parameters' needs a mean [4]")
+            mean = np.array(self.prior_mean, dtype=np.float64, copy=True)
+            if mean.shape != (4,) or not np.all(np.isfinite(mean)):
+                raise TrackerError(f"prior_mean={self.prior_mean!r} must be 4 finite numbers [x, y, vx, vy]")
+            mean.setflags(write=False)
+            object.__setattr__(self, "prior_mean", mean)
+        if self.prior_covariance is not None or self.prior == "parameters":
+            if self.prior_covariance is None:
+                raise TrackerError("prior_covariance=None but prior='parameters' needs a 4x4 covariance")
+            object.__setattr__(self, "prior_covariance", _spd("prior_covariance", self.prior_covariance, (4, 4)))
+
+    def velocity_prior_m2ps2(self) -> FloatArray:
+        """Velocity covariance [2, 2] used by a first-fix start and the first snapshot."""
+        if self.prior_covariance is not None:
+            return np.array(self.prior_covariance[2:, 2:])
+        return self.first_fix_velocity_variance_m2ps2 * np.eye(2)
+
+
+@dataclass(frozen=True, eq=False)
+class TrackStep:
+    """Everything one exchange produced.
+
+    fix: the identified position fix with R_k (None without a LoS pair); track: the
+    posterior, or the prediction (``updated=False``) when the update was skipped, or None
+    before a first-fix start; identification; nis: nu^T S^-1 nu of the update (None when
+    skipped); skipped_reason: "" if the measurement was used; predicted: (m_{k|k-1},
+    P_{k|k-1}) or None; n_dropped_dl / n_dropped_ul: NaN paths dropped; innovation [2] and
+    innovation_covariance [2, 2] of the update; eeclb: the EECLB details (None in fixed and
+    per-exchange modes); fix_position_3d_m: the un-projected 3-D fix (the published fix has z at
+    the antenna height).
+    """
+
+    stamp_ns: int
+    fix: PositionFix | None
+    track: TrackEstimate | None
+    identification: Identification
+    nis: float | None
+    skipped_reason: str
+    predicted: tuple[FloatArray, FloatArray] | None
+    n_dropped_dl: int = 0
+    n_dropped_ul: int = 0
+    innovation: FloatArray | None = None
+    innovation_covariance: FloatArray | None = None
+    eeclb: EeclbResult | None = None
+    fix_position_3d_m: FloatArray | None = None
+    exchange_index: int = -1
+    extra: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def updated(self) -> bool:
+        return self.skipped_reason == ""
+
+
+def _drop_nonfinite(paths: PathSet | None) -> tuple[PathSet | None, int]:
+    if paths is None:
+        return None, 0
+    mask = paths.finite_mask()
+    n_bad = int(mask.shape[0] - np.count_nonzero(mask))
+    return (paths if n_bad == 0 else paths.subset(np.flatnonzero(mask))), n_bad
+
+
+class Tracker:
+    """Composition of identify -> fix -> covariance -> Kalman filter (module docstring)."""
+
+    def __init__(self, cfg: SystemConfig, params: TrackerParams) -> None:
+        if not isinstance(cfg, SystemConfig):
+            raise TrackerError(f"cfg={cfg!r} must be a SystemConfig")
+        if not isinstance(params, TrackerParams):
+            raise TrackerError(f"params={params!r} must be TrackerParams")
+        self.cfg = cfg
+        self.params = params
+        self._stamp: int | None = None
+        self._m: FloatArray | None = None
+        self._p: FloatArray | None = None
+        self._prev_fix: tuple[int, FloatArray, FloatArray] | None = None
+        if params.prior == "parameters":
+            self._m = np.array(params.prior_mean, dtype=np.float64)
+            self._p = np.array(params.prior_covariance, dtype=np.float64)
+            self._stamp = params.prior_stamp_ns
+
+    # ------------------------------------------------------------------ queries
+    @property
+    def last_stamp_ns(self) -> int | None:
+        return self._stamp
+
+    @property
+    def state(self) -> tuple[FloatArray, FloatArray] | None:
+        """(m [4], P [4, 4]) of the last estimate (copies), None before a first-fix start."""
+        if self._m is None or self._p is None:
+            return None
+        return self._m.copy(), self._p.copy()
+
+    def _check_stamp(self, stamp_ns: int) -> None:
+        if isinstance(stamp_ns, bool) or not isinstance(stamp_ns, (int, np.integer)) or stamp_ns < 0:
+            raise TrackerError(f"stamp_ns={stamp_ns!r} must be a non-negative int of nanoseconds")
+        if self._stamp is not None and stamp_ns <= self._stamp:
+            raise StampError(f"stamp_ns={int(stamp_ns)} is not after the last processed stamp {self._stamp}")
+
+    def _predict(self, stamp_ns: int) -> tuple[FloatArray, FloatArray] | None:
+        if self._m is None or self._p is None:
+            return None
+        if self._stamp is None:
+            return self._m.copy(), self._p.copy()
+        dt_s = (int(stamp_ns) - self._stamp) / NS_PER_S
+        return kalman.predict(self._m, self._p, dt_s, self.params.sigma_a_mps2, self.params.predict_step_s)
+
+    def predict_to(self, stamp_ns: int) -> TrackEstimate:
+        """The prediction at ``stamp_ns`` (>= the last stamp) from the last estimate; no state
+        change (for the optional 1/T predictions between exchanges)."""
+        if isinstance(stamp_ns, bool) or not isinstance(stamp_ns, (int, np.integer)) or stamp_ns < 0:
+            raise TrackerError(f"stamp_ns={stamp_ns!r} must be a non-negative int of nanoseconds")
+        if self._stamp is not None and stamp_ns < self._stamp:
+            raise StampError(f"stamp_ns={int(stamp_ns)} is before the last processed stamp {self._stamp}")
+        pred = self._predict(stamp_ns) if self._stamp != stamp_ns else self.state
+        if pred is None:
+            raise TrackerError("predict_to: no state yet (prior='first-fix' and no fix so far)")
+        return TrackEstimate(int(stamp_ns), pred[0], pred[1], self.params.antenna_height_m, False)
+
+    # ------------------------------------------------------------------ step
+    def _covariance(
+        self, dl: PathSet, ul: PathSet, ident: Identification, at_position: FloatArray, exchange_index: int
+    ) -> tuple[FloatArray, EeclbResult | None, str]:
+        mode = self.params.covariance_mode
+        if mode == "fixed":
+            return np.array(self.params.fixed_covariance_m2), None, mode
+        if mode == "per-exchange":
+            return np.array(self.params.per_exchange_covariance_m2[exchange_index]), None, mode
+        eeclb_mode: EeclbMode = "nlos" if mode == "eeclb-nlos" else "los"
+        assert ident.dl_index is not None and ident.ul_index is not None
+        res = eeclb_detail(dl, ul, ident.dl_index, ident.ul_index, at_position, self.cfg, mode=eeclb_mode,
+                           noise_variance_w=self.params.noise_variance_w)
+        return np.array(res.covariance_m2), res, ("eeclb-nlos" if eeclb_mode == "nlos" else "eeclb-los")
+
+    def step(
+        self, stamp_ns: int, dl: PathSet | None, ul: PathSet | None, *, exchange_index: int = -1
+    ) -> TrackStep:
+        """Process one exchange (module docstring). ``dl``/``ul`` may be None (link missing:
+        skipped update, the track is the prediction)."""
+        self._check_stamp(stamp_ns)
+        stamp_ns = int(stamp_ns)
+        prm = self.params
+        for name, paths, link in (("dl", dl, Link.DL), ("ul", ul, Link.UL)):
+            if paths is None:
+                continue
+            if not isinstance(paths, PathSet) or paths.link is not link:
+                got = paths.link.value if isinstance(paths, PathSet) else type(paths).__name__
+                raise TrackerError(f"{name} must be a {link.value!r} PathSet, got {got!r}")
+            if paths.stamp_ns != stamp_ns:
+                raise TrackerError(f"{name}.stamp_ns={paths.stamp_ns} differs from stamp_ns={stamp_ns}")
+        if prm.covariance_mode == "per-exchange":
+            k = prm.per_exchange_covariance_m2.shape[0]
+            if isinstance(exchange_index, bool) or not 0 <= exchange_index < k:
+                raise TrackerError(f"exchange_index={exchange_index!r} outside [0, {k}) of per_exchange_covariance_m2")
+
+        dl_f, n_bad_dl = _drop_nonfinite(dl)
+        ul_f, n_bad_ul = _drop_nonfinite(ul)
+        predicted = self._predict(stamp_ns)
+        h = prm.antenna_height_m
+
+        if dl_f is None or ul_f is None:
+            which = "DL" if dl_f is None else "UL"
+            ident = Identification(None, None, 0, math.nan, False, f"{which} link missing", prm.identification)
+        else:
+            ident = identify_los(dl_f, ul_f, method=prm.identification, prediction=predicted, cfg=self.cfg,  # type: ignore[arg-type]
+                                 gate_probability=prm.gate_probability, antenna_height_m=h,
+                                 gate_floor_std=prm.gate_floor_std)
+
+        fix: PositionFix | None = None
+        eeclb_res: EeclbResult | None = None
+        fix3: FloatArray | None = None
+        no_fix_reason = ident.reason
+        if ident.found and dl_f is not None and ul_f is not None:
+            assert ident.dl_index is not None and ident.ul_index is not None
+            fix3 = position_fix(dl_f.delay_s[ident.dl_index], ul_f.delay_s[ident.ul_index],
+                                ul_f.azimuth_rad[ident.ul_index], ul_f.elevation_rad[ident.ul_index], self.cfg)
+            if prm.covariance_mode == "snapshot" or predicted is None:
+                at = np.array([fix3[0], fix3[1], h])  # no prediction: evaluate at the fix itself
+            else:
+                at = np.array([predicted[0][0], predicted[0][1], h])
+            r_k, eeclb_res, label = self._covariance(dl_f, ul_f, ident, at, exchange_index)
+            if eeclb_res is not None and not eeclb_res.well_posed:
+                no_fix_reason = f"EECLB ill-posed: {eeclb_res.reason}"
+            # Map the original (pre-drop) indices back for the published fix.
+            dl_idx = int(np.flatnonzero(dl.finite_mask())[ident.dl_index]) if dl is not None else -1
+            ul_idx = int(np.flatnonzero(ul.finite_mask())[ident.ul_index]) if ul is not None else -1
+            fix = PositionFix(stamp_ns, np.array([fix3[0], fix3[1], h]), r_k, dl_idx, ul_idx, label)
+
+        usable = fix is not None and (eeclb_res is None or eeclb_res.well_posed)
+        new_m, new_p = (predicted if predicted is not None else (None, None))
+        updated = False
+        nis: float | None = None
+        nu: FloatArray | None = None
+        s_mat: FloatArray | None = None
+        reason = ""
+        new_prev_fix = self._prev_fix
+        mode = prm.covariance_mode
+
+        if mode == "dead-reckoning" and predicted is not None:
+            reason = "dead reckoning (measurements not used)"
+        elif not usable:
+            reason = no_fix_reason or "no fix"
+        elif fix is not None and (mode == "snapshot" or predicted is None):
+            z = fix.position_m[:2]
+            r_k = np.array(fix.covariance_m2)
+            new_m = np.zeros(4)
+            new_m[:2] = z
+            new_p = np.zeros((4, 4))
+            new_p[:2, :2] = r_k
+            if mode == "snapshot" and self._prev_fix is not None:
+                t_prev, z_prev, r_prev = self._prev_fix
+                dt = (stamp_ns - t_prev) / NS_PER_S
+                new_m[2:] = (z - z_prev) / dt
+                new_p[:2, 2:] = r_k / dt
+                new_p[2:, :2] = r_k / dt
+                new_p[2:, 2:] = (r_k + r_prev) / (dt * dt)
+            else:
+                new_p[2:, 2:] = prm.velocity_prior_m2ps2()
+            new_p = 0.5 * (new_p + new_p.T)
+            new_prev_fix = (stamp_ns, z.copy(), r_k)
+            updated = True
+        elif fix is not None and predicted is not None:
+            try:
+                new_m, new_p, nu, s_mat, nis = kalman.update(predicted[0], predicted[1], fix.position_m[:2],
+                                                             np.array(fix.covariance_m2))
+                updated = True
+            except np.linalg.LinAlgError as exc:
+                reason = f"update failed: {exc}"
+
+        track: TrackEstimate | None = None
+        if new_m is not None and new_p is not None:
+            track = TrackEstimate(stamp_ns, new_m, new_p, h, updated)
+        elif not reason:
+            reason = "no state yet (first-fix prior)"
+        if new_m is None and reason and "first-fix" not in reason:
+            reason = f"{reason}; no state yet (first-fix prior)"
+
+        # Commit (nothing above changed the tracker).
+        self._stamp = stamp_ns
+        if new_m is not None and new_p is not None:
+            self._m, self._p = np.array(new_m), np.array(new_p)
+        self._prev_fix = new_prev_fix
+        return TrackStep(
+            stamp_ns=stamp_ns,
+            fix=fix,
+            track=track,
+            identification=ident,
+            nis=nis,
+            skipped_reason="" if updated else reason,
+            predicted=predicted,
+            n_dropped_dl=n_bad_dl,
+            n_dropped_ul=n_bad_ul,
+            innovation=nu,
+            innovation_covariance=s_mat,
+            eeclb=eeclb_res,
+            fix_position_3d_m=fix3,
+            exchange_index=exchange_index,
+        )

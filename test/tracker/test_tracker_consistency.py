@@ -1,0 +1,85 @@
+"""NEES/NIS consistency over 200 linear-Gaussian Monte Carlo runs with the true R_k.
+
+The truth follows the filter's own model (piecewise-constant white acceleration held over
+each step of at most T, irregular stamps); measurements z = H x + r, r ~ N(0, R_k), a new
+random R_k per step. For N runs the run-average NEES (4 dof) and NIS (2 dof) at a step are
+chi2(N d) / N distributed; the criteria are in ``_consistent``. A filter fed R_k / 2 must fail
+them (the check can fail).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.stats import chi2
+from v2x_tracker.core import kalman
+
+N_RUNS = 200
+N_STEPS = 25
+SIGMA_A = 0.5
+STEP_S = 0.01
+
+
+def _band(n: int, dof: int) -> tuple[float, float]:
+    return float(chi2.ppf(0.025, n * dof) / n), float(chi2.ppf(0.975, n * dof) / n)
+
+
+def _simulate(seed: int, r_scale_in_filter: float) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    stamps_ns = np.cumsum(rng.integers(20_000_000, 250_000_000, size=N_STEPS))
+    r_seq = []
+    for _ in range(N_STEPS):
+        a = rng.normal(size=(2, 2))
+        r_seq.append(a @ a.T * rng.uniform(0.01, 2.0) + 0.01 * np.eye(2))
+    m0 = np.array([1.6, -70.0, 0.0, 14.0])
+    p0 = np.diag([1.0, 1.0, 1.0, 1.0])
+    nees = np.zeros((N_RUNS, N_STEPS))
+    nis = np.zeros((N_RUNS, N_STEPS))
+    l0 = np.linalg.cholesky(p0)
+    for run in range(N_RUNS):
+        x = m0 + l0 @ rng.normal(size=4)
+        m, p = m0.copy(), p0.copy()
+        t_prev = 0
+        for k, t in enumerate(stamps_ns):
+            dt = (int(t) - t_prev) / 1e9
+            t_prev = int(t)
+            n = kalman.n_substeps(dt, STEP_S)
+            h = dt / n
+            for _ in range(n):
+                acc = rng.normal(size=2) * SIGMA_A
+                x = np.array([x[0] + h * x[2] + 0.5 * h * h * acc[0], x[1] + h * x[3] + 0.5 * h * h * acc[1],
+                              x[2] + h * acc[0], x[3] + h * acc[1]])
+            z = x[:2] + np.linalg.cholesky(r_seq[k]) @ rng.normal(size=2)
+            m, p = kalman.predict(m, p, dt, SIGMA_A, STEP_S)
+            m, p, _, _, nis[run, k] = kalman.update(m, p, z, r_scale_in_filter * r_seq[k])
+            e = x - m
+            nees[run, k] = e @ np.linalg.solve(p, e)
+    return nees, nis
+
+
+def _consistent(nees: np.ndarray, nis: np.ndarray) -> bool:
+    # NEES is correlated over the steps of a run, NIS is not (white innovations). Criteria:
+    # the last step's run-average NEES and NIS in their 95 % bands, the grand-average NIS in
+    # its 95 % band, and every step's run-average NEES in the Bonferroni band of the family
+    # (per step 1 - 0.05 / K), which allows for the K correlated looks.
+    lo4, hi4 = _band(N_RUNS, 4)
+    lo2, hi2 = _band(N_RUNS, 2)
+    glo, ghi = _band(N_RUNS * N_STEPS, 2)
+    alpha = 0.05 / N_STEPS
+    blo, bhi = (float(chi2.ppf(q, N_RUNS * 4) / N_RUNS) for q in (alpha / 2, 1 - alpha / 2))
+    nees_avg = nees.mean(axis=0)
+    return bool(
+        lo4 <= nees_avg[-1] <= hi4
+        and lo2 <= nis[:, -1].mean() <= hi2
+        and glo <= nis.mean() <= ghi
+        and np.all((nees_avg >= blo) & (nees_avg <= bhi))
+    )
+
+
+def test_nees_and_nis_inside_95_percent_bands() -> None:
+    nees, nis = _simulate(20261213, 1.0)
+    assert _consistent(nees, nis), (nees.mean(axis=0), nis.mean(axis=0), nis.mean())
+
+
+def test_a_filter_with_wrong_r_fails_the_same_check() -> None:
+    nees, nis = _simulate(20261213, 0.5)
+    assert not _consistent(nees, nis)

@@ -1,0 +1,168 @@
+"""EECLB: the fast Fisher information against the shared model, the full chain against a
+central-finite-difference Fisher information of the observation model, LOS vs NLOS order,
+the resolution cell and the singular cases."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from v2x_msgs_py.core import geometry, model
+from v2x_msgs_py.core.constants import SPEED_OF_LIGHT_MPS
+from v2x_msgs_py.types import Link, PathSet, SystemConfig
+from v2x_tracker.core import eeclb as E
+from v2x_tracker.core import synthetic as syn
+from v2x_tracker.core.fix import rsu_rotation
+from v2x_tracker.errors import TrackerError
+
+CFG = SystemConfig()
+SIGMA2 = CFG.noise_variance_w
+
+
+def _random_paths(rng: np.random.Generator, link: Link, n: int) -> PathSet:
+    tau = rng.uniform(30e-9, 300e-9, size=n)
+    az = rng.uniform(-1.2, 1.2, size=n) if link is Link.UL else np.zeros(n)
+    el = rng.uniform(-1.0, 0.5, size=n) if link is Link.UL else np.zeros(n)
+    g = (rng.normal(size=n) + 1j * rng.normal(size=n)) * 1e-6
+    return PathSet(link, 0, tau, az, el, g)
+
+
+@pytest.mark.parametrize("link", [Link.UL, Link.DL])
+@pytest.mark.parametrize("n_paths", [1, 2, 3])
+def test_separable_fim_equals_shared_model(link: Link, n_paths: int) -> None:
+    rng = np.random.default_rng(n_paths + (10 if link is Link.UL else 0))
+    for _ in range(3):
+        p = _random_paths(rng, link, n_paths)
+        ref = model.fisher_information(p.delay_s, p.azimuth_rad, p.elevation_rad, p.gain, CFG, link, SIGMA2)
+        fast = E.fisher_information(p.delay_s, p.azimuth_rad, p.elevation_rad, p.gain, CFG, link, SIGMA2)
+        np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-11 * np.max(np.abs(ref)))
+
+
+@pytest.mark.parametrize("link", [Link.UL, Link.DL])
+def test_closed_form_los_fim_equals_schur_of_shared_model(link: Link) -> None:
+    rng = np.random.default_rng(5)
+    n_keep = 3 if link is Link.UL else 1
+    for cfg in (CFG, SystemConfig(n_z=3, n_x=5, n_subcarriers=64, subcarrier_spacing_hz=120e3)):
+        for _ in range(5):
+            p = _random_paths(rng, link, 1)
+            ref = model.fisher_information(p.delay_s, p.azimuth_rad, p.elevation_rad, p.gain, cfg, link, SIGMA2)
+            a, b, d = ref[:n_keep, :n_keep], ref[:n_keep, n_keep:], ref[n_keep:, n_keep:]
+            ref_eq = a - b @ np.linalg.inv(d) @ b.T
+            got = E.los_equivalent_fim(p.delay_s[0], p.azimuth_rad[0], p.elevation_rad[0], p.gain[0], cfg, link,
+                                       SIGMA2)
+            np.testing.assert_allclose(got, ref_eq, rtol=0, atol=1e-9 * np.max(np.abs(ref_eq)))
+
+
+def _fd_position_bound(position: np.ndarray, bias_s: float, g_dl: complex, g_ul: complex) -> np.ndarray:
+    """[CRB]_{xy} from a Fisher information built by central differences of model.mu with
+    respect to theta = [x, y, z, b, a_dl, c_dl, a_ul, c_ul], the gains as rho (1 + a + j c)
+    (a reparametrisation of the nuisance that leaves the position bound unchanged)."""
+    rot = rsu_rotation(CFG)
+
+    def observe(theta: np.ndarray) -> np.ndarray:
+        tau_dl, tau_ul, az, el = geometry.los_channel_parameters(theta[:3], CFG.rsu_position, rot, theta[3])
+        rho_dl = g_dl * (1 + theta[4] + 1j * theta[5])
+        rho_ul = g_ul * (1 + theta[6] + 1j * theta[7])
+        y_dl = model.mu([tau_dl], [0.0], [0.0], [rho_dl], CFG, Link.DL).ravel()
+        y_ul = model.mu([tau_ul], [az], [el], [rho_ul], CFG, Link.UL).ravel()
+        return np.concatenate([y_dl, y_ul])
+
+    theta0 = np.concatenate([position, [bias_s], np.zeros(4)])
+    steps = np.array([1e-3, 1e-3, 1e-3, 1e-3 / SPEED_OF_LIGHT_MPS, 1e-4, 1e-4, 1e-4, 1e-4])
+    cols = []
+    for i, h in enumerate(steps):
+        e = np.zeros(8)
+        e[i] = h
+        cols.append((observe(theta0 + e) - observe(theta0 - e)) / (2 * h))
+    jac = np.stack(cols, axis=1)
+    fim = (2.0 / SIGMA2) * np.real(jac.conj().T @ jac)
+    return np.linalg.inv(fim)[:2, :2]
+
+
+@pytest.mark.parametrize("position", [(1.6, -30.0, 1.5), (1.6, 12.0, 1.5), (25.0, 40.0, 1.5), (8.0, -69.0, 2.5)])
+def test_single_path_eeclb_equals_finite_difference_fisher_bound(position: tuple[float, float, float]) -> None:
+    pos = np.array(position)
+    bias = 2.5e-7
+    dl, ul = syn.path_sets(pos, CFG, clock_bias_s=bias)
+    got = E.eeclb(dl, ul, 0, 0, pos, CFG, mode="los")
+    ref = _fd_position_bound(pos, bias, complex(dl.gain[0]), complex(ul.gain[0]))
+    np.testing.assert_allclose(got, ref, rtol=1e-6, atol=1e-6 * np.max(np.abs(ref)))
+    # and the literal Jacobian chain of SPEC section 5 (model FIM + los_channel_jacobian)
+    np.testing.assert_allclose(got, E.eeclb_reference(dl, ul, 0, 0, pos, CFG), rtol=1e-10,
+                               atol=1e-12 * np.max(np.abs(ref)))
+
+
+def test_fast_equals_reference_chain_at_a_predicted_position_off_the_truth() -> None:
+    pos = np.array([1.6, -30.0, 1.5])
+    dl, ul = syn.path_sets(pos, CFG, clock_bias_s=1e-7, extra=[syn.ExtraPath(syn.ground_image(pos), -0.4)])
+    pred = pos + [0.4, -0.7, 0.0]
+    for mode in ("los", "nlos"):
+        got = E.eeclb(dl, ul, 0, 0, pred, CFG, mode=mode)  # type: ignore[arg-type]
+        ref = E.eeclb_reference(dl, ul, 0, 0, pred, CFG, mode=mode)  # type: ignore[arg-type]
+        np.testing.assert_allclose(got, ref, rtol=1e-8, atol=1e-10 * np.max(np.abs(ref)))
+
+
+@pytest.mark.parametrize("y_m", [-60.0, -30.0, -10.0, 15.0, 45.0])
+def test_nlos_minus_los_is_psd_with_the_ground_bounce_in_the_cell(y_m: float) -> None:
+    pos = np.array([1.6, y_m, 1.5])
+    dl, ul = syn.path_sets(pos, CFG, extra=[syn.ExtraPath(syn.ground_image(pos), -0.5)])
+    assert E.resolution_cell(ul, 0, CFG).tolist() == [0, 1]
+    assert E.resolution_cell(dl, 0, CFG).tolist() == [0, 1]
+    los = E.eeclb_detail(dl, ul, 0, 0, pos, CFG, mode="los")
+    nlos = E.eeclb_detail(dl, ul, 0, 0, pos, CFG, mode="nlos")
+    assert los.well_posed and nlos.well_posed and nlos.n_ul_in_cell == 2 and los.n_ul_in_cell == 1
+    diff = nlos.covariance_m2 - los.covariance_m2
+    eig = np.linalg.eigvalsh(0.5 * (diff + diff.T))
+    assert eig[0] >= -1e-9 * np.max(np.abs(los.covariance_m2)), eig
+    assert np.trace(diff) > 0.0
+
+
+def test_nlos_equals_los_when_no_path_is_in_the_cell() -> None:
+    pos = np.array([1.6, -50.0, 1.5])
+    # A wall echo 40 m longer: outside |dtau| < 1/W (c / W = 17.3 m).
+    far = syn.ExtraPath((40.0, -20.0, 1.5), 0.3, extra_length_m=40.0)
+    dl, ul = syn.path_sets(pos, CFG, extra=[far])
+    los = E.eeclb(dl, ul, 0, 0, pos, CFG, mode="los")
+    nlos = E.eeclb(dl, ul, 0, 0, pos, CFG, mode="nlos")
+    assert np.array_equal(los, nlos)
+    # Same delay, resolvable in azimuth (|du_x| > 2 / N_x): outside the UL cell.
+    # The LoS at y = -50 m arrives 80 deg off boresight (u_x ~ 0.98); this source is on
+    # boresight (map +x, u_x ~ 0) at the same range, so the same delay.
+    r_los = np.linalg.norm(pos - CFG.rsu_position)
+    el = np.radians(-10.0)
+    src = CFG.rsu_position + r_los * np.array([np.cos(el), 0.0, np.sin(el)])
+    dl2, ul2 = syn.path_sets(pos, CFG, extra=[syn.ExtraPath(tuple(src), 0.5)])
+    ux = np.cos(ul2.elevation_rad) * np.sin(ul2.azimuth_rad)
+    assert abs(ux[1] - ux[0]) > 2.0 / CFG.n_x
+    assert E.resolution_cell(ul2, 0, CFG).tolist() == [0]
+    assert E.resolution_cell(dl2, 0, CFG).tolist() == [0, 1]  # the DL sees delay only
+
+
+def test_singular_information_gives_large_finite_covariance_and_a_flag() -> None:
+    pos = np.array([1.6, -30.0, 1.5])
+    dl, ul = syn.path_sets(pos, CFG)
+    dead = PathSet(Link.UL, 0, ul.delay_s, ul.azimuth_rad, ul.elevation_rad, np.zeros(1, dtype=complex))
+    res = E.eeclb_detail(dl, dead, 0, 0, pos, CFG)
+    assert not res.well_posed and "information" in res.reason
+    assert np.array_equal(res.covariance_m2, E.SINGULAR_COVARIANCE_M2 * np.eye(2))
+    below = np.array([0.0, 0.0, 1.5])
+    res = E.eeclb_detail(dl, ul, 0, 0, below, CFG)
+    assert not res.well_posed and "below the RSU" in res.reason
+    # az = +-90 deg from boresight (endfire): no azimuth information on the array
+    endfire = PathSet(Link.UL, 0, ul.delay_s, [np.pi / 2], [0.0], ul.gain)
+    res = E.eeclb_detail(dl, endfire, 0, 0, pos, CFG)
+    assert not res.well_posed and np.all(np.isfinite(res.covariance_m2))
+
+
+def test_bad_arguments_name_the_field() -> None:
+    pos = np.array([1.6, -30.0, 1.5])
+    dl, ul = syn.path_sets(pos, CFG)
+    with pytest.raises(TrackerError, match="mode="):
+        E.eeclb(dl, ul, 0, 0, pos, CFG, mode="xyz")  # type: ignore[arg-type]
+    with pytest.raises(TrackerError, match="ul_index=3"):
+        E.eeclb(dl, ul, 0, 3, pos, CFG)
+    with pytest.raises(TrackerError, match="dl.link"):
+        E.eeclb(ul, dl, 0, 0, pos, CFG)
+    with pytest.raises(TrackerError, match="predicted_position_m"):
+        E.eeclb(dl, ul, 0, 0, [1.0, np.nan, 1.5], CFG)
+    with pytest.raises(TrackerError, match="noise_variance_w"):
+        E.eeclb(dl, ul, 0, 0, pos, CFG, noise_variance_w=-1.0)

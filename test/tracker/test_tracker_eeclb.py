@@ -94,7 +94,7 @@ def test_single_path_eeclb_equals_finite_difference_fisher_bound(position: tuple
 def test_fast_equals_reference_chain_at_a_predicted_position_off_the_truth() -> None:
     pos = np.array([1.6, -30.0, 1.5])
     dl, ul = syn.path_sets(pos, CFG, clock_bias_s=1e-7, extra=[syn.ExtraPath(syn.ground_image(pos), -0.4)])
-    pred = pos + [0.4, -0.7, 0.0]
+    pred = pos + np.array([0.4, -0.7, 0.0])
     for mode in ("los", "nlos"):
         got = E.eeclb(dl, ul, 0, 0, pred, CFG, mode=mode)  # type: ignore[arg-type]
         ref = E.eeclb_reference(dl, ul, 0, 0, pred, CFG, mode=mode)  # type: ignore[arg-type]

@@ -11,8 +11,9 @@ from v2x_tracker.core.fix import position_fix, rsu_rotation
 def test_fix_recovers_the_position_for_any_bias_and_orientation() -> None:
     rng = np.random.default_rng(3)
     for _ in range(50):
-        rpy = tuple(rng.uniform(-0.4, 0.4, size=3) + [0.0, 0.0, rng.uniform(-np.pi, np.pi)])
-        cfg = SystemConfig(rsu_position_m=tuple(rng.uniform(-5, 5, size=3) + [0, 0, 10]), rsu_rpy_rad=rpy)
+        rpy = tuple(rng.uniform(-0.4, 0.4, size=3) + np.array([0.0, 0.0, rng.uniform(-np.pi, np.pi)]))
+        rsu = tuple(rng.uniform(-5, 5, size=3) + np.array([0.0, 0.0, 10.0]))
+        cfg = SystemConfig(rsu_position_m=rsu, rsu_rpy_rad=rpy)
         rot = rsu_rotation(cfg)
         # A point in front of the array (local +y half-space), 5..80 m away.
         local = geometry.direction_local(rng.uniform(-1.2, 1.2), rng.uniform(-1.2, 0.3)) * rng.uniform(5, 80)

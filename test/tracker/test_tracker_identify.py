@@ -51,7 +51,7 @@ def test_spurious_path_10_m_earlier_earliest_takes_it_gated_does_not(y_m: float)
 
 
 def test_gate_distance_is_the_mahalanobis_form_of_the_paper() -> None:
-    pos, dl, ul = _scene_with_spurious(-30.0)
+    _, dl, ul = _scene_with_spurious(-30.0)
     m = np.array([2.0, -29.0, 0.0, 14.0])
     p = np.array([[0.5, 0.1, 0.0, 0.0], [0.1, 0.8, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
     d2, rng, q_pred = gate_distances(dl, ul, m, p, CFG)
@@ -72,7 +72,7 @@ def test_gate_distance_is_the_mahalanobis_form_of_the_paper() -> None:
 
 
 def test_no_candidate_in_gate_skips_the_update_and_says_so() -> None:
-    pos, dl, ul = _scene_with_spurious(-30.0)
+    _, dl, ul = _scene_with_spurious(-30.0)
     ident = identify_los(dl, ul, method="gated", prediction=(np.array([1.6, 0.0, 0.0, 14.0]), 0.01 * np.eye(4)),
                          cfg=CFG)
     assert ident.dl_index is None and ident.ul_index is None and ident.n_candidates == 0
@@ -90,7 +90,7 @@ def test_no_candidate_in_gate_skips_the_update_and_says_so() -> None:
 
 
 def test_edge_cases() -> None:
-    pos, dl, ul = _scene_with_spurious(-30.0)
+    _, dl, ul = _scene_with_spurious(-30.0)
     none = identify_los(PathSet.empty(Link.DL, 0), ul, method="gated", prediction=None, cfg=CFG)
     assert none.dl_index is None and none.reason == "no DL path"
     fallback = identify_los(dl, ul, method="gated", prediction=None, cfg=CFG)

@@ -33,12 +33,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
 from scipy.stats import chi2
-from v2x_msgs_py.core import geometry
 from v2x_msgs_py.core.constants import SPEED_OF_LIGHT_MPS
 from v2x_msgs_py.types import PathSet, SystemConfig
 
@@ -79,8 +79,9 @@ class Identification:
         return self.dl_index is not None and self.ul_index is not None
 
 
+@lru_cache(maxsize=64)
 def gate_threshold(gate_probability: float) -> float:
-    """beta = chi-square 3-dof quantile of the gate probability."""
+    """beta = chi-square 3-dof quantile of the gate probability (cached: scipy's ppf is slow)."""
     return float(chi2.ppf(gate_probability, 3))
 
 
@@ -100,17 +101,35 @@ def gate_distances(
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """(d2 [P_DL, P_UL], range_m [P_DL, P_UL], predicted q [3]) of every pair (module doc)."""
     rot = rsu_rotation(cfg)
-    pos = np.array([mean[0], mean[1], antenna_height_m])
-    q_pred = geometry.range_azel(pos, cfg.rsu_position, rot)
-    m_jac = geometry.range_azel_jacobian(pos, cfg.rsu_position, rot)[:, :2]
-    u = m_jac @ covariance[:2, :2] @ m_jac.T + np.diag(np.square(np.asarray(gate_floor_std, dtype=np.float64)))
-    u_inv = np.linalg.inv(0.5 * (u + u.T))
-    rng = SPEED_OF_LIGHT_MPS * (dl.delay_s[:, None] + ul.delay_s[None, :]) / 2.0
-    dq = np.empty((len(dl), len(ul), 3))
-    dq[:, :, 0] = rng - q_pred[0]
-    dq[:, :, 1] = _wrap(ul.azimuth_rad - q_pred[1])[None, :]
-    dq[:, :, 2] = (ul.elevation_rad - q_pred[2])[None, :]
-    d2 = np.einsum("ijp,pq,ijq->ij", dq, u_inv, dq)
+    # geometry.range_azel and geometry.range_azel_jacobian unrolled on one v = R^T (x - x_RSU)
+    # (the tests compare with them); at this size numpy's per-call overhead dominates.
+    rel = np.array([mean[0], mean[1], antenna_height_m]) - cfg.rsu_position
+    vx, vy, vz = (rot.T @ rel).tolist()
+    rho2 = vx * vx + vy * vy
+    rho = math.sqrt(rho2)
+    r2 = rho2 + vz * vz
+    r = math.sqrt(r2)
+    q_pred = np.array([r, math.atan2(vx, vy), math.atan2(vz, rho)])
+    j_local = np.array([[vx / r, vy / r, vz / r], [vy / rho2, -vx / rho2, 0.0],
+                        [-vz * vx / (rho * r2), -vz * vy / (rho * r2), rho / r2]])
+    m_jac = j_local @ rot[:2, :].T  # d q / d[x, y] [3, 2]
+    u = m_jac @ covariance[:2, :2] @ m_jac.T
+    f_r, f_az, f_el = gate_floor_std
+    (a, b, c), (_, d, e), (_, _, f) = u.tolist()
+    a += f_r * f_r
+    d += f_az * f_az
+    f += f_el * f_el
+    # W = U^{-1} of the symmetric [[a, b, c], [b, d, e], [c, e, f]] by cofactors.
+    c00, c01, c02 = d * f - e * e, c * e - b * f, b * e - c * d
+    det = a * c00 + b * c01 + c * c02
+    w = np.array([[c00, c01, c02], [c01, a * f - c * c, b * c - a * e], [c02, b * c - a * e, a * d - b * b]]) / det
+    rng = (0.5 * SPEED_OF_LIGHT_MPS) * np.add.outer(dl.delay_s, ul.delay_s)
+    d_r = rng - q_pred[0]  # [P_DL, P_UL]
+    d_az = _wrap(ul.azimuth_rad - q_pred[1])  # [P_UL]
+    d_el = ul.elevation_rad - q_pred[2]  # [P_UL]
+    # (dq^T W dq) expanded for the symmetric 3 x 3 W, broadcast over the pairs.
+    ang = w[1, 1] * d_az * d_az + 2.0 * w[1, 2] * d_az * d_el + w[2, 2] * d_el * d_el
+    d2 = w[0, 0] * d_r * d_r + 2.0 * d_r * (w[0, 1] * d_az + w[0, 2] * d_el) + ang
     return d2, rng, q_pred
 
 
@@ -150,16 +169,18 @@ def identify_los(
                                          antenna_height_m=antenna_height_m, gate_floor_std=gate_floor_std)
     inside = d2 <= beta if d2 is not None else None
     n_cand = int(np.count_nonzero(inside)) if inside is not None else 0
+    n_ul = len(ul)
 
     if method == "gated" and d2 is not None and rng is not None and q_pred is not None and inside is not None:
         if n_cand == 0:
-            i_min, j_min = np.unravel_index(int(np.argmin(d2)), d2.shape)
-            return Identification(None, None, 0, float(d2[i_min, j_min]), False,
-                                  f"no pair in gate (smallest d2 = {float(d2[i_min, j_min]):.3g} > beta = {beta:.3g})",
+            i_min, j_min = divmod(int(np.argmin(d2)), n_ul)
+            d2_min = float(d2[i_min, j_min])
+            return Identification(None, None, 0, d2_min, False,
+                                  f"no pair in gate (smallest d2 = {d2_min:.3g} > beta = {beta:.3g})",
                                   method, q_pred, beta)
         cost = np.where(inside, np.abs(rng - q_pred[0]), np.inf)
-        i_c, j_c = np.unravel_index(int(np.argmin(cost)), cost.shape)
-        return Identification(int(i_c), int(j_c), n_cand, float(d2[i_c, j_c]), True,
+        i_c, j_c = divmod(int(np.argmin(cost)), n_ul)
+        return Identification(i_c, j_c, n_cand, float(d2[i_c, j_c]), True,
                               f"gated: nearest predicted range among {n_cand} in gate", method, q_pred, beta)
 
     i = int(np.argmin(dl.delay_s))

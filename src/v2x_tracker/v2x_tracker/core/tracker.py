@@ -207,12 +207,16 @@ class TrackStep:
         return self.skipped_reason == ""
 
 
-def _drop_nonfinite(paths: PathSet | None) -> tuple[PathSet | None, int]:
+def _drop_nonfinite(paths: PathSet | None) -> tuple[PathSet | None, int, npt.NDArray[np.intp] | None]:
+    """(finite paths, number dropped, original index of each kept path or None if none dropped)."""
     if paths is None:
-        return None, 0
+        return None, 0, None
     mask = paths.finite_mask()
     n_bad = int(mask.shape[0] - np.count_nonzero(mask))
-    return (paths if n_bad == 0 else paths.subset(np.flatnonzero(mask))), n_bad
+    if n_bad == 0:
+        return paths, 0, None
+    keep = np.flatnonzero(mask)
+    return paths.subset(keep), n_bad, keep
 
 
 class Tracker:
@@ -308,8 +312,8 @@ class Tracker:
             if isinstance(exchange_index, bool) or not 0 <= exchange_index < k:
                 raise TrackerError(f"exchange_index={exchange_index!r} outside [0, {k}) of per_exchange_covariance_m2")
 
-        dl_f, n_bad_dl = _drop_nonfinite(dl)
-        ul_f, n_bad_ul = _drop_nonfinite(ul)
+        dl_f, n_bad_dl, dl_keep = _drop_nonfinite(dl)
+        ul_f, n_bad_ul, ul_keep = _drop_nonfinite(ul)
         predicted = self._predict(stamp_ns)
         h = prm.antenna_height_m
 
@@ -337,8 +341,8 @@ class Tracker:
             if eeclb_res is not None and not eeclb_res.well_posed:
                 no_fix_reason = f"EECLB ill-posed: {eeclb_res.reason}"
             # Map the original (pre-drop) indices back for the published fix.
-            dl_idx = int(np.flatnonzero(dl.finite_mask())[ident.dl_index]) if dl is not None else -1
-            ul_idx = int(np.flatnonzero(ul.finite_mask())[ident.ul_index]) if ul is not None else -1
+            dl_idx = ident.dl_index if dl_keep is None else int(dl_keep[ident.dl_index])
+            ul_idx = ident.ul_index if ul_keep is None else int(ul_keep[ident.ul_index])
             fix = PositionFix(stamp_ns, np.array([fix3[0], fix3[1], h]), r_k, dl_idx, ul_idx, label)
 
         usable = fix is not None and (eeclb_res is None or eeclb_res.well_posed)

@@ -1,0 +1,177 @@
+"""Benchmark of the tracker's per-exchange work on one core (issue 5 target: predict + gate +
+update + EECLB <= 100 us median).
+
+A 101-exchange lane drive (SPEC section 2) with the LoS, the ground bounce and a spurious
+early path per link, path parameters perturbed by small seeded errors (as an estimator would
+deliver them). Timed, per exchange, over several passes:
+
+- ``step_eeclb_los`` / ``step_eeclb_nlos``: the whole Tracker.step (NaN check, predict in
+  10 ms steps, gated identification, fix, EECLB, Joseph update), gated identification;
+- the components: predict, gate (identify_los gated), EECLB-LOS, EECLB-NLOS, update;
+- references: FilterPy's KalmanFilter predict + update (the same Q and Joseph form), and the
+  EECLB through the shared Jacobian-based model.fisher_information (eeclb_reference).
+
+Writes bench/results/tracker.json and prints a table. Times in microseconds.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import json  # noqa: E402
+import platform  # noqa: E402
+import time  # noqa: E402
+from collections.abc import Callable  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
+
+import numpy as np  # noqa: E402
+from filterpy.common import Q_discrete_white_noise  # noqa: E402
+from filterpy.kalman import KalmanFilter  # noqa: E402
+from v2x_msgs_py.types import Link, PathSet, SystemConfig  # noqa: E402
+from v2x_tracker.core import eeclb as E  # noqa: E402
+from v2x_tracker.core import kalman, synthetic  # noqa: E402
+from v2x_tracker.core.identify import identify_los  # noqa: E402
+from v2x_tracker.core.tracker import Tracker, TrackerParams  # noqa: E402
+
+CFG = SystemConfig()
+PERIOD_NS = 100_000_000
+N_EXCHANGES = 101
+PASSES = 15
+RESULTS = Path(__file__).resolve().parent / "results" / "tracker.json"
+
+
+def _pin_one_core() -> int | None:
+    try:
+        cpus = sorted(os.sched_getaffinity(0))
+        os.sched_setaffinity(0, {cpus[-1]})
+        return cpus[-1]
+    except (AttributeError, OSError):
+        return None
+
+
+def _lane(rng: np.random.Generator) -> list[tuple[int, PathSet, PathSet]]:
+    out = []
+    for k in range(N_EXCHANGES):
+        stamp = (k + 1) * PERIOD_NS
+        pos = np.array([1.6, -70.0 + 1.4 * k, 1.5])
+        r_los = float(np.linalg.norm(pos - CFG.rsu_position))
+        spurious = CFG.rsu_position + (r_los - 10.0) * np.array([0.7, 0.5, -0.5]) / np.linalg.norm([0.7, 0.5, -0.5])
+        dl, ul = synthetic.path_sets(pos, CFG, stamp_ns=stamp, clock_bias_s=3e-7, extra=[
+            synthetic.ExtraPath(synthetic.ground_image(pos), -0.5),
+            synthetic.ExtraPath(tuple(spurious), 0.05),
+        ])
+
+        def jitter(p: PathSet) -> PathSet:
+            n = len(p)
+            ang = 0.0 if p.link is Link.DL else 1.0
+            return PathSet(p.link, p.stamp_ns, p.delay_s + rng.normal(size=n) * 0.1e-9,
+                           p.azimuth_rad + ang * rng.normal(size=n) * 0.01,
+                           p.elevation_rad + ang * rng.normal(size=n) * 0.01,
+                           p.gain * (1 + 0.05 * rng.normal(size=n)))
+
+        out.append((stamp, jitter(dl), jitter(ul)))
+    return out
+
+
+def _stats(samples_ns: list[int]) -> dict[str, float]:
+    us = np.asarray(samples_ns, dtype=np.float64) / 1e3
+    return {"median_us": float(np.median(us)), "p90_us": float(np.percentile(us, 90)), "n": int(us.size)}
+
+
+def _time_each(fn: Callable[[], Any], repeats: int) -> list[int]:
+    out = []
+    for _ in range(repeats):
+        t0 = time.perf_counter_ns()
+        fn()
+        out.append(time.perf_counter_ns() - t0)
+    return out
+
+
+def main() -> None:
+    cpu = _pin_one_core()
+    rng = np.random.default_rng(5)
+    lane = _lane(rng)
+    prior = dict(prior_mean=[1.6, -70.0, 0.0, 14.0], prior_covariance=np.eye(4), prior_stamp_ns=0)
+    results: dict[str, Any] = {}
+
+    for mode in ("eeclb-los", "eeclb-nlos"):
+        samples: list[int] = []
+        for _ in range(PASSES):
+            tracker = Tracker(CFG, TrackerParams(identification="gated", covariance_mode=mode, **prior))
+            for stamp, dl, ul in lane:
+                t0 = time.perf_counter_ns()
+                tracker.step(stamp, dl, ul)
+                samples.append(time.perf_counter_ns() - t0)
+        results[f"step_{mode.replace('-', '_')}"] = _stats(samples)
+
+    # Components on one representative exchange (y = -30 m) with a converged-looking prediction.
+    _, dl, ul = lane[28]
+    m = np.array([1.65, -29.95, 0.0, 14.0])
+    p = np.diag([0.05, 0.05, 0.1, 0.1])
+    reps = 3000
+    z = np.array([1.6, -30.0])
+    results["predict_100ms_in_10ms_steps"] = _stats(_time_each(lambda: kalman.predict(m, p, 0.1, 0.1, 0.01), reps))
+    results["gate_identify"] = _stats(_time_each(
+        lambda: identify_los(dl, ul, method="gated", prediction=(m, p), cfg=CFG), reps))
+    pos = np.array([m[0], m[1], 1.5])
+    results["eeclb_los"] = _stats(_time_each(lambda: E.eeclb_detail(dl, ul, 0, 0, pos, CFG, mode="los"), reps))
+    results["eeclb_nlos"] = _stats(_time_each(lambda: E.eeclb_detail(dl, ul, 0, 0, pos, CFG, mode="nlos"), reps))
+    r = E.eeclb(dl, ul, 0, 0, pos, CFG)
+    results["update_joseph"] = _stats(_time_each(lambda: kalman.update(m, p, z, r), reps))
+    # The target metric itself: predict (10 ms steps) + gate + EECLB + Joseph update of one
+    # exchange, in sequence, without the fix and the result types.
+    m_prev = np.array([1.65, -31.35, 0.0, 14.0])
+
+    def core_cycle(mode: str) -> None:
+        m_pred, p_pred = kalman.predict(m_prev, p, 0.1, 0.1, 0.01)
+        ident = identify_los(dl, ul, method="gated", prediction=(m_pred, p_pred), cfg=CFG)
+        assert ident.dl_index is not None and ident.ul_index is not None
+        at = np.array([m_pred[0], m_pred[1], 1.5])
+        r_k = E.eeclb_detail(dl, ul, ident.dl_index, ident.ul_index, at, CFG, mode=mode).covariance_m2  # type: ignore[arg-type]
+        kalman.update(m_pred, p_pred, z, r_k)
+
+    results["core_predict_gate_eeclb_los_update"] = _stats(_time_each(lambda: core_cycle("los"), reps))
+    results["core_predict_gate_eeclb_nlos_update"] = _stats(_time_each(lambda: core_cycle("nlos"), reps))
+    results["reference_eeclb_los_shared_model"] = _stats(_time_each(
+        lambda: E.eeclb_reference(dl, ul, 0, 0, pos, CFG, mode="los"), 500))
+    results["reference_eeclb_nlos_shared_model"] = _stats(_time_each(
+        lambda: E.eeclb_reference(dl, ul, 0, 0, pos, CFG, mode="nlos"), 500))
+
+    f, q = kalman.transition(0.1, 0.1, 0.01)
+    kf = KalmanFilter(dim_x=4, dim_z=2)
+    kf.H = np.hstack([np.eye(2), np.zeros((2, 2))])
+    kf.x, kf.P = m.copy(), p.copy()
+    q_fp = Q_discrete_white_noise(dim=2, dt=0.1, var=0.01, block_size=2, order_by_dim=False)
+    assert np.allclose(q_fp, kalman.step_matrices(0.1, 0.1)[1])
+
+    def filterpy_cycle() -> None:
+        kf.x, kf.P = m.copy(), p.copy()
+        kf.predict(F=np.asarray(f), Q=np.asarray(q))
+        kf.update(z, R=r)
+
+    results["reference_filterpy_predict_update"] = _stats(_time_each(filterpy_cycle, reps))
+
+    meta = {
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "machine": platform.machine(),
+        "cpu_pinned": cpu,
+        "passes": PASSES,
+        "exchanges": N_EXCHANGES,
+        "target_median_us": 100.0,
+    }
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(json.dumps({"meta": meta, "results": results}, indent=2) + "\n")
+    print(f"tracker benchmark (one core: cpu {cpu}; times in us)")
+    print(f"{'item':40s} {'median':>9s} {'p90':>9s} {'n':>7s}")
+    for name, st in results.items():
+        print(f"{name:40s} {st['median_us']:9.1f} {st['p90_us']:9.1f} {st['n']:7d}")
+    print(f"wrote {RESULTS}")
+
+
+if __name__ == "__main__":
+    main()

@@ -76,6 +76,15 @@ def test_substeps_of_at_most_t() -> None:
     _, q10 = kalman.transition(0.1, 1.0, 0.01)
     _, q1 = kalman.transition(0.1, 1.0, 0.1)
     assert not np.allclose(q10, q1)
+    # The closed-form composition equals the explicit recursion, also for many steps.
+    for dt, n in ((2.37, 237), (0.1, 10), (0.0042, 1)):
+        f_h, q_h = kalman.step_matrices(dt / n, 0.3)
+        f_ref, q_ref = np.eye(4), np.zeros((4, 4))
+        for _ in range(n):
+            f_ref, q_ref = f_h @ f_ref, f_h @ q_ref @ f_h.T + q_h
+        f_cf, q_cf = kalman.transition(dt, 0.3, 0.01)
+        np.testing.assert_allclose(f_cf, f_ref, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(q_cf, q_ref, rtol=1e-10, atol=0.0)
     # Zero interval: identity transition, zero noise.
     f0, q0 = kalman.transition(0.0, 1.0, 0.01)
     assert np.array_equal(f0, np.eye(4)) and not np.any(q0)

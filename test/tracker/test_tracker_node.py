@@ -175,3 +175,23 @@ def test_nan_paths_are_dropped_with_a_diagnostic(harness: Any) -> None:
 def test_bad_parameters_refuse_to_start(ros_context: Any, param: Parameter, field: str) -> None:
     with pytest.raises(TrackerError, match=field):
         TrackerNode(context=ros_context, parameter_overrides=[param])
+
+
+def test_predictions_between_exchanges_use_the_node_clock(ros_context: Any) -> None:
+    # Stamps near the node clock (wall time here), so that predictions are in the horizon.
+    h = _Harness(ros_context, [Parameter("publish_predictions", value=True), Parameter("predict_step_s", value=0.02)])
+    try:
+        preds: list[Any] = []
+        h.node.create_subscription(Odometry, "v2x/track_predicted", preds.append, qos.DATA)
+        now = h.tracker.get_clock().now().nanoseconds
+        pos = np.array([1.6, -30.0, 1.5])
+        dl, ul = syn.path_sets(pos, CFG, stamp_ns=now)
+        h.dl_pub.publish(paths_to_ros(dl))
+        h.ul_pub.publish(paths_to_ros(ul))
+        assert h.spin_until(lambda: len(h.tracks) == 1 and len(preds) >= 3)
+        stamps = [stamp_from_ros(p.header.stamp) for p in preds]
+        assert all(s > now for s in stamps) and stamps == sorted(stamps)
+        # first-fix prior: the prediction starts at the fix with zero velocity
+        np.testing.assert_allclose(track_from_ros(preds[0]).state[:2], pos[:2], atol=1e-6)
+    finally:
+        h.close()

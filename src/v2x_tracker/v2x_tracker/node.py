@@ -7,8 +7,9 @@ Topics (relative, remappable):
   antenna height), ``v2x/track`` (Odometry, frame map, child cru) at EVERY exchange stamp
   (the posterior, or the prediction when the update was skipped), ``/diagnostics``, and, with
   ``publish_predictions``, ``v2x/track_predicted`` (Odometry predictions every predict_step_s
-  of the node clock between exchanges; a separate topic so that /v2x/track stays one
-  message per exchange).
+  of the node clock between exchanges, up to 1 s after the last exchange stamp; a separate
+  topic so that /v2x/track stays one message per exchange). The node clock must share the
+  stamps' time base (use_sim_time with the simulator's /clock).
 
 Pairing: by equal stamp in a buffer of at most ``buffer_size`` exchanges. When the pair of a
 stamp completes, older incomplete exchanges are processed first as skipped updates (each
@@ -56,6 +57,8 @@ TRACK_TOPIC = "v2x/track"
 PREDICTED_TOPIC = "v2x/track_predicted"
 DIAG_NAME = "tracker"
 HARDWARE_ID = "rsu"
+#: Predictions are published only up to this long after the last exchange stamp [ns].
+PREDICTION_HORIZON_NS = 1_000_000_000
 
 
 def _fmt(value: float | None) -> str:
@@ -149,6 +152,7 @@ class TrackerNode(Node):
         self.tracker = Tracker(self.cfg, self.params)
         self._pending: OrderedDict[int, _Pending] = OrderedDict()
         self.last_step: TrackStep | None = None
+        self._warned_horizon = False
         self.n_processed = 0
 
         self._fix_pub = self.create_publisher(PoseWithCovarianceStamped, FIX_TOPIC, qos.DATA)
@@ -350,6 +354,15 @@ class TrackerNode(Node):
         now = self._now_ns()
         if now <= last:
             return
+        if now - last > PREDICTION_HORIZON_NS:
+            if not self._warned_horizon:
+                self._warned_horizon = True
+                self._diagnose(now, DiagnosticLevel.WARN,
+                               f"predictions paused: node clock {now} ns is more than "
+                               f"{PREDICTION_HORIZON_NS / 1e9:g} s after the last exchange stamp {last} ns "
+                               "(feed stopped, or stamps and node clock differ: use_sim_time?)")
+            return
+        self._warned_horizon = False
         try:
             pred = self.tracker.predict_to(now)
         except V2xError as exc:

@@ -8,8 +8,14 @@ over each prediction step h (the discrete model, not the continuous one):
 
 so per axis Q_h = sigma_a^2 [[h^4/4, h^3/2], [h^3/2, h^2]]. A prediction over dt is made of
 n = ceil(dt / T) equal steps h = dt / n <= T (SPEC: steps of at most T = 10 ms); the n steps
-are composed once into (F_dt, Q_dt) = (F_h^n, sum_i F_h^i Q_h F_h^iT), which is the same
-recursion P <- F_h P F_h^T + Q_h applied n times, evaluated in one product.
+are composed into (F_dt, Q_dt) = (F_h^n, sum_i F_h^i Q_h F_h^iT), the recursion
+P <- F_h P F_h^T + Q_h applied n times. With F_h^i G = h [h (i + 1/2), 1] the sum has the
+closed form (per axis, sum_i (i + 1/2) = n^2 / 2, sum_i (i + 1/2)^2 = n (4 n^2 - 1) / 12)
+
+    Q_dt = sigma_a^2 [[h^4 n (4 n^2 - 1) / 12, h^3 n^2 / 2], [h^3 n^2 / 2, h^2 n]],
+
+so any dt costs O(1) (a stamp jump of hours cannot stall the filter); the tests compare it
+with FilterPy stepping n times.
 
 Prediction (paper eqs. eq_pred_mean, eq_pred_cov): m = F m, P = F P F^T + Q.
 Update (paper eqs. Kamlam_update1-5) with the Joseph form of the covariance,
@@ -62,15 +68,17 @@ def transition(dt_s: float, sigma_a_mps2: float, max_step_s: float = DEFAULT_STE
     if not (math.isfinite(max_step_s) and max_step_s > 0.0):
         raise ValueError(f"max_step_s={max_step_s!r} must be positive")
     n = n_substeps(dt_s, max_step_s)
-    if n == 0:
-        f_tot, q_tot = np.eye(4), np.zeros((4, 4))
-    else:
-        f_h, q_h = step_matrices(dt_s / n, sigma_a_mps2)
-        f_tot, q_tot = np.eye(4), np.zeros((4, 4))
-        for _ in range(n):
-            f_tot = f_h @ f_tot
-            q_tot = f_h @ q_tot @ f_h.T + q_h
-        q_tot = 0.5 * (q_tot + q_tot.T)
+    f_tot, q_tot = np.eye(4), np.zeros((4, 4))
+    if n > 0:
+        h = dt_s / n
+        s2 = sigma_a_mps2 * sigma_a_mps2
+        f_tot[0, 2] = f_tot[1, 3] = dt_s
+        q_pp = s2 * h**4 * n * (4.0 * n * n - 1.0) / 12.0
+        q_pv = s2 * h**3 * n * n / 2.0
+        q_vv = s2 * h * h * n
+        q_tot[0, 0] = q_tot[1, 1] = q_pp
+        q_tot[0, 2] = q_tot[2, 0] = q_tot[1, 3] = q_tot[3, 1] = q_pv
+        q_tot[2, 2] = q_tot[3, 3] = q_vv
     f_tot.setflags(write=False)
     q_tot.setflags(write=False)
     return f_tot, q_tot

@@ -137,6 +137,18 @@ def test_nlos_equals_los_when_no_path_is_in_the_cell() -> None:
     assert E.resolution_cell(dl2, 0, CFG).tolist() == [0, 1]  # the DL sees delay only
 
 
+def test_nlos_with_in_cell_paths_on_one_link_only() -> None:
+    pos = np.array([1.6, -30.0, 1.5])
+    dl, ul = syn.path_sets(pos, CFG, extra=[syn.ExtraPath(syn.ground_image(pos), -0.5)])
+    ul_los = ul.subset([0])
+    dl_los = dl.subset([0])
+    for d, u, n in ((dl, ul_los, (2, 1)), (dl_los, ul, (1, 2))):
+        res = E.eeclb_detail(d, u, 0, 0, pos, CFG, mode="nlos")
+        assert (res.n_dl_in_cell, res.n_ul_in_cell) == n and res.well_posed
+        ref = E.eeclb_reference(d, u, 0, 0, pos, CFG, mode="nlos")
+        np.testing.assert_allclose(res.covariance_m2, ref, rtol=1e-8, atol=1e-10 * np.max(np.abs(ref)))
+
+
 def test_singular_information_gives_large_finite_covariance_and_a_flag() -> None:
     pos = np.array([1.6, -30.0, 1.5])
     dl, ul = syn.path_sets(pos, CFG)

@@ -149,6 +149,31 @@ def fisher_information(
     return (2.0 / noise_variance_w) * np.real(jhj).reshape(size, size)
 
 
+def _los_fim_scalars(
+    delay_s: float, azimuth_rad: float, elevation_rad: float, gain: complex, cfg: SystemConfig, link: Link,
+    noise_variance_w: float,
+) -> tuple[float, float, float, float]:
+    """(J_tau, J_az,az, J_az,el, J_el,el) of :func:`los_equivalent_fim` (angles 0 on the DL)."""
+    s = cfg.n_subcarriers
+    w0 = 2.0 * math.pi * cfg.subcarrier_spacing_hz
+    var_k = (s * s - 1) / 12.0
+    power = float(gain.real * gain.real + gain.imag * gain.imag)
+    if link is Link.DL or link == "dl":
+        return (2.0 * s * power / noise_variance_w) * w0 * w0 * var_k, 0.0, 0.0, 0.0
+    nz, nx = cfg.n_z, cfg.n_x
+    scale = 2.0 * nz * nx * s * power / noise_variance_w
+    var_x = (nx * nx - 1) / 12.0
+    var_z = (nz * nz - 1) / 12.0
+    k0 = 2.0 * math.pi / cfg.wavelength_m
+    ce, se = math.cos(elevation_rad), math.sin(elevation_rad)
+    ca, sa = math.cos(azimuth_rad), math.sin(azimuth_rad)
+    alpha = k0 * cfg.d_x_m * ce * ca
+    beta = -k0 * cfg.d_x_m * se * sa
+    gamma = k0 * cfg.d_z_m * ce
+    return (scale * w0 * w0 * var_k, scale * alpha * alpha * var_x, scale * alpha * beta * var_x,
+            scale * (beta * beta * var_x + gamma * gamma * var_z))
+
+
 def los_equivalent_fim(
     delay_s: float, azimuth_rad: float, elevation_rad: float, gain: complex, cfg: SystemConfig, link: Link,
     noise_variance_w: float,
@@ -165,29 +190,11 @@ def los_equivalent_fim(
     Var(n) = (N_axis^2 - 1) / 12. The delay is therefore decoupled from the angles.
     Tested against the Schur complement of v2x_msgs_py.core.model.fisher_information.
     """
-    s = cfg.n_subcarriers
-    w0 = 2.0 * np.pi * cfg.subcarrier_spacing_hz
-    var_k = (s * s - 1) / 12.0
-    power = float(gain.real * gain.real + gain.imag * gain.imag)
-    if link is Link.DL or link == "dl":
-        return np.array([[(2.0 * s * power / noise_variance_w) * w0 * w0 * var_k]])
-    nz, nx = cfg.n_z, cfg.n_x
-    scale = 2.0 * nz * nx * s * power / noise_variance_w
-    var_x = (nx * nx - 1) / 12.0
-    var_z = (nz * nz - 1) / 12.0
-    k0 = 2.0 * np.pi / cfg.wavelength_m
-    ce, se = math.cos(elevation_rad), math.sin(elevation_rad)
-    ca, sa = math.cos(azimuth_rad), math.sin(azimuth_rad)
-    alpha = k0 * cfg.d_x_m * ce * ca
-    beta = -k0 * cfg.d_x_m * se * sa
-    gamma = k0 * cfg.d_z_m * ce
-    return scale * np.array(
-        [
-            [w0 * w0 * var_k, 0.0, 0.0],
-            [0.0, alpha * alpha * var_x, alpha * beta * var_x],
-            [0.0, alpha * beta * var_x, beta * beta * var_x + gamma * gamma * var_z],
-        ]
-    )
+    link = Link(link)
+    j_t, j_aa, j_ae, j_ee = _los_fim_scalars(delay_s, azimuth_rad, elevation_rad, gain, cfg, link, noise_variance_w)
+    if link is Link.DL:
+        return np.array([[j_t]])
+    return np.array([[j_t, 0.0, 0.0], [0.0, j_aa, j_ae], [0.0, j_ae, j_ee]])
 
 
 def resolution_cell(paths: PathSet, index: int, cfg: SystemConfig) -> npt.NDArray[np.intp]:
@@ -303,51 +310,62 @@ def eeclb_detail(
         raise TrackerError(f"non-finite parameters in the LoS pair (dl_index={dl_index}, ul_index={ul_index})")
 
     if mode == "los":
-        idx_dl = np.array([dl_index], dtype=np.intp)
-        idx_ul = np.array([ul_index], dtype=np.intp)
+        idx_dl = idx_ul = None
+        n_dl = n_ul = 1
     else:
         idx_dl = resolution_cell(dl, dl_index, cfg)
         idx_ul = resolution_cell(ul, ul_index, cfg)
-    n_dl, n_ul = int(idx_dl.shape[0]), int(idx_ul.shape[0])
-    try:
-        j_dl = _equivalent_fim(dl, idx_dl, cfg, sigma2, 1)
-        j_ul = _equivalent_fim(ul, idx_ul, cfg, sigma2, 3)
-    except np.linalg.LinAlgError as exc:
-        return _ill_posed(f"singular nuisance information ({exc})", n_dl, n_ul)
-    f_dl = float(j_dl[0, 0])
-    if not (f_dl > 0.0 and j_ul[0, 0] > 0.0 and math.isfinite(f_dl) and math.isfinite(j_ul[0, 0])):
-        return _ill_posed(f"no delay information (DL {f_dl!r}, UL {float(j_ul[0, 0])!r})", n_dl, n_ul)
-    j_ul = 0.5 * (j_ul + j_ul.T)
-    if n_ul == 1:
-        # LoS alone: delay decoupled from the angles (los_equivalent_fim), invert by blocks.
-        a_, b_, c_ = float(j_ul[1, 1]), float(j_ul[1, 2]), float(j_ul[2, 2])
-        det_ul = float(j_ul[0, 0]) * (a_ * c_ - b_ * b_)
+        n_dl, n_ul = int(idx_dl.shape[0]), int(idx_ul.shape[0])
+    scalar = n_dl == 1 and n_ul == 1
+    if scalar:
+        # LoS alone: scalars, the delay decoupled from the angles (los_equivalent_fim).
+        f_dl = _los_fim_scalars(0.0, 0.0, 0.0, complex(dl.gain[dl_index]), cfg, Link.DL, sigma2)[0]
+        f_tau, a_, b_, c_ = _los_fim_scalars(float(ul.delay_s[ul_index]), float(ul.azimuth_rad[ul_index]),
+                                             float(ul.elevation_rad[ul_index]), complex(ul.gain[ul_index]), cfg,
+                                             Link.UL, sigma2)
+        j_ul = np.array([[f_tau, 0.0, 0.0], [0.0, a_, b_], [0.0, b_, c_]])
+        det_ul = f_tau * (a_ * c_ - b_ * b_)
     else:
+        assert idx_dl is not None and idx_ul is not None
+        try:
+            j_dl = _equivalent_fim(dl, idx_dl, cfg, sigma2, 1)
+            j_ul = _equivalent_fim(ul, idx_ul, cfg, sigma2, 3)
+        except np.linalg.LinAlgError as exc:
+            return _ill_posed(f"singular nuisance information ({exc})", n_dl, n_ul)
+        f_dl = float(j_dl[0, 0])
+        j_ul = 0.5 * (j_ul + j_ul.T)
+        f_tau = float(j_ul[0, 0])
         det_ul = float(np.linalg.det(j_ul))
-    if not (math.isfinite(det_ul) and det_ul > 1e-12 * j_ul[0, 0] * j_ul[1, 1] * j_ul[2, 2]):
+    if not (f_dl > 0.0 and f_tau > 0.0 and math.isfinite(f_dl) and math.isfinite(f_tau)):
+        return _ill_posed(f"no delay information (DL {f_dl!r}, UL {f_tau!r})", n_dl, n_ul)
+    if not (math.isfinite(det_ul) and det_ul > 1e-12 * f_tau * j_ul[1, 1] * j_ul[2, 2]):
         return _ill_posed(f"singular UL information (det {det_ul!r}): no angle information", n_dl, n_ul)
     rsu = cfg.rsu_position
     if math.hypot(float(pos[0] - rsu[0]), float(pos[1] - rsu[1])) < 1e-6:
         return _ill_posed("predicted position straight below the RSU (azimuth undefined)", n_dl, n_ul)
-    if n_ul == 1:
+    half_c = 0.5 * SPEED_OF_LIGHT_MPS
+    if scalar:
         det2 = a_ * c_ - b_ * b_
-        cov_ul = np.array([[1.0 / j_ul[0, 0], 0.0, 0.0], [0.0, c_ / det2, -b_ / det2], [0.0, -b_ / det2, a_ / det2]])
+        var_r = half_c * half_c * (1.0 / f_dl + 1.0 / f_tau)
+        cov_q = np.array([[var_r, 0.0, 0.0], [0.0, c_ / det2, -b_ / det2], [0.0, -b_ / det2, a_ / det2]])
     else:
         cov_ul = np.linalg.inv(j_ul)
-    half_c = 0.5 * SPEED_OF_LIGHT_MPS
-    cov_q = np.empty((3, 3))
-    cov_q[0, 0] = half_c * half_c * (1.0 / f_dl + cov_ul[0, 0])
-    cov_q[0, 1:] = cov_q[1:, 0] = half_c * cov_ul[0, 1:]
-    cov_q[1:, 1:] = cov_ul[1:, 1:]
+        cov_q = np.empty((3, 3))
+        cov_q[0, 0] = half_c * half_c * (1.0 / f_dl + cov_ul[0, 0])
+        cov_q[0, 1:] = cov_q[1:, 0] = half_c * cov_ul[0, 1:]
+        cov_q[1:, 1:] = cov_ul[1:, 1:]
     d = fix_jacobian(pos, cfg)
     cov3 = d @ cov_q @ d.T
-    cov3 = 0.5 * (cov3 + cov3.T)
-    cov = cov3[:2, :2].copy()
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = cov3.tolist()
+    r01 = 0.5 * (r01 + r10)
+    cov3 = np.array([[r00, r01, 0.5 * (r02 + r20)], [r01, r11, 0.5 * (r12 + r21)],
+                     [0.5 * (r02 + r20), 0.5 * (r12 + r21), r22]])
     # PD check of the 2x2 block without an eigen-decomposition: trace > 0 and det > 0.
-    tr = cov[0, 0] + cov[1, 1]
-    det = cov[0, 0] * cov[1, 1] - cov[0, 1] * cov[1, 0]
-    if not (math.isfinite(tr) and math.isfinite(det) and cov[0, 0] > 0.0 and det > 0.0) or tr > SINGULAR_COVARIANCE_M2:
-        return _ill_posed(f"ill-conditioned position information (R_k = {cov.tolist()})", n_dl, n_ul)
+    tr = r00 + r11
+    det = r00 * r11 - r01 * r01
+    if not (math.isfinite(tr) and math.isfinite(det) and r00 > 0.0 and det > 0.0) or tr > SINGULAR_COVARIANCE_M2:
+        return _ill_posed(f"ill-conditioned position information (R_k = {[[r00, r01], [r01, r11]]})", n_dl, n_ul)
+    cov = np.array([[r00, r01], [r01, r11]])
     f_eta = np.zeros((4, 4))
     f_eta[0, 0] = f_dl
     f_eta[1:, 1:] = j_ul

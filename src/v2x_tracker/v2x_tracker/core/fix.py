@@ -8,6 +8,7 @@ The measurement of the 2-D filter is the horizontal part, H = [I_2 0].
 
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 
 import numpy as np
@@ -36,6 +37,9 @@ def position_fix(
     Returns float64 [3] in ``map``.
     """
     range_m = geometry.rtt_range_m(float(dl_delay_s), float(ul_delay_s))
-    return geometry.position_from_range_azel(
-        range_m, float(azimuth_rad), float(elevation_rad), cfg.rsu_position, rsu_rotation(cfg)
-    )
+    # geometry.position_from_range_azel with the direction u of SPEC section 2 unrolled
+    # (tested against geometry.los_channel_parameters).
+    az, el = float(azimuth_rad), float(elevation_rad)
+    ce = math.cos(el)
+    u = np.array([ce * math.sin(az), ce * math.cos(az), math.sin(el)])
+    return cfg.rsu_position + range_m * (rsu_rotation(cfg) @ u)

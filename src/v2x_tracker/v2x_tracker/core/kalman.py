@@ -35,6 +35,11 @@ FloatArray = npt.NDArray[np.float64]
 
 #: Default maximum prediction step T [s] (SPEC section 6).
 DEFAULT_STEP_S = 0.01
+#: Measurement matrix H = [I_2 0] and I_4.
+_H = np.hstack([np.eye(2), np.zeros((2, 2))])
+_EYE4 = np.eye(4)
+_H.setflags(write=False)
+_EYE4.setflags(write=False)
 
 
 def n_substeps(dt_s: float, max_step_s: float) -> int:
@@ -103,18 +108,19 @@ def update(
     Raises ``numpy.linalg.LinAlgError`` if S is singular.
     """
     nu = np.asarray(z, dtype=np.float64) - m[:2]
-    s = p[:2, :2] + r
-    s = 0.5 * (s + s.T)
-    det = s[0, 0] * s[1, 1] - s[0, 1] * s[1, 0]
-    if not (det > 0.0 and math.isfinite(det)):
+    # S = H P H^T + R as scalars (numpy's per-call cost dominates at this size).
+    (a, b), (c, d) = (p[:2, :2] + r).tolist()
+    b = 0.5 * (b + c)
+    det = a * d - b * b
+    if not (det > 0.0 and a > 0.0 and math.isfinite(det)):
         raise np.linalg.LinAlgError(f"innovation covariance S is not positive definite (det = {det!r})")
-    s_inv = np.array([[s[1, 1], -s[0, 1]], [-s[1, 0], s[0, 0]]]) / det
-    ph = p[:, :2]  # P H^T [4, 2]
-    k = ph @ s_inv  # Kalman gain [4, 2]
+    s_inv = np.array([[d, -b], [-b, a]])
+    s_inv /= det
+    k = p[:, :2] @ s_inv  # Kalman gain P H^T S^-1 [4, 2]
     m_post = m + k @ nu
-    ikh = np.eye(4)
-    ikh[:, :2] -= k
+    ikh = _EYE4 - k @ _H
     p_post = ikh @ p @ ikh.T + k @ r @ k.T
     p_post = 0.5 * (p_post + p_post.T)
-    nis = float(nu @ s_inv @ nu)
-    return m_post, p_post, nu, s, nis
+    n0, n1 = nu.tolist()
+    nis = (d * n0 * n0 - 2.0 * b * n0 * n1 + a * n1 * n1) / det
+    return m_post, p_post, nu, np.array([[a, b], [b, d]]), nis

@@ -11,7 +11,9 @@ deliver them). Timed, per exchange, over several passes:
 - references: FilterPy's KalmanFilter predict + update (the same Q and Joseph form), and the
   EECLB through the shared Jacobian-based model.fisher_information (eeclb_reference).
 
-Writes bench/results/tracker.json and prints a table. Times in microseconds.
+Writes bench/results/tracker.json and prints a table. Times in microseconds: median and p90
+over all samples, and the best per-block median (the machine is shared with other jobs; the
+FilterPy reference row shows how loaded it was).
 """
 
 from __future__ import annotations
@@ -77,9 +79,16 @@ def _lane(rng: np.random.Generator) -> list[tuple[int, PathSet, PathSet]]:
     return out
 
 
-def _stats(samples_ns: list[int]) -> dict[str, float]:
+BLOCKS = 7
+
+
+def _stats(samples_ns: list[int], blocks: int = BLOCKS) -> dict[str, float]:
+    """Median and p90 over all samples, and the smallest per-block median: the machine is
+    shared, so a quiet block is the better estimate of the cost itself."""
     us = np.asarray(samples_ns, dtype=np.float64) / 1e3
-    return {"median_us": float(np.median(us)), "p90_us": float(np.percentile(us, 90)), "n": int(us.size)}
+    block_medians = [float(np.median(b)) for b in np.array_split(us, blocks) if b.size]
+    return {"median_us": float(np.median(us)), "p90_us": float(np.percentile(us, 90)),
+            "best_block_median_us": min(block_medians), "n": int(us.size)}
 
 
 def _time_each(fn: Callable[[], Any], repeats: int) -> list[int]:
@@ -106,7 +115,7 @@ def main() -> None:
                 t0 = time.perf_counter_ns()
                 tracker.step(stamp, dl, ul)
                 samples.append(time.perf_counter_ns() - t0)
-        results[f"step_{mode.replace('-', '_')}"] = _stats(samples)
+        results[f"step_{mode.replace('-', '_')}"] = _stats(samples, blocks=PASSES)
 
     # Components on one representative exchange (y = -30 m) with a converged-looking prediction.
     _, dl, ul = lane[28]
@@ -167,9 +176,9 @@ def main() -> None:
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps({"meta": meta, "results": results}, indent=2) + "\n")
     print(f"tracker benchmark (one core: cpu {cpu}; times in us)")
-    print(f"{'item':40s} {'median':>9s} {'p90':>9s} {'n':>7s}")
+    print(f"{'item':40s} {'median':>9s} {'p90':>9s} {'best blk':>9s} {'n':>7s}")
     for name, st in results.items():
-        print(f"{name:40s} {st['median_us']:9.1f} {st['p90_us']:9.1f} {st['n']:7d}")
+        print(f"{name:40s} {st['median_us']:9.1f} {st['p90_us']:9.1f} {st['best_block_median_us']:9.1f} {st['n']:7d}")
     print(f"wrote {RESULTS}")
 
 

@@ -122,14 +122,14 @@ def gate_distances(
     # W = U^{-1} of the symmetric [[a, b, c], [b, d, e], [c, e, f]] by cofactors.
     c00, c01, c02 = d * f - e * e, c * e - b * f, b * e - c * d
     det = a * c00 + b * c01 + c * c02
-    w = np.array([[c00, c01, c02], [c01, a * f - c * c, b * c - a * e], [c02, b * c - a * e, a * d - b * b]]) / det
+    w = np.array([[c00, c01, c02], [c01, a * f - c * c, b * c - a * e], [c02, b * c - a * e, a * d - b * b]])
+    w /= det
     rng = (0.5 * SPEED_OF_LIGHT_MPS) * np.add.outer(dl.delay_s, ul.delay_s)
-    d_r = rng - q_pred[0]  # [P_DL, P_UL]
-    d_az = _wrap(ul.azimuth_rad - q_pred[1])  # [P_UL]
-    d_el = ul.elevation_rad - q_pred[2]  # [P_UL]
-    # (dq^T W dq) expanded for the symmetric 3 x 3 W, broadcast over the pairs.
-    ang = w[1, 1] * d_az * d_az + 2.0 * w[1, 2] * d_az * d_el + w[2, 2] * d_el * d_el
-    d2 = w[0, 0] * d_r * d_r + 2.0 * d_r * (w[0, 1] * d_az + w[0, 2] * d_el) + ang
+    dq = np.empty((len(dl), len(ul), 3))
+    dq[:, :, 0] = rng - q_pred[0]
+    dq[:, :, 1] = _wrap(ul.azimuth_rad - q_pred[1])
+    dq[:, :, 2] = ul.elevation_rad - q_pred[2]
+    d2 = ((dq @ w) * dq).sum(axis=-1)
     return d2, rng, q_pred
 
 

@@ -375,18 +375,24 @@ def main(args: list[str] | None = None) -> None:
     rclpy.init(args=args)
     node: TrackerNode | None = None
     executor = SingleThreadedExecutor()
+    failed: TrackerError | None = None
     try:
         node = TrackerNode()
         executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except TrackerError as exc:  # a bad parameter: refuse to start, say which
+        failed = exc
+        rclpy.logging.get_logger(NODE_NAME).fatal(f"tracker_node refuses to start: {exc}")
     finally:
         if node is not None:
             executor.remove_node(node)
             node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
+    if failed is not None:
+        raise SystemExit(1)
 
 
 if __name__ == "__main__":

@@ -50,6 +50,7 @@ from __future__ import annotations
 import cmath
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Literal
 
 import numpy as np
@@ -79,12 +80,51 @@ for _p in range(4):
             _ORDER[_ax, _p, _q] = int(_AXIS_OF_V[_p] == _ax) + int(_AXIS_OF_V[_q] == _ax)
 
 
-def _axis_moments(factor: ComplexArray) -> ComplexArray:
-    """M[i, j, o] = sum_n n^o conj(f_i[n]) f_j[n], o = 0, 1, 2, for factors f [P, N]."""
-    n = np.arange(factor.shape[1], dtype=np.float64)
-    powers = np.stack([np.ones_like(n), n, n * n], axis=1)  # [N, 3]
-    prod = factor.conj()[:, None, :] * factor[None, :, :]  # [P, P, N]
-    return prod @ powers
+@lru_cache(maxsize=64)
+def _powers(n_len: int) -> FloatArray:
+    """[n^0, n^1, n^2] for n = 0..N-1 [N, 3] (read-only, cached)."""
+    n = np.arange(n_len, dtype=np.float64)
+    out = np.stack([np.ones_like(n), n, n * n], axis=1)
+    out.setflags(write=False)
+    return out
+
+
+def _axis_moments(phase: FloatArray, n_len: int) -> ComplexArray:
+    """M[i, j, o] = sum_n n^o conj(f_i[n]) f_j[n], o = 0, 1, 2, for the axis factors
+    f_i[n] = exp(j phase_i n) (steering vectors, delay response). conj(f_i) f_j =
+    exp(j (phase_j - phase_i) n): the diagonal is the plain index sums, and only the upper
+    triangle needs exponentials (the lower one is its conjugate)."""
+    n_paths = phase.shape[0]
+    powers, sums, index = _powers(n_len), _index_sums(n_len), _index_range(n_len)
+    out = np.empty((n_paths, n_paths, 3), dtype=np.complex128)
+    diag, iu, ju = _pair_indices(n_paths)
+    out[diag, diag, :] = sums
+    if n_paths > 1:
+        m = np.exp(1j * np.outer(phase[ju] - phase[iu], index)) @ powers
+        out[iu, ju, :] = m
+        out[ju, iu, :] = m.conj()
+    return out
+
+
+@lru_cache(maxsize=64)
+def _index_sums(n_len: int) -> FloatArray:
+    out = _powers(n_len).sum(axis=0)
+    out.setflags(write=False)
+    return out
+
+
+@lru_cache(maxsize=64)
+def _index_range(n_len: int) -> FloatArray:
+    out = np.arange(n_len, dtype=np.float64)
+    out.setflags(write=False)
+    return out
+
+
+@lru_cache(maxsize=16)
+def _pair_indices(n_paths: int) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.intp], npt.NDArray[np.intp]]:
+    """(diagonal, upper-triangle rows, upper-triangle columns) index arrays (cached)."""
+    iu, ju = np.triu_indices(n_paths, 1)
+    return np.arange(n_paths), iu, ju
 
 
 def _coefficients(
@@ -134,13 +174,16 @@ def fisher_information(
     az = np.atleast_1d(np.asarray(azimuth_rad, dtype=np.float64))
     el = np.atleast_1d(np.asarray(elevation_rad, dtype=np.float64))
     g = np.atleast_1d(np.asarray(gain, dtype=np.complex128))
-    d = model.delay_response(tau, cfg)
+    # Phases per unit index of the model's factors (v2x_msgs_py.core.model: steering_z,
+    # steering_x, delay_response); the tests compare the result with model.fisher_information.
+    mk = _axis_moments(-2.0 * np.pi * cfg.subcarrier_spacing_hz * tau, cfg.n_subcarriers)
     if link is Link.DL:
-        one = np.ones((tau.shape[0], 1), dtype=np.complex128)
-        a_z, a_x = one, one
+        zero = np.zeros(tau.shape[0])
+        mz = mx = _axis_moments(zero, 1)
     else:
-        a_z, a_x = model.steering_z(el, cfg), model.steering_x(az, el, cfg)
-    mz, mx, mk = _axis_moments(a_z), _axis_moments(a_x), _axis_moments(d)
+        k0 = 2.0 * np.pi / cfg.wavelength_m
+        mz = _axis_moments(k0 * cfg.d_z_m * np.sin(el), cfg.n_z)
+        mx = _axis_moments(k0 * cfg.d_x_m * np.cos(el) * np.sin(az), cfg.n_x)
     gram = mz[:, :, _ORDER[0]] * mx[:, :, _ORDER[1]] * mk[:, :, _ORDER[2]]  # [P, P, 4, 4]
     c = _coefficients(tau, az, el, g, cfg, link)
     jhj = np.einsum("iap,ijpq,jbq->iajb", c.conj(), gram, c)

@@ -95,6 +95,10 @@ def test_edge_cases() -> None:
     assert none.dl_index is None and none.reason == "no DL path"
     fallback = identify_los(dl, ul, method="gated", prediction=None, cfg=CFG)
     assert (fallback.dl_index, fallback.ul_index) == (2, 2) and "without a prediction" in fallback.reason
+    # A prediction straight below the RSU (azimuth undefined) does not crash; the azimuth is
+    # then effectively not gated.
+    below = identify_los(dl, ul, method="gated", prediction=(np.array([0.0, 0.0, 0.0, 0.0]), np.eye(4)), cfg=CFG)
+    assert below.dl_index is None and np.isfinite(below.gate_d2)
     with pytest.raises(TrackerError, match="method="):
         identify_los(dl, ul, method="nearest", prediction=None, cfg=CFG)  # type: ignore[arg-type]
     with pytest.raises(TrackerError, match="gate_probability="):

@@ -195,3 +195,23 @@ def test_predictions_between_exchanges_use_the_node_clock(ros_context: Any) -> N
         np.testing.assert_allclose(track_from_ros(preds[0]).state[:2], pos[:2], atol=1e-6)
     finally:
         h.close()
+
+
+def test_process_pair_in_process_equals_the_core_tracker(ros_context: Any) -> None:
+    from v2x_msgs_py.conversions import paths_from_ros
+    from v2x_tracker.core.tracker import Tracker, TrackerParams
+    from v2x_tracker.errors import StampError
+
+    node = TrackerNode(context=ros_context, parameter_overrides=[Parameter("identification", value="earliest")])
+    try:
+        core = Tracker(CFG, TrackerParams(prior="first-fix"))
+        for k in range(3):
+            dl_msg, ul_msg, _ = _pair(k)
+            dl, ul = paths_from_ros(dl_msg), paths_from_ros(ul_msg)
+            a = node.process_pair(dl, ul)
+            b = core.step(dl.stamp_ns, dl, ul)
+            assert a.track == b.track and a.fix == b.fix
+        with pytest.raises(StampError):
+            node.process_pair(dl, ul)
+    finally:
+        node.destroy_node()

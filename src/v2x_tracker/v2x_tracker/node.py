@@ -108,8 +108,9 @@ PARAMETERS: dict[str, tuple[Any, ParameterDescriptor]] = {
     "prior": ("first-fix", _describe(f"prior, one of {list(PRIORS)}", _S)),
     "prior_mean": ([0.0, 0.0, 0.0, 0.0], _describe("prior mean [x m, y m, vx m/s, vy m/s] (prior=parameters)", _DA)),
     "prior_covariance_diag": ([1.0, 1.0, 1.0, 1.0], _describe(
-        "prior covariance diagonal [m^2, m^2, (m/s)^2, (m/s)^2]; with prior=first-fix its velocity part is "
-        "the start's velocity variance", _DA)),
+        "prior covariance diagonal [m^2, m^2, (m/s)^2, (m/s)^2] (prior=parameters)", _DA)),
+    "first_fix_velocity_variance_m2ps2": (400.0, _describe(
+        "velocity variance of a first-fix start (zero velocity) [(m/s)^2]", _D, lo=1e-6, hi=1e6)),
     "pairing_timeout_s": (0.5, _describe("wait for the other link of an exchange at most this long [s] (node clock)",
                                          _D, lo=0.001, hi=60.0)),
     "buffer_size": (16, _describe("maximum number of exchanges waiting for their pair [1]", _I, lo=1, hi=10000,
@@ -203,7 +204,7 @@ class TrackerNode(Node):
             prior=str(p["prior"]),
             prior_mean=prior_mean if p["prior"] == "parameters" else None,
             prior_covariance=np.diag(diag) if p["prior"] == "parameters" else None,
-            first_fix_velocity_variance_m2ps2=max(diag[2], diag[3]),
+            first_fix_velocity_variance_m2ps2=float(p["first_fix_velocity_variance_m2ps2"]),
         )
         timeout = float(p["pairing_timeout_s"])
         if not (math.isfinite(timeout) and timeout > 0):

@@ -105,7 +105,9 @@ def gate_distances(
     # (the tests compare with them); at this size numpy's per-call overhead dominates.
     rel = np.array([mean[0], mean[1], antenna_height_m]) - cfg.rsu_position
     vx, vy, vz = (rot.T @ rel).tolist()
-    rho2 = vx * vx + vy * vy
+    # Straight below the RSU the azimuth is undefined: clamp the horizontal distance to 1 um,
+    # which makes the predicted azimuth spread huge (the azimuth is then not gated).
+    rho2 = max(vx * vx + vy * vy, 1e-12)
     rho = math.sqrt(rho2)
     r2 = rho2 + vz * vz
     r = math.sqrt(r2)

@@ -178,3 +178,24 @@ def test_bad_arguments_name_the_field() -> None:
         E.eeclb(dl, ul, 0, 0, [1.0, np.nan, 1.5], CFG)
     with pytest.raises(TrackerError, match="noise_variance_w"):
         E.eeclb(dl, ul, 0, 0, pos, CFG, noise_variance_w=-1.0)
+
+
+def test_fixes_from_crb_distributed_channel_errors_have_covariance_r() -> None:
+    """Monte Carlo through the real fix: channel errors drawn from the per-link bounds
+    (1/J_DL for tau_DL, J_UL^-1 for (tau_UL, az, el)) give fixes whose horizontal sample
+    covariance is R_k (first order; 4000 draws, sampling error ~ 2 %, tolerance 8 %)."""
+    from v2x_tracker.core.fix import position_fix
+
+    pos = np.array([1.6, -30.0, 1.5])
+    dl, ul = syn.path_sets(pos, CFG, clock_bias_s=1e-7)
+    res = E.eeclb_detail(dl, ul, 0, 0, pos, CFG)
+    cov_eta = np.linalg.inv(res.channel_fim)
+    rng = np.random.default_rng(11)
+    draws = rng.multivariate_normal(np.zeros(4), cov_eta, size=4000)
+    fixes = np.array([position_fix(dl.delay_s[0] + e[0], ul.delay_s[0] + e[1], ul.azimuth_rad[0] + e[2],
+                                   ul.elevation_rad[0] + e[3], CFG) for e in draws])
+    sample = np.cov((fixes[:, :2] - pos[:2]).T)
+    r = res.covariance_m2
+    # compare in the whitened frame: R^-1/2 C R^-1/2 ~ I
+    l_inv = np.linalg.inv(np.linalg.cholesky(r))
+    np.testing.assert_allclose(l_inv @ sample @ l_inv.T, np.eye(2), atol=0.08)

@@ -215,3 +215,25 @@ def test_process_pair_in_process_equals_the_core_tracker(ros_context: Any) -> No
             node.process_pair(dl, ul)
     finally:
         node.destroy_node()
+
+
+def test_no_candidate_in_gate_is_diagnosed_and_the_prediction_published(ros_context: Any) -> None:
+    # A confident prior 30 m away from the truth: nothing is in the gate.
+    h = _Harness(ros_context, [
+        Parameter("identification", value="gated"),
+        Parameter("prior", value="parameters"),
+        Parameter("prior_mean", Parameter.Type.DOUBLE_ARRAY, [1.6, -40.0, 0.0, 14.0]),
+        Parameter("prior_covariance_diag", Parameter.Type.DOUBLE_ARRAY, [0.01, 0.01, 0.01, 0.01]),
+    ])
+    try:
+        dl, ul, _ = _pair(0)
+        h.dl_pub.publish(dl)
+        h.ul_pub.publish(ul)
+        assert h.spin_until(lambda: len(h.tracks) == 1 and len(h.reports()) >= 1)
+        rep = h.reports()[-1]
+        assert rep.value("updated") == "false" and rep.value("in_gate") == "false"
+        assert rep.value("n_candidates") == "0" and "no pair in gate" in (rep.value("skipped_reason") or "")
+        assert rep.level == 1 and len(h.fixes) == 0
+        np.testing.assert_allclose(track_from_ros(h.tracks[-1]).state[:2], [1.6, -40.0])
+    finally:
+        h.close()

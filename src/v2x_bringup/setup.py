@@ -19,6 +19,10 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
+            "recorder_node = v2x_bringup.recorder:main",
+            "player_node = v2x_bringup.player:main",
+            "v2x-bag = v2x_bringup.bagtool:main",
+            "v2x-score = v2x_bringup.score:main",
         ],
     },
 )

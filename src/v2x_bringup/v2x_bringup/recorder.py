@@ -1,0 +1,466 @@
+"""``recorder_node``: record topics of the graph to a rosbag2 MCAP bag (SPEC section 8, issue 6).
+
+Raw (serialized) subscriptions with the QoS of the contract (``v2x_msgs_py.qos.profile_for``:
+the latched scene is transient local, data topics reliable with depth 200, /clock) write every
+received message unchanged through :class:`v2x_bringup.bagtool.BagWriter`: rosbag2 metadata
+version 9, MCAP with the ros2 profile, message definitions (ROS 2 Jazzy) embedded, and the QoS
+offered by the publishers found at the first message of each topic recorded. The log time of a
+message is its receive time on the node's clock (the wall clock, or /clock with
+``use_sim_time``), as ``ros2 bag record`` does.
+
+Chunks of at most ``chunk_size_bytes`` are flushed to the operating system when they close,
+and the pending chunk is closed every ``flush_period_s``: a recorder killed with SIGKILL leaves
+a bag readable up to its last chunk after ``v2x-bag repair``. SIGINT and SIGTERM finish the bag
+(summary, metadata.yaml). /diagnostics reports per topic how many messages were received and
+how many are on disk (in closed chunks); the counts are printed at exit.
+
+Parameters (validated at start; a bad one stops the node with a message naming it):
+``bag_path`` (""), ``run_name`` (""), ``topics`` (every topic of the contract),
+``chunk_size_bytes``, ``flush_period_s``, ``queue_depth``, ``overwrite``, ``diagnostics_period_s``.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import importlib
+import re
+import shutil
+import signal
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    ParameterType,
+)
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+from rclpy.subscription import Subscription
+from rosbags.interfaces import Connection, Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+from v2x_msgs_py import DiagnosticLevel, DiagnosticReport, conversions, qos, topics
+
+from .bagtool import DEFAULT_CHUNK_SIZE_BYTES, MAX_CHUNK_SIZE_BYTES, BagWriter, typestore
+from .errors import BagError, ParameterError
+
+_TYPE_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]*/msg/[A-Z][A-Za-z0-9]*$")
+_INFINITE_NS = 2**63 - 1
+
+
+def default_bag_path(run_name: str, now: _dt.datetime | None = None) -> Path:
+    """``bags/<run_name>/`` or ``bags/<UTC timestamp>/`` (e.g. ``bags/20261213T074012Z``)."""
+    if run_name:
+        return Path("bags") / run_name
+    stamp = (now or _dt.datetime.now(_dt.UTC)).strftime("%Y%m%dT%H%M%SZ")
+    return Path("bags") / stamp
+
+
+def parse_topic_spec(spec: str) -> tuple[str, str]:
+    """``"/topic"`` (a topic of the contract) or ``"/topic:pkg/msg/Type"`` -> (topic, type)."""
+    name, sep, msgtype = spec.partition(":")
+    name = name.strip()
+    if not name:
+        raise ParameterError(f"topics: empty topic name in {spec!r}")
+    if not sep:
+        if name not in topics.TOPIC_TYPES:
+            raise ParameterError(
+                f"topics: {name!r} is not a topic of the contract; give its type as '{name}:pkg/msg/Type'"
+            )
+        return name, topics.TOPIC_TYPES[name]
+    msgtype = msgtype.strip()
+    if not _TYPE_RE.match(msgtype):
+        raise ParameterError(f"topics: type {msgtype!r} of {name!r} is not of the form pkg/msg/Type")
+    return name, msgtype
+
+
+def message_class(msgtype: str) -> Any:
+    """The rclpy message class of ``pkg/msg/Type``."""
+    pkg, _, name = msgtype.split("/")
+    try:
+        return getattr(importlib.import_module(f"{pkg}.msg"), name)
+    except (ImportError, AttributeError) as exc:
+        raise ParameterError(f"message type {msgtype!r} cannot be imported: {exc}") from None
+
+
+def _qos_time(ns: int) -> QosTime:
+    ns = min(int(ns), _INFINITE_NS)
+    sec, nsec = divmod(ns, 1_000_000_000)
+    return QosTime(int(sec), int(nsec))
+
+
+def qos_to_rosbags(profile: QoSProfile) -> Qos:
+    """An rclpy QoS profile as rosbags' Qos (by policy name; durations in sec/nsec)."""
+
+    def pick(enum: Any, value: Any) -> Any:
+        name = getattr(value, "name", None)
+        if name is None or name not in enum.__members__:
+            return enum.UNKNOWN
+        return enum[name]
+
+    return Qos(
+        pick(QosHistory, profile.history),
+        int(profile.depth),
+        pick(QosReliability, profile.reliability),
+        pick(QosDurability, profile.durability),
+        _qos_time(profile.deadline.nanoseconds),
+        _qos_time(profile.lifespan.nanoseconds),
+        pick(QosLiveliness, profile.liveliness),
+        _qos_time(profile.liveliness_lease_duration.nanoseconds),
+        bool(profile.avoid_ros_namespace_conventions),
+    )
+
+
+def subscription_qos(topic: str, queue_depth: int) -> QoSProfile:
+    """The contract profile of ``topic`` (reliability, durability) with a reader history of
+    at least ``queue_depth``: a burst that the executor has not yet taken is kept, not
+    overwritten (KEEP_LAST drops the oldest sample once the history is full)."""
+    base = qos.profile_for(topic)
+    return QoSProfile(
+        history=base.history,
+        depth=max(int(base.depth), int(queue_depth)),
+        reliability=base.reliability,
+        durability=base.durability,
+    )
+
+
+class _TopicState:
+    __slots__ = ("connection", "gaps", "last_seq", "multi_publisher", "msgtype", "received", "sub", "topic")
+
+    def __init__(self, topic: str, msgtype: str) -> None:
+        self.topic = topic
+        self.msgtype = msgtype
+        self.connection: Connection | None = None
+        self.received = 0
+        self.last_seq: int | None = None
+        self.gaps = 0
+        self.multi_publisher = False
+        self.sub: Subscription | None = None
+
+
+class RecorderNode(Node):
+    """Records raw messages to a rosbag2 MCAP bag; see the module docstring."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("recorder", **kwargs)
+        self._closed: dict[str, int] | None = None
+        self._writer: BagWriter | None = None
+        self._write_errors = 0
+        self._warnings: list[str] = []
+        try:
+            self._declare()
+            self._configure()
+        except BaseException:
+            self._abort()
+            self.destroy_node()
+            raise
+
+    # ------------------------------------------------------------------ parameters
+    def _declare(self) -> None:
+        str_t, arr_t = ParameterType.PARAMETER_STRING, ParameterType.PARAMETER_STRING_ARRAY
+        self.declare_parameter(
+            "bag_path", "", ParameterDescriptor(type=str_t, description="bag directory to create; '' = bags/<run_name or UTC timestamp>/")
+        )
+        self.declare_parameter("run_name", "", ParameterDescriptor(type=str_t, description="run name (default bag directory name, custom_data)"))
+        self.declare_parameter(
+            "topics",
+            list(topics.TOPIC_TYPES),
+            ParameterDescriptor(type=arr_t, description="topics to record: contract names, or 'name:pkg/msg/Type' for others"),
+        )
+        self.declare_parameter(
+            "chunk_size_bytes",
+            DEFAULT_CHUNK_SIZE_BYTES,
+            ParameterDescriptor(
+                type=ParameterType.PARAMETER_INTEGER,
+                description="MCAP chunk size [bytes]; a chunk is flushed to disk when it closes",
+                integer_range=[IntegerRange(from_value=1024, to_value=MAX_CHUNK_SIZE_BYTES, step=1)],
+            ),
+        )
+        self.declare_parameter(
+            "flush_period_s",
+            1.0,
+            ParameterDescriptor(
+                type=ParameterType.PARAMETER_DOUBLE,
+                description="close and flush the pending chunk this often [s] (bounds what a SIGKILL loses)",
+                floating_point_range=[FloatingPointRange(from_value=0.01, to_value=3600.0, step=0.0)],
+            ),
+        )
+        self.declare_parameter(
+            "diagnostics_period_s",
+            1.0,
+            ParameterDescriptor(
+                type=ParameterType.PARAMETER_DOUBLE,
+                description="period of the /diagnostics report [s]",
+                floating_point_range=[FloatingPointRange(from_value=0.01, to_value=3600.0, step=0.0)],
+            ),
+        )
+        self.declare_parameter(
+            "queue_depth",
+            1000,
+            ParameterDescriptor(
+                type=ParameterType.PARAMETER_INTEGER,
+                description="history depth of each subscription [messages] (reader side; >= the publishers')",
+                integer_range=[IntegerRange(from_value=1, to_value=100_000, step=1)],
+            ),
+        )
+        self.declare_parameter(
+            "overwrite",
+            False,
+            ParameterDescriptor(type=ParameterType.PARAMETER_BOOL, description="replace an existing bag at bag_path"),
+        )
+
+    def _configure(self) -> None:
+        run_name = str(self.get_parameter("run_name").value)
+        if run_name and (("/" in run_name) or run_name in (".", "..")):
+            raise ParameterError(f"run_name={run_name!r} must be a plain directory name")
+        bag_param = str(self.get_parameter("bag_path").value)
+        bag = Path(bag_param) if bag_param else default_bag_path(run_name)
+        overwrite = bool(self.get_parameter("overwrite").value)
+        specs = list(self.get_parameter("topics").value or [])
+        if not specs:
+            raise ParameterError("topics=[] names no topic to record")
+        states: dict[str, _TopicState] = {}
+        for spec in specs:
+            name, msgtype = parse_topic_spec(str(spec))
+            if msgtype not in typestore().fielddefs:
+                raise ParameterError(f"topics: type {msgtype!r} of {name!r} is unknown to the ROS 2 Jazzy typestore")
+            resolved = self.resolve_topic_name(name)
+            if resolved in states:
+                raise ParameterError(f"topics: {name!r} is given twice")
+            states[resolved] = _TopicState(resolved, msgtype)
+        queue_depth = int(self.get_parameter("queue_depth").value)
+        if not 1 <= queue_depth <= 100_000:
+            raise ParameterError(f"queue_depth={queue_depth} must be in [1, 100000]")
+        chunk = int(self.get_parameter("chunk_size_bytes").value)
+        if not 1024 <= chunk <= MAX_CHUNK_SIZE_BYTES:
+            raise ParameterError(f"chunk_size_bytes={chunk} must be in [1024, {MAX_CHUNK_SIZE_BYTES}]")
+        flush_s = float(self.get_parameter("flush_period_s").value)
+        diag_s = float(self.get_parameter("diagnostics_period_s").value)
+        for pname, v in (("flush_period_s", flush_s), ("diagnostics_period_s", diag_s)):
+            if not 0.01 <= v <= 3600.0:
+                raise ParameterError(f"{pname}={v} must be in [0.01, 3600] s")
+        if bag.exists():
+            if not overwrite:
+                raise ParameterError(f"bag_path={str(bag)!r} exists; set overwrite:=true to replace it")
+            _remove_bag(bag)
+        self.bag_path = bag
+        self.run_name = run_name or bag.name
+        writer = BagWriter(bag, chunk_size_bytes=chunk)
+        try:
+            writer.open()
+        except Exception as exc:
+            raise ParameterError(f"bag_path={str(bag)!r} cannot be created: {exc}") from None
+        self._writer = writer
+        writer.set_custom_data("run_name", self.run_name)
+        writer.set_custom_data("recorder", "v2x_bringup recorder_node")
+        self._topics = states
+        for st in states.values():
+            cls = message_class(st.msgtype)
+            st.sub = self.create_subscription(
+                cls, st.topic, self._make_callback(st), subscription_qos(st.topic, queue_depth), raw=True
+            )
+        self._diag_pub = self.create_publisher(
+            message_class(topics.TOPIC_TYPES[topics.DIAGNOSTICS]), "diagnostics", qos.DATA
+        )
+        self._flush_timer = self.create_timer(flush_s, self._flush)
+        self._diag_timer = self.create_timer(diag_s, self.publish_diagnostics)
+        self.get_logger().info(f"recording {len(states)} topics to {bag}")
+
+    # ------------------------------------------------------------------ recording
+    def _make_callback(self, st: _TopicState) -> Any:
+        def callback(data: bytes, info: dict[str, Any]) -> None:
+            self._on_message(st, data, info)
+
+        return callback
+
+    def _connection(self, st: _TopicState) -> Connection:
+        assert self._writer is not None
+        offered: list[Qos] = []
+        rihs01: str | None = None
+        for ep in self.get_publishers_info_by_topic(st.topic):
+            offered.append(qos_to_rosbags(ep.qos_profile))
+            h = str(ep.topic_type_hash)
+            if h.startswith("RIHS01_"):
+                rihs01 = rihs01 or h
+        if not offered:
+            offered = [qos_to_rosbags(qos.profile_for(st.topic))]
+        expected = typestore().hash_rihs01(st.msgtype)
+        if rihs01 and rihs01 != expected:
+            warn = f"{st.topic}: publisher type hash {rihs01} differs from the Jazzy {st.msgtype} hash {expected}"
+            self._warnings.append(warn)
+            self.get_logger().warning(warn)
+        return self._writer.add_topic(st.topic, st.msgtype, offered, rihs01=expected)
+
+    def _on_message(self, st: _TopicState, data: bytes, info: dict[str, Any]) -> None:
+        if self._writer is None or self._closed is not None:
+            return
+        stamp_ns = self.get_clock().now().nanoseconds
+        try:
+            if st.connection is None:
+                st.connection = self._connection(st)
+            self._writer.write(st.connection, stamp_ns, data)
+        except Exception as exc:  # a full disk must not kill the node: report it
+            self._write_errors += 1
+            self.get_logger().error(f"cannot write a message of {st.topic}: {exc}", throttle_duration_sec=5.0)
+            return
+        st.received += 1
+        seq = info.get("publication_sequence_number") if isinstance(info, dict) else None
+        if isinstance(seq, int) and not st.multi_publisher:
+            if st.last_seq is not None:
+                if seq <= st.last_seq:
+                    st.multi_publisher = True  # several publishers interleave: gaps are not observable
+                elif seq > st.last_seq + 1:
+                    st.gaps += seq - st.last_seq - 1
+            st.last_seq = seq
+
+    def _flush(self) -> None:
+        if self._writer is not None and self._closed is None:
+            try:
+                self._writer.flush()
+            except Exception as exc:
+                self._write_errors += 1
+                self.get_logger().error(f"cannot flush the bag: {exc}", throttle_duration_sec=5.0)
+
+    # ------------------------------------------------------------------ reporting
+    @property
+    def counts(self) -> dict[str, int]:
+        """Messages written per topic (every configured topic, 0 if none arrived)."""
+        if self._closed is not None:
+            return dict(self._closed)
+        return {t: st.received for t, st in self._topics.items()}
+
+    def durable_counts(self) -> dict[str, int]:
+        """Messages per topic already in closed, flushed chunks."""
+        if self._closed is not None:
+            return dict(self._closed)
+        on_disk = self._writer.durable_counts() if self._writer is not None else {}
+        return {t: on_disk.get(t, 0) for t in self._topics}
+
+    def report(self) -> DiagnosticReport:
+        values: list[tuple[str, str]] = [("bag_path", str(self.bag_path)), ("run_name", self.run_name)]
+        if self._writer is not None and self._writer.storage is not None:
+            values += [
+                ("chunks_closed", str(self._writer.chunks_closed)),
+                ("bytes_flushed", str(self._writer.bytes_flushed)),
+            ]
+        durable = self.durable_counts()
+        gaps = 0
+        for t, st in self._topics.items():
+            values.append((f"received:{t}", str(st.received)))
+            values.append((f"flushed:{t}", str(durable.get(t, 0))))
+            if st.gaps:
+                values.append((f"sequence_gaps:{t}", str(st.gaps)))
+            gaps += st.gaps
+        values.append(("write_errors", str(self._write_errors)))
+        level = DiagnosticLevel.OK
+        message = f"{sum(st.received for st in self._topics.values())} messages recorded"
+        if self._write_errors or gaps:
+            level = DiagnosticLevel.ERROR
+            message += f"; {self._write_errors} write errors, {gaps} messages missed by the middleware"
+        elif self._warnings:
+            level = DiagnosticLevel.WARN
+            message += "; " + "; ".join(self._warnings[-3:])
+        return DiagnosticReport(
+            name=f"{self.get_name()}: bag", level=level, message=message, values=tuple(values), hardware_id="recorder"
+        )
+
+    def publish_diagnostics(self) -> None:
+        if self._closed is not None:
+            return
+        self._diag_pub.publish(conversions.diagnostics_to_ros(self.get_clock().now().nanoseconds, [self.report()]))
+
+    # ------------------------------------------------------------------ closing
+    def close(self) -> dict[str, int]:
+        """Finish the bag (summary, metadata.yaml); idempotent. Returns messages per topic."""
+        if self._closed is not None:
+            return dict(self._closed)
+        counts = {t: st.received for t, st in self._topics.items()}
+        for st in self._topics.values():
+            if st.sub is not None:
+                try:
+                    self.destroy_subscription(st.sub)
+                except Exception:  # the context may already be shut down (SIGINT)
+                    pass
+                st.sub = None
+        writer, self._writer = self._writer, None
+        self._closed = counts
+        if writer is not None:
+            try:
+                writer.close()
+            except Exception as exc:
+                writer.abort()
+                raise BagError(f"{self.bag_path}: cannot finish the bag: {exc} (run `v2x-bag repair` on it)") from exc
+        return dict(counts)
+
+    def _abort(self) -> None:
+        writer, self._writer = self._writer, None
+        if writer is not None:
+            writer.abort()
+
+    def destroy_node(self) -> None:
+        if self._closed is None and self._writer is not None:
+            self.close()
+        super().destroy_node()
+
+
+def _remove_bag(bag: Path) -> None:
+    """Remove an existing bag directory, refusing anything that does not look like one."""
+    if bag.is_dir():
+        names = {p.name for p in bag.iterdir()}
+        looks_like_bag = "metadata.yaml" in names or any(n.endswith(".mcap") for n in names)
+        if not looks_like_bag:
+            raise ParameterError(f"bag_path={str(bag)!r} exists and is not a bag; not removing it")
+        shutil.rmtree(bag)
+    else:
+        raise ParameterError(f"bag_path={str(bag)!r} exists and is not a directory")
+
+
+def format_counts(counts: dict[str, int]) -> str:
+    width = max([len(t) for t in counts] + [5])
+    lines = [f"  {t:<{width}}  {n:>9}" for t, n in sorted(counts.items())]
+    lines.append(f"  {'total':<{width}}  {sum(counts.values()):>9}")
+    return "\n".join(lines)
+
+
+def main(args: Sequence[str] | None = None) -> None:
+    """Record until SIGINT/SIGTERM, then finish the bag and print the counts."""
+    rclpy.init(args=args)
+    node: RecorderNode | None = None
+    try:
+        node = RecorderNode()
+    except ParameterError as exc:
+        print(f"recorder_node: {exc}", file=sys.stderr)
+        if rclpy.ok():
+            rclpy.shutdown()
+        sys.exit(2)
+    # rclpy's handlers shut the context down on SIGINT; do the same on SIGTERM explicitly so
+    # that spin returns and the bag is finished whatever rclpy's signal options are.
+    previous = signal.getsignal(signal.SIGTERM)
+
+    def on_term(signum: int, frame: Any) -> None:
+        if rclpy.ok():
+            rclpy.try_shutdown()
+
+    signal.signal(signal.SIGTERM, on_term)
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        counts = node.close()
+        print(f"recorder_node: wrote {node.bag_path}:\n{format_counts(counts)}", flush=True)
+        executor.remove_node(node)
+        node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,117 @@
+"""Shared helpers of the bag tests: contract messages, bounded spinning, /dev/shm hygiene."""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from v2x_msgs_py import conversions
+from v2x_msgs_py.types import (
+    ChannelObservation,
+    DiagnosticLevel,
+    DiagnosticReport,
+    GroundTruth,
+    Link,
+    PathSet,
+    PositionFix,
+    SceneMarkers,
+    TrackEstimate,
+)
+
+
+def contract_messages(k: int, rng: np.random.Generator) -> dict[str, Any]:
+    """One message of every non-latched topic of SPEC section 8 for exchange ``k``."""
+    from rosgraph_msgs.msg import Clock
+
+    stamp = 1_000_000_000 + k * 100_000_000
+    ul = rng.normal(size=(2, 4, 288)) + 1j * rng.normal(size=(2, 4, 288))
+    dl = rng.normal(size=(1, 1, 288)) + 1j * rng.normal(size=(1, 1, 288))
+    paths = PathSet(Link.UL, stamp, rng.random(3) * 1e-7, rng.random(3), rng.random(3), rng.normal(size=3) + 0j)
+    cru_paths = PathSet(Link.DL, stamp, rng.random(2) * 1e-7, np.zeros(2), np.zeros(2), rng.normal(size=2) + 1j)
+    pos = np.array([1.6, -70.0 + 1.4 * k, 1.5])
+    truth = GroundTruth(stamp, pos, np.array([0.0, 14.0, 0.0]), k)
+    fix = PositionFix(stamp, pos + [0.1, -0.2, 0.0], np.array([[0.04, 0.01], [0.01, 0.09]]))
+    track = TrackEstimate(stamp, np.array([pos[0], pos[1], 0.0, 14.0]), np.diag([0.02, 0.03, 0.1, 0.1]), 1.5)
+    diag = [DiagnosticReport("test: pub", DiagnosticLevel.OK, f"exchange {k}", (("k", str(k)),))]
+    return {
+        "/v2x/rsu/csi": conversions.observation_to_ros(ChannelObservation(Link.UL, stamp, ul)),
+        "/v2x/cru/csi": conversions.observation_to_ros(ChannelObservation(Link.DL, stamp, dl)),
+        "/v2x/truth": conversions.truth_to_ros(truth),
+        "/v2x/rsu/paths": conversions.paths_to_ros(paths),
+        "/v2x/cru/paths": conversions.paths_to_ros(cru_paths),
+        "/v2x/fix": conversions.fix_to_ros(fix),
+        "/v2x/track": conversions.track_to_ros(track),
+        "/diagnostics": conversions.diagnostics_to_ros(stamp, diag),
+        "/clock": Clock(clock=conversions.stamp_to_ros(stamp)),
+    }
+
+
+def scene_message() -> Any:
+    scene = SceneMarkers(
+        np.array([[45.0, 45.0, 15.0], [-45.0, 45.0, 15.0], [45.0, -45.0, 15.0], [-45.0, -45.0, 15.0]]),
+        np.full((4, 3), [50.0, 50.0, 30.0]),
+        np.array([0.0, 0.0, 10.0]),
+        np.array([[1.6, -70.0, 1.5], [1.6, 70.0, 1.5]]),
+    )
+    return conversions.scene_to_ros(scene)
+
+
+def spin_until(executor: Any, done: Callable[[], bool], timeout_s: float = 10.0, step_s: float = 0.02) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if done():
+            return True
+        executor.spin_once(timeout_sec=step_s)
+    return done()
+
+
+def _open_paths() -> set[str]:
+    """Every /dev/shm path some live process holds open or mapped."""
+    held: set[str] = set()
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit():
+            continue
+        try:
+            for fd in os.listdir(f"/proc/{pid}/fd"):
+                try:
+                    target = os.readlink(f"/proc/{pid}/fd/{fd}")
+                except OSError:
+                    continue
+                if target.startswith("/dev/shm/"):
+                    held.add(target)
+            with open(f"/proc/{pid}/maps", encoding="utf-8", errors="replace") as maps:
+                for line in maps:
+                    if "/dev/shm/" in line:
+                        held.add(line[line.index("/dev/shm/") :].strip().removesuffix(" (deleted)"))
+        except OSError:
+            continue
+    return held
+
+
+def shm_snapshot() -> set[str]:
+    return {str(p) for p in Path("/dev/shm").glob("*fastrtps*")}
+
+
+def cleanup_shm(before: set[str]) -> list[str]:
+    """Remove Fast DDS /dev/shm files created since ``before`` whose owners are gone."""
+    new = shm_snapshot() - before
+    if not new:
+        return []
+    held = _open_paths()
+    removed = []
+    for path in sorted(new - held):
+        try:
+            os.unlink(path)
+            removed.append(path)
+        except OSError:
+            pass
+    return removed
+
+
+def finite(x: float) -> bool:
+    return math.isfinite(x)

@@ -1,0 +1,188 @@
+"""recorder_node records real topics; rosbags and the mcap reader read back the same bytes."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+
+_spec = importlib.util.spec_from_file_location("bag_helpers", Path(__file__).with_name("bag_helpers.py"))
+assert _spec and _spec.loader
+bag_helpers = importlib.util.module_from_spec(_spec)
+sys.modules["bag_helpers"] = bag_helpers
+_spec.loader.exec_module(bag_helpers)
+
+N_EXCHANGES = 12
+
+
+def _record(ros_context: Any, bag: Path, n: int) -> tuple[dict[str, list[bytes]], Any, dict[str, str]]:
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from rclpy.serialization import serialize_message
+    from v2x_msgs_py import qos, topics
+
+    from v2x_bringup.recorder import RecorderNode, message_class
+
+    pub_node = Node("bag_test_publisher", context=ros_context)
+    pubs = {
+        t: pub_node.create_publisher(message_class(mt), t, qos.profile_for(t)) for t, mt in topics.TOPIC_TYPES.items()
+    }
+    sent: dict[str, list[bytes]] = defaultdict(list)
+    # The latched scene goes out before the recorder exists: transient local must deliver it.
+    # Messages go out pre-serialized (raw publish) so that the bytes on the wire are known:
+    # rclpy's serializer leaves CDR padding bytes uninitialised, so two serialisations of one
+    # message may differ in their padding.
+    scene = serialize_message(bag_helpers.scene_message())
+    pubs[topics.SCENE].publish(scene)
+    sent[topics.SCENE].append(scene)
+
+    rec = RecorderNode(
+        context=ros_context,
+        parameter_overrides=[
+            Parameter("bag_path", value=str(bag)),
+            Parameter("chunk_size_bytes", value=64 * 1024),
+            Parameter("diagnostics_period_s", value=3600.0),  # keep its own reports off /diagnostics
+        ],
+    )
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(pub_node)
+    ex.add_node(rec)
+    try:
+        assert bag_helpers.spin_until(ex, lambda: all(p.get_subscription_count() >= 1 for p in pubs.values()))
+        hashes = {t: str(pub_node.get_publishers_info_by_topic(t)[0].topic_type_hash) for t in pubs}
+        rng = np.random.default_rng(1)
+        for k in range(n):
+            for topic, msg in bag_helpers.contract_messages(k, rng).items():
+                raw = serialize_message(msg)
+                pubs[topic].publish(raw)
+                sent[topic].append(raw)
+            ex.spin_once(timeout_sec=0.0)
+        want = {t: len(v) for t, v in sent.items()}
+        ok = bag_helpers.spin_until(ex, lambda: rec.counts == {**dict.fromkeys(pubs, 0), **want})
+        assert ok, sorted(set(rec.counts.items()) ^ set(want.items()))
+        counts = rec.close()
+        assert rec.close() == counts  # idempotent
+    finally:
+        ex.remove_node(rec)
+        ex.remove_node(pub_node)
+        rec.destroy_node()
+        pub_node.destroy_node()
+        ex.shutdown()
+    return sent, counts, hashes
+
+
+@pytest.fixture
+def recorded(ros_context: Any, tmp_path: Path) -> tuple[Path, dict[str, list[bytes]], dict[str, int], dict[str, str]]:
+    bag = tmp_path / "run"
+    sent, counts, hashes = _record(ros_context, bag, N_EXCHANGES)
+    return bag, sent, counts, hashes
+
+
+def test_recorded_bag_reads_back_bit_exact(recorded: Any) -> None:
+    from rosbags.rosbag2 import Reader
+    from v2x_msgs_py import topics
+
+    bag, sent, counts, hashes = recorded
+    assert counts == {t: len(v) for t, v in sent.items()}
+    assert counts[topics.SCENE] == 1 and counts[topics.RSU_CSI] == N_EXCHANGES
+
+    got: dict[str, list[bytes]] = defaultdict(list)
+    with Reader(bag) as reader:
+        assert {c.topic: c.msgcount for c in reader.connections} == counts
+        by_topic = {c.topic: c for c in reader.connections}
+        for topic, msgtype in topics.TOPIC_TYPES.items():
+            conn = by_topic[topic]
+            assert conn.msgtype == msgtype
+            assert conn.msgdef.data, f"{topic}: no message definition embedded"
+            assert conn.digest == hashes[topic], f"{topic}: type hash differs from the publisher's"
+            # /diagnostics has two publishers: the test's and the recorder's own.
+            offered_all = conn.ext.offered_qos_profiles
+            assert len(offered_all) == (2 if topic == topics.DIAGNOSTICS else 1), (topic, offered_all)
+            want_durability = "TRANSIENT_LOCAL" if topic == topics.SCENE else "VOLATILE"
+            for offered in offered_all:
+                assert offered.durability.name == want_durability and offered.reliability.name == "RELIABLE"
+        last = 0
+        for conn, t_ns, data in reader.messages():
+            assert t_ns >= last
+            last = t_ns
+            got[conn.topic].append(bytes(data))
+    assert dict(got) == dict(sent)
+
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["version"] == 9 and meta["storage_identifier"] == "mcap"
+    assert meta["message_count"] == sum(counts.values())
+
+
+def test_recorded_bag_reads_back_with_the_mcap_reader(recorded: Any) -> None:
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    from v2x_msgs_py import conversions, topics
+
+    bag, sent, _counts, _hashes = recorded
+    (mcap_file,) = bag.glob("*.mcap")
+    got: dict[str, list[bytes]] = defaultdict(list)
+    decoded: dict[str, list[Any]] = defaultdict(list)
+    with mcap_file.open("rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        header = reader.get_header()
+        assert header.profile == "ros2"
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        assert summary.statistics.message_count == sum(len(v) for v in sent.values())
+        for schema in summary.schemas.values():
+            assert schema.encoding == "ros2msg" and schema.data
+        for ch in summary.channels.values():
+            assert ch.message_encoding == "cdr"
+            assert "offered_qos_profiles" in ch.metadata and ch.metadata["topic_type_hash"].startswith("RIHS01_")
+        for _schema, channel, message, ros_msg in reader.iter_decoded_messages():
+            got[channel.topic].append(bytes(message.data))
+            decoded[channel.topic].append(ros_msg)
+    assert dict(got) == dict(sent)
+    # The independent decoder gives the same content as the conversions that made it.
+    rng = np.random.default_rng(1)
+    for k in range(N_EXCHANGES):
+        want = bag_helpers.contract_messages(k, rng)
+        obs = conversions.observation_from_ros(decoded[topics.RSU_CSI][k])
+        assert obs == conversions.observation_from_ros(want[topics.RSU_CSI])
+        assert conversions.truth_from_ros(decoded[topics.TRUTH][k]) == conversions.truth_from_ros(want[topics.TRUTH])
+        assert conversions.paths_from_ros(decoded[topics.RSU_PATHS][k]) == conversions.paths_from_ros(
+            want[topics.RSU_PATHS]
+        )
+    scene = conversions.scene_from_ros(decoded[topics.SCENE][0])
+    assert scene.rsu_position_m.tolist() == [0.0, 0.0, 10.0]
+
+
+def test_recorder_refuses_bad_parameters(ros_context: Any, tmp_path: Path) -> None:
+    from rclpy.parameter import Parameter
+
+    from v2x_bringup.errors import ParameterError
+    from v2x_bringup.recorder import RecorderNode
+
+    existing = tmp_path / "exists"
+    existing.mkdir()
+    (existing / "notes.txt").write_text("keep me")
+    cases = [
+        ([Parameter("bag_path", value=str(existing))], "exists; set overwrite"),
+        ([Parameter("bag_path", value=str(existing)), Parameter("overwrite", value=True)], "is not a bag"),
+        ([Parameter("bag_path", value=str(tmp_path / "a")), Parameter("topics", value=["/nope"])], "'/nope' is not a topic"),
+        (
+            [Parameter("bag_path", value=str(tmp_path / "b")), Parameter("topics", value=["/x:bad/Type"])],
+            "not of the form",
+        ),
+        (
+            [Parameter("bag_path", value=str(tmp_path / "c")), Parameter("topics", value=["/x:foo_msgs/msg/Bar"])],
+            "unknown to the ROS 2 Jazzy typestore",
+        ),
+    ]
+    for overrides, match in cases:
+        with pytest.raises(ParameterError, match=match):
+            RecorderNode(context=ros_context, parameter_overrides=overrides)
+    assert (existing / "notes.txt").read_text() == "keep me"
+    assert not (tmp_path / "a").exists()

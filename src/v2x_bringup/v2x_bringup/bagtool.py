@@ -212,11 +212,22 @@ def _scan_file(path: Path) -> McapScan:
     size = path.stat().st_size
     if size == 0:
         raise McapFormatError(f"{path}: the file is empty (0 bytes)")
-    with path.open("rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+    problem = ""
+    scan: McapScan | None = None
+    with path.open("rb") as f:
+        mm = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
         try:
-            return scan_mcap(mm, decompressors=cast(Mapping[str, Any], DECOMPRESSORS))
+            scan = scan_mcap(mm, decompressors=cast(Mapping[str, Any], DECOMPRESSORS))
         except McapFormatError as exc:
-            raise McapFormatError(f"{path}: {exc}") from None
+            problem = str(exc)
+        # Views into the map die with the scan's frames; only then can it close.
+        try:
+            mm.close()
+        except BufferError:
+            pass
+    if scan is None:
+        raise McapFormatError(f"{path}: {problem}")
+    return scan
 
 
 # --------------------------------------------------------------------------- repair

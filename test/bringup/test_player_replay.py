@@ -1,0 +1,211 @@
+"""player_node replays a bag: same bytes, same order, recorded timing and QoS, /clock."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+_spec = importlib.util.spec_from_file_location("bag_helpers", Path(__file__).with_name("bag_helpers.py"))
+assert _spec and _spec.loader
+bag_helpers = importlib.util.module_from_spec(_spec)
+sys.modules["bag_helpers"] = bag_helpers
+_spec.loader.exec_module(bag_helpers)
+
+T0_NS = 5_000_000_000
+PERIOD_NS = 100_000_000
+N = 8
+REPLAYED = ("/v2x/rsu/csi", "/v2x/truth", "/v2x/track")
+
+
+def _write_bag(bag: Path) -> dict[str, list[tuple[int, bytes]]]:
+    """A bag of N exchanges (log time = T0 + k * 100 ms + topic index * 1 ms) and the scene."""
+    from rclpy.serialization import serialize_message
+    from v2x_msgs_py import qos, topics
+
+    from v2x_bringup.bagtool import BagWriter
+    from v2x_bringup.recorder import qos_to_rosbags
+
+    w = BagWriter(bag)
+    w.open()
+    conns = {
+        t: w.add_topic(t, mt, [qos_to_rosbags(qos.profile_for(t))]) for t, mt in topics.TOPIC_TYPES.items()
+    }
+    written: dict[str, list[tuple[int, bytes]]] = {t: [] for t in conns}
+    scene = serialize_message(bag_helpers.scene_message())
+    w.write(conns[topics.SCENE], T0_NS, scene)
+    written[topics.SCENE].append((T0_NS, scene))
+    rng = np.random.default_rng(5)
+    for k in range(N):
+        for i, (topic, msg) in enumerate(bag_helpers.contract_messages(k, rng).items()):
+            t_ns = T0_NS + k * PERIOD_NS + i * 1_000_000
+            raw = serialize_message(msg)
+            w.write(conns[topic], t_ns, raw)
+            written[topic].append((t_ns, raw))
+    w.close()
+    return written
+
+
+@pytest.fixture
+def bag(tmp_path: Path) -> tuple[Path, dict[str, list[tuple[int, bytes]]]]:
+    path = tmp_path / "replay"
+    return path, _write_bag(path)
+
+
+class _Listener:
+    def __init__(self, ros_context: Any, topic_names: tuple[str, ...], clock: bool = True) -> None:
+        from rclpy.node import Node
+        from rosgraph_msgs.msg import Clock
+        from v2x_msgs_py import conversions, qos, topics
+
+        from v2x_bringup.recorder import message_class
+
+        self.node = Node("replay_listener", context=ros_context)
+        self.got: dict[str, list[tuple[float, bytes]]] = {t: [] for t in topic_names}
+        self.clock: list[int] = []
+        self.subs = []
+        for t in topic_names:
+            self.subs.append(
+                self.node.create_subscription(
+                    message_class(topics.TOPIC_TYPES[t]),
+                    t,
+                    lambda data, t=t: self.got[t].append((time.monotonic(), bytes(data))),
+                    qos.profile_for(t),
+                    raw=True,
+                )
+            )
+        if clock:
+            self.node.create_subscription(
+                Clock, "/clock", lambda m: self.clock.append(conversions.stamp_from_ros(m.clock)), qos.CLOCK
+            )
+
+
+def test_player_step_replays_the_same_bytes_in_order(ros_context: Any, bag: Any) -> None:
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    from v2x_bringup.player import PlayerNode
+
+    path, written = bag
+    listener = _Listener(ros_context, (*REPLAYED, "/v2x/scene"))
+    player = PlayerNode(
+        context=ros_context,
+        parameter_overrides=[
+            Parameter("bag_path", value=str(path)),
+            Parameter("topics", value=[*REPLAYED, "/v2x/scene"]),
+            Parameter("autostart", value=False),
+        ],
+    )
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(player)
+    ex.add_node(listener.node)
+    try:
+        assert bag_helpers.spin_until(ex, lambda: all(p.get_subscription_count() >= 1 for p in player._replay_pubs.values()))
+        assert bag_helpers.spin_until(ex, lambda: player._clock_pub.get_subscription_count() >= 1)
+        def n_got() -> int:
+            return sum(len(v) for v in listener.got.values())
+
+        def caught_up() -> bool:  # /clock keeps 10: take each before the next goes out
+            return n_got() == player.published and len(listener.clock) == player.published
+
+        # publish_due(0): only what is due at playback time 0 (the scene and the first CSI).
+        assert player.publish_due(0) == 2
+        assert player.bag_time_ns == T0_NS
+        assert bag_helpers.spin_until(ex, caught_up)
+        # Exchange 0 is 9 ms long; by 50 ms the rest of exchange 0 is due, nothing of exchange 1.
+        assert player.publish_due(50_000_000) == 2
+        assert bag_helpers.spin_until(ex, caught_up)
+        while player.step():
+            assert bag_helpers.spin_until(ex, caught_up)
+        assert player.finished and player.published == 1 + N * len(REPLAYED)
+        total = 1 + N * len(REPLAYED)
+        ok = bag_helpers.spin_until(ex, lambda: sum(len(v) for v in listener.got.values()) == total)
+        assert ok, {t: len(v) for t, v in listener.got.items()}
+        assert bag_helpers.spin_until(ex, lambda: len(listener.clock) >= total)
+    finally:
+        ex.remove_node(player)
+        ex.remove_node(listener.node)
+        player.destroy_node()
+        listener.node.destroy_node()
+        ex.shutdown()
+    for t in (*REPLAYED, "/v2x/scene"):
+        assert [b for _, b in listener.got[t]] == [b for _, b in written[t]], t
+    # /clock before each message is that message's log time (simulated time = recorded time).
+    want_clock = sorted(ts for t in (*REPLAYED, "/v2x/scene") for ts, _ in written[t])
+    assert listener.clock[: len(want_clock)] == want_clock
+
+
+def test_player_timer_keeps_the_recorded_timing_scaled(ros_context: Any, bag: Any) -> None:
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    from v2x_bringup.player import PlayerNode
+
+    path, written = bag
+    rate = 4.0
+    listener = _Listener(ros_context, ("/v2x/truth",), clock=False)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(listener.node)
+    player = PlayerNode(
+        context=ros_context,
+        parameter_overrides=[
+            Parameter("bag_path", value=str(path)),
+            Parameter("topics", value=["/v2x/truth"]),
+            Parameter("rate_factor", value=rate),
+            Parameter("start_offset_s", value=0.2),
+            Parameter("delay_s", value=0.3),
+            Parameter("publish_clock", value=False),
+        ],
+    )
+    ex.add_node(player)
+    try:
+        assert bag_helpers.spin_until(ex, lambda: player.finished, 10.0, step_s=0.001)
+        assert bag_helpers.spin_until(ex, lambda: len(listener.got["/v2x/truth"]) == N - 2)
+    finally:
+        ex.remove_node(player)
+        ex.remove_node(listener.node)
+        player.destroy_node()
+        listener.node.destroy_node()
+        ex.shutdown()
+    got = listener.got["/v2x/truth"]
+    # start_offset 0.2 s skips exchanges 0 and 1 of the truth (log times T0 + 2 ms, +102 ms).
+    assert [b for _, b in got] == [b for _, b in written["/v2x/truth"][2:]]
+    gaps = np.diff([t for t, _ in got])
+    # 100 ms of bag time at 4x = 25 ms; the 2 ms tick and a loaded 2-core machine: +-12 ms.
+    np.testing.assert_allclose(gaps, PERIOD_NS / 1e9 / rate, atol=0.012)
+
+
+def test_player_qos_follows_the_recording() -> None:
+    from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+    from v2x_msgs_py import qos
+
+    from v2x_bringup.player import playback_qos
+    from v2x_bringup.recorder import qos_to_rosbags
+
+    latched = playback_qos("/v2x/scene", [qos_to_rosbags(qos.LATCHED)])
+    assert latched.durability == DurabilityPolicy.TRANSIENT_LOCAL and latched.depth == 1
+    mixed = playback_qos("/x", [qos_to_rosbags(qos.DATA), qos_to_rosbags(qos.LATCHED)])
+    assert mixed.durability == DurabilityPolicy.VOLATILE and mixed.reliability == ReliabilityPolicy.RELIABLE
+    assert mixed.depth == 200
+
+
+def test_player_refuses_bad_parameters(ros_context: Any, bag: Any, tmp_path: Path) -> None:
+    from rclpy.parameter import Parameter
+
+    from v2x_bringup.errors import ParameterError
+    from v2x_bringup.player import PlayerNode
+
+    path, _ = bag
+    for overrides, match in [
+        ([], "bag_path=''"),
+        ([Parameter("bag_path", value=str(tmp_path / "nope"))], "does not exist"),
+        ([Parameter("bag_path", value=str(path)), Parameter("topics", value=["/v2x/nothing"])], "not in the bag"),
+        ([Parameter("bag_path", value=str(path)), Parameter("topics", value=["/clock"])], "nothing to replay"),
+    ]:
+        with pytest.raises(ParameterError, match=match):
+            PlayerNode(context=ros_context, parameter_overrides=overrides)

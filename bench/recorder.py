@@ -48,20 +48,31 @@ def run(seconds: float, burst: int) -> dict[str, Any]:
     from rclpy.node import Node
     from rclpy.serialization import serialize_message
     from rosbags.rosbag2 import Reader
-    from v2x_msgs_py import qos, topics
-
     from v2x_bringup.recorder import message_class
+
+    from v2x_msgs_py import qos, topics
 
     with TemporaryDirectory() as tmp:
         bag = Path(tmp) / "bench"
         proc = subprocess.Popen(
-            [sys.executable, "-m", "v2x_bringup.recorder", "--ros-args", "-p", f"bag_path:={bag}", "-p", "diagnostics_period_s:=0.2"],
+            [
+                sys.executable,
+                "-m",
+                "v2x_bringup.recorder",
+                "--ros-args",
+                "-p",
+                f"bag_path:={bag}",
+                "-p",
+                "diagnostics_period_s:=0.2",
+            ],
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
         )
         rclpy.init()
         node = Node("recorder_bench")
-        pubs = {t: node.create_publisher(message_class(mt), t, qos.profile_for(t)) for t, mt in topics.TOPIC_TYPES.items()}
+        pubs = {
+            t: node.create_publisher(message_class(mt), t, qos.profile_for(t)) for t, mt in topics.TOPIC_TYPES.items()
+        }
         received: dict[str, int] = {}
 
         def on_diag(msg: Any) -> None:
@@ -71,7 +82,9 @@ def run(seconds: float, burst: int) -> dict[str, Any]:
                         if kv.key.startswith("received:"):
                             received[kv.key.removeprefix("received:")] = int(kv.value)
 
-        node.create_subscription(message_class(topics.TOPIC_TYPES[topics.DIAGNOSTICS]), "/diagnostics", on_diag, qos.DATA)
+        node.create_subscription(
+            message_class(topics.TOPIC_TYPES[topics.DIAGNOSTICS]), "/diagnostics", on_diag, qos.DATA
+        )
         ex = SingleThreadedExecutor()
         ex.add_node(node)
 
@@ -85,10 +98,14 @@ def run(seconds: float, burst: int) -> dict[str, Any]:
         sent: dict[str, int] = dict.fromkeys(pubs, 0)
         nbytes = 0
         try:
-            if not bag_helpers.spin_until(ex, lambda: all(p.get_subscription_count() >= 1 for p in pubs.values()), 30.0):
+            if not bag_helpers.spin_until(
+                ex, lambda: all(p.get_subscription_count() >= 1 for p in pubs.values()), 30.0
+            ):
                 raise RuntimeError("recorder did not subscribe within 30 s")
             rng = np.random.default_rng(0)
-            pool = [{t: serialize_message(m) for t, m in bag_helpers.contract_messages(k, rng).items()} for k in range(20)]
+            pool = [
+                {t: serialize_message(m) for t, m in bag_helpers.contract_messages(k, rng).items()} for k in range(20)
+            ]
             period = 1.0 / EXCHANGE_HZ
             n_ticks = round(seconds * EXCHANGE_HZ)
             late = 0

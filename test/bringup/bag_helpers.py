@@ -10,7 +10,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from v2x_msgs_py import conversions
 from v2x_msgs_py.types import (
     ChannelObservation,
     DiagnosticLevel,
@@ -22,6 +21,8 @@ from v2x_msgs_py.types import (
     SceneMarkers,
     TrackEstimate,
 )
+
+from v2x_msgs_py import conversions
 
 
 def contract_messages(k: int, rng: np.random.Generator) -> dict[str, Any]:
@@ -35,7 +36,7 @@ def contract_messages(k: int, rng: np.random.Generator) -> dict[str, Any]:
     cru_paths = PathSet(Link.DL, stamp, rng.random(2) * 1e-7, np.zeros(2), np.zeros(2), rng.normal(size=2) + 1j)
     pos = np.array([1.6, -70.0 + 1.4 * k, 1.5])
     truth = GroundTruth(stamp, pos, np.array([0.0, 14.0, 0.0]), k)
-    fix = PositionFix(stamp, pos + [0.1, -0.2, 0.0], np.array([[0.04, 0.01], [0.01, 0.09]]))
+    fix = PositionFix(stamp, pos + np.array([0.1, -0.2, 0.0]), np.array([[0.04, 0.01], [0.01, 0.09]]))
     track = TrackEstimate(stamp, np.array([pos[0], pos[1], 0.0, 14.0]), np.diag([0.02, 0.03, 0.1, 0.1]), 1.5)
     diag = [DiagnosticReport("test: pub", DiagnosticLevel.OK, f"exchange {k}", (("k", str(k)),))]
     return {

@@ -7,7 +7,6 @@ import math
 import numpy as np
 import pytest
 from scipy.stats import chi2
-
 from v2x_bringup.core import metrics
 from v2x_bringup.errors import MetricsError
 

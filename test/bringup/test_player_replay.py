@@ -26,16 +26,14 @@ REPLAYED = ("/v2x/rsu/csi", "/v2x/truth", "/v2x/track")
 def _write_bag(bag: Path) -> dict[str, list[tuple[int, bytes]]]:
     """A bag of N exchanges (log time = T0 + k * 100 ms + topic index * 1 ms) and the scene."""
     from rclpy.serialization import serialize_message
-    from v2x_msgs_py import qos, topics
-
     from v2x_bringup.bagtool import BagWriter
     from v2x_bringup.recorder import qos_to_rosbags
 
+    from v2x_msgs_py import qos, topics
+
     w = BagWriter(bag)
     w.open()
-    conns = {
-        t: w.add_topic(t, mt, [qos_to_rosbags(qos.profile_for(t))]) for t, mt in topics.TOPIC_TYPES.items()
-    }
+    conns = {t: w.add_topic(t, mt, [qos_to_rosbags(qos.profile_for(t))]) for t, mt in topics.TOPIC_TYPES.items()}
     written: dict[str, list[tuple[int, bytes]]] = {t: [] for t in conns}
     scene = serialize_message(bag_helpers.scene_message())
     w.write(conns[topics.SCENE], T0_NS, scene)
@@ -61,9 +59,9 @@ class _Listener:
     def __init__(self, ros_context: Any, topic_names: tuple[str, ...], clock: bool = True) -> None:
         from rclpy.node import Node
         from rosgraph_msgs.msg import Clock
-        from v2x_msgs_py import conversions, qos, topics
-
         from v2x_bringup.recorder import message_class
+
+        from v2x_msgs_py import conversions, qos, topics
 
         self.node = Node("replay_listener", context=ros_context)
         self.got: dict[str, list[tuple[float, bytes]]] = {t: [] for t in topic_names}
@@ -88,7 +86,6 @@ class _Listener:
 def test_player_step_replays_the_same_bytes_in_order(ros_context: Any, bag: Any) -> None:
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
-
     from v2x_bringup.player import PlayerNode
 
     path, written = bag
@@ -105,8 +102,11 @@ def test_player_step_replays_the_same_bytes_in_order(ros_context: Any, bag: Any)
     ex.add_node(player)
     ex.add_node(listener.node)
     try:
-        assert bag_helpers.spin_until(ex, lambda: all(p.get_subscription_count() >= 1 for p in player._replay_pubs.values()))
+        assert bag_helpers.spin_until(
+            ex, lambda: all(p.get_subscription_count() >= 1 for p in player._replay_pubs.values())
+        )
         assert bag_helpers.spin_until(ex, lambda: player._clock_pub.get_subscription_count() >= 1)
+
         def n_got() -> int:
             return sum(len(v) for v in listener.got.values())
 
@@ -143,7 +143,6 @@ def test_player_step_replays_the_same_bytes_in_order(ros_context: Any, bag: Any)
 def test_player_timer_keeps_the_recorded_timing_scaled(ros_context: Any, bag: Any) -> None:
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
-
     from v2x_bringup.player import PlayerNode
 
     path, written = bag
@@ -182,10 +181,10 @@ def test_player_timer_keeps_the_recorded_timing_scaled(ros_context: Any, bag: An
 
 def test_player_qos_follows_the_recording() -> None:
     from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
-    from v2x_msgs_py import qos
-
     from v2x_bringup.player import playback_qos
     from v2x_bringup.recorder import qos_to_rosbags
+
+    from v2x_msgs_py import qos
 
     latched = playback_qos("/v2x/scene", [qos_to_rosbags(qos.LATCHED)])
     assert latched.durability == DurabilityPolicy.TRANSIENT_LOCAL and latched.depth == 1
@@ -196,7 +195,6 @@ def test_player_qos_follows_the_recording() -> None:
 
 def test_player_refuses_bad_parameters(ros_context: Any, bag: Any, tmp_path: Path) -> None:
     from rclpy.parameter import Parameter
-
     from v2x_bringup.errors import ParameterError
     from v2x_bringup.player import PlayerNode
 

@@ -26,9 +26,9 @@ def _record(ros_context: Any, bag: Path, n: int) -> tuple[dict[str, list[bytes]]
     from rclpy.node import Node
     from rclpy.parameter import Parameter
     from rclpy.serialization import serialize_message
-    from v2x_msgs_py import qos, topics
-
     from v2x_bringup.recorder import RecorderNode, message_class
+
+    from v2x_msgs_py import qos, topics
 
     pub_node = Node("bag_test_publisher", context=ros_context)
     pubs = {
@@ -87,6 +87,7 @@ def recorded(ros_context: Any, tmp_path: Path) -> tuple[Path, dict[str, list[byt
 
 def test_recorded_bag_reads_back_bit_exact(recorded: Any) -> None:
     from rosbags.rosbag2 import Reader
+
     from v2x_msgs_py import topics
 
     bag, sent, counts, hashes = recorded
@@ -123,6 +124,7 @@ def test_recorded_bag_reads_back_bit_exact(recorded: Any) -> None:
 def test_recorded_bag_reads_back_with_the_mcap_reader(recorded: Any) -> None:
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
+
     from v2x_msgs_py import conversions, topics
 
     bag, sent, _counts, _hashes = recorded
@@ -161,7 +163,6 @@ def test_recorded_bag_reads_back_with_the_mcap_reader(recorded: Any) -> None:
 
 def test_recorder_refuses_bad_parameters(ros_context: Any, tmp_path: Path) -> None:
     from rclpy.parameter import Parameter
-
     from v2x_bringup.errors import ParameterError
     from v2x_bringup.recorder import RecorderNode
 
@@ -171,7 +172,10 @@ def test_recorder_refuses_bad_parameters(ros_context: Any, tmp_path: Path) -> No
     cases = [
         ([Parameter("bag_path", value=str(existing))], "exists; set overwrite"),
         ([Parameter("bag_path", value=str(existing)), Parameter("overwrite", value=True)], "is not a bag"),
-        ([Parameter("bag_path", value=str(tmp_path / "a")), Parameter("topics", value=["/nope"])], "'/nope' is not a topic"),
+        (
+            [Parameter("bag_path", value=str(tmp_path / "a")), Parameter("topics", value=["/nope"])],
+            "'/nope' is not a topic",
+        ),
         (
             [Parameter("bag_path", value=str(tmp_path / "b")), Parameter("topics", value=["/x:bad/Type"])],
             "not of the form",

@@ -8,7 +8,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -52,6 +51,7 @@ class _Harness:
         from nav_msgs.msg import Odometry
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
+
         from v2x_msgs_py import qos
 
         self.node = Node("sigkill_test", context=ros_context)
@@ -72,8 +72,9 @@ class _Harness:
     def publish(self, k0: int, n: int) -> list[bytes]:
         import numpy as np
         from rclpy.serialization import serialize_message
-        from v2x_msgs_py import conversions
         from v2x_msgs_py.types import GroundTruth
+
+        from v2x_msgs_py import conversions
 
         out = []
         for k in range(k0, k0 + n):
@@ -136,7 +137,9 @@ def test_recorder_subprocess_killed(ros_context: Any, tmp_path: Path, how: str) 
     with pytest.raises(bagtool.BagError, match="missing metadata.yaml.*repair"):
         bagtool.open_reader(bag)
     # The console entry point, as a user would run it.
-    rc = subprocess.run([sys.executable, "-m", "v2x_bringup.bagtool", "repair", str(bag)], capture_output=True, text=True)
+    rc = subprocess.run(
+        [sys.executable, "-m", "v2x_bringup.bagtool", "repair", str(bag)], capture_output=True, text=True
+    )
     assert rc.returncode == 0, rc.stderr
     assert "repaired" in rc.stdout
     got = _read_topic(bag)
@@ -145,7 +148,9 @@ def test_recorder_subprocess_killed(ros_context: Any, tmp_path: Path, how: str) 
     assert len(got) >= durable
     assert got == sent[: len(got)]
     assert (bag / "cut.mcap.cut").exists()
-    again = subprocess.run([sys.executable, "-m", "v2x_bringup.bagtool", "repair", str(bag)], capture_output=True, text=True)
+    again = subprocess.run(
+        [sys.executable, "-m", "v2x_bringup.bagtool", "repair", str(bag)], capture_output=True, text=True
+    )
     assert again.returncode == 0 and "nothing to repair" in again.stdout
 
 
@@ -174,7 +179,6 @@ def test_scan_stops_at_the_last_complete_chunk(tmp_path: Path) -> None:
     """Cut a finished bag at every byte around its chunk ends: the scan keeps exactly the
     messages of the chunks that end before the cut."""
     from rosbags.typesys import Stores, get_typestore
-
     from v2x_bringup.bagtool import BagWriter
     from v2x_bringup.core.bagio import scan_mcap
 

@@ -46,11 +46,11 @@ def _fix_offset(k: int, truth: np.ndarray) -> np.ndarray:
 
 def _write(bag: Path, *, with_truth: bool = True, with_scene: bool = True) -> None:
     from rclpy.serialization import serialize_message
-    from v2x_msgs_py import conversions, qos, topics
-    from v2x_msgs_py.types import GroundTruth, PositionFix, TrackEstimate
-
     from v2x_bringup.bagtool import BagWriter
     from v2x_bringup.recorder import qos_to_rosbags
+    from v2x_msgs_py.types import GroundTruth, PositionFix, TrackEstimate
+
+    from v2x_msgs_py import conversions, qos, topics
 
     w = BagWriter(bag)
     w.open()
@@ -61,7 +61,11 @@ def _write(bag: Path, *, with_truth: bool = True, with_scene: bool = True) -> No
         stamp = 10**9 + k * 10**8
         truth = _truth_pos(k)
         if with_truth:
-            w.write(c[topics.TRUTH], stamp, serialize_message(conversions.truth_to_ros(GroundTruth(stamp, truth, [0, 14.0, 0], k))))
+            w.write(
+                c[topics.TRUTH],
+                stamp,
+                serialize_message(conversions.truth_to_ros(GroundTruth(stamp, truth, [0, 14.0, 0], k))),
+            )
         if k not in NO_FIX:
             fix = PositionFix(stamp, truth + _fix_offset(k, truth), FIX_SIGMA_M**2 * np.eye(2))
             w.write(c[topics.FIX], stamp + 1, serialize_message(conversions.fix_to_ros(fix)))
@@ -167,14 +171,16 @@ def test_bag_without_truth_is_scored_for_consistency(tmp_path: Path) -> None:
 
 def test_errors_exit_2_with_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from rclpy.serialization import serialize_message
-    from v2x_msgs_py import topics
-
     from v2x_bringup.bagtool import BagWriter
+
+    from v2x_msgs_py import topics
 
     only_scene = tmp_path / "only_scene"
     w = BagWriter(only_scene)
     w.open()
-    w.write(w.add_topic(topics.SCENE, topics.TOPIC_TYPES[topics.SCENE]), 5, serialize_message(bag_helpers.scene_message()))
+    w.write(
+        w.add_topic(topics.SCENE, topics.TOPIC_TYPES[topics.SCENE]), 5, serialize_message(bag_helpers.scene_message())
+    )
     w.close()
     empty = tmp_path / "empty"
     w = BagWriter(empty)

@@ -186,7 +186,9 @@ def bag_files(bag: Path) -> tuple[Path, Path]:
     if not mcaps:
         raise BagError(f"{bag}: the bag directory holds no .mcap file")
     if len(mcaps) > 1:
-        raise BagError(f"{bag}: the bag directory holds {len(mcaps)} .mcap files ({[m.name for m in mcaps]}); one expected")
+        raise BagError(
+            f"{bag}: the bag directory holds {len(mcaps)} .mcap files ({[m.name for m in mcaps]}); one expected"
+        )
     return bag, mcaps[0]
 
 
@@ -217,7 +219,7 @@ def _scan_file(path: Path) -> McapScan:
     with path.open("rb") as f:
         mm = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
         try:
-            scan = scan_mcap(mm, decompressors=cast(Mapping[str, Any], DECOMPRESSORS))
+            scan = scan_mcap(memoryview(mm), decompressors=cast(Mapping[str, Any], DECOMPRESSORS))
         except McapFormatError as exc:
             problem = str(exc)
         # Views into the map die with the scan's frames; only then can it close.
@@ -257,7 +259,9 @@ def repair(bag: Path | str, *, force: bool = False, backup: bool = True) -> dict
     if scan.complete and has_meta and not force:
         return report
     if not scan.channels:
-        raise BagError(f"{mcap_path}: no complete chunk with a channel before offset {scan.valid_end} ({scan.stop_reason})")
+        raise BagError(
+            f"{mcap_path}: no complete chunk with a channel before offset {scan.valid_end} ({scan.stop_reason})"
+        )
     tmp_dir = bag_dir.parent / f".{bag_dir.name}.repair"
     if tmp_dir.exists():
         shutil.rmtree(tmp_dir)
@@ -269,7 +273,9 @@ def repair(bag: Path | str, *, force: bool = False, backup: bool = True) -> dict
         for cid, ch in sorted(scan.channels.items()):
             schema = scan.schemas.get(ch.schema_id)
             if schema is None:
-                raise BagError(f"{mcap_path}: channel {ch.topic!r} names schema {ch.schema_id}, which is not in the file")
+                raise BagError(
+                    f"{mcap_path}: channel {ch.topic!r} names schema {ch.schema_id}, which is not in the file"
+                )
             qos = parse_qos(ch.metadata.get("offered_qos_profiles", "") or [])
             rihs01 = ch.metadata.get("topic_type_hash") or (
                 ts.hash_rihs01(schema.name) if schema.name in ts.fielddefs else ""
@@ -331,7 +337,10 @@ def info(bag: Path | str) -> dict[str, Any]:
             topics[c.topic] = {
                 "type": c.msgtype,
                 "count": c.msgcount,
-                "qos": [f"{q.reliability.name.lower()}/{q.durability.name.lower()}/depth {q.depth}" for q in ext.offered_qos_profiles],
+                "qos": [
+                    f"{q.reliability.name.lower()}/{q.durability.name.lower()}/depth {q.depth}"
+                    for q in ext.offered_qos_profiles
+                ],
             }
         return {
             "bag": str(bag_dir),

@@ -31,6 +31,7 @@ from rclpy.node import Node
 from rclpy.publisher import Publisher
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import Connection, ConnectionExtRosbag2, Qos, QosDurability, QosReliability
+
 from v2x_msgs_py import conversions, qos, topics
 
 from .bagtool import open_reader
@@ -74,31 +75,70 @@ class PlayerNode(Node):
         def rng(lo: float, hi: float) -> list[FloatingPointRange]:
             return [FloatingPointRange(from_value=lo, to_value=hi, step=0.0)]
 
-        self.declare_parameter("bag_path", "", ParameterDescriptor(type=ParameterType.PARAMETER_STRING, description="bag directory to replay"))
         self.declare_parameter(
-            "rate_factor", 1.0, ParameterDescriptor(type=d, description="playback speed [1] (2.0 = twice as fast)", floating_point_range=rng(0.01, 100.0))
+            "bag_path",
+            "",
+            ParameterDescriptor(type=ParameterType.PARAMETER_STRING, description="bag directory to replay"),
         )
         self.declare_parameter(
-            "start_offset_s", 0.0, ParameterDescriptor(type=d, description="skip this much bag time from its start [s]", floating_point_range=rng(0.0, 1.0e6))
+            "rate_factor",
+            1.0,
+            ParameterDescriptor(
+                type=d, description="playback speed [1] (2.0 = twice as fast)", floating_point_range=rng(0.01, 100.0)
+            ),
         )
         self.declare_parameter(
-            "topics", [""], ParameterDescriptor(type=ParameterType.PARAMETER_STRING_ARRAY, description="topics to replay ([] or [''] = all)")
-        )
-        self.declare_parameter("loop", False, ParameterDescriptor(type=ParameterType.PARAMETER_BOOL, description="start again at the end"))
-        self.declare_parameter(
-            "publish_clock", True, ParameterDescriptor(type=ParameterType.PARAMETER_BOOL, description="publish /clock = recorded log time")
-        )
-        self.declare_parameter(
-            "clock_rate_hz", 100.0, ParameterDescriptor(type=d, description="/clock publication rate [Hz]", floating_point_range=rng(1.0, 10000.0))
+            "start_offset_s",
+            0.0,
+            ParameterDescriptor(
+                type=d, description="skip this much bag time from its start [s]", floating_point_range=rng(0.0, 1.0e6)
+            ),
         )
         self.declare_parameter(
-            "delay_s", 0.5, ParameterDescriptor(type=d, description="wall time before playback starts, for discovery [s]", floating_point_range=rng(0.0, 3600.0))
+            "topics",
+            [""],
+            ParameterDescriptor(
+                type=ParameterType.PARAMETER_STRING_ARRAY, description="topics to replay ([] or [''] = all)"
+            ),
         )
         self.declare_parameter(
-            "tick_period_s", 0.002, ParameterDescriptor(type=d, description="timer period of the playback loop [s]", floating_point_range=rng(0.0001, 1.0))
+            "loop", False, ParameterDescriptor(type=ParameterType.PARAMETER_BOOL, description="start again at the end")
         )
         self.declare_parameter(
-            "autostart", True, ParameterDescriptor(type=ParameterType.PARAMETER_BOOL, description="play from a timer (false: drive publish_due/step yourself)")
+            "publish_clock",
+            True,
+            ParameterDescriptor(type=ParameterType.PARAMETER_BOOL, description="publish /clock = recorded log time"),
+        )
+        self.declare_parameter(
+            "clock_rate_hz",
+            100.0,
+            ParameterDescriptor(
+                type=d, description="/clock publication rate [Hz]", floating_point_range=rng(1.0, 10000.0)
+            ),
+        )
+        self.declare_parameter(
+            "delay_s",
+            0.5,
+            ParameterDescriptor(
+                type=d,
+                description="wall time before playback starts, for discovery [s]",
+                floating_point_range=rng(0.0, 3600.0),
+            ),
+        )
+        self.declare_parameter(
+            "tick_period_s",
+            0.002,
+            ParameterDescriptor(
+                type=d, description="timer period of the playback loop [s]", floating_point_range=rng(0.0001, 1.0)
+            ),
+        )
+        self.declare_parameter(
+            "autostart",
+            True,
+            ParameterDescriptor(
+                type=ParameterType.PARAMETER_BOOL,
+                description="play from a timer (false: drive publish_due/step yourself)",
+            ),
         )
 
     def _param(self, name: str) -> Any:
@@ -273,7 +313,7 @@ class PlayerNode(Node):
 
 def main(args: Sequence[str] | None = None) -> None:
     """Replay until the end of the bag (or SIGINT with ``loop``), then exit."""
-    rclpy.init(args=args)
+    rclpy.init(args=list(args) if args is not None else None)
     try:
         node = PlayerNode()
     except ParameterError as exc:

@@ -43,6 +43,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.subscription import Subscription
 from rosbags.interfaces import Connection, Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+
 from v2x_msgs_py import DiagnosticLevel, DiagnosticReport, conversions, qos, topics
 
 from .bagtool import DEFAULT_CHUNK_SIZE_BYTES, MAX_CHUNK_SIZE_BYTES, BagWriter, typestore
@@ -129,7 +130,7 @@ def subscription_qos(topic: str, queue_depth: int) -> QoSProfile:
 
 
 class _TopicState:
-    __slots__ = ("connection", "gaps", "last_seq", "multi_publisher", "msgtype", "received", "sub", "topic")
+    __slots__ = ("connection", "gaps", "last_seq", "msgtype", "multi_publisher", "received", "sub", "topic")
 
     def __init__(self, topic: str, msgtype: str) -> None:
         self.topic = topic
@@ -163,13 +164,23 @@ class RecorderNode(Node):
     def _declare(self) -> None:
         str_t, arr_t = ParameterType.PARAMETER_STRING, ParameterType.PARAMETER_STRING_ARRAY
         self.declare_parameter(
-            "bag_path", "", ParameterDescriptor(type=str_t, description="bag directory to create; '' = bags/<run_name or UTC timestamp>/")
+            "bag_path",
+            "",
+            ParameterDescriptor(
+                type=str_t, description="bag directory to create; '' = bags/<run_name or UTC timestamp>/"
+            ),
         )
-        self.declare_parameter("run_name", "", ParameterDescriptor(type=str_t, description="run name (default bag directory name, custom_data)"))
+        self.declare_parameter(
+            "run_name",
+            "",
+            ParameterDescriptor(type=str_t, description="run name (default bag directory name, custom_data)"),
+        )
         self.declare_parameter(
             "topics",
             list(topics.TOPIC_TYPES),
-            ParameterDescriptor(type=arr_t, description="topics to record: contract names, or 'name:pkg/msg/Type' for others"),
+            ParameterDescriptor(
+                type=arr_t, description="topics to record: contract names, or 'name:pkg/msg/Type' for others"
+            ),
         )
         self.declare_parameter(
             "chunk_size_bytes",
@@ -428,7 +439,7 @@ def format_counts(counts: dict[str, int]) -> str:
 
 def main(args: Sequence[str] | None = None) -> None:
     """Record until SIGINT/SIGTERM, then finish the bag and print the counts."""
-    rclpy.init(args=args)
+    rclpy.init(args=list(args) if args is not None else None)
     node: RecorderNode | None = None
     try:
         node = RecorderNode()

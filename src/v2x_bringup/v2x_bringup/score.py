@@ -43,10 +43,11 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from v2x_msgs_py import conversions, topics
 from v2x_msgs_py.core.constants import SPEED_OF_LIGHT_MPS
 from v2x_msgs_py.errors import MessageError
 from v2x_msgs_py.types import GroundTruth, PositionFix, SceneMarkers, SystemConfig, TrackEstimate
+
+from v2x_msgs_py import conversions, topics
 
 from .bagtool import BagError, open_reader, typestore
 from .core import metrics
@@ -180,9 +181,7 @@ def score_run(bag_path: Path | str, *, los_tolerance_m: float | None = None) -> 
     else:
         updated = has_fix.copy()
         update_source = "exchanges without a /v2x/fix"
-    nis = metrics.nis_from_posterior(
-        np.where(has_fix[:, None], fix_pos[:, :2], np.nan), fix_cov, track_xy, track_cov
-    )
+    nis = metrics.nis_from_posterior(np.where(has_fix[:, None], fix_pos[:, :2], np.nan), fix_cov, track_xy, track_cov)
     nis[~(updated & has_fix & has_track)] = np.nan
     resid = metrics.position_errors(fix_pos[:, :2], track_xy)
     cols: dict[str, FloatArray] = {
@@ -443,11 +442,15 @@ def format_table(summary: Mapping[str, Any]) -> str:
         )
         for key, label in (("track_nees", "track NEES"), ("fix_nees", "fix NEES")):
             c = summary[key]
-            lines.append(f"{label}: mean {f(c['mean'])} (dof {c['dof']}, 95 % band {f(c['band'][0])}..{f(c['band'][1])})")
+            lines.append(
+                f"{label}: mean {f(c['mean'])} (dof {c['dof']}, 95 % band {f(c['band'][0])}..{f(c['band'][1])})"
+            )
     s = summary["fix_minus_track"]
     lines.append(f"|fix - track|: RMSE {f(s['rmse_m'], ' m')}, n = {s['n']}")
     c = summary["nis"]
-    lines.append(f"NIS: mean {f(c['mean'])} (dof {c['dof']}, 95 % band {f(c['band'][0])}..{f(c['band'][1])}, n = {c['n']})")
+    lines.append(
+        f"NIS: mean {f(c['mean'])} (dof {c['dof']}, 95 % band {f(c['band'][0])}..{f(c['band'][1])}, n = {c['n']})"
+    )
     lines.append(f"exchanges without an update: {f(summary['no_update_fraction'])} ({summary['no_update_source']})")
     return "\n".join(lines)
 

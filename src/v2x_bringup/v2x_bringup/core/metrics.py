@@ -190,9 +190,7 @@ def summary(errors: npt.ArrayLike, percentiles: Sequence[float] = DEFAULT_PERCEN
     e = e_all[np.isfinite(e_all)]
     out: dict[str, Any] = {"n": int(e.size), "n_missing": int(e_all.size - e.size)}
     if e.size:
-        out.update(
-            rmse_m=rmse(e), mean_m=float(np.mean(e)), median_m=float(np.median(e)), max_m=float(np.max(e))
-        )
+        out.update(rmse_m=rmse(e), mean_m=float(np.mean(e)), median_m=float(np.median(e)), max_m=float(np.max(e)))
     else:
         out.update(rmse_m=float("nan"), mean_m=float("nan"), median_m=float("nan"), max_m=float("nan"))
     out.update({f"{k}_m": v for k, v in error_percentiles(e, percentiles).items()})

@@ -207,3 +207,83 @@ def test_player_refuses_bad_parameters(ros_context: Any, bag: Any, tmp_path: Pat
     ]:
         with pytest.raises(ParameterError, match=match):
             PlayerNode(context=ros_context, parameter_overrides=overrides)
+
+
+def test_record_play_record_is_bit_exact(ros_context: Any, tmp_path: Path) -> None:
+    """recorder -> player -> a second recorder: the second bag holds the same bytes, and the
+    player used the QoS the first recorder discovered (the scene stays latched)."""
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from rclpy.serialization import serialize_message
+    from rosbags.rosbag2 import Reader
+    from v2x_msgs_py import qos, topics
+
+    from v2x_bringup.player import PlayerNode
+    from v2x_bringup.recorder import RecorderNode, message_class
+
+    chosen = [topics.SCENE, topics.RSU_CSI, topics.TRUTH, topics.FIX]
+    src = Node("rpr_source", context=ros_context)
+    pubs = {t: src.create_publisher(message_class(topics.TOPIC_TYPES[t]), t, qos.profile_for(t)) for t in chosen}
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(src)
+
+    def recorder(name: str) -> RecorderNode:
+        node = RecorderNode(
+            context=ros_context,
+            parameter_overrides=[
+                Parameter("bag_path", value=str(tmp_path / name)),
+                Parameter("topics", value=chosen),
+                Parameter("diagnostics_period_s", value=3600.0),
+            ],
+        )
+        ex.add_node(node)
+        return node
+
+    rec1 = recorder("first")
+    assert bag_helpers.spin_until(ex, lambda: all(p.get_subscription_count() >= 1 for p in pubs.values()))
+    rng = np.random.default_rng(2)
+    pubs[topics.SCENE].publish(serialize_message(bag_helpers.scene_message()))
+    for k in range(5):
+        msgs = bag_helpers.contract_messages(k, rng)
+        for t in chosen[1:]:
+            pubs[t].publish(serialize_message(msgs[t]))
+    assert bag_helpers.spin_until(ex, lambda: sum(rec1.counts.values()) == 16)
+    rec1.close()
+    ex.remove_node(src)
+    src.destroy_node()
+    rec2 = recorder("second")
+    player = PlayerNode(
+        context=ros_context,
+        parameter_overrides=[Parameter("bag_path", value=str(tmp_path / "first")), Parameter("autostart", value=False)],
+    )
+    ex.add_node(player)
+    try:
+        assert bag_helpers.spin_until(
+            ex, lambda: all(p.get_subscription_count() >= 1 for p in player._replay_pubs.values())
+        )
+        while player.step():
+            ex.spin_once(timeout_sec=0.0)
+        assert bag_helpers.spin_until(ex, lambda: sum(rec2.counts.values()) == 16)
+        rec2.close()
+    finally:
+        for node in (player, rec1, rec2):
+            ex.remove_node(node)
+            node.destroy_node()
+        ex.shutdown()
+
+    def read(name: str) -> tuple[dict[str, list[bytes]], dict[str, str]]:
+        out: dict[str, list[bytes]] = {}
+        with Reader(tmp_path / name) as reader:
+            durability = {
+                c.topic: "/".join(q.durability.name for q in c.ext.offered_qos_profiles) for c in reader.connections
+            }
+            for conn, _t, data in reader.messages():
+                out.setdefault(conn.topic, []).append(bytes(data))
+        return out, durability
+
+    first, dur1 = read("first")
+    second, dur2 = read("second")
+    assert first == second
+    assert dur1[topics.SCENE] == dur2[topics.SCENE] == "TRANSIENT_LOCAL"
+    assert dur2[topics.RSU_CSI] == "VOLATILE"

@@ -219,3 +219,72 @@ def test_scorer_and_core_import_no_rclpy() -> None:
     )
     rc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert rc.returncode == 0, rc.stderr
+
+
+def test_nis_recovered_from_the_bag_equals_the_filter_nis(tmp_path: Path) -> None:
+    """A hand-written Joseph-form KF (CV model, H = [I 0]) runs on noisy fixes; its posterior,
+    fixes and the tracker-style /diagnostics (updated, nis) go to a bag. The scorer's NIS,
+    recovered from fix and posterior alone, equals the filter's innovation NIS."""
+    from rclpy.serialization import serialize_message
+    from v2x_msgs_py import conversions, topics
+    from v2x_msgs_py.types import DiagnosticReport, GroundTruth, PositionFix, TrackEstimate
+
+    from v2x_bringup.bagtool import BagWriter
+    from v2x_bringup.score import score_run
+
+    rng = np.random.default_rng(11)
+    dt, q_acc = 0.1, 0.1
+    f = np.eye(4)
+    f[0, 2] = f[1, 3] = dt
+    g = np.array([[dt**2 / 2, 0], [0, dt**2 / 2], [dt, 0], [0, dt]])
+    q = q_acc**2 * g @ g.T
+    h = np.hstack([np.eye(2), np.zeros((2, 2))])
+    x = np.array([1.6, -60.0, 0.0, 14.0])
+    p = np.diag([1.0, 1.0, 1.0, 1.0])
+    skipped = {5, 6, 17}
+    bag = tmp_path / "kf"
+    w = BagWriter(bag)
+    w.open()
+    c = {t: w.add_topic(t, topics.TOPIC_TYPES[t]) for t in (topics.TRUTH, topics.FIX, topics.TRACK, topics.DIAGNOSTICS)}
+    want_nis = []
+    for k in range(30):
+        stamp = 10**9 + k * 10**8
+        truth = np.array([1.6, -60.0 + 1.4 * k, 1.5])
+        r = np.diag([0.3, 0.6]) ** 2
+        z = truth[:2] + rng.multivariate_normal(np.zeros(2), r)
+        if k:
+            x = f @ x
+            p = f @ p @ f.T + q
+        nis_k = math.nan
+        if k not in skipped:
+            s = h @ p @ h.T + r
+            nu = z - h @ x
+            gain = p @ h.T @ np.linalg.inv(s)
+            x = x + gain @ nu
+            ikh = np.eye(4) - gain @ h
+            p = ikh @ p @ ikh.T + gain @ r @ gain.T
+            nis_k = float(nu @ np.linalg.solve(s, nu))
+        want_nis.append(nis_k)
+        p = 0.5 * (p + p.T)
+        w.write(
+            c[topics.TRUTH], stamp, serialize_message(conversions.truth_to_ros(GroundTruth(stamp, truth, [0, 14, 0])))
+        )
+        fix = PositionFix(stamp, np.array([z[0], z[1], 1.5]), r)
+        w.write(c[topics.FIX], stamp, serialize_message(conversions.fix_to_ros(fix)))
+        track = TrackEstimate(stamp, x, p, 1.5, k not in skipped)
+        w.write(c[topics.TRACK], stamp, serialize_message(conversions.track_to_ros(track)))
+        report = DiagnosticReport(
+            "tracker", values=(("updated", str(k not in skipped).lower()), ("nis", repr(nis_k))), hardware_id="rsu"
+        )
+        w.write(c[topics.DIAGNOSTICS], stamp, serialize_message(conversions.diagnostics_to_ros(stamp, [report])))
+    w.close()
+    result = score_run(bag)
+    s = result.summary
+    assert s["no_update_source"].startswith("tracker /diagnostics")
+    assert s["no_update_fraction"] == pytest.approx(len(skipped) / 30)
+    got = result.per_exchange["nis"]
+    want = np.array(want_nis)
+    assert np.array_equal(np.isnan(got), np.isnan(want))
+    np.testing.assert_allclose(got[~np.isnan(want)], want[~np.isnan(want)], rtol=1e-8)
+    np.testing.assert_allclose(result.per_exchange["nis_reported"], want, rtol=1e-15)
+    assert s["nis"]["n"] == 30 - len(skipped) and s["nis_reported"]["n"] == 30 - len(skipped)

@@ -20,7 +20,8 @@ SPEC section 8) and computes, per exchange and over the run:
 - consistency: track NEES (position block, 2 dof), fix NEES e^T R^-1 e (2 dof) and the exact
   NIS of each update recovered from fix and posterior
   (:func:`v2x_bringup.core.metrics.nis_from_posterior`), each averaged with its chi-square
-  band (values taken as independent over time).
+  band (values taken as independent over time); where the tracker reports its own NIS on
+  /diagnostics (value ``nis`` next to ``updated``), that is summarised too (``nis_reported``).
 
 A bag without /v2x/truth is scored for consistency only (NIS, fix-to-track residuals, update
 fraction) and the summary says so. Outputs (default ``<bag>/score/``): ``summary.json``,
@@ -72,6 +73,7 @@ class RunData:
     track: dict[int, TrackEstimate] = field(default_factory=dict)
     fix: dict[int, PositionFix] = field(default_factory=dict)
     updated: dict[int, bool] = field(default_factory=dict)
+    nis_reported: dict[int, float] = field(default_factory=dict)
     scene: SceneMarkers | None = None
     counts: dict[str, int] = field(default_factory=dict)
     malformed: dict[str, int] = field(default_factory=dict)
@@ -145,6 +147,13 @@ def _ingest(run: RunData, topic: str, msg: Any) -> None:
             flag = r.value("updated")
             if flag is not None and flag.strip().lower() in ("true", "false", "1", "0"):
                 run.updated[stamp] = flag.strip().lower() in ("true", "1")
+                nis = r.value("nis")
+                try:
+                    value = float(nis) if nis is not None else math.nan
+                except ValueError:
+                    value = math.nan
+                if math.isfinite(value):
+                    run.nis_reported[stamp] = value
 
 
 def _nan(n: int, *shape: int) -> FloatArray:
@@ -198,6 +207,7 @@ def score_run(bag_path: Path | str, *, los_tolerance_m: float | None = None) -> 
         "updated": updated.astype(np.float64),
         "fix_minus_track_m": resid,
         "nis": nis,
+        "nis_reported": cols_nis_reported(run, stamps),
     }
     summary: dict[str, Any] = {
         "bag": str(run.bag),
@@ -213,6 +223,7 @@ def score_run(bag_path: Path | str, *, los_tolerance_m: float | None = None) -> 
         "no_update_source": update_source,
         "fix_minus_track": metrics.summary(resid),
         "nis": metrics.consistency_summary(nis, dof=2),
+        "nis_reported": metrics.consistency_summary(cols_nis_reported(run, stamps), dof=2),
     }
     if run.malformed:
         summary["malformed_messages"] = run.malformed
@@ -258,6 +269,11 @@ def score_run(bag_path: Path | str, *, los_tolerance_m: float | None = None) -> 
             fix_nees=metrics.consistency_summary(fix_nees, dof=2),
         )
     return ScoreResult(summary, cols, run.scene)
+
+
+def cols_nis_reported(run: RunData, stamps: Sequence[int]) -> FloatArray:
+    """The NIS the tracker itself reported on /diagnostics (key ``nis``) per exchange."""
+    return np.array([run.nis_reported.get(s, np.nan) for s in stamps], dtype=np.float64)
 
 
 def _safe_cov(cov: FloatArray) -> FloatArray:

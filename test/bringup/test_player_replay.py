@@ -217,10 +217,10 @@ def test_record_play_record_is_bit_exact(ros_context: Any, tmp_path: Path) -> No
     from rclpy.parameter import Parameter
     from rclpy.serialization import serialize_message
     from rosbags.rosbag2 import Reader
-    from v2x_msgs_py import qos, topics
-
     from v2x_bringup.player import PlayerNode
     from v2x_bringup.recorder import RecorderNode, message_class
+
+    from v2x_msgs_py import qos, topics
 
     chosen = [topics.SCENE, topics.RSU_CSI, topics.TRUTH, topics.FIX]
     src = Node("rpr_source", context=ros_context)

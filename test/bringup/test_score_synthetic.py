@@ -226,11 +226,11 @@ def test_nis_recovered_from_the_bag_equals_the_filter_nis(tmp_path: Path) -> Non
     fixes and the tracker-style /diagnostics (updated, nis) go to a bag. The scorer's NIS,
     recovered from fix and posterior alone, equals the filter's innovation NIS."""
     from rclpy.serialization import serialize_message
-    from v2x_msgs_py import conversions, topics
-    from v2x_msgs_py.types import DiagnosticReport, GroundTruth, PositionFix, TrackEstimate
-
     from v2x_bringup.bagtool import BagWriter
     from v2x_bringup.score import score_run
+    from v2x_msgs_py.types import DiagnosticReport, GroundTruth, PositionFix, TrackEstimate
+
+    from v2x_msgs_py import conversions, topics
 
     rng = np.random.default_rng(11)
     dt, q_acc = 0.1, 0.1

@@ -74,6 +74,7 @@ def run(seconds: float, burst: int) -> dict[str, Any]:
             t: node.create_publisher(message_class(mt), t, qos.profile_for(t)) for t, mt in topics.TOPIC_TYPES.items()
         }
         received: dict[str, int] = {}
+        gaps: dict[str, int] = {}
 
         def on_diag(msg: Any) -> None:
             for st in msg.status:
@@ -81,6 +82,8 @@ def run(seconds: float, burst: int) -> dict[str, Any]:
                     for kv in st.values:
                         if kv.key.startswith("received:"):
                             received[kv.key.removeprefix("received:")] = int(kv.value)
+                        elif kv.key.startswith("sequence_gaps:"):
+                            gaps[kv.key.removeprefix("sequence_gaps:")] = int(kv.value)
 
         node.create_subscription(
             message_class(topics.TOPIC_TYPES[topics.DIAGNOSTICS]), "/diagnostics", on_diag, qos.DATA
@@ -164,6 +167,7 @@ def run(seconds: float, burst: int) -> dict[str, Any]:
         "bag_bytes": bag_bytes,
         "sustained_rate_msgs_per_s": round((total_msgs - burst) / t_rate, 1),
         "sustained_write_rate_MB_per_s": round((bag_bytes / 1e6) / (t_rate + t_burst), 2),
+        "recorder_sequence_gaps": gaps,
         "burst_csi_images": burst,
         "burst_publish_rate_hz": round(burst / t_burst, 1),
         "recorder_stdout_tail": out.decode().strip().splitlines()[-3:],
@@ -194,6 +198,7 @@ def main() -> None:
         "bag_bytes",
     ):
         print(f"{k:<36}{res[k]!s:>14}")
+    print("recorder-reported sequence gaps:", res["recorder_sequence_gaps"])
     if res["total_drops"]:
         print("drops per topic:", {t: n for t, n in res["drops_per_topic"].items() if n})
 

@@ -287,3 +287,31 @@ def test_record_play_record_is_bit_exact(ros_context: Any, tmp_path: Path) -> No
     assert first == second
     assert dur1[topics.SCENE] == dur2[topics.SCENE] == "TRANSIENT_LOCAL"
     assert dur2[topics.RSU_CSI] == "VOLATILE"
+
+
+def test_player_loop_starts_again(ros_context: Any, bag: Any) -> None:
+    from rclpy.parameter import Parameter
+    from v2x_bringup.player import PlayerNode
+
+    path, written = bag
+    player = PlayerNode(
+        context=ros_context,
+        parameter_overrides=[
+            Parameter("bag_path", value=str(path)),
+            Parameter("topics", value=["/v2x/truth"]),
+            Parameter("loop", value=True),
+            Parameter("autostart", value=False),
+        ],
+    )
+    try:
+        for _ in range(3 * N):
+            assert player.step()
+        assert player.loops_done == 3 and not player.finished and player.published == 3 * N
+        # Each pass restarts at playback time 0 = the bag's first log time (the scene, T0);
+        # the first truth is due 2 ms later.
+        first_ns = written["/v2x/truth"][0][0]
+        assert first_ns - T0_NS == 2_000_000
+        assert player.publish_due(first_ns - T0_NS - 1) == 0
+        assert player.publish_due(first_ns - T0_NS) == 1 and player.bag_time_ns == first_ns
+    finally:
+        player.destroy_node()

@@ -190,3 +190,61 @@ def test_recorder_refuses_bad_parameters(ros_context: Any, tmp_path: Path) -> No
             RecorderNode(context=ros_context, parameter_overrides=overrides)
     assert (existing / "notes.txt").read_text() == "keep me"
     assert not (tmp_path / "a").exists()
+
+
+def test_recorder_diagnostics_and_typed_topics(ros_context: Any, tmp_path: Path) -> None:
+    """A topic outside the contract given as name:type is recorded; /diagnostics reports the
+    per-topic counts, received and flushed; `v2x-bag info` lists the finished bag."""
+    import subprocess
+
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from std_msgs.msg import String
+    from v2x_bringup.recorder import RecorderNode
+
+    from v2x_msgs_py import conversions, qos
+
+    bag = tmp_path / "typed"
+    rec = RecorderNode(
+        context=ros_context,
+        parameter_overrides=[
+            Parameter("bag_path", value=str(bag)),
+            Parameter("topics", value=["/extra/text:std_msgs/msg/String"]),
+            Parameter("flush_period_s", value=0.05),
+            Parameter("diagnostics_period_s", value=0.05),
+        ],
+    )
+    node = Node("typed_pub", context=ros_context)
+    pub = node.create_publisher(String, "/extra/text", qos.DATA)
+    reports: list[dict[str, str]] = []
+    node.create_subscription(
+        DiagnosticArray,
+        "/diagnostics",
+        lambda m: reports.extend(dict(r.values) for r in conversions.diagnostics_from_ros(m)[1]),
+        qos.DATA,
+    )
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(rec)
+    ex.add_node(node)
+    try:
+        assert bag_helpers.spin_until(ex, lambda: pub.get_subscription_count() >= 1)
+        for i in range(7):
+            pub.publish(String(data=f"m{i}"))
+        assert bag_helpers.spin_until(ex, lambda: any(r.get("flushed:/extra/text") == "7" for r in reports))
+        last = next(r for r in reversed(reports) if r.get("flushed:/extra/text") == "7")
+        assert last["received:/extra/text"] == "7" and int(last["chunks_closed"]) >= 1
+        assert last["write_errors"] == "0" and last["bag_path"] == str(bag)
+        assert rec.close() == {"/extra/text": 7}
+    finally:
+        ex.remove_node(rec)
+        ex.remove_node(node)
+        rec.destroy_node()
+        node.destroy_node()
+        ex.shutdown()
+    out = subprocess.run(
+        [sys.executable, "-m", "v2x_bringup.bagtool", "info", str(bag)], capture_output=True, text=True
+    )
+    assert out.returncode == 0, out.stderr
+    assert "/extra/text" in out.stdout and "std_msgs/msg/String" in out.stdout and "reliable/volatile" in out.stdout

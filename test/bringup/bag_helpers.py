@@ -25,6 +25,14 @@ from v2x_msgs_py.types import (
 from v2x_msgs_py import conversions
 
 
+def unique_namespace(prefix: str = "bagtest") -> str:
+    """A namespace no other process on the machine uses: the helpers' tests share DDS domains
+    1..100 at random, so a test that counts messages must not see another test's topics."""
+    import secrets
+
+    return f"/{prefix}_{os.getpid()}_{secrets.token_hex(4)}"
+
+
 def contract_messages(k: int, rng: np.random.Generator) -> dict[str, Any]:
     """One message of every non-latched topic of SPEC section 8 for exchange ``k``."""
     from rosgraph_msgs.msg import Clock

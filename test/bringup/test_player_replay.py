@@ -20,7 +20,11 @@ _spec.loader.exec_module(bag_helpers)
 T0_NS = 5_000_000_000
 PERIOD_NS = 100_000_000
 N = 8
-REPLAYED = ("/v2x/rsu/csi", "/v2x/truth", "/v2x/track")
+#: Topics of this module live under NS (the helpers' tests share DDS domains at random).
+NS = bag_helpers.unique_namespace("playtest")
+REPLAYED = (NS + "/v2x/rsu/csi", NS + "/v2x/truth", NS + "/v2x/track")
+SCENE_T = NS + "/v2x/scene"
+TRUTH_T = NS + "/v2x/truth"
 
 
 def _write_bag(bag: Path) -> dict[str, list[tuple[int, bytes]]]:
@@ -33,18 +37,21 @@ def _write_bag(bag: Path) -> dict[str, list[tuple[int, bytes]]]:
 
     w = BagWriter(bag)
     w.open()
-    conns = {t: w.add_topic(t, mt, [qos_to_rosbags(qos.profile_for(t))]) for t, mt in topics.TOPIC_TYPES.items()}
-    written: dict[str, list[tuple[int, bytes]]] = {t: [] for t in conns}
+    conns = {
+        t: w.add_topic(t if t == topics.CLOCK else NS + t, mt, [qos_to_rosbags(qos.profile_for(t))])
+        for t, mt in topics.TOPIC_TYPES.items()
+    }
+    written: dict[str, list[tuple[int, bytes]]] = {c.topic: [] for c in conns.values()}
     scene = serialize_message(bag_helpers.scene_message())
     w.write(conns[topics.SCENE], T0_NS, scene)
-    written[topics.SCENE].append((T0_NS, scene))
+    written[SCENE_T].append((T0_NS, scene))
     rng = np.random.default_rng(5)
     for k in range(N):
         for i, (topic, msg) in enumerate(bag_helpers.contract_messages(k, rng).items()):
             t_ns = T0_NS + k * PERIOD_NS + i * 1_000_000
             raw = serialize_message(msg)
             w.write(conns[topic], t_ns, raw)
-            written[topic].append((t_ns, raw))
+            written[conns[topic].topic].append((t_ns, raw))
     w.close()
     return written
 
@@ -70,7 +77,7 @@ class _Listener:
         for t in topic_names:
             self.subs.append(
                 self.node.create_subscription(
-                    message_class(topics.TOPIC_TYPES[t]),
+                    message_class(topics.TOPIC_TYPES[t.removeprefix(NS)]),
                     t,
                     lambda data, t=t: self.got[t].append((time.monotonic(), bytes(data))),
                     qos.profile_for(t),
@@ -89,12 +96,12 @@ def test_player_step_replays_the_same_bytes_in_order(ros_context: Any, bag: Any)
     from v2x_bringup.player import PlayerNode
 
     path, written = bag
-    listener = _Listener(ros_context, (*REPLAYED, "/v2x/scene"))
+    listener = _Listener(ros_context, (*REPLAYED, SCENE_T))
     player = PlayerNode(
         context=ros_context,
         parameter_overrides=[
             Parameter("bag_path", value=str(path)),
-            Parameter("topics", value=[*REPLAYED, "/v2x/scene"]),
+            Parameter("topics", value=[*REPLAYED, SCENE_T]),
             Parameter("autostart", value=False),
         ],
     )
@@ -133,10 +140,10 @@ def test_player_step_replays_the_same_bytes_in_order(ros_context: Any, bag: Any)
         player.destroy_node()
         listener.node.destroy_node()
         ex.shutdown()
-    for t in (*REPLAYED, "/v2x/scene"):
+    for t in (*REPLAYED, SCENE_T):
         assert [b for _, b in listener.got[t]] == [b for _, b in written[t]], t
     # /clock before each message is that message's log time (simulated time = recorded time).
-    want_clock = sorted(ts for t in (*REPLAYED, "/v2x/scene") for ts, _ in written[t])
+    want_clock = sorted(ts for t in (*REPLAYED, SCENE_T) for ts, _ in written[t])
     assert listener.clock[: len(want_clock)] == want_clock
 
 
@@ -147,14 +154,14 @@ def test_player_timer_keeps_the_recorded_timing_scaled(ros_context: Any, bag: An
 
     path, written = bag
     rate = 4.0
-    listener = _Listener(ros_context, ("/v2x/truth",), clock=False)
+    listener = _Listener(ros_context, (TRUTH_T,), clock=False)
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(listener.node)
     player = PlayerNode(
         context=ros_context,
         parameter_overrides=[
             Parameter("bag_path", value=str(path)),
-            Parameter("topics", value=["/v2x/truth"]),
+            Parameter("topics", value=[TRUTH_T]),
             Parameter("rate_factor", value=rate),
             Parameter("start_offset_s", value=0.2),
             Parameter("delay_s", value=0.3),
@@ -164,16 +171,16 @@ def test_player_timer_keeps_the_recorded_timing_scaled(ros_context: Any, bag: An
     ex.add_node(player)
     try:
         assert bag_helpers.spin_until(ex, lambda: player.finished, 10.0, step_s=0.001)
-        assert bag_helpers.spin_until(ex, lambda: len(listener.got["/v2x/truth"]) == N - 2)
+        assert bag_helpers.spin_until(ex, lambda: len(listener.got[TRUTH_T]) == N - 2)
     finally:
         ex.remove_node(player)
         ex.remove_node(listener.node)
         player.destroy_node()
         listener.node.destroy_node()
         ex.shutdown()
-    got = listener.got["/v2x/truth"]
+    got = listener.got[TRUTH_T]
     # start_offset 0.2 s skips exchanges 0 and 1 of the truth (log times T0 + 2 ms, +102 ms).
-    assert [b for _, b in got] == [b for _, b in written["/v2x/truth"][2:]]
+    assert [b for _, b in got] == [b for _, b in written[TRUTH_T][2:]]
     gaps = np.diff([t for t, _ in got])
     # 100 ms of bag time at 4x = 25 ms; the 2 ms tick and a loaded 2-core machine: +-12 ms.
     np.testing.assert_allclose(gaps, PERIOD_NS / 1e9 / rate, atol=0.012)
@@ -223,17 +230,18 @@ def test_record_play_record_is_bit_exact(ros_context: Any, tmp_path: Path) -> No
     from v2x_msgs_py import qos, topics
 
     chosen = [topics.SCENE, topics.RSU_CSI, topics.TRUTH, topics.FIX]
-    src = Node("rpr_source", context=ros_context)
-    pubs = {t: src.create_publisher(message_class(topics.TOPIC_TYPES[t]), t, qos.profile_for(t)) for t in chosen}
+    src = Node("rpr_source", namespace=NS, context=ros_context)
+    pubs = {t: src.create_publisher(message_class(topics.TOPIC_TYPES[t]), t[1:], qos.profile_for(t)) for t in chosen}
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(src)
 
     def recorder(name: str) -> RecorderNode:
         node = RecorderNode(
             context=ros_context,
+            namespace=NS,
             parameter_overrides=[
                 Parameter("bag_path", value=str(tmp_path / name)),
-                Parameter("topics", value=chosen),
+                Parameter("topics", value=[t[1:] for t in chosen]),
                 Parameter("diagnostics_period_s", value=3600.0),
             ],
         )
@@ -285,8 +293,9 @@ def test_record_play_record_is_bit_exact(ros_context: Any, tmp_path: Path) -> No
     first, dur1 = read("first")
     second, dur2 = read("second")
     assert first == second
-    assert dur1[topics.SCENE] == dur2[topics.SCENE] == "TRANSIENT_LOCAL"
-    assert dur2[topics.RSU_CSI] == "VOLATILE"
+    assert sorted(first) == sorted(NS + t for t in chosen)
+    assert dur1[NS + topics.SCENE] == dur2[NS + topics.SCENE] == "TRANSIENT_LOCAL"
+    assert dur2[NS + topics.RSU_CSI] == "VOLATILE"
 
 
 def test_player_loop_starts_again(ros_context: Any, bag: Any) -> None:
@@ -298,7 +307,7 @@ def test_player_loop_starts_again(ros_context: Any, bag: Any) -> None:
         context=ros_context,
         parameter_overrides=[
             Parameter("bag_path", value=str(path)),
-            Parameter("topics", value=["/v2x/truth"]),
+            Parameter("topics", value=[TRUTH_T]),
             Parameter("loop", value=True),
             Parameter("autostart", value=False),
         ],
@@ -309,7 +318,7 @@ def test_player_loop_starts_again(ros_context: Any, bag: Any) -> None:
         assert player.loops_done == 3 and not player.finished and player.published == 3 * N
         # Each pass restarts at playback time 0 = the bag's first log time (the scene, T0);
         # the first truth is due 2 ms later.
-        first_ns = written["/v2x/truth"][0][0]
+        first_ns = written[TRUTH_T][0][0]
         assert first_ns - T0_NS == 2_000_000
         assert player.publish_due(first_ns - T0_NS - 1) == 0
         assert player.publish_due(first_ns - T0_NS) == 1 and player.bag_time_ns == first_ns

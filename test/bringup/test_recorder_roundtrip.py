@@ -19,6 +19,12 @@ sys.modules["bag_helpers"] = bag_helpers
 _spec.loader.exec_module(bag_helpers)
 
 N_EXCHANGES = 12
+#: Nodes and topics of this module live here (relative contract names resolve under it).
+NS = bag_helpers.unique_namespace()
+
+
+def _strip(topic: str) -> str:
+    return topic.removeprefix(NS)
 
 
 def _record(ros_context: Any, bag: Path, n: int) -> tuple[dict[str, list[bytes]], Any, dict[str, str]]:
@@ -30,9 +36,10 @@ def _record(ros_context: Any, bag: Path, n: int) -> tuple[dict[str, list[bytes]]
 
     from v2x_msgs_py import qos, topics
 
-    pub_node = Node("bag_test_publisher", context=ros_context)
+    pub_node = Node("bag_test_publisher", namespace=NS, context=ros_context)
     pubs = {
-        t: pub_node.create_publisher(message_class(mt), t, qos.profile_for(t)) for t, mt in topics.TOPIC_TYPES.items()
+        t: pub_node.create_publisher(message_class(mt), t[1:], qos.profile_for(t))
+        for t, mt in topics.TOPIC_TYPES.items()
     }
     sent: dict[str, list[bytes]] = defaultdict(list)
     # The latched scene goes out before the recorder exists: transient local must deliver it.
@@ -45,8 +52,10 @@ def _record(ros_context: Any, bag: Path, n: int) -> tuple[dict[str, list[bytes]]
 
     rec = RecorderNode(
         context=ros_context,
+        namespace=NS,
         parameter_overrides=[
             Parameter("bag_path", value=str(bag)),
+            Parameter("topics", value=[t[1:] for t in topics.TOPIC_TYPES]),  # relative: under NS
             Parameter("chunk_size_bytes", value=64 * 1024),
             Parameter("diagnostics_period_s", value=3600.0),  # keep its own reports off /diagnostics
         ],
@@ -56,7 +65,7 @@ def _record(ros_context: Any, bag: Path, n: int) -> tuple[dict[str, list[bytes]]
     ex.add_node(rec)
     try:
         assert bag_helpers.spin_until(ex, lambda: all(p.get_subscription_count() >= 1 for p in pubs.values()))
-        hashes = {t: str(pub_node.get_publishers_info_by_topic(t)[0].topic_type_hash) for t in pubs}
+        hashes = {t: str(pub_node.get_publishers_info_by_topic(NS + t)[0].topic_type_hash) for t in pubs}
         rng = np.random.default_rng(1)
         for k in range(n):
             for topic, msg in bag_helpers.contract_messages(k, rng).items():
@@ -65,10 +74,15 @@ def _record(ros_context: Any, bag: Path, n: int) -> tuple[dict[str, list[bytes]]
                 sent[topic].append(raw)
             ex.spin_once(timeout_sec=0.0)
         want = {t: len(v) for t, v in sent.items()}
-        ok = bag_helpers.spin_until(ex, lambda: rec.counts == {**dict.fromkeys(pubs, 0), **want})
-        assert ok, sorted(set(rec.counts.items()) ^ set(want.items()))
-        counts = rec.close()
-        assert rec.close() == counts  # idempotent
+
+        def got() -> dict[str, int]:
+            return {_strip(t): n for t, n in rec.counts.items()}
+
+        ok = bag_helpers.spin_until(ex, lambda: got() == {**dict.fromkeys(pubs, 0), **want})
+        assert ok, sorted(set(got().items()) ^ set(want.items()))
+        closed = rec.close()
+        assert rec.close() == closed  # idempotent
+        counts = {_strip(t): n for t, n in closed.items()}
     finally:
         ex.remove_node(rec)
         ex.remove_node(pub_node)
@@ -96,8 +110,8 @@ def test_recorded_bag_reads_back_bit_exact(recorded: Any) -> None:
 
     got: dict[str, list[bytes]] = defaultdict(list)
     with Reader(bag) as reader:
-        assert {c.topic: c.msgcount for c in reader.connections} == counts
-        by_topic = {c.topic: c for c in reader.connections}
+        assert {_strip(c.topic): c.msgcount for c in reader.connections} == counts
+        by_topic = {_strip(c.topic): c for c in reader.connections}
         for topic, msgtype in topics.TOPIC_TYPES.items():
             conn = by_topic[topic]
             assert conn.msgtype == msgtype
@@ -113,7 +127,7 @@ def test_recorded_bag_reads_back_bit_exact(recorded: Any) -> None:
         for conn, t_ns, data in reader.messages():
             assert t_ns >= last
             last = t_ns
-            got[conn.topic].append(bytes(data))
+            got[_strip(conn.topic)].append(bytes(data))
     assert dict(got) == dict(sent)
 
     meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
@@ -144,8 +158,8 @@ def test_recorded_bag_reads_back_with_the_mcap_reader(recorded: Any) -> None:
             assert ch.message_encoding == "cdr"
             assert "offered_qos_profiles" in ch.metadata and ch.metadata["topic_type_hash"].startswith("RIHS01_")
         for _schema, channel, message, ros_msg in reader.iter_decoded_messages():
-            got[channel.topic].append(bytes(message.data))
-            decoded[channel.topic].append(ros_msg)
+            got[_strip(channel.topic)].append(bytes(message.data))
+            decoded[_strip(channel.topic)].append(ros_msg)
     assert dict(got) == dict(sent)
     # The independent decoder gives the same content as the conversions that made it.
     rng = np.random.default_rng(1)

@@ -19,13 +19,12 @@ bag_helpers = importlib.util.module_from_spec(_spec)
 sys.modules["bag_helpers"] = bag_helpers
 _spec.loader.exec_module(bag_helpers)
 
-TOPIC = "/v2x/truth"
+#: A topic of this test alone (the helpers' tests share DDS domains at random).
+TOPIC = bag_helpers.unique_namespace("sigkill") + "/truth"
 
 
 def _start_recorder(bag: Path) -> subprocess.Popen[bytes]:
     env = dict(os.environ)
-    # UDP only: a killed process then leaves no Fast DDS shared-memory segments behind.
-    env["FASTDDS_BUILTIN_TRANSPORTS"] = "UDPv4"
     cmd = [
         sys.executable,
         "-m",
@@ -34,7 +33,7 @@ def _start_recorder(bag: Path) -> subprocess.Popen[bytes]:
         "-p",
         f"bag_path:={bag}",
         "-p",
-        f"topics:=['{TOPIC}']",
+        f"topics:=['{TOPIC}:nav_msgs/msg/Odometry']",
         "-p",
         "chunk_size_bytes:=4096",
         "-p",
@@ -64,10 +63,10 @@ class _Harness:
 
     def _on_diag(self, msg: Any) -> None:
         for st in msg.status:
-            if st.hardware_id == "recorder":
-                values = {kv.key: kv.value for kv in st.values}
-                self.flushed = int(values.get(f"flushed:{TOPIC}", -1))
-                self.received = int(values.get(f"received:{TOPIC}", -1))
+            values = {kv.key: kv.value for kv in st.values}
+            if st.hardware_id == "recorder" and f"flushed:{TOPIC}" in values:  # our recorder only
+                self.flushed = int(values[f"flushed:{TOPIC}"])
+                self.received = int(values[f"received:{TOPIC}"])
 
     def publish(self, k0: int, n: int) -> list[bytes]:
         import numpy as np
@@ -124,6 +123,12 @@ def test_recorder_subprocess_killed(ros_context: Any, tmp_path: Path, how: str) 
             proc.kill()
             proc.wait(timeout=10)
         h.close()
+        # This process maps the killed recorder's shared-memory segment until its own
+        # participant goes: shut the context down first, then remove what nobody holds.
+        import rclpy
+
+        if ros_context.ok():
+            rclpy.shutdown(context=ros_context)
         bag_helpers.cleanup_shm(shm_before)
     sent = first + second
     if how == "sigterm":

@@ -61,18 +61,27 @@ def default_bag_path(run_name: str, now: _dt.datetime | None = None) -> Path:
     return Path("bags") / stamp
 
 
+def contract_name(name: str) -> str | None:
+    """The SPEC section 8 topic a name stands for: ``/v2x/scene`` and the relative
+    ``v2x/scene`` (resolved in the node's namespace) both stand for ``/v2x/scene``."""
+    key = name if name.startswith("/") else "/" + name
+    return key if key in topics.TOPIC_TYPES else None
+
+
 def parse_topic_spec(spec: str) -> tuple[str, str]:
-    """``"/topic"`` (a topic of the contract) or ``"/topic:pkg/msg/Type"`` -> (topic, type)."""
+    """``"/topic"`` (a topic of the contract, absolute or relative) or
+    ``"/topic:pkg/msg/Type"`` -> (topic as given, type)."""
     name, sep, msgtype = spec.partition(":")
     name = name.strip()
     if not name:
         raise ParameterError(f"topics: empty topic name in {spec!r}")
     if not sep:
-        if name not in topics.TOPIC_TYPES:
+        key = contract_name(name)
+        if key is None:
             raise ParameterError(
                 f"topics: {name!r} is not a topic of the contract; give its type as '{name}:pkg/msg/Type'"
             )
-        return name, topics.TOPIC_TYPES[name]
+        return name, topics.TOPIC_TYPES[key]
     msgtype = msgtype.strip()
     if not _TYPE_RE.match(msgtype):
         raise ParameterError(f"topics: type {msgtype!r} of {name!r} is not of the form pkg/msg/Type")
@@ -130,11 +139,12 @@ def subscription_qos(topic: str, queue_depth: int) -> QoSProfile:
 
 
 class _TopicState:
-    __slots__ = ("connection", "gaps", "last_seq", "msgtype", "multi_publisher", "received", "sub", "topic")
+    __slots__ = ("connection", "gaps", "last_seq", "msgtype", "multi_publisher", "qos_key", "received", "sub", "topic")
 
-    def __init__(self, topic: str, msgtype: str) -> None:
+    def __init__(self, topic: str, msgtype: str, qos_key: str) -> None:
         self.topic = topic
         self.msgtype = msgtype
+        self.qos_key = qos_key  # the contract name whose QoS profile applies
         self.connection: Connection | None = None
         self.received = 0
         self.last_seq: int | None = None
@@ -242,7 +252,7 @@ class RecorderNode(Node):
             resolved = self.resolve_topic_name(name)
             if resolved in states:
                 raise ParameterError(f"topics: {name!r} is given twice")
-            states[resolved] = _TopicState(resolved, msgtype)
+            states[resolved] = _TopicState(resolved, msgtype, contract_name(name) or resolved)
         queue_depth = int(self.get_parameter("queue_depth").value)
         if not 1 <= queue_depth <= 100_000:
             raise ParameterError(f"queue_depth={queue_depth} must be in [1, 100000]")
@@ -272,7 +282,7 @@ class RecorderNode(Node):
         for st in states.values():
             cls = message_class(st.msgtype)
             st.sub = self.create_subscription(
-                cls, st.topic, self._make_callback(st), subscription_qos(st.topic, queue_depth), raw=True
+                cls, st.topic, self._make_callback(st), subscription_qos(st.qos_key, queue_depth), raw=True
             )
         self._diag_pub = self.create_publisher(
             message_class(topics.TOPIC_TYPES[topics.DIAGNOSTICS]), "diagnostics", qos.DATA
@@ -298,7 +308,7 @@ class RecorderNode(Node):
             if h.startswith("RIHS01_"):
                 rihs01 = rihs01 or h
         if not offered:
-            offered = [qos_to_rosbags(qos.profile_for(st.topic))]
+            offered = [qos_to_rosbags(qos.profile_for(st.qos_key))]
         expected = typestore().hash_rihs01(st.msgtype)
         if rihs01 and rihs01 != expected:
             warn = f"{st.topic}: publisher type hash {rihs01} differs from the Jazzy {st.msgtype} hash {expected}"

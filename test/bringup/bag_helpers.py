@@ -79,26 +79,37 @@ def spin_until(executor: Any, done: Callable[[], bool], timeout_s: float = 10.0,
     return done()
 
 
-def _open_paths() -> set[str]:
-    """Every /dev/shm path some live process holds open or mapped."""
+def shm_mapped_by(pid: int) -> set[str]:
+    """The Fast DDS /dev/shm files process ``pid`` maps or holds open."""
+    return {p for p in _held_by(str(pid)) if "fastrtps" in p}
+
+
+def _held_by(pid: str) -> set[str]:
+    held: set[str] = set()
+    try:
+        for fd in os.listdir(f"/proc/{pid}/fd"):
+            try:
+                target = os.readlink(f"/proc/{pid}/fd/{fd}")
+            except OSError:
+                continue
+            if target.startswith("/dev/shm/"):
+                held.add(target)
+        with open(f"/proc/{pid}/maps", encoding="utf-8", errors="replace") as maps:
+            for line in maps:
+                if "/dev/shm/" in line:
+                    held.add(line[line.index("/dev/shm/") :].strip().removesuffix(" (deleted)"))
+    except OSError:
+        pass
+    return held
+
+
+def _held_by_others() -> set[str]:
+    """Every /dev/shm path some live process other than this one maps or holds open."""
+    me = str(os.getpid())
     held: set[str] = set()
     for pid in os.listdir("/proc"):
-        if not pid.isdigit():
-            continue
-        try:
-            for fd in os.listdir(f"/proc/{pid}/fd"):
-                try:
-                    target = os.readlink(f"/proc/{pid}/fd/{fd}")
-                except OSError:
-                    continue
-                if target.startswith("/dev/shm/"):
-                    held.add(target)
-            with open(f"/proc/{pid}/maps", encoding="utf-8", errors="replace") as maps:
-                for line in maps:
-                    if "/dev/shm/" in line:
-                        held.add(line[line.index("/dev/shm/") :].strip().removesuffix(" (deleted)"))
-        except OSError:
-            continue
+        if pid.isdigit() and pid != me:
+            held |= _held_by(pid)
     return held
 
 
@@ -106,14 +117,19 @@ def shm_snapshot() -> set[str]:
     return {str(p) for p in Path("/dev/shm").glob("*fastrtps*")}
 
 
-def cleanup_shm(before: set[str]) -> list[str]:
-    """Remove Fast DDS /dev/shm files created since ``before`` whose owners are gone."""
+def cleanup_shm(before: set[str], dead_owner_files: set[str]) -> list[str]:
+    """Remove the Fast DDS /dev/shm files of a killed process: those it mapped
+    (``dead_owner_files``, read from its /proc maps before the kill), with their lock and
+    semaphore companions, that appeared since ``before`` and no other live process holds.
+    Call it after this process's own context is shut down."""
+    bases = {Path(p).name for p in dead_owner_files}
     new = shm_snapshot() - before
-    if not new:
+    candidates = {p for p in new if any(b in Path(p).name for b in bases)}
+    if not candidates:
         return []
-    held = _open_paths()
+    held = _held_by_others()
     removed = []
-    for path in sorted(new - held):
+    for path in sorted(candidates - held):
         try:
             os.unlink(path)
             removed.append(path)

@@ -103,6 +103,7 @@ def test_recorder_subprocess_killed(ros_context: Any, tmp_path: Path, how: str) 
 
     bag = tmp_path / "cut"
     shm_before = bag_helpers.shm_snapshot()
+    dead_files: set[str] = set()
     proc = _start_recorder(bag)
     h = _Harness(ros_context)
     try:
@@ -113,6 +114,7 @@ def test_recorder_subprocess_killed(ros_context: Any, tmp_path: Path, how: str) 
         durable = h.flushed
         second = h.publish(len(first), 40)
         if how == "sigkill":
+            dead_files = bag_helpers.shm_mapped_by(proc.pid)
             proc.send_signal(signal.SIGKILL)
         else:
             assert bag_helpers.spin_until(h.ex, lambda: h.received == len(first) + len(second), 20.0)
@@ -129,7 +131,7 @@ def test_recorder_subprocess_killed(ros_context: Any, tmp_path: Path, how: str) 
 
         if ros_context.ok():
             rclpy.shutdown(context=ros_context)
-        bag_helpers.cleanup_shm(shm_before)
+        bag_helpers.cleanup_shm(shm_before, dead_files)
     sent = first + second
     if how == "sigterm":
         assert proc.returncode == 0, err.decode()

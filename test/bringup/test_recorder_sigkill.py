@@ -143,6 +143,9 @@ def test_recorder_subprocess_killed(ros_context: Any, tmp_path: Path, how: str) 
     assert not (bag / "metadata.yaml").exists()
     with pytest.raises(bagtool.BagError, match="missing metadata.yaml.*repair"):
         bagtool.open_reader(bag)
+    info = bagtool.info(bag)
+    assert not info["complete"] and "repair" in info["note"]
+    assert info["topics"][TOPIC]["count"] >= durable
     # The console entry point, as a user would run it.
     rc = subprocess.run(
         [sys.executable, "-m", "v2x_bringup.bagtool", "repair", str(bag)], capture_output=True, text=True

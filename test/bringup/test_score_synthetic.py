@@ -44,7 +44,7 @@ def _fix_offset(k: int, truth: np.ndarray) -> np.ndarray:
     return r * u
 
 
-def _write(bag: Path, *, with_truth: bool = True, with_scene: bool = True) -> None:
+def _write(bag: Path, *, with_truth: bool = True, with_scene: bool = True, with_track: bool = True) -> None:
     from rclpy.serialization import serialize_message
     from v2x_bringup.bagtool import BagWriter
     from v2x_bringup.recorder import qos_to_rosbags
@@ -69,9 +69,10 @@ def _write(bag: Path, *, with_truth: bool = True, with_scene: bool = True) -> No
         if k not in NO_FIX:
             fix = PositionFix(stamp, truth + _fix_offset(k, truth), FIX_SIGMA_M**2 * np.eye(2))
             w.write(c[topics.FIX], stamp + 1, serialize_message(conversions.fix_to_ros(fix)))
-        xy = truth[:2] + _track_err(k)
-        track = TrackEstimate(stamp, np.array([xy[0], xy[1], 0.0, 14.0]), np.diag([0.01, 0.04, 0.1, 0.1]), 1.5)
-        w.write(c[topics.TRACK], stamp + 2, serialize_message(conversions.track_to_ros(track)))
+        if with_track:
+            xy = truth[:2] + _track_err(k)
+            track = TrackEstimate(stamp, np.array([xy[0], xy[1], 0.0, 14.0]), np.diag([0.01, 0.04, 0.1, 0.1]), 1.5)
+            w.write(c[topics.TRACK], stamp + 2, serialize_message(conversions.track_to_ros(track)))
     w.close()
 
 
@@ -288,3 +289,19 @@ def test_nis_recovered_from_the_bag_equals_the_filter_nis(tmp_path: Path) -> Non
     np.testing.assert_allclose(got[~np.isnan(want)], want[~np.isnan(want)], rtol=1e-8)
     np.testing.assert_allclose(result.per_exchange["nis_reported"], want, rtol=1e-15)
     assert s["nis"]["n"] == 30 - len(skipped) and s["nis_reported"]["n"] == 30 - len(skipped)
+
+
+def test_bag_with_fixes_only_scores_the_fixes(tmp_path: Path) -> None:
+    from v2x_bringup.score import score_run, write_outputs
+
+    bag = tmp_path / "fixes_only"
+    _write(bag, with_track=False)
+    r = score_run(bag)
+    s = r.summary
+    want = _expected()["fix"]
+    assert s["fix"]["rmse_m"] == pytest.approx(math.sqrt(np.mean(want**2)), rel=1e-12)
+    assert s["track"]["n"] == 0 and s["track"]["rmse_m"] != s["track"]["rmse_m"]  # NaN
+    assert s["nis"]["n"] == 0
+    paths = write_outputs(s, r.per_exchange, tmp_path / "out", scene=r.scene)
+    summary = json.loads(paths[0].read_text())
+    assert summary["track"]["rmse_m"] is None  # NaN -> null in the JSON

@@ -262,3 +262,17 @@ def test_recorder_diagnostics_and_typed_topics(ros_context: Any, tmp_path: Path)
     )
     assert out.returncode == 0, out.stderr
     assert "/extra/text" in out.stdout and "std_msgs/msg/String" in out.stdout and "reliable/volatile" in out.stdout
+
+
+def test_iter_raw_and_iter_decoded(recorded: Any) -> None:
+    from v2x_bringup.bagtool import BagError, iter_decoded, iter_raw
+
+    from v2x_msgs_py import conversions, topics
+
+    bag, sent, _counts, _hashes = recorded
+    csi = NS + topics.RSU_CSI
+    assert [d for _t, _ns, d in iter_raw(bag, [csi])] == sent[topics.RSU_CSI]
+    truths = [conversions.truth_from_ros(m) for _t, _ns, m in iter_decoded(bag, [NS + topics.TRUTH])]
+    assert len(truths) == N_EXCHANGES and truths[3].position_m[1] == -70.0 + 1.4 * 3
+    with pytest.raises(BagError, match="missing topics"):
+        list(iter_raw(bag, ["/nope"]))

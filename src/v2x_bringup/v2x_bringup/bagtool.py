@@ -27,7 +27,7 @@ import os
 import shutil
 import sys
 from collections import defaultdict
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from io import BytesIO
 from pathlib import Path
 from typing import Any, cast
@@ -208,6 +208,39 @@ def open_reader(bag: Path) -> Reader:
         hint = " (a cut recording? run `v2x-bag repair` on it)" if "magic" in detail or "Truncated" in detail else ""
         raise BagError(f"{bag}: cannot be read: {detail}{hint}") from None
     return reader
+
+
+def iter_raw(bag: Path | str, topics: Sequence[str] | None = None) -> Iterator[tuple[str, int, bytes]]:
+    """(topic, log time [ns], serialized bytes) of every message of ``topics`` (all if None),
+    in log-time order."""
+    reader = open_reader(Path(bag))
+    try:
+        conns = [c for c in reader.connections if topics is None or c.topic in topics]
+        if topics is not None:
+            missing = sorted(set(topics) - {c.topic for c in conns})
+            if missing:
+                raise BagError(f"{bag}: missing topics {missing}")
+        for conn, t_ns, data in reader.messages(connections=conns):
+            yield conn.topic, int(t_ns), bytes(data)
+    finally:
+        reader.close()
+
+
+def iter_decoded(bag: Path | str, topics: Sequence[str] | None = None) -> Iterator[tuple[str, int, Any]]:
+    """Like :func:`iter_raw` with each message deserialised by the Jazzy typestore (duck-typed
+    like an rclpy message: feed it to ``v2x_msgs_py.conversions.*_from_ros``)."""
+    reader = open_reader(Path(bag))
+    ts = typestore()
+    try:
+        conns = [c for c in reader.connections if topics is None or c.topic in topics]
+        if topics is not None:
+            missing = sorted(set(topics) - {c.topic for c in conns})
+            if missing:
+                raise BagError(f"{bag}: missing topics {missing}")
+        for conn, t_ns, data in reader.messages(connections=conns):
+            yield conn.topic, int(t_ns), ts.deserialize_cdr(data, conn.msgtype)
+    finally:
+        reader.close()
 
 
 def _scan_file(path: Path) -> McapScan:

@@ -160,6 +160,7 @@ class RecorderNode(Node):
         super().__init__("recorder", **kwargs)
         self._closed: dict[str, int] | None = None
         self._writer: BagWriter | None = None
+        self._created: Path | None = None
         self._write_errors = 0
         self._warnings: list[str] = []
         try:
@@ -253,6 +254,7 @@ class RecorderNode(Node):
             if resolved in states:
                 raise ParameterError(f"topics: {name!r} is given twice")
             states[resolved] = _TopicState(resolved, msgtype, contract_name(name) or resolved)
+            message_class(msgtype)  # importable in this environment, before anything is created
         queue_depth = int(self.get_parameter("queue_depth").value)
         if not 1 <= queue_depth <= 100_000:
             raise ParameterError(f"queue_depth={queue_depth} must be in [1, 100000]")
@@ -276,6 +278,7 @@ class RecorderNode(Node):
         except Exception as exc:
             raise ParameterError(f"bag_path={str(bag)!r} cannot be created: {exc}") from None
         self._writer = writer
+        self._created = bag
         writer.set_custom_data("run_name", self.run_name)
         writer.set_custom_data("recorder", "v2x_bringup recorder_node")
         self._topics = states
@@ -418,9 +421,12 @@ class RecorderNode(Node):
         return dict(counts)
 
     def _abort(self) -> None:
+        """Undo a start that failed after the bag was created: nothing was recorded yet."""
         writer, self._writer = self._writer, None
         if writer is not None:
             writer.abort()
+            if self._created is not None:
+                shutil.rmtree(self._created, ignore_errors=True)
 
     def destroy_node(self) -> None:
         if self._closed is None and self._writer is not None:

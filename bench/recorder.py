@@ -32,7 +32,7 @@ for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 import numpy as np  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-_spec = importlib.util.spec_from_file_location("bag_helpers", ROOT / "test" / "bringup" / "bag_helpers.py")
+_spec = importlib.util.spec_from_file_location("bag_helpers", ROOT / "test" / "bringup" / "test_bag_helpers.py")
 assert _spec and _spec.loader
 bag_helpers = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(bag_helpers)

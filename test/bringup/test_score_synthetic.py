@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-_spec = importlib.util.spec_from_file_location("bag_helpers", Path(__file__).with_name("bag_helpers.py"))
+_spec = importlib.util.spec_from_file_location("bag_helpers", Path(__file__).with_name("test_bag_helpers.py"))
 assert _spec and _spec.loader
 bag_helpers = importlib.util.module_from_spec(_spec)
 sys.modules["bag_helpers"] = bag_helpers

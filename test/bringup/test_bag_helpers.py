@@ -1,4 +1,4 @@
-"""Shared helpers of the bag tests: contract messages, bounded spinning, /dev/shm hygiene."""
+"""Shared helpers of the bag tests (no tests here): contract messages, bounded spinning, /dev/shm hygiene."""
 
 from __future__ import annotations
 

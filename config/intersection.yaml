@@ -1,5 +1,8 @@
-# Parameters of the default scenario (SPEC section 8). channel_sim section only: the lead merges
-# the other nodes' sections into this file.
+# ROS parameters of the default scenario: the paper's intersection (SPEC section 2), one
+# section per node of the graph (v2x-pipeline names them channel_sim, estimator_ul,
+# estimator_dl, tracker, recorder). Start a node by hand with
+#   <exe> --ros-args --params-file config/intersection.yaml -r __node:=<section>
+# A node-specific section beats an earlier `-p`; floats need a decimal point (20.0, not 20).
 channel_sim:
   ros__parameters:
     scene_file: ""                 # "" = built-in intersection (= config/scenes/intersection.yaml)
@@ -16,3 +19,19 @@ channel_sim:
     clock_bias_walk_std_s: 1.0e-9
     reply_time_s: 1.0e-3
     clock_drift_ppm: 0.0
+
+tracker:
+  ros__parameters:
+    identification: gated          # earliest | gated (paper eq. gate)
+    covariance_mode: eeclb-los     # eeclb-los | eeclb-nlos | fixed | snapshot | dead-reckoning
+    sigma_a_mps2: 0.1              # acceleration noise std [m/s^2]
+    predict_step_s: 0.01           # T [s]
+    gate_probability: 0.99         # beta = chi2.ppf(p, 3)
+    antenna_height_m: 1.5          # known CRU antenna height [m]
+    prior: first-fix               # first-fix | parameters
+    pairing_timeout_s: 0.5
+    publish_predictions: false
+
+recorder:
+  ros__parameters:
+    bag_path: ""                   # "" = bags/<run_name or UTC timestamp>/ (v2x-pipeline sets it)

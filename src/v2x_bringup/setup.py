@@ -23,6 +23,8 @@ setup(
             "player_node = v2x_bringup.player:main",
             "v2x-bag = v2x_bringup.bagtool:main",
             "v2x-score = v2x_bringup.score:main",
+            "v2x-pipeline = v2x_bringup.pipeline:main",
+            "v2x-study = v2x_bringup.study:main",
         ],
     },
 )

@@ -197,7 +197,7 @@ def run_processes(opts: RunOptions, *, stop_after_s: float | None = None) -> dic
 
     from v2x_msgs_py import qos, topics
 
-    from .core.bagio import topic_counts
+    from .bagtool import iter_raw
 
     n_expected = expected_exchanges(opts)
     overrides = opts.overrides()
@@ -260,7 +260,10 @@ def run_processes(opts: RunOptions, *, stop_after_s: float | None = None) -> dic
         executor.shutdown()
         if context.ok():
             rclpy.shutdown(context=context)
-    return topic_counts(opts.bag_path)
+    counts: dict[str, int] = {}
+    for topic, _stamp, _raw in iter_raw(opts.bag_path):
+        counts[topic] = counts.get(topic, 0) + 1
+    return counts
 
 
 def _param_text(value: Any) -> str:

@@ -34,6 +34,7 @@ import numpy.typing as npt
 from v2x_channel_sim.core.scene import Scene
 from v2x_channel_sim.core.simulate import RunSimulator
 from v2x_estimator.core.estimator import ChannelEstimator, EstimatorParams
+from v2x_msgs_py.core.constants import SPEED_OF_LIGHT_MPS
 from v2x_msgs_py.core.geometry import rtt_range_m
 from v2x_msgs_py.types import Link, PathSet, SystemConfig
 from v2x_tracker.core.tracker import Tracker, TrackerParams
@@ -47,9 +48,12 @@ FloatArray = npt.NDArray[np.float64]
 PRIOR_STREAM = 7919
 #: P_0 of SPEC section 6.
 PRIOR_COVARIANCE = np.diag([1.0, 1.0, 1.0, 1.0])
-#: A fix is a correct LoS identification when its RTT range is within this of the true
-#: range [m]: far below the gap to any other resolvable path, far above the CRB (cm).
-LOS_RANGE_TOLERANCE_M = 1.0
+
+
+def los_range_tolerance_m(cfg: SystemConfig) -> float:
+    """A fix is a correct LoS identification when its RTT range is within c / (2 W) of the
+    true range (half the delay resolution; 8.67 m here), as ``v2x-score`` defines it."""
+    return SPEED_OF_LIGHT_MPS / (2.0 * cfg.bandwidth_hz)
 
 #: Method name -> tracker covariance mode (the paper's six).
 METHODS: dict[str, str] = {
@@ -275,7 +279,11 @@ def mse_covariances(fix_xy: FloatArray, truth_xy: FloatArray) -> tuple[FloatArra
 
 # --------------------------------------------------------------------------- aggregation
 def aggregate(
-    runs: list[RunEstimates], outcomes: list[dict[str, TrackOutcome]], *, snapshot_keys: dict[str, str]
+    runs: list[RunEstimates],
+    outcomes: list[dict[str, TrackOutcome]],
+    *,
+    snapshot_keys: dict[str, str],
+    los_tolerance_m: float,
 ) -> dict[str, Any]:
     """Per-method, per-identification statistics (SPEC section 7)."""
     truth = np.stack([r.truth_state for r in runs])  # [M, K, 4]
@@ -297,7 +305,7 @@ def aggregate(
         nees_k = np.nanmean(nees_all.reshape(m_runs, k_n), axis=0)
         fix_range = np.stack([o.fix_range_m for o in oc])
         range_err = fix_range - true_range
-        los_ok = np.abs(range_err) <= LOS_RANGE_TOLERANCE_M
+        los_ok = np.abs(range_err) < los_tolerance_m
         updated = np.stack([o.updated for o in oc])
         nis = np.stack([o.nis for o in oc])
         with np.errstate(invalid="ignore"):
@@ -351,7 +359,7 @@ def run_study(
         merged["bm3-snapshot/gated"] = _snapshot_from_fixes(gated_fix)
         merged["bm4-dead-reckoning/gated"] = merged["bm4-dead-reckoning/earliest"]
         outcomes.append(merged)
-    summary = aggregate(runs, outcomes, snapshot_keys=snapshot_source)
+    summary = aggregate(runs, outcomes, snapshot_keys=snapshot_source, los_tolerance_m=los_range_tolerance_m(scene.system))
     summary["r_stationary_m2"] = {k: v.tolist() for k, v in r_fixed.items()}
     return runs, outcomes, summary
 

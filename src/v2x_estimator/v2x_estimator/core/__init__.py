@@ -1,0 +1,1 @@
+"""Numerical core of the estimator (numpy/scipy only, no ROS)."""

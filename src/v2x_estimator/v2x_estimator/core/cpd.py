@@ -1,0 +1,230 @@
+"""Spatially augmented tensor CPD of the paper (eqs. eq_yymt_3d, eq_sa_steering, eq_cp_sa,
+eq_cpd_sa_est) for the uplink observation Y [N_z, N_x, S].
+
+Augmentation (paper eq. eq_sa_steering; the x factor uses [d]_{1:n_x+1}, the paper's
+subscript n_z there is a typo):
+
+    Yt[n_z (n_z' + 1) + m_z, n_x (n_x' + 1) + m_x, v] = Y[n_z, n_x, v + m_z + m_x],
+    m_z = 0..n_z', m_x = 0..n_x', v = 0..V-1, V = S - n_z' - n_x',
+
+so that a path contributes rho (a_z kron d[0:n_z'+1]) o (a_x kron d[0:n_x'+1]) o d[0:V].
+
+The CPD is alternating least squares started from a GEVD of the HOSVD core (exact for a
+noise-free tensor of rank R <= min(I, J)), with Bro's extrapolation line search, an iteration
+cap and a relative tolerance. Per component (paper eq. eq_cpd_sa_est): the delay from the
+lag-1 phase of the frequency factor, then the elevation and the azimuth by 1-D maximisation
+(grid, then a bounded Brent refinement), and finally the gains by least squares on the
+original tensor.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+import numpy.typing as npt
+from scipy.optimize import minimize_scalar
+
+from .separable import Geometry
+
+FloatArray = npt.NDArray[np.float64]
+ComplexArray = npt.NDArray[np.complex128]
+
+#: Grid of the 1-D angle searches [rad] before the Brent refinement.
+_ANGLE_GRID = np.linspace(-math.pi / 2, math.pi / 2, 181)
+
+
+@lru_cache(maxsize=16)
+def _augment_index(
+    n_z: int, n_x: int, n_sub: int, n_z_aug: int, n_x_aug: int
+) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.intp], npt.NDArray[np.intp]]:
+    v = n_sub - n_z_aug - n_x_aug
+    zi = np.repeat(np.arange(n_z), n_z_aug + 1)
+    mz = np.tile(np.arange(n_z_aug + 1), n_z)
+    xi = np.repeat(np.arange(n_x), n_x_aug + 1)
+    mx = np.tile(np.arange(n_x_aug + 1), n_x)
+    kk = mz[:, None, None] + mx[None, :, None] + np.arange(v)[None, None, :]
+    return zi[:, None, None], xi[None, :, None], kk
+
+
+def augment(data: ComplexArray, n_z_aug: int, n_x_aug: int) -> ComplexArray:
+    """Spatially augmented tensor [N_z (n_z'+1), N_x (n_x'+1), S - n_z' - n_x'] (module doc)."""
+    n_z, n_x, n_sub = data.shape
+    zi, xi, kk = _augment_index(n_z, n_x, n_sub, n_z_aug, n_x_aug)
+    return np.asarray(data[zi, xi, kk], dtype=np.complex128)
+
+
+def noise_rank(tensor: ComplexArray, noise_variance_w: float, *, factor: float = 2.0) -> int:
+    """Number of singular values of the frequency unfolding above ``factor`` times the
+    Marchenko-Pastur edge sigma (sqrt(m) + sqrt(n)) of white noise (a starting rank; the
+    GLRT decides the final order)."""
+    i, j, k = tensor.shape
+    unfold = tensor.reshape(i * j, k)
+    sv = np.sqrt(np.maximum(np.linalg.eigvalsh(unfold @ unfold.conj().T), 0.0))
+    edge = factor * math.sqrt(noise_variance_w) * (math.sqrt(i * j) + math.sqrt(k))
+    return int(np.count_nonzero(sv > edge))
+
+
+@dataclass(frozen=True)
+class CpdResult:
+    """Factors A [I, R], B [J, R], C [K, R] of Yt ~ sum_r A_r o B_r o C_r, ALS counts."""
+
+    a: ComplexArray
+    b: ComplexArray
+    c: ComplexArray
+    n_iterations: int
+    converged: bool
+    relative_error: float
+
+
+def _khatri_rao(a: ComplexArray, b: ComplexArray) -> ComplexArray:
+    """Column-wise Kronecker product [I J, R], row index i J + j."""
+    return np.asarray((a[:, None, :] * b[None, :, :]).reshape(a.shape[0] * b.shape[0], a.shape[1]))
+
+
+def _mode_products(t: ComplexArray, b: ComplexArray, c: ComplexArray, mode: int) -> ComplexArray:
+    """M = T_(mode) conj(KR of the other two factors) (right-hand side of one ALS update).
+
+    mode 0: sum_jk T_ijk conj(b_jr c_kr); mode 1: sum_ik T_ijk conj(b_ir c_kr);
+    mode 2: sum_ij T_ijk conj(b_ir c_jr).
+    """
+    i, j, k = t.shape
+    if mode == 2:
+        return np.asarray(t.reshape(i * j, k).T @ _khatri_rao(b, c).conj(), dtype=np.complex128)
+    x = (t.reshape(i * j, k) @ c.conj()).reshape(i, j, -1)
+    if mode == 0:
+        return np.asarray(np.einsum("ijr,jr->ir", x, b.conj()), dtype=np.complex128)
+    return np.asarray(np.einsum("ijr,ir->jr", x, b.conj()), dtype=np.complex128)
+
+
+def _ls_factor(m: ComplexArray, g1: ComplexArray, g2: ComplexArray) -> ComplexArray:
+    """X with X (G1 o G2)^T = M (the ALS normal equations of one factor)."""
+    gram = g1 * g2
+    rank = gram.shape[0]
+    gram = gram + 1e-13 * float(np.real(np.trace(gram))) / rank * np.eye(rank)
+    return np.asarray(np.linalg.solve(gram, m.T).T, dtype=np.complex128)
+
+
+def _error2(t_norm2: float, t: ComplexArray, a: ComplexArray, b: ComplexArray, c: ComplexArray) -> float:
+    inner = np.sum(_mode_products(t, a, b, 2) * c.conj())
+    model2 = np.sum((a.conj().T @ a) * (b.conj().T @ b) * (c.conj().T @ c)).real
+    return float(max(t_norm2 - 2.0 * inner.real + model2, 0.0))
+
+
+def gevd_init(t: ComplexArray, rank: int) -> tuple[ComplexArray, ComplexArray, ComplexArray]:
+    """Initial factors from the GEVD of two mode-3 mixtures of the HOSVD core (deterministic:
+    the mixing vectors come from a fixed-seed generator)."""
+    i, j, k = t.shape
+    u1 = np.linalg.svd(t.reshape(i, j * k), full_matrices=False)[0][:, :rank]
+    u2 = np.linalg.svd(t.transpose(1, 0, 2).reshape(j, i * k), full_matrices=False)[0][:, :rank]
+    u3 = np.linalg.svd(t.transpose(2, 0, 1).reshape(k, i * j), full_matrices=False)[0][:, :rank]
+    core = np.einsum("ijk,ia,jb,kc->abc", t, u1.conj(), u2.conj(), u3.conj(), optimize=["einsum_path", (0, 3), (0, 2), (0, 1)])
+    if rank == 1:
+        a = u1
+        b = u2
+    else:
+        rng = np.random.default_rng(20240611)
+        w = rng.standard_normal((2, rank)) + 1j * rng.standard_normal((2, rank))
+        s1 = core @ w[0]
+        s2 = core @ w[1]
+        # S1 = At diag(c1) Bt^T, S2 = At diag(c2) Bt^T  =>  S1 S2^-1 = At diag(c1/c2) At^-1.
+        try:
+            _, vecs = np.linalg.eig(np.linalg.solve(s2.T, s1.T).T)
+            bt = np.linalg.solve(vecs, s2).T
+        except np.linalg.LinAlgError:
+            vecs = np.eye(rank, dtype=np.complex128)
+            bt = np.eye(rank, dtype=np.complex128)
+        a = u1 @ vecs
+        b = u2 @ bt
+    c = _ls_factor(_mode_products(t, a, b, 2), a.conj().T @ a, b.conj().T @ b)
+    return a, b, c
+
+
+def cpd_als(t: ComplexArray, rank: int, *, max_iterations: int, tolerance: float) -> CpdResult:
+    """Complex CPD by ALS from :func:`gevd_init`, with Bro's extrapolation (step n^(1/3),
+    kept only when it lowers the error). Stops when the relative change of the squared
+    error is below ``tolerance`` or after ``max_iterations`` sweeps."""
+    t_norm2 = float(np.vdot(t, t).real)
+    a, b, c = gevd_init(t, rank)
+    err = _error2(t_norm2, t, a, b, c)
+    converged = err <= 1e-28 * t_norm2
+    n_iter = 0
+    while not converged and n_iter < max_iterations:
+        n_iter += 1
+        a_old, b_old, c_old = a, b, c
+        a = _ls_factor(_mode_products(t, b, c, 0), b.conj().T @ b, c.conj().T @ c)
+        b = _ls_factor(_mode_products(t, a, c, 1), a.conj().T @ a, c.conj().T @ c)
+        c = _ls_factor(_mode_products(t, a, b, 2), a.conj().T @ a, b.conj().T @ b)
+        new_err = _error2(t_norm2, t, a, b, c)
+        if n_iter > 2:
+            step = n_iter ** (1.0 / 3.0)
+            ae, be, ce = a_old + step * (a - a_old), b_old + step * (b - b_old), c_old + step * (c - c_old)
+            ext_err = _error2(t_norm2, t, ae, be, ce)
+            if ext_err < new_err:
+                a, b, c, new_err = ae, be, ce, ext_err
+        change = abs(err - new_err) / max(err, 1e-300)
+        err = new_err
+        if change < tolerance or err <= 1e-28 * t_norm2:
+            converged = True
+    return CpdResult(a, b, c, n_iter, converged, math.sqrt(err / max(t_norm2, 1e-300)))
+
+
+def _sa_z(el: FloatArray, delay_s: float, geom: Geometry, n_z_aug: int) -> ComplexArray:
+    """a_z(el) kron d(tau)[0:n_z'+1] for each el [G, N_z (n_z'+1)]."""
+    az_ = np.exp(1j * geom.kd_z * np.outer(np.sin(el), np.arange(geom.n_z)))
+    dd = np.exp(-2j * math.pi * geom.subcarrier_spacing_hz * delay_s * np.arange(n_z_aug + 1))
+    return np.asarray((az_[:, :, None] * dd[None, None, :]).reshape(el.shape[0], -1), dtype=np.complex128)
+
+
+def _sa_x(az: FloatArray, el: float, delay_s: float, geom: Geometry, n_x_aug: int) -> ComplexArray:
+    """a_x(az, el) kron d(tau)[0:n_x'+1] for each az [G, N_x (n_x'+1)]."""
+    ax_ = np.exp(1j * geom.kd_x * math.cos(el) * np.outer(np.sin(az), np.arange(geom.n_x)))
+    dd = np.exp(-2j * math.pi * geom.subcarrier_spacing_hz * delay_s * np.arange(n_x_aug + 1))
+    return np.asarray((ax_[:, :, None] * dd[None, None, :]).reshape(az.shape[0], -1), dtype=np.complex128)
+
+
+def _maximise(objective: object, grid_values: FloatArray) -> float:
+    """Grid maximum, then a bounded Brent refinement between the neighbouring grid points."""
+    f = objective  # callable FloatArray -> FloatArray
+    vals = f(_ANGLE_GRID)  # type: ignore[operator]
+    i = int(np.argmax(vals))
+    lo = _ANGLE_GRID[max(i - 1, 0)]
+    hi = _ANGLE_GRID[min(i + 1, _ANGLE_GRID.shape[0] - 1)]
+    res = minimize_scalar(
+        lambda x: -float(f(np.array([x]))[0]),  # type: ignore[operator]
+        bounds=(lo, hi),
+        method="bounded",
+        options={"xatol": 1e-11},
+    )
+    best = float(res.x)
+    return best if -float(res.fun) >= float(vals[i]) else float(_ANGLE_GRID[i])
+
+
+def component_parameters(
+    cpd: CpdResult, geom: Geometry, n_z_aug: int, n_x_aug: int
+) -> FloatArray:
+    """theta [R, 3] = (tau, az, el) of each CPD component (paper eq. eq_cpd_sa_est)."""
+    rank = cpd.c.shape[1]
+    theta = np.zeros((rank, 3))
+    for r in range(rank):
+        cr = cpd.c[:, r]
+        tau = -float(np.angle(np.vdot(cr[:-1], cr[1:]))) / (2 * math.pi * geom.subcarrier_spacing_hz)
+        ar = cpd.a[:, r]
+        br = cpd.b[:, r]
+
+        def f_el(el: FloatArray, ar: ComplexArray = ar, tau: float = tau) -> FloatArray:
+            return np.asarray(np.abs(_sa_z(el, tau, geom, n_z_aug) @ ar.conj()) ** 2, dtype=np.float64)
+
+        el_hat = _maximise(f_el, _ANGLE_GRID)
+
+        def f_az(az: FloatArray, br: ComplexArray = br, tau: float = tau, el: float = el_hat) -> FloatArray:
+            return np.asarray(np.abs(_sa_x(az, el, tau, geom, n_x_aug) @ br.conj()) ** 2, dtype=np.float64)
+
+        az_hat = _maximise(f_az, _ANGLE_GRID)
+        theta[r] = (tau, az_hat, el_hat)
+    return theta
+
+
+__all__ = ["CpdResult", "augment", "component_parameters", "cpd_als", "gevd_init", "noise_rank"]

@@ -1,0 +1,253 @@
+"""Channel-parameter estimator of SPEC section 4 (paper section "Channel Parameter Estimation").
+
+Three modes, per link:
+
+* ``ml`` (default): start from the SA-CPD (UL; ESPRIT on the DL) or from the previous
+  exchange's paths (warm start), polish every path jointly by maximum likelihood (variable
+  projection of the gains + Levenberg-Marquardt, :mod:`.separable`), then choose the model
+  order by the structured GLRT of :mod:`.glrt` (with the ground bounce seeded by the image
+  method). A warm start whose final cost is implausible for white noise (above
+  N + 8 sqrt(N) in sigma^2 units) is compared with a cold start and the GLRT-penalised better
+  one is kept.
+* ``sa-cpd``: the paper's estimator (eqs. eq_yymt_3d, eq_cp_sa, eq_cpd_sa_est): spatial
+  augmentation, CPD, lag-1 delays, 1-D angle searches, LS gains; the rank from the noise edge
+  of the augmented tensor's singular values, then GLRT pruning (no polish). On the DL: ESPRIT
+  delays and LS gains.
+* ``periodogram``: the baseline, greedy peaks of the zero-padded 3-D DFT of the residual with
+  LS gains, while the cost drops by more than the GLRT threshold.
+
+The observation is the pilot-wiped, symbol-averaged Y of SPEC section 3 in sqrt(W); the noise
+variance per entry is the configuration's (or ``EstimatorParams.noise_variance_w``).
+Everything is deterministic: the same input gives bit-identical output.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+from v2x_msgs_py.core.geometry import rotation_matrix
+from v2x_msgs_py.types import ChannelObservation, Link, PathSet, SystemConfig
+
+from ..errors import EstimatorError
+from . import cpd, delay, periodogram
+from .glrt import GroundModel, OrderSettings, grow, prune
+from .separable import Fit, Geometry, evaluate, normalise_theta, polish
+
+FloatArray = npt.NDArray[np.float64]
+ComplexArray = npt.NDArray[np.complex128]
+
+MODES: tuple[str, ...] = ("ml", "sa-cpd", "periodogram")
+
+
+@dataclass(frozen=True)
+class EstimatorParams:
+    """Estimator settings (validated at construction; errors name the field).
+
+    mode: ``ml`` | ``sa-cpd`` | ``periodogram``; max_paths: cap on the model order;
+    glrt_threshold: minimum cost drop per added path [units of sigma^2]; noise_variance_w:
+    per-entry noise variance [W] (None: SystemConfig.noise_variance_w); n_z_aug / n_x_aug:
+    spatial augmentation sizes n_z', n_x' of paper eq. eq_sa_steering; als_max_iterations /
+    als_tolerance: CPD cap and relative tolerance; lm_max_iterations / lm_tolerance: ML polish
+    cap and tolerance on the predicted decrease [sigma^2]; seed_ground_bounce: propose ground
+    images (image method); rsu_height_m / cru_height_m: heights of the RSU reference point and
+    of the CRU antenna above the ground plane [m]; ground_z_m: map z of the ground plane [m]
+    (the image method only uses the heights relative to it); split_delay_s: offset of the DL
+    split proposal [s]; cpd_rank_factor: noise-edge factor of the starting rank.
+    """
+
+    mode: str = "ml"
+    max_paths: int = 6
+    glrt_threshold: float = 25.0
+    noise_variance_w: float | None = None
+    n_z_aug: int = 2
+    n_x_aug: int = 1
+    als_max_iterations: int = 50
+    als_tolerance: float = 1e-8
+    lm_max_iterations: int = 50
+    lm_tolerance: float = 1e-6
+    seed_ground_bounce: bool = True
+    rsu_height_m: float = 10.0
+    cru_height_m: float = 1.5
+    ground_z_m: float = 0.0
+    split_delay_s: float = 10e-9
+    cpd_rank_factor: float = 2.0
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise EstimatorError(f"mode={self.mode!r} is not one of {MODES}")
+        for name, low in (
+            ("max_paths", 1),
+            ("n_z_aug", 0),
+            ("n_x_aug", 0),
+            ("als_max_iterations", 0),
+            ("lm_max_iterations", 0),
+        ):
+            value = getattr(self, name)
+            if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < low:
+                raise EstimatorError(f"{name}={value!r} must be an int >= {low}")
+        for name in ("glrt_threshold", "als_tolerance", "lm_tolerance", "cpd_rank_factor"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise EstimatorError(f"{name}={value!r} must be a positive finite number")
+        if self.noise_variance_w is not None and not (
+            math.isfinite(self.noise_variance_w) and self.noise_variance_w > 0
+        ):
+            raise EstimatorError(f"noise_variance_w={self.noise_variance_w!r} must be positive or None")
+        for name in ("rsu_height_m", "cru_height_m", "ground_z_m", "split_delay_s"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value)):
+                raise EstimatorError(f"{name}={value!r} must be a finite number")
+        if self.rsu_height_m <= 0:
+            raise EstimatorError(f"rsu_height_m={self.rsu_height_m!r} must be above the ground plane")
+        if self.cru_height_m <= 0:
+            raise EstimatorError(f"cru_height_m={self.cru_height_m!r} must be above the ground plane")
+        if not isinstance(self.seed_ground_bounce, bool):
+            raise EstimatorError(f"seed_ground_bounce={self.seed_ground_bounce!r} must be a bool")
+
+
+@dataclass(frozen=True)
+class EstimationResult:
+    """paths: estimated PathSet (link and stamp of the observation, sorted by delay, DL angles
+    0.0); model_order: len(paths); cost: final ||Y - mu||^2 / sigma^2; n_iterations: LM plus
+    ALS iterations; converged: the last polish (or the CPD in ``sa-cpd``) converged;
+    warm_started: the warm start was used (not replaced by a cold start)."""
+
+    paths: PathSet
+    model_order: int
+    cost: float
+    n_iterations: int
+    converged: bool
+    warm_started: bool = False
+
+
+class ChannelEstimator:
+    """Estimate the paths of one observation (either link) with the configured mode."""
+
+    def __init__(self, cfg: SystemConfig, params: EstimatorParams | None = None) -> None:
+        self.cfg = cfg
+        self.params = params if params is not None else EstimatorParams()
+        p = self.params
+        self.noise_variance_w = float(cfg.noise_variance_w if p.noise_variance_w is None else p.noise_variance_w)
+        self._geom = {link: Geometry.from_config(cfg, link) for link in Link}
+        i_dim, j_dim = cfg.n_z * (p.n_z_aug + 1), cfg.n_x * (p.n_x_aug + 1)
+        if cfg.n_subcarriers - p.n_z_aug - p.n_x_aug < 2:
+            raise EstimatorError(
+                f"n_z_aug={p.n_z_aug}, n_x_aug={p.n_x_aug} leave fewer than 2 subcarriers of "
+                f"n_subcarriers={cfg.n_subcarriers}"
+            )
+        self._cpd_rank_cap = min(i_dim, j_dim, p.max_paths)
+        ground = GroundModel(rotation_matrix(*cfg.rsu_rpy_rad), p.rsu_height_m, p.cru_height_m)
+        self._settings = OrderSettings(
+            threshold=p.glrt_threshold,
+            max_paths=p.max_paths,
+            lm_max_iterations=p.lm_max_iterations,
+            lm_tolerance=p.lm_tolerance,
+            ground=ground if p.seed_ground_bounce else None,
+            split_delay_s=p.split_delay_s,
+        )
+
+    # ------------------------------------------------------------------ helpers
+    def _check(self, obs: ChannelObservation) -> Geometry:
+        geom = self._geom[obs.link]
+        expected = (geom.n_z, geom.n_x, geom.n_subcarriers)
+        if obs.data.shape != expected:
+            raise EstimatorError(f"data has shape {obs.data.shape} for link {obs.link.value!r}, expected {expected}")
+        return geom
+
+    def _result(self, obs: ChannelObservation, fit: Fit, n_iter: int, converged: bool, warm: bool) -> EstimationResult:
+        geom = self._geom[obs.link]
+        theta = normalise_theta(fit.theta, geom)
+        order = np.argsort(theta[:, 0], kind="stable")
+        theta, gains = theta[order], fit.gains[order]
+        p = theta.shape[0]
+        if geom.link is Link.UL:
+            az, el = theta[:, 1], theta[:, 2]
+        else:
+            az = el = np.zeros(p)
+        paths = PathSet(obs.link, obs.stamp_ns, theta[:, 0], az, el, gains)
+        return EstimationResult(paths, p, float(fit.cost), int(n_iter), bool(converged), warm)
+
+    def _start(self, ymat: ComplexArray, data: ComplexArray, geom: Geometry) -> tuple[FloatArray, int, bool]:
+        """Cold start: SA-CPD components (UL) or ESPRIT delays (DL); (theta, ALS its, converged)."""
+        p = self.params
+        if geom.link is Link.DL:
+            tau = delay.esprit_delays(
+                ymat[0], geom.subcarrier_spacing_hz, self.noise_variance_w,
+                max_paths=p.max_paths, factor=p.cpd_rank_factor,
+            )
+            return tau[:, None], 0, True
+        tensor = cpd.augment(data, p.n_z_aug, p.n_x_aug)
+        rank = min(cpd.noise_rank(tensor, self.noise_variance_w, factor=p.cpd_rank_factor), self._cpd_rank_cap)
+        if rank == 0:
+            return np.zeros((0, 3)), 0, True
+        res = cpd.cpd_als(tensor, rank, max_iterations=p.als_max_iterations, tolerance=p.als_tolerance)
+        return cpd.component_parameters(res, geom, p.n_z_aug, p.n_x_aug), res.n_iterations, res.converged
+
+    def _ml(self, ymat: ComplexArray, theta0: FloatArray, geom: Geometry) -> tuple[Fit, int]:
+        s = self._settings
+        fit = polish(
+            ymat, theta0, geom, self.noise_variance_w, max_iterations=s.lm_max_iterations, tolerance=s.lm_tolerance
+        )
+        n_iter = fit.n_iterations
+        fit, n = prune(ymat, fit, geom, self.noise_variance_w, s, repolish=True)
+        n_iter += n
+        fit, n = grow(ymat, fit, geom, self.noise_variance_w, s)
+        return fit, n_iter + n
+
+    def _warm_theta(self, warm: PathSet, link: Link) -> FloatArray:
+        if Link(warm.link) is not link:
+            raise EstimatorError(f"warm_start.link={warm.link.value!r} does not match the observation's {link.value!r}")
+        keep = warm.subset(np.flatnonzero(warm.finite_mask()))
+        if link is Link.UL:
+            return np.stack([keep.delay_s, keep.azimuth_rad, keep.elevation_rad], axis=1)[: self.params.max_paths]
+        return keep.delay_s[:, None][: self.params.max_paths].copy()
+
+    # ------------------------------------------------------------------ public
+    def estimate(self, obs: ChannelObservation, *, warm_start: PathSet | None = None) -> EstimationResult:
+        """Paths of ``obs`` (SPEC section 4); ``warm_start``: the previous exchange's paths of
+        the same link (ml mode only; ignored by the other modes)."""
+        geom = self._check(obs)
+        ymat = obs.data.reshape(geom.n_spatial, geom.n_subcarriers)
+        mode = self.params.mode
+        if mode == "periodogram":
+            fit = self._periodogram(ymat, geom)
+            return self._result(obs, fit, 0, True, False)
+        if mode == "sa-cpd":
+            theta0, n_als, conv = self._start(ymat, obs.data, geom)
+            ev = evaluate(ymat, theta0, geom, self.noise_variance_w)
+            fit = Fit(ev.theta, ev.gains, ev.cost, 0, conv, ev.residual)
+            fit, _ = prune(ymat, fit, geom, self.noise_variance_w, self._settings, repolish=False)
+            return self._result(obs, fit, n_als, conv, False)
+        sigma_units = float(ymat.size)
+        if warm_start is not None:
+            theta_w = self._warm_theta(warm_start, obs.link)
+            if theta_w.shape[0]:
+                fit_w, n_w = self._ml(ymat, theta_w, geom)
+                if fit_w.cost <= sigma_units + 8.0 * math.sqrt(sigma_units):
+                    return self._result(obs, fit_w, n_w, fit_w.converged, True)
+                theta0, n_als, _ = self._start(ymat, obs.data, geom)
+                fit_c, n_c = self._ml(ymat, theta0, geom)
+                thr = self.params.glrt_threshold
+                if fit_w.cost + thr * fit_w.theta.shape[0] <= fit_c.cost + thr * fit_c.theta.shape[0]:
+                    return self._result(obs, fit_w, n_w + n_c + n_als, fit_w.converged, True)
+                return self._result(obs, fit_c, n_w + n_c + n_als, fit_c.converged, False)
+        theta0, n_als, _ = self._start(ymat, obs.data, geom)
+        fit, n = self._ml(ymat, theta0, geom)
+        return self._result(obs, fit, n + n_als, fit.converged, False)
+
+    def _periodogram(self, ymat: ComplexArray, geom: Geometry) -> Fit:
+        theta = np.zeros((0, geom.n_theta))
+        ev = evaluate(ymat, theta, geom, self.noise_variance_w)
+        while theta.shape[0] < self.params.max_paths:
+            row = normalise_theta(periodogram.peak_3d(ev.residual, geom)[None, :], geom)
+            cand = evaluate(ymat, np.concatenate([theta, row], axis=0), geom, self.noise_variance_w)
+            if ev.cost - cand.cost <= self.params.glrt_threshold:
+                break
+            theta, ev = cand.theta, cand
+        return Fit(ev.theta, ev.gains, ev.cost, 0, True, ev.residual)
+
+
+__all__ = ["MODES", "ChannelEstimator", "EstimationResult", "EstimatorParams"]

@@ -1,0 +1,182 @@
+"""Model-order selection by a structured GLRT (SPEC sections 4 and 9).
+
+With the per-entry noise variance sigma^2 known, the ML cost C_P = ||Y - mu_P||^2 / sigma^2 of
+the best P-path model is the GLRT statistic: a path is kept only while it lowers the cost by
+more than ``threshold`` (default 25, SPEC section 9). The search is greedy in both directions:
+
+* prune: the path whose removal raises the cost least (other paths fixed, gains re-solved) is
+  removed while that rise is below the threshold (the rise after re-polishing can only be
+  smaller, so every removal is one the GLRT would make), then the rest is re-polished;
+* grow: proposals are the ground image of each unpaired down-looking path (image method,
+  ground plane and heights known), the peak of the residual periodogram, and on the DL a split
+  of the earliest path; each proposal is polished jointly with all paths and accepted when
+  the cost drops by more than the threshold.
+
+For pure noise and P free paths, the drop from one more path is roughly the maximum of a few
+thousand Exp(1) variables plus a few (about ln(N) + 3 ~ 11 on the UL), so 25 gives a tiny
+false-alarm probability; a path 20 dB above the noise drops the cost by about 100 N.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+from v2x_msgs_py.core.constants import SPEED_OF_LIGHT_MPS
+from v2x_msgs_py.core.geometry import azel_from_local, direction_local
+from v2x_msgs_py.types import Link
+
+from .periodogram import peak_sequential
+from .separable import Fit, Geometry, evaluate, normalise_theta, polish
+
+FloatArray = npt.NDArray[np.float64]
+ComplexArray = npt.NDArray[np.complex128]
+
+
+@dataclass(frozen=True)
+class GroundModel:
+    """Known ground plane for the image method: RSU orientation (local -> map) and the heights
+    of the RSU reference and of the CRU antenna above the plane [m]."""
+
+    rotation: FloatArray
+    rsu_height_m: float
+    cru_height_m: float
+
+
+@dataclass(frozen=True)
+class OrderSettings:
+    threshold: float
+    max_paths: int
+    lm_max_iterations: int
+    lm_tolerance: float
+    ground: GroundModel | None
+    split_delay_s: float
+
+
+def ground_image(row: FloatArray, ground: GroundModel) -> FloatArray | None:
+    """(tau, az, el) of the ground bounce of a path (tau, az, el), or None when the path does
+    not look down. The source is put on the plane z = h_CRU along the path's direction (range
+    r = (h_RSU - h_CRU) / -u_z), mirrored in the ground; tau grows by (|v_image| - r) / c so the
+    clock bias cancels."""
+    u_map = ground.rotation @ direction_local(row[1], row[2])
+    drop_m = ground.rsu_height_m - ground.cru_height_m
+    if u_map[2] >= -1e-3 or drop_m <= 0.0:
+        return None
+    r = drop_m / -u_map[2]
+    v = r * u_map
+    v_img = np.array([v[0], v[1], -(ground.rsu_height_m + ground.cru_height_m)])
+    length = float(np.linalg.norm(v_img))
+    az, el = azel_from_local(ground.rotation.T @ v_img)
+    return np.array([row[0] + (length - r) / SPEED_OF_LIGHT_MPS, float(az), float(el)])
+
+
+def cell_distance(a: FloatArray, b: FloatArray, geom: Geometry) -> float:
+    """Separation of two paths in resolution cells: delay x bandwidth and direction-cosine
+    differences x aperture / lambda."""
+    bw = geom.n_subcarriers * geom.subcarrier_spacing_hz
+    d2 = ((a[0] - b[0]) * bw) ** 2
+    if geom.link is Link.UL:
+        ux = math.cos(a[2]) * math.sin(a[1]) - math.cos(b[2]) * math.sin(b[1])
+        uz = math.sin(a[2]) - math.sin(b[2])
+        d2 += (ux * geom.kd_x * geom.n_x / (2 * math.pi)) ** 2 + (uz * geom.kd_z * geom.n_z / (2 * math.pi)) ** 2
+    return math.sqrt(d2)
+
+
+def _image_proposals(theta: FloatArray, geom: Geometry, ground: GroundModel) -> list[FloatArray]:
+    p = theta.shape[0]
+    seeds = [ground_image(theta[i], ground) for i in range(p)]
+
+    def near(seed: FloatArray, src: int, j: int) -> bool:
+        return cell_distance(seed, theta[j], geom) < 0.3 * cell_distance(seed, theta[src], geom)
+
+    out: list[FloatArray] = []
+    for i, seed in enumerate(seeds):
+        if seed is None:
+            continue
+        paired = any(near(seed, i, j) for j in range(p) if j != i)
+        is_bounce = any(s is not None and k != i and near(s, k, i) for k, s in enumerate(seeds))
+        if not paired and not is_bounce:
+            out.append(normalise_theta(seed[None, :], geom)[0])
+    return out
+
+
+def _with(theta: FloatArray, row: FloatArray) -> FloatArray:
+    return np.concatenate([theta, row[None, :]], axis=0)
+
+
+def prune(
+    ymat: ComplexArray, fit: Fit, geom: Geometry, noise_variance_w: float, settings: OrderSettings, *, repolish: bool
+) -> tuple[Fit, int]:
+    """Remove paths the GLRT rejects (module doc); returns the fit and the LM iterations."""
+    n_iter = 0
+    while fit.theta.shape[0] > 0:
+        p = fit.theta.shape[0]
+        rises = np.array(
+            [evaluate(ymat, np.delete(fit.theta, i, axis=0), geom, noise_variance_w).cost - fit.cost for i in range(p)]
+        )
+        i = int(np.argmin(rises))
+        if rises[i] >= settings.threshold:
+            break
+        reduced = np.delete(fit.theta, i, axis=0)
+        if repolish:
+            fit = polish(
+                ymat,
+                reduced,
+                geom,
+                noise_variance_w,
+                max_iterations=settings.lm_max_iterations,
+                tolerance=settings.lm_tolerance,
+            )
+            n_iter += fit.n_iterations
+        else:
+            ev = evaluate(ymat, reduced, geom, noise_variance_w)
+            fit = Fit(ev.theta, ev.gains, ev.cost, 0, True, ev.residual)
+    return fit, n_iter
+
+
+def grow(
+    ymat: ComplexArray, fit: Fit, geom: Geometry, noise_variance_w: float, settings: OrderSettings
+) -> tuple[Fit, int]:
+    """Add paths while the GLRT accepts them (module doc); returns the fit and LM iterations."""
+    n_iter = 0
+    for _ in range(2 * settings.max_paths + 2):
+        p = fit.theta.shape[0]
+        if p >= settings.max_paths:
+            break
+        trials: list[FloatArray] = []
+        if settings.ground is not None and geom.link is Link.UL and p:
+            images = _image_proposals(fit.theta, geom, settings.ground)
+            if images:
+                drops = [fit.cost - evaluate(ymat, _with(fit.theta, s), geom, noise_variance_w).cost for s in images]
+                trials.append(images[int(np.argmax(drops))])
+        if geom.link is Link.DL and p:
+            first = fit.theta[int(np.argmin(fit.theta[:, 0]))]
+            trials.append(first + settings.split_delay_s)
+        peak = normalise_theta(peak_sequential(fit.residual, geom)[None, :], geom)[0]
+        peak_drop = fit.cost - evaluate(ymat, _with(fit.theta, peak), geom, noise_variance_w).cost
+        if peak_drop > 0.5 * settings.threshold:
+            trials.insert(0, peak)
+        best: Fit | None = None
+        for row in trials:
+            trial = polish(
+                ymat,
+                _with(fit.theta, row),
+                geom,
+                noise_variance_w,
+                max_iterations=settings.lm_max_iterations,
+                tolerance=settings.lm_tolerance,
+            )
+            n_iter += trial.n_iterations
+            if fit.cost - trial.cost > settings.threshold:
+                best = trial
+                break
+        if best is None:
+            break
+        fit, n = prune(ymat, best, geom, noise_variance_w, settings, repolish=True)
+        n_iter += n
+    return fit, n_iter
+
+
+__all__ = ["GroundModel", "OrderSettings", "cell_distance", "ground_image", "grow", "prune"]

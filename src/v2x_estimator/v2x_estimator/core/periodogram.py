@@ -1,0 +1,73 @@
+"""DFT periodogram peaks of an observation (the baseline, and the GLRT's proposals).
+
+For Y[n_z, n_x, k] = rho e^{j psi_z n_z} e^{j psi_x n_x} e^{-j 2 pi df tau k}, the matched
+filter sum_{z,x,k} Y e^{-j psi_z z} e^{-j psi_x x} e^{+j 2 pi df tau k} is a 3-D DFT (forward
+along the array axes, inverse along frequency); its peak over a zero-padded grid gives
+psi_z = kd_z sin(el), psi_x = kd_x cos(el) sin(az) and tau (SPEC section 2 steering).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import numpy.typing as npt
+from v2x_msgs_py.types import Link
+
+from .separable import Geometry
+
+FloatArray = npt.NDArray[np.float64]
+ComplexArray = npt.NDArray[np.complex128]
+
+
+def _wrap(psi: float) -> float:
+    return (psi + math.pi) % (2 * math.pi) - math.pi
+
+
+def angles_from_phases(psi_z: float, psi_x: float, geom: Geometry) -> tuple[float, float]:
+    """(az, el) [rad] from the per-element phase steps psi_z, psi_x [rad]."""
+    sin_el = max(-1.0, min(1.0, _wrap(psi_z) / geom.kd_z))
+    el = math.asin(sin_el)
+    ce = math.cos(el)
+    ratio = _wrap(psi_x) / geom.kd_x / ce if ce > 1e-12 else 0.0
+    az = math.asin(max(-1.0, min(1.0, ratio)))
+    return az, el
+
+
+def peak_3d(ymat: ComplexArray, geom: Geometry, *, oversample: tuple[int, int, int] = (4, 4, 4)) -> FloatArray:
+    """theta [n] of the largest bin of the zero-padded 3-D periodogram (the baseline).
+
+    ``oversample`` = (z, x, frequency) zero-padding factors; UL grid of N_z o_z x N_x o_x x S o_k.
+    """
+    n_sub = geom.n_subcarriers
+    n_k = n_sub * oversample[2]
+    if geom.link is Link.DL:
+        spec = np.fft.ifft(ymat[0], n=n_k)
+        m = int(np.argmax(np.abs(spec)))
+        return np.array([m / (n_k * geom.subcarrier_spacing_hz)])
+    cube = ymat.reshape(geom.n_z, geom.n_x, n_sub)
+    n_z, n_x = geom.n_z * oversample[0], geom.n_x * oversample[1]
+    spec = np.fft.ifft(np.fft.fft(np.fft.fft(cube, n=n_z, axis=0), n=n_x, axis=1), n=n_k, axis=2)
+    iz, ix, ik = np.unravel_index(int(np.argmax(np.abs(spec))), spec.shape)
+    az, el = angles_from_phases(2 * math.pi * iz / n_z, 2 * math.pi * ix / n_x, geom)
+    return np.array([ik / (n_k * geom.subcarrier_spacing_hz), az, el])
+
+
+def peak_sequential(ymat: ComplexArray, geom: Geometry, *, oversample: int = 2) -> FloatArray:
+    """Cheap proposal: the delay bin with the largest power summed over the antennas (zero-padded
+    inverse DFT per antenna), then the spatial peak of that bin (zero-padded 2-D DFT)."""
+    n_k = geom.n_subcarriers * oversample
+    spec = np.fft.ifft(ymat, n=n_k, axis=1)
+    ik = int(np.argmax(np.sum(np.abs(spec) ** 2, axis=0)))
+    delay_s = ik / (n_k * geom.subcarrier_spacing_hz)
+    if geom.link is Link.DL:
+        return np.array([delay_s])
+    snap = spec[:, ik].reshape(geom.n_z, geom.n_x)
+    n_z, n_x = max(16, 8 * geom.n_z), max(32, 8 * geom.n_x)
+    sp = np.fft.fft(np.fft.fft(snap, n=n_z, axis=0), n=n_x, axis=1)
+    iz, ix = np.unravel_index(int(np.argmax(np.abs(sp))), sp.shape)
+    az, el = angles_from_phases(2 * math.pi * iz / n_z, 2 * math.pi * ix / n_x, geom)
+    return np.array([delay_s, az, el])
+
+
+__all__ = ["angles_from_phases", "peak_3d", "peak_sequential"]

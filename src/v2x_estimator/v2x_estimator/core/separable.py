@@ -1,0 +1,347 @@
+"""Separable (Kronecker) evaluation of the observation model of SPEC section 3 / paper eq. eq_yy_3d.
+
+A path's unit-gain response is b_i = s_i kron d_i, with the spatial factor
+s_i = a_z(el_i) kron a_x(az_i, el_i) [N_z N_x] (flattened in the [Z, X] C order of
+``v2x_msgs_py.core.model``, n_x fastest) and the frequency factor d_i = d(tau_i) [S]. Every
+Jacobian column is again a single Kronecker product (d/dtau: s kron d', d/daz: s_az kron d,
+d/del: s_el kron d), so the Gram matrix J^H J of the whole Jacobian is the Hadamard product of
+a small spatial Gram (3P x 3P, vectors of length N_z N_x) and a small delay Gram (2P x 2P,
+vectors of length S), and J^H r is read off the [3P, 2P] matrix conj(S) R conj(D)^T. The
+2304 x 5P Jacobian is never formed inside the estimator (:func:`jacobian` forms it only so that
+the tests can compare it with the shared ``mu_jacobian``).
+
+Parameters: ``theta`` [P, n] real, n = 3 on the UL (delay [s], azimuth [rad], elevation [rad])
+and n = 1 on the DL (delay [s]); complex gains [P] in sqrt(W). Observations are handled as the
+matrix ``ymat`` [N_z N_x, S] (= data.reshape(N_z N_x, S)).
+
+The ML polish is variable projection (gains eliminated by least squares, Kaufman's
+approximation of the projected Jacobian, i.e. the Schur complement of the full normal matrix)
+with a Levenberg-Marquardt step on the delays and angles.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+from v2x_msgs_py.types import Link, SystemConfig
+
+FloatArray = npt.NDArray[np.float64]
+ComplexArray = npt.NDArray[np.complex128]
+IntArray = npt.NDArray[np.intp]
+
+#: Relative Tikhonov floor of the gain normal matrix (keeps coincident paths solvable).
+_GAIN_REGULARISATION = 1e-12
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """Constants of one link's model: sizes, subcarrier index, wavenumber x spacing."""
+
+    link: Link
+    n_z: int
+    n_x: int
+    n_subcarriers: int
+    subcarrier_spacing_hz: float
+    kd_x: float  # 2 pi d_x / lambda [rad]
+    kd_z: float  # 2 pi d_z / lambda [rad]
+    k: FloatArray  # subcarrier index [S]
+    z_of_sp: FloatArray  # n_z of the flattened spatial index [N_z N_x]
+    x_of_sp: FloatArray  # n_x of the flattened spatial index [N_z N_x]
+
+    @classmethod
+    def from_config(cls, cfg: SystemConfig, link: Link) -> Geometry:
+        link = Link(link)
+        n_z, n_x = (cfg.n_z, cfg.n_x) if link is Link.UL else (1, 1)
+        zz, xx = np.meshgrid(np.arange(n_z, dtype=np.float64), np.arange(n_x, dtype=np.float64), indexing="ij")
+        return cls(
+            link=link,
+            n_z=n_z,
+            n_x=n_x,
+            n_subcarriers=cfg.n_subcarriers,
+            subcarrier_spacing_hz=cfg.subcarrier_spacing_hz,
+            kd_x=2 * math.pi * cfg.d_x_m / cfg.wavelength_m,
+            kd_z=2 * math.pi * cfg.d_z_m / cfg.wavelength_m,
+            k=np.arange(cfg.n_subcarriers, dtype=np.float64),
+            z_of_sp=zz.reshape(-1),
+            x_of_sp=xx.reshape(-1),
+        )
+
+    @property
+    def n_theta(self) -> int:
+        """Nonlinear parameters per path (3 on the UL, 1 on the DL)."""
+        return 3 if self.link is Link.UL else 1
+
+    @property
+    def n_spatial(self) -> int:
+        return self.n_z * self.n_x
+
+    @property
+    def delay_period_s(self) -> float:
+        """1 / df: delays are identifiable modulo this period [s]."""
+        return 1.0 / self.subcarrier_spacing_hz
+
+
+def spatial_factors(theta: FloatArray, geom: Geometry) -> tuple[ComplexArray, ComplexArray, ComplexArray]:
+    """s, ds/daz, ds/del [P, N_z N_x] (paper eq. steering; DL: s = 1, derivatives 0)."""
+    p = theta.shape[0]
+    if geom.link is Link.DL:
+        ones = np.ones((p, 1), dtype=np.complex128)
+        zeros = np.zeros((p, 1), dtype=np.complex128)
+        return ones, zeros, zeros
+    az, el = theta[:, 1], theta[:, 2]
+    ce, se, ca, sa = np.cos(el), np.sin(el), np.cos(az), np.sin(az)
+    phase = np.outer(geom.kd_z * se, geom.z_of_sp) + np.outer(geom.kd_x * ce * sa, geom.x_of_sp)
+    s0 = np.exp(1j * phase)
+    s_az = s0 * (1j * np.outer(geom.kd_x * ce * ca, geom.x_of_sp))
+    s_el = s0 * (1j * (np.outer(geom.kd_z * ce, geom.z_of_sp) - np.outer(geom.kd_x * se * sa, geom.x_of_sp)))
+    return s0, s_az, s_el
+
+
+def delay_factors(delay_s: FloatArray, geom: Geometry) -> tuple[ComplexArray, ComplexArray]:
+    """d(tau) and dd/dtau [P, S], [d]_k = exp(-j 2 pi k df tau) (paper eq. eq_yy_3d)."""
+    w = -2j * math.pi * geom.subcarrier_spacing_hz * geom.k
+    d0 = np.exp(np.outer(delay_s, w))
+    return d0, d0 * w[None, :]
+
+
+def synthesize(theta: FloatArray, gains: ComplexArray, geom: Geometry) -> ComplexArray:
+    """mu [N_z N_x, S] = sum_i rho_i s_i d_i^T."""
+    s0, _, _ = spatial_factors(theta, geom)
+    d0, _ = delay_factors(theta[:, 0], geom)
+    return np.asarray((s0.T * gains[None, :]) @ d0, dtype=np.complex128)
+
+
+def solve_gains(ymat: ComplexArray, s0: ComplexArray, d0: ComplexArray) -> ComplexArray:
+    """Least-squares gains rho = A^+ y with A = [s_i kron d_i] (paper: rho = A^dagger y)."""
+    p = s0.shape[0]
+    if p == 0:
+        return np.zeros(0, dtype=np.complex128)
+    rhs = np.einsum("pk,pk->p", s0.conj() @ ymat, d0.conj())
+    gram = (s0.conj() @ s0.T) * (d0.conj() @ d0.T)
+    gram = gram + (_GAIN_REGULARISATION * float(np.real(np.trace(gram))) / p) * np.eye(p)
+    return np.asarray(np.linalg.solve(gram, rhs), dtype=np.complex128)
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """Model state at one theta: LS gains, residual matrix and cost ||Y - mu||^2 / sigma^2."""
+
+    theta: FloatArray
+    gains: ComplexArray
+    residual: ComplexArray
+    cost: float
+    s0: ComplexArray
+    d0: ComplexArray
+
+
+def evaluate(ymat: ComplexArray, theta: FloatArray, geom: Geometry, noise_variance_w: float) -> Evaluation:
+    """Gains by least squares at ``theta`` and the normalised residual cost."""
+    s0, _, _ = spatial_factors(theta, geom)
+    d0, _ = delay_factors(theta[:, 0], geom)
+    gains = solve_gains(ymat, s0, d0)
+    resid = ymat - (s0.T * gains[None, :]) @ d0 if theta.shape[0] else ymat.copy()
+    cost = float(np.vdot(resid, resid).real) / noise_variance_w
+    return Evaluation(theta, gains, resid, cost, s0, d0)
+
+
+def _column_index(p: int, geom: Geometry) -> tuple[IntArray, IntArray, IntArray, IntArray, IntArray]:
+    """(path, spatial index, delay index) of the theta columns, and of the atom columns.
+
+    Spatial vectors are stacked [s (P), s_az (P), s_el (P)], delay vectors [d (P), d' (P)].
+    """
+    paths = np.arange(p)
+    if geom.link is Link.UL:
+        path_t = np.repeat(paths, 3)
+        si = np.stack([paths, p + paths, 2 * p + paths], axis=1).reshape(-1)
+        di = np.stack([p + paths, paths, paths], axis=1).reshape(-1)
+    else:
+        path_t = paths
+        si = paths.copy()
+        di = p + paths
+    return path_t, si, di, paths, paths
+
+
+def _stacked(theta: FloatArray, geom: Geometry) -> tuple[ComplexArray, ComplexArray]:
+    s0, s_az, s_el = spatial_factors(theta, geom)
+    d0, d1 = delay_factors(theta[:, 0], geom)
+    sv = np.concatenate([s0, s_az, s_el], axis=0) if geom.link is Link.UL else s0
+    return sv, np.concatenate([d0, d1], axis=0)
+
+
+def normal_equations(
+    ev: Evaluation, geom: Geometry
+) -> tuple[FloatArray, FloatArray]:
+    """Reduced normal matrix and gradient of the variable-projection problem.
+
+    S = Re{G_tt - G_ta G_aa^-1 G_at} (Schur complement of the gains in 2 Re{J^H J}/2) and
+    g = Re{J_theta^H r} at the least-squares gains, in |.|^2 units (divide by sigma^2 for the
+    Fisher information of paper eq. FIM_compute, up to the factor 2).
+    """
+    p = ev.theta.shape[0]
+    sv, dv = _stacked(ev.theta, geom)
+    gs = sv.conj() @ sv.T
+    gd = dv.conj() @ dv.T
+    path_t, si_t, di_t, si_a, di_a = _column_index(p, geom)
+    w = ev.gains[path_t]
+    g_tt = np.outer(w.conj(), w) * gs[np.ix_(si_t, si_t)] * gd[np.ix_(di_t, di_t)]
+    g_ta = w.conj()[:, None] * gs[np.ix_(si_t, si_a)] * gd[np.ix_(di_t, di_a)]
+    g_aa = gs[np.ix_(si_a, si_a)] * gd[np.ix_(di_a, di_a)]
+    g_aa = g_aa + (_GAIN_REGULARISATION * float(np.real(np.trace(g_aa))) / p) * np.eye(p)
+    tmat = (sv.conj() @ ev.residual) @ dv.conj().T
+    grad = np.real(w.conj() * tmat[si_t, di_t])
+    schur = np.real(g_tt - g_ta @ np.linalg.solve(g_aa, g_ta.conj().T))
+    return 0.5 * (schur + schur.T), grad
+
+
+def jacobian(theta: FloatArray, gains: ComplexArray, geom: Geometry) -> ComplexArray:
+    """Full Jacobian [N_z N_x S, n P] in the column order of ``v2x_msgs_py.core.model.mu_jacobian``
+    (per path (tau, az, el, Re rho, Im rho) on the UL, (tau, Re rho, Im rho) on the DL)."""
+    p = theta.shape[0]
+    sv, dv = _stacked(theta, geom)
+    path_t, si_t, di_t, _, _ = _column_index(p, geom)
+    n = geom.n_theta
+    cols: list[ComplexArray] = []
+    for i in range(p):
+        for c in range(n):
+            j = i * n + c
+            cols.append(gains[path_t[j]] * np.kron(sv[si_t[j]], dv[di_t[j]]))
+        atom = np.kron(sv[i], dv[i])
+        cols.extend([atom, 1j * atom])
+    if not cols:
+        return np.zeros((geom.n_spatial * geom.n_subcarriers, 0), dtype=np.complex128)
+    return np.stack(cols, axis=1)
+
+
+def fisher_information(
+    theta: FloatArray, gains: ComplexArray, geom: Geometry, noise_variance_w: float
+) -> FloatArray:
+    """Xi = 2 / sigma^2 Re{J^H J} (paper eq. FIM_compute) from the Kronecker Grams, in the
+    parameter order of :func:`jacobian`."""
+    p = theta.shape[0]
+    sv, dv = _stacked(theta, geom)
+    gs = sv.conj() @ sv.T
+    gd = dv.conj() @ dv.T
+    path_t, si_t, di_t, _, _ = _column_index(p, geom)
+    n = geom.n_theta
+    # Column list in mu_jacobian order: per path n theta columns then Re, Im of the gain.
+    si = np.empty(p * (n + 2), dtype=np.intp)
+    di = np.empty_like(si)
+    w = np.empty(p * (n + 2), dtype=np.complex128)
+    for i in range(p):
+        base = i * (n + 2)
+        si[base : base + n] = si_t[i * n : (i + 1) * n]
+        di[base : base + n] = di_t[i * n : (i + 1) * n]
+        w[base : base + n] = gains[path_t[i * n : (i + 1) * n]]
+        si[base + n : base + n + 2] = i
+        di[base + n : base + n + 2] = i
+        w[base + n] = 1.0
+        w[base + n + 1] = 1j
+    gram = np.outer(w.conj(), w) * gs[np.ix_(si, si)] * gd[np.ix_(di, di)]
+    return np.asarray((2.0 / noise_variance_w) * np.real(gram), dtype=np.float64)
+
+
+def normalise_theta(theta: FloatArray, geom: Geometry) -> FloatArray:
+    """Canonical representative of each path's parameters.
+
+    Delays modulo 1/df into [-1/(2 df), 1/(2 df)); angles mapped through the identifiable
+    direction cosines (u_x = cos el sin az, u_z = sin el) back to el in [-pi/2, pi/2] and
+    az in [-pi/2, pi/2] (a planar array cannot tell front from back, SPEC section 2).
+    """
+    out = np.array(theta, dtype=np.float64, copy=True)
+    period = geom.delay_period_s
+    out[:, 0] = (out[:, 0] + 0.5 * period) % period - 0.5 * period
+    if geom.link is Link.UL and out.shape[0]:
+        ux = np.cos(out[:, 2]) * np.sin(out[:, 1])
+        uz = np.clip(np.sin(out[:, 2]), -1.0, 1.0)
+        el = np.arcsin(uz)
+        ce = np.cos(el)
+        ratio = np.divide(ux, ce, out=np.zeros_like(ux), where=ce > 1e-12)
+        out[:, 1] = np.arcsin(np.clip(ratio, -1.0, 1.0))
+        out[:, 2] = el
+    return out
+
+
+@dataclass(frozen=True)
+class Fit:
+    """Result of :func:`polish`: parameters, LS gains, final cost [sigma^2 units], counts."""
+
+    theta: FloatArray
+    gains: ComplexArray
+    cost: float
+    n_iterations: int
+    converged: bool
+    residual: ComplexArray
+
+
+def polish(
+    ymat: ComplexArray,
+    theta0: FloatArray,
+    geom: Geometry,
+    noise_variance_w: float,
+    *,
+    max_iterations: int,
+    tolerance: float,
+) -> Fit:
+    """Joint ML polish of all paths (variable projection + Levenberg-Marquardt).
+
+    Minimises ||Y - sum_i rho_i b(theta_i)||^2 over theta with the gains at their least-squares
+    value. Converged when the predicted decrease of an accepted step falls below ``tolerance``
+    (in units of sigma^2), or when no damped step lowers the cost.
+    """
+    theta = np.array(theta0, dtype=np.float64, copy=True).reshape(-1, geom.n_theta)
+    ev = evaluate(ymat, theta, geom, noise_variance_w)
+    p = theta.shape[0]
+    if p == 0:
+        return Fit(theta, ev.gains, ev.cost, 0, True, ev.residual)
+    lam = 1e-3
+    n_iter = 0
+    converged = False
+    for n_iter in range(1, max_iterations + 1):  # noqa: B007
+        schur, grad = normal_equations(ev, geom)
+        diag = np.diag(schur).copy()
+        floor = 1e-14 * max(float(np.max(diag)), 1e-300)
+        scale = np.sqrt(np.maximum(diag, floor))
+        sn = schur / np.outer(scale, scale)
+        gn = grad / scale
+        accepted = False
+        pred = 0.0
+        for _ in range(12):
+            try:
+                z = np.linalg.solve(sn + lam * np.eye(sn.shape[0]), gn)
+            except np.linalg.LinAlgError:
+                lam *= 10.0
+                continue
+            pred = float(z @ (2.0 * gn - sn @ z)) / noise_variance_w
+            cand = evaluate(ymat, theta + (z / scale).reshape(theta.shape), geom, noise_variance_w)
+            if cand.cost <= ev.cost:
+                theta, ev = cand.theta, cand
+                lam = max(lam / 3.0, 1e-9)
+                accepted = True
+                break
+            lam *= 4.0
+        if not accepted or pred < tolerance:
+            converged = True
+            break
+    theta = normalise_theta(theta, geom)
+    ev = evaluate(ymat, theta, geom, noise_variance_w)
+    return Fit(theta, ev.gains, ev.cost, n_iter, converged, ev.residual)
+
+
+__all__ = [
+    "Evaluation",
+    "Fit",
+    "Geometry",
+    "delay_factors",
+    "evaluate",
+    "fisher_information",
+    "jacobian",
+    "normal_equations",
+    "normalise_theta",
+    "polish",
+    "solve_gains",
+    "spatial_factors",
+    "synthesize",
+]

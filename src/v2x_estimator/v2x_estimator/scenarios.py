@@ -1,0 +1,104 @@
+"""Synthetic multipath scenes for tests and benchmarks (no ROS; not used by the estimator).
+
+Until the ray tracer of v2x_channel_sim is available, realistic inputs are built here by the
+image method of SPEC section 3 on the default intersection: a CRU antenna at (1.6, y, 1.5) m,
+the RSU reference at (0, 0, 10) m with yaw -90 deg, the ground plane z = 0 and the building
+faces x = +20 m and x = -20 m (treated as infinite mirrors; the wall echoes here are meant as
+plausible, resolvable extra paths, not as the ray tracer's visibility). Each path has
+|rho| = sqrt(P_T / S) |Gamma| lambda / (4 pi L), phase -2 pi L / lambda + arg Gamma, delay
+L / c (+ a clock bias), and the arrival angles of the image point seen from the array.
+Observations are ``v2x_msgs_py.core.model.mu`` plus circular complex Gaussian noise of the
+configuration's per-entry variance.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+from v2x_msgs_py.core import model
+from v2x_msgs_py.core.constants import SPEED_OF_LIGHT_MPS
+from v2x_msgs_py.core.geometry import range_azel, rotation_matrix
+from v2x_msgs_py.types import ChannelObservation, Link, PathSet, SystemConfig
+
+FloatArray = npt.NDArray[np.float64]
+
+#: Reflection coefficients used for the synthetic paths (magnitude, phase): ground ~ concrete
+#: near grazing (opposite phase), walls ~ brick.
+GROUND_REFLECTION = 0.45 * np.exp(1j * (math.pi - 0.15))
+WALL_REFLECTION = 0.4 * np.exp(1j * (math.pi - 0.3))
+WALL2_REFLECTION = 0.35 * np.exp(1j * (math.pi - 0.5))
+
+#: Path labels in the order they are added (1..4 paths).
+PATH_KINDS: tuple[str, ...] = ("los", "ground", "wall", "wall2")
+
+
+@dataclass(frozen=True)
+class Scene:
+    """True UL and DL path sets of one CRU position."""
+
+    ul: PathSet
+    dl: PathSet
+    kinds: tuple[str, ...]
+
+
+def _image_points(position_m: FloatArray) -> dict[str, tuple[FloatArray, complex]]:
+    x, y, z = position_m
+    return {
+        "los": (np.array([x, y, z]), 1.0 + 0j),
+        "ground": (np.array([x, y, -z]), complex(GROUND_REFLECTION)),
+        "wall": (np.array([40.0 - x, y, z]), complex(WALL_REFLECTION)),
+        "wall2": (np.array([-40.0 - x, y, z]), complex(WALL2_REFLECTION)),
+    }
+
+
+def scene(
+    cfg: SystemConfig,
+    distance_m: float,
+    kinds: tuple[str, ...] = ("los",),
+    *,
+    lane_x_m: float = 1.6,
+    cru_height_m: float = 1.5,
+    clock_bias_s: float = 0.0,
+    stamp_ns: int = 0,
+) -> Scene:
+    """Paths of a CRU at (lane_x_m, -distance_m, cru_height_m) for the listed path kinds."""
+    for k in kinds:
+        if k not in PATH_KINDS:
+            raise ValueError(f"kinds holds {k!r}, expected some of {PATH_KINDS}")
+    rot = rotation_matrix(*cfg.rsu_rpy_rad)
+    pos = np.array([lane_x_m, -distance_m, cru_height_m])
+    images = _image_points(pos)
+    amp0 = math.sqrt(cfg.tx_power_per_subcarrier_w) * cfg.wavelength_m / (4 * math.pi)
+    delay, az, el, gain = [], [], [], []
+    for k in kinds:
+        point, refl = images[k]
+        length_m, a, e = range_azel(point, cfg.rsu_position_m, rot)
+        # A planar array sees az and pi - az alike (SPEC section 2): fold into the front.
+        ux = math.cos(e) * math.sin(a)
+        a = math.asin(max(-1.0, min(1.0, ux / math.cos(e))))
+        delay.append(length_m / SPEED_OF_LIGHT_MPS)
+        az.append(a)
+        el.append(e)
+        gain.append(refl * amp0 / length_m * np.exp(-2j * math.pi * length_m / cfg.wavelength_m))
+    d = np.array(delay)
+    g = np.array(gain, dtype=np.complex128)
+    ul = PathSet(Link.UL, stamp_ns, d - clock_bias_s, np.array(az), np.array(el), g)
+    dl = PathSet(Link.DL, stamp_ns, d + clock_bias_s, np.zeros(len(d)), np.zeros(len(d)), g)
+    return Scene(ul, dl, tuple(kinds))
+
+
+def observe(
+    cfg: SystemConfig, paths: PathSet, rng: np.random.Generator | None, *, noise_scale: float = 1.0
+) -> ChannelObservation:
+    """mu(paths) plus CN(0, noise_scale^2 sigma^2) noise (``rng=None``: noise-free)."""
+    data = model.mu(paths.delay_s, paths.azimuth_rad, paths.elevation_rad, paths.gain, cfg, paths.link)
+    if rng is not None:
+        sigma = noise_scale * math.sqrt(cfg.noise_variance_w / 2.0)
+        data = data + sigma * (rng.standard_normal(data.shape) + 1j * rng.standard_normal(data.shape))
+    return ChannelObservation(paths.link, paths.stamp_ns, data)
+
+
+__all__ = ["PATH_KINDS", "Scene", "observe", "scene"]

@@ -167,6 +167,7 @@ def grow(
                 noise_variance_w,
                 max_iterations=settings.lm_max_iterations,
                 tolerance=settings.lm_tolerance,
+                abort_above=fit.cost - settings.threshold,
             )
             n_iter += trial.n_iterations
             if fit.cost - trial.cost > settings.threshold:

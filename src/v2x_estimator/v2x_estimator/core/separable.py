@@ -102,7 +102,7 @@ def spatial_factors(theta: FloatArray, geom: Geometry) -> tuple[ComplexArray, Co
 
 def delay_factors(delay_s: FloatArray, geom: Geometry) -> tuple[ComplexArray, ComplexArray]:
     """d(tau) and dd/dtau [P, S], [d]_k = exp(-j 2 pi k df tau) (paper eq. eq_yy_3d)."""
-    w = -2j * math.pi * geom.subcarrier_spacing_hz * geom.k
+    w = (-2j * math.pi * geom.subcarrier_spacing_hz) * geom.k
     d0 = np.exp(np.outer(delay_s, w))
     return d0, d0 * w[None, :]
 
@@ -119,9 +119,10 @@ def solve_gains(ymat: ComplexArray, s0: ComplexArray, d0: ComplexArray) -> Compl
     p = s0.shape[0]
     if p == 0:
         return np.zeros(0, dtype=np.complex128)
-    rhs = np.einsum("pk,pk->p", s0.conj() @ ymat, d0.conj())
-    gram = (s0.conj() @ s0.T) * (d0.conj() @ d0.T)
-    gram = gram + (_GAIN_REGULARISATION * float(np.real(np.trace(gram))) / p) * np.eye(p)
+    d0c = d0.conj()
+    rhs = ((s0.conj() @ ymat) * d0c).sum(axis=1)
+    gram = (s0.conj() @ s0.T) * (d0c @ d0.T)
+    gram.flat[:: p + 1] += _GAIN_REGULARISATION * float(np.real(np.trace(gram))) / p
     return np.asarray(np.linalg.solve(gram, rhs), dtype=np.complex128)
 
 
@@ -142,7 +143,7 @@ def evaluate(ymat: ComplexArray, theta: FloatArray, geom: Geometry, noise_varian
     s0, _, _ = spatial_factors(theta, geom)
     d0, _ = delay_factors(theta[:, 0], geom)
     gains = solve_gains(ymat, s0, d0)
-    resid = ymat - (s0.T * gains[None, :]) @ d0 if theta.shape[0] else ymat.copy()
+    resid = ymat - (s0.T * gains) @ d0 if theta.shape[0] else ymat.copy()
     cost = float(np.vdot(resid, resid).real) / noise_variance_w
     return Evaluation(theta, gains, resid, cost, s0, d0)
 
@@ -164,11 +165,52 @@ def _column_index(p: int, geom: Geometry) -> tuple[IntArray, IntArray, IntArray,
     return path_t, si, di, paths, paths
 
 
+@dataclass(frozen=True)
+class _Gather:
+    path_t: IntArray
+    si_t: IntArray
+    di_t: IntArray
+    tt_s: tuple[IntArray, IntArray]
+    tt_d: tuple[IntArray, IntArray]
+    ta_s: tuple[IntArray, IntArray]
+    ta_d: tuple[IntArray, IntArray]
+
+
+_GATHER: dict[tuple[Link, int], _Gather] = {}
+
+
+def _gather(p: int, geom: Geometry) -> _Gather:
+    key = (geom.link, p)
+    got = _GATHER.get(key)
+    if got is None:
+        path_t, si, di, sa, da = _column_index(p, geom)
+        got = _Gather(
+            path_t, si, di, np.ix_(si, si), np.ix_(di, di), np.ix_(si, sa), np.ix_(di, da)
+        )
+        _GATHER[key] = got
+    return got
+
+
+def _derivative_factors(
+    theta: FloatArray, s0: ComplexArray, d0: ComplexArray, geom: Geometry
+) -> tuple[ComplexArray, ComplexArray]:
+    """Stacked spatial [s; s_az; s_el] and delay [d; d'] factors from s = s0, d = d0."""
+    d1 = d0 * (-2j * math.pi * geom.subcarrier_spacing_hz * geom.k)[None, :]
+    dv = np.concatenate([d0, d1], axis=0)
+    if geom.link is Link.DL:
+        return s0, dv
+    az, el = theta[:, 1], theta[:, 2]
+    ce, se, ca, sa = np.cos(el), np.sin(el), np.cos(az), np.sin(az)
+    xs, zs = geom.x_of_sp[None, :], geom.z_of_sp[None, :]
+    s_az = s0 * (1j * (geom.kd_x * ce * ca)[:, None] * xs)
+    s_el = s0 * (1j * ((geom.kd_z * ce)[:, None] * zs - (geom.kd_x * se * sa)[:, None] * xs))
+    return np.concatenate([s0, s_az, s_el], axis=0), dv
+
+
 def _stacked(theta: FloatArray, geom: Geometry) -> tuple[ComplexArray, ComplexArray]:
-    s0, s_az, s_el = spatial_factors(theta, geom)
-    d0, d1 = delay_factors(theta[:, 0], geom)
-    sv = np.concatenate([s0, s_az, s_el], axis=0) if geom.link is Link.UL else s0
-    return sv, np.concatenate([d0, d1], axis=0)
+    s0, _, _ = spatial_factors(theta, geom)
+    d0, _ = delay_factors(theta[:, 0], geom)
+    return _derivative_factors(theta, s0, d0, geom)
 
 
 def normal_equations(
@@ -176,22 +218,24 @@ def normal_equations(
 ) -> tuple[FloatArray, FloatArray]:
     """Reduced normal matrix and gradient of the variable-projection problem.
 
-    S = Re{G_tt - G_ta G_aa^-1 G_at} (Schur complement of the gains in 2 Re{J^H J}/2) and
-    g = Re{J_theta^H r} at the least-squares gains, in |.|^2 units (divide by sigma^2 for the
-    Fisher information of paper eq. FIM_compute, up to the factor 2).
+    S = Re{G_tt - G_ta G_aa^-1 G_at} (Schur complement of the gains in Re{J^H J}) and
+    g = Re{J_theta^H r} at the least-squares gains, in |.|^2 units (2 S / sigma^2 is the
+    Fisher information of the delays and angles with the gains as nuisance, paper eq.
+    FIM_compute).
     """
     p = ev.theta.shape[0]
-    sv, dv = _stacked(ev.theta, geom)
+    sv, dv = _derivative_factors(ev.theta, ev.s0, ev.d0, geom)
     gs = sv.conj() @ sv.T
     gd = dv.conj() @ dv.T
-    path_t, si_t, di_t, si_a, di_a = _column_index(p, geom)
-    w = ev.gains[path_t]
-    g_tt = np.outer(w.conj(), w) * gs[np.ix_(si_t, si_t)] * gd[np.ix_(di_t, di_t)]
-    g_ta = w.conj()[:, None] * gs[np.ix_(si_t, si_a)] * gd[np.ix_(di_t, di_a)]
-    g_aa = gs[np.ix_(si_a, si_a)] * gd[np.ix_(di_a, di_a)]
-    g_aa = g_aa + (_GAIN_REGULARISATION * float(np.real(np.trace(g_aa))) / p) * np.eye(p)
+    ix = _gather(p, geom)
+    w = ev.gains[ix.path_t]
+    wc = w.conj()
+    g_tt = (wc[:, None] * w[None, :]) * gs[ix.tt_s] * gd[ix.tt_d]
+    g_ta = wc[:, None] * gs[ix.ta_s] * gd[ix.ta_d]
+    g_aa = gs[:p, :p] * gd[:p, :p]
+    g_aa.flat[:: p + 1] += _GAIN_REGULARISATION * float(np.real(np.trace(g_aa))) / p
     tmat = (sv.conj() @ ev.residual) @ dv.conj().T
-    grad = np.real(w.conj() * tmat[si_t, di_t])
+    grad = np.real(wc * tmat[ix.si_t, ix.di_t])
     schur = np.real(g_tt - g_ta @ np.linalg.solve(g_aa, g_ta.conj().T))
     return 0.5 * (schur + schur.T), grad
 
@@ -284,19 +328,24 @@ def polish(
     *,
     max_iterations: int,
     tolerance: float,
+    abort_above: float | None = None,
 ) -> Fit:
     """Joint ML polish of all paths (variable projection + Levenberg-Marquardt).
 
     Minimises ||Y - sum_i rho_i b(theta_i)||^2 over theta with the gains at their least-squares
     value. Converged when the predicted decrease of an accepted step falls below ``tolerance``
     (in units of sigma^2), or when no damped step lowers the cost.
+
+    ``abort_above``: give up (converged=False) from the third iteration on when even three
+    times the decrease predicted by the undamped Gauss-Newton model cannot bring the cost
+    below this value (the GLRT uses it to drop a hopeless proposal early).
     """
     theta = np.array(theta0, dtype=np.float64, copy=True).reshape(-1, geom.n_theta)
     ev = evaluate(ymat, theta, geom, noise_variance_w)
     p = theta.shape[0]
     if p == 0:
         return Fit(theta, ev.gains, ev.cost, 0, True, ev.residual)
-    lam = 1e-3
+    lam = 1e-5
     n_iter = 0
     converged = False
     for n_iter in range(1, max_iterations + 1):  # noqa: B007
@@ -306,6 +355,14 @@ def polish(
         scale = np.sqrt(np.maximum(diag, floor))
         sn = schur / np.outer(scale, scale)
         gn = grad / scale
+        if abort_above is not None and n_iter >= 3:
+            try:
+                z0 = np.linalg.solve(sn + 1e-9 * np.eye(sn.shape[0]), gn)
+                pred0 = float(z0 @ (2.0 * gn - sn @ z0)) / noise_variance_w
+            except np.linalg.LinAlgError:
+                pred0 = math.inf
+            if ev.cost - 3.0 * abs(pred0) > abort_above:
+                break
         accepted = False
         pred = 0.0
         for _ in range(12):
@@ -325,9 +382,9 @@ def polish(
         if not accepted or pred < tolerance:
             converged = True
             break
-    theta = normalise_theta(theta, geom)
-    ev = evaluate(ymat, theta, geom, noise_variance_w)
-    return Fit(theta, ev.gains, ev.cost, n_iter, converged, ev.residual)
+    # The canonical representative gives the same model (same direction cosines, delay modulo
+    # 1/df), so the gains and the residual of ``ev`` still hold.
+    return Fit(normalise_theta(theta, geom), ev.gains, ev.cost, n_iter, converged, ev.residual)
 
 
 __all__ = [

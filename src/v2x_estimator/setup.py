@@ -19,6 +19,7 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
+            "estimator_node = v2x_estimator.node:main",
         ],
     },
 )

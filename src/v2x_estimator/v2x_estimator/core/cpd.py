@@ -120,7 +120,9 @@ def gevd_init(t: ComplexArray, rank: int) -> tuple[ComplexArray, ComplexArray, C
     u1 = np.linalg.svd(t.reshape(i, j * k), full_matrices=False)[0][:, :rank]
     u2 = np.linalg.svd(t.transpose(1, 0, 2).reshape(j, i * k), full_matrices=False)[0][:, :rank]
     u3 = np.linalg.svd(t.transpose(2, 0, 1).reshape(k, i * j), full_matrices=False)[0][:, :rank]
-    core = np.einsum("ijk,ia,jb,kc->abc", t, u1.conj(), u2.conj(), u3.conj(), optimize=["einsum_path", (0, 3), (0, 2), (0, 1)])
+    core = np.einsum(
+        "ijk,ia,jb,kc->abc", t, u1.conj(), u2.conj(), u3.conj(), optimize=["einsum_path", (0, 3), (0, 2), (0, 1)]
+    )
     if rank == 1:
         a = u1
         b = u2
@@ -202,9 +204,7 @@ def _maximise(objective: object, grid_values: FloatArray) -> float:
     return best if -float(res.fun) >= float(vals[i]) else float(_ANGLE_GRID[i])
 
 
-def component_parameters(
-    cpd: CpdResult, geom: Geometry, n_z_aug: int, n_x_aug: int
-) -> FloatArray:
+def component_parameters(cpd: CpdResult, geom: Geometry, n_z_aug: int, n_x_aug: int) -> FloatArray:
     """theta [R, 3] = (tau, az, el) of each CPD component (paper eq. eq_cpd_sa_est)."""
     rank = cpd.c.shape[1]
     theta = np.zeros((rank, 3))

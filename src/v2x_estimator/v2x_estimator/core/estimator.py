@@ -33,8 +33,8 @@ from v2x_msgs_py.types import ChannelObservation, Link, PathSet, SystemConfig
 
 from ..errors import EstimatorError
 from . import cpd, delay, periodogram
-from .glrt import GroundModel, OrderSettings, grow, prune
-from .separable import Fit, Geometry, evaluate, normalise_theta, polish
+from .glrt import GroundModel, OrderSettings, cell_distance, grow, prune, reseed_bounces
+from .separable import Fit, Geometry, evaluate, from_azel, normalise_theta, polish, to_azel
 
 FloatArray = npt.NDArray[np.float64]
 ComplexArray = npt.NDArray[np.complex128]
@@ -74,6 +74,7 @@ class EstimatorParams:
     ground_z_m: float = 0.0
     split_delay_s: float = 10e-9
     cpd_rank_factor: float = 2.0
+    cell_merge: float = 0.7
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -88,7 +89,7 @@ class EstimatorParams:
             value = getattr(self, name)
             if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < low:
                 raise EstimatorError(f"{name}={value!r} must be an int >= {low}")
-        for name in ("glrt_threshold", "als_tolerance", "lm_tolerance", "cpd_rank_factor"):
+        for name in ("glrt_threshold", "als_tolerance", "lm_tolerance", "cpd_rank_factor", "cell_merge"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise EstimatorError(f"{name}={value!r} must be a positive finite number")
@@ -163,11 +164,8 @@ class ChannelEstimator:
         order = np.argsort(theta[:, 0], kind="stable")
         theta, gains = theta[order], fit.gains[order]
         p = theta.shape[0]
-        if geom.link is Link.UL:
-            az, el = theta[:, 1], theta[:, 2]
-        else:
-            az = el = np.zeros(p)
-        paths = PathSet(obs.link, obs.stamp_ns, theta[:, 0], az, el, gains)
+        tau, az, el = to_azel(theta, geom)
+        paths = PathSet(obs.link, obs.stamp_ns, tau, az, el, gains)
         return EstimationResult(paths, p, float(fit.cost), int(n_iter), bool(converged), warm)
 
     def _start(self, ymat: ComplexArray, data: ComplexArray, geom: Geometry) -> tuple[FloatArray, int, bool]:
@@ -175,8 +173,11 @@ class ChannelEstimator:
         p = self.params
         if geom.link is Link.DL:
             tau = delay.esprit_delays(
-                ymat[0], geom.subcarrier_spacing_hz, self.noise_variance_w,
-                max_paths=p.max_paths, factor=p.cpd_rank_factor,
+                ymat[0],
+                geom.subcarrier_spacing_hz,
+                self.noise_variance_w,
+                max_paths=p.max_paths,
+                factor=p.cpd_rank_factor,
             )
             return tau[:, None], 0, True
         tensor = cpd.augment(data, p.n_z_aug, p.n_x_aug)
@@ -184,26 +185,62 @@ class ChannelEstimator:
         if rank == 0:
             return np.zeros((0, 3)), 0, True
         res = cpd.cpd_als(tensor, rank, max_iterations=p.als_max_iterations, tolerance=p.als_tolerance)
-        return cpd.component_parameters(res, geom, p.n_z_aug, p.n_x_aug), res.n_iterations, res.converged
+        tae = cpd.component_parameters(res, geom, p.n_z_aug, p.n_x_aug)
+        return from_azel(tae[:, 0], tae[:, 1], tae[:, 2], geom), res.n_iterations, res.converged
 
-    def _ml(self, ymat: ComplexArray, theta0: FloatArray, geom: Geometry) -> tuple[Fit, int]:
+    def _separated(self, ymat: ComplexArray, theta: FloatArray, geom: Geometry) -> FloatArray:
+        """The ML start keeps one CPD component per resolution cell (the strongest): with several
+        paths in a cell the raw factors are far off (SPEC section 9) and splitting a cell from a
+        bad start ends in poor local optima; the GLRT's image and residual proposals restore
+        the in-cell paths from a sound one-path fit."""
+        if theta.shape[0] < 2:
+            return theta
+        power = np.abs(evaluate(ymat, theta, geom, self.noise_variance_w).gains)
+        kept: list[int] = []
+        for i in np.argsort(-power, kind="stable"):
+            if all(cell_distance(theta[i], theta[j], geom) > self.params.cell_merge for j in kept):
+                kept.append(int(i))
+        return theta[np.sort(np.array(kept))]
+
+    def _ml(
+        self, ymat: ComplexArray, theta0: FloatArray, geom: Geometry, *, cold: bool = False, reseed: bool = True
+    ) -> tuple[Fit, int]:
+        """Polish, prune, grow. A cold start whose CPD components share resolution cells is run
+        twice, from the raw components and from one component per cell, and the fit with the
+        lower GLRT-penalised cost (cost + threshold x order) is kept."""
+        if cold:
+            merged = self._separated(ymat, theta0, geom)
+            if merged.shape[0] < theta0.shape[0]:
+                fit_a, n_a = self._ml(ymat, theta0, geom, reseed=reseed)
+                fit_b, n_b = self._ml(ymat, merged, geom, reseed=reseed)
+                thr = self.params.glrt_threshold
+                better_b = fit_b.cost + thr * fit_b.theta.shape[0] < fit_a.cost + thr * fit_a.theta.shape[0]
+                return (fit_b if better_b else fit_a), n_a + n_b
         s = self._settings
         fit = polish(
             ymat, theta0, geom, self.noise_variance_w, max_iterations=s.lm_max_iterations, tolerance=s.lm_tolerance
         )
         n_iter = fit.n_iterations
+        if reseed:
+            fit, n = reseed_bounces(ymat, fit, geom, self.noise_variance_w, s)
+            n_iter += n
         fit, n = prune(ymat, fit, geom, self.noise_variance_w, s, repolish=True)
         n_iter += n
+        order = fit.theta.shape[0]
         fit, n = grow(ymat, fit, geom, self.noise_variance_w, s)
-        return fit, n_iter + n
+        n_iter += n
+        if reseed and fit.theta.shape[0] != order:
+            fit, n = reseed_bounces(ymat, fit, geom, self.noise_variance_w, s)
+            fit, n2 = prune(ymat, fit, geom, self.noise_variance_w, s, repolish=True)
+            n_iter += n + n2
+        return fit, n_iter
 
     def _warm_theta(self, warm: PathSet, link: Link) -> FloatArray:
         if Link(warm.link) is not link:
             raise EstimatorError(f"warm_start.link={warm.link.value!r} does not match the observation's {link.value!r}")
         keep = warm.subset(np.flatnonzero(warm.finite_mask()))
-        if link is Link.UL:
-            return np.stack([keep.delay_s, keep.azimuth_rad, keep.elevation_rad], axis=1)[: self.params.max_paths]
-        return keep.delay_s[:, None][: self.params.max_paths].copy()
+        geom = self._geom[link]
+        return from_azel(keep.delay_s, keep.azimuth_rad, keep.elevation_rad, geom)[: self.params.max_paths]
 
     # ------------------------------------------------------------------ public
     def estimate(self, obs: ChannelObservation, *, warm_start: PathSet | None = None) -> EstimationResult:
@@ -225,17 +262,17 @@ class ChannelEstimator:
         if warm_start is not None:
             theta_w = self._warm_theta(warm_start, obs.link)
             if theta_w.shape[0]:
-                fit_w, n_w = self._ml(ymat, theta_w, geom)
+                fit_w, n_w = self._ml(ymat, theta_w, geom, reseed=False)
                 if fit_w.cost <= sigma_units + 8.0 * math.sqrt(sigma_units):
                     return self._result(obs, fit_w, n_w, fit_w.converged, True)
                 theta0, n_als, _ = self._start(ymat, obs.data, geom)
-                fit_c, n_c = self._ml(ymat, theta0, geom)
+                fit_c, n_c = self._ml(ymat, theta0, geom, cold=True)
                 thr = self.params.glrt_threshold
                 if fit_w.cost + thr * fit_w.theta.shape[0] <= fit_c.cost + thr * fit_c.theta.shape[0]:
                     return self._result(obs, fit_w, n_w + n_c + n_als, fit_w.converged, True)
                 return self._result(obs, fit_c, n_w + n_c + n_als, fit_c.converged, False)
         theta0, n_als, _ = self._start(ymat, obs.data, geom)
-        fit, n = self._ml(ymat, theta0, geom)
+        fit, n = self._ml(ymat, theta0, geom, cold=True)
         return self._result(obs, fit, n + n_als, fit.converged, False)
 
     def _periodogram(self, ymat: ComplexArray, geom: Geometry) -> Fit:

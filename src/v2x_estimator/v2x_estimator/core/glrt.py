@@ -25,7 +25,6 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 from v2x_msgs_py.core.constants import SPEED_OF_LIGHT_MPS
-from v2x_msgs_py.core.geometry import azel_from_local, direction_local
 from v2x_msgs_py.types import Link
 
 from .periodogram import peak_sequential
@@ -56,11 +55,14 @@ class OrderSettings:
 
 
 def ground_image(row: FloatArray, ground: GroundModel) -> FloatArray | None:
-    """(tau, az, el) of the ground bounce of a path (tau, az, el), or None when the path does
-    not look down. The source is put on the plane z = h_CRU along the path's direction (range
-    r = (h_RSU - h_CRU) / -u_z), mirrored in the ground; tau grows by (|v_image| - r) / c so the
-    clock bias cancels."""
-    u_map = ground.rotation @ direction_local(row[1], row[2])
+    """theta (tau, u_x, u_z) of the ground bounce of a UL path theta, or None when the path
+    does not look down. The source is put on the plane z = h_CRU along the path's direction
+    (front half-space, u_y >= 0; range r = (h_RSU - h_CRU) / -u_z in map), mirrored in the
+    ground; tau grows by (|v_image| - r) / c so the clock bias cancels."""
+    u_y2 = 1.0 - row[1] ** 2 - row[2] ** 2
+    u_local = np.array([row[1], math.sqrt(max(u_y2, 0.0)), row[2]])
+    u_local /= float(np.linalg.norm(u_local))
+    u_map = ground.rotation @ u_local
     drop_m = ground.rsu_height_m - ground.cru_height_m
     if u_map[2] >= -1e-3 or drop_m <= 0.0:
         return None
@@ -68,8 +70,8 @@ def ground_image(row: FloatArray, ground: GroundModel) -> FloatArray | None:
     v = r * u_map
     v_img = np.array([v[0], v[1], -(ground.rsu_height_m + ground.cru_height_m)])
     length = float(np.linalg.norm(v_img))
-    az, el = azel_from_local(ground.rotation.T @ v_img)
-    return np.array([row[0] + (length - r) / SPEED_OF_LIGHT_MPS, float(az), float(el)])
+    v_loc = ground.rotation.T @ v_img / length
+    return np.array([row[0] + (length - r) / SPEED_OF_LIGHT_MPS, float(v_loc[0]), float(v_loc[2])])
 
 
 def cell_distance(a: FloatArray, b: FloatArray, geom: Geometry) -> float:
@@ -78,9 +80,8 @@ def cell_distance(a: FloatArray, b: FloatArray, geom: Geometry) -> float:
     bw = geom.n_subcarriers * geom.subcarrier_spacing_hz
     d2 = ((a[0] - b[0]) * bw) ** 2
     if geom.link is Link.UL:
-        ux = math.cos(a[2]) * math.sin(a[1]) - math.cos(b[2]) * math.sin(b[1])
-        uz = math.sin(a[2]) - math.sin(b[2])
-        d2 += (ux * geom.kd_x * geom.n_x / (2 * math.pi)) ** 2 + (uz * geom.kd_z * geom.n_z / (2 * math.pi)) ** 2
+        d2 += ((a[1] - b[1]) * geom.kd_x * geom.n_x / (2 * math.pi)) ** 2
+        d2 += ((a[2] - b[2]) * geom.kd_z * geom.n_z / (2 * math.pi)) ** 2
     return math.sqrt(d2)
 
 
@@ -104,6 +105,40 @@ def _image_proposals(theta: FloatArray, geom: Geometry, ground: GroundModel) -> 
 
 def _with(theta: FloatArray, row: FloatArray) -> FloatArray:
     return np.concatenate([theta, row[None, :]], axis=0)
+
+
+def reseed_bounces(
+    ymat: ComplexArray, fit: Fit, geom: Geometry, noise_variance_w: float, settings: OrderSettings
+) -> tuple[Fit, int]:
+    """Escape the local optima of a LoS + ground pair: for each path j that sits within one
+    resolution cell of the ground image of a path i, restart j from that image (image method)
+    and keep the re-polished fit when its cost is lower."""
+    if settings.ground is None or geom.link is not Link.UL or fit.theta.shape[0] < 2:
+        return fit, 0
+    n_iter = 0
+    for i in range(fit.theta.shape[0]):
+        seed = ground_image(fit.theta[i], settings.ground)
+        if seed is None:
+            continue
+        seed = normalise_theta(seed[None, :], geom)[0]
+        dists = [cell_distance(seed, fit.theta[j], geom) if j != i else math.inf for j in range(fit.theta.shape[0])]
+        j = int(np.argmin(dists))
+        if dists[j] > 1.0:
+            continue
+        start = fit.theta.copy()
+        start[j] = seed
+        trial = polish(
+            ymat,
+            start,
+            geom,
+            noise_variance_w,
+            max_iterations=settings.lm_max_iterations,
+            tolerance=settings.lm_tolerance,
+        )
+        n_iter += trial.n_iterations
+        if trial.cost < fit.cost - settings.lm_tolerance:
+            fit = trial
+    return fit, n_iter
 
 
 def prune(
@@ -180,4 +215,4 @@ def grow(
     return fit, n_iter
 
 
-__all__ = ["GroundModel", "OrderSettings", "cell_distance", "ground_image", "grow", "prune"]
+__all__ = ["GroundModel", "OrderSettings", "cell_distance", "ground_image", "grow", "prune", "reseed_bounces"]

@@ -3,7 +3,8 @@
 For Y[n_z, n_x, k] = rho e^{j psi_z n_z} e^{j psi_x n_x} e^{-j 2 pi df tau k}, the matched
 filter sum_{z,x,k} Y e^{-j psi_z z} e^{-j psi_x x} e^{+j 2 pi df tau k} is a 3-D DFT (forward
 along the array axes, inverse along frequency); its peak over a zero-padded grid gives
-psi_z = kd_z sin(el), psi_x = kd_x cos(el) sin(az) and tau (SPEC section 2 steering).
+psi_z = kd_z sin(el) = kd_z u_z, psi_x = kd_x cos(el) sin(az) = kd_x u_x and tau (SPEC section 2
+steering).
 """
 
 from __future__ import annotations
@@ -24,18 +25,14 @@ def _wrap(psi: float) -> float:
     return (psi + math.pi) % (2 * math.pi) - math.pi
 
 
-def angles_from_phases(psi_z: float, psi_x: float, geom: Geometry) -> tuple[float, float]:
-    """(az, el) [rad] from the per-element phase steps psi_z, psi_x [rad]."""
-    sin_el = max(-1.0, min(1.0, _wrap(psi_z) / geom.kd_z))
-    el = math.asin(sin_el)
-    ce = math.cos(el)
-    ratio = _wrap(psi_x) / geom.kd_x / ce if ce > 1e-12 else 0.0
-    az = math.asin(max(-1.0, min(1.0, ratio)))
-    return az, el
+def cosines_from_phases(psi_z: float, psi_x: float, geom: Geometry) -> tuple[float, float]:
+    """(u_x, u_z) from the per-element phase steps psi_x = kd_x u_x, psi_z = kd_z u_z [rad]."""
+    return _wrap(psi_x) / geom.kd_x, _wrap(psi_z) / geom.kd_z
 
 
 def peak_3d(ymat: ComplexArray, geom: Geometry, *, oversample: tuple[int, int, int] = (4, 4, 4)) -> FloatArray:
-    """theta [n] of the largest bin of the zero-padded 3-D periodogram (the baseline).
+    """theta [n] = (tau, u_x, u_z) (UL) or (tau,) (DL) of the largest bin of the zero-padded
+    3-D periodogram (the baseline).
 
     ``oversample`` = (z, x, frequency) zero-padding factors; UL grid of N_z o_z x N_x o_x x S o_k.
     """
@@ -49,8 +46,8 @@ def peak_3d(ymat: ComplexArray, geom: Geometry, *, oversample: tuple[int, int, i
     n_z, n_x = geom.n_z * oversample[0], geom.n_x * oversample[1]
     spec = np.fft.ifft(np.fft.fft(np.fft.fft(cube, n=n_z, axis=0), n=n_x, axis=1), n=n_k, axis=2)
     iz, ix, ik = np.unravel_index(int(np.argmax(np.abs(spec))), spec.shape)
-    az, el = angles_from_phases(2 * math.pi * iz / n_z, 2 * math.pi * ix / n_x, geom)
-    return np.array([ik / (n_k * geom.subcarrier_spacing_hz), az, el])
+    ux, uz = cosines_from_phases(2 * math.pi * iz / n_z, 2 * math.pi * ix / n_x, geom)
+    return np.array([ik / (n_k * geom.subcarrier_spacing_hz), ux, uz])
 
 
 def peak_sequential(ymat: ComplexArray, geom: Geometry, *, oversample: int = 2) -> FloatArray:
@@ -66,8 +63,8 @@ def peak_sequential(ymat: ComplexArray, geom: Geometry, *, oversample: int = 2) 
     n_z, n_x = max(16, 8 * geom.n_z), max(32, 8 * geom.n_x)
     sp = np.fft.fft(np.fft.fft(snap, n=n_z, axis=0), n=n_x, axis=1)
     iz, ix = np.unravel_index(int(np.argmax(np.abs(sp))), sp.shape)
-    az, el = angles_from_phases(2 * math.pi * iz / n_z, 2 * math.pi * ix / n_x, geom)
-    return np.array([delay_s, az, el])
+    ux, uz = cosines_from_phases(2 * math.pi * iz / n_z, 2 * math.pi * ix / n_x, geom)
+    return np.array([delay_s, ux, uz])
 
 
-__all__ = ["angles_from_phases", "peak_3d", "peak_sequential"]
+__all__ = ["cosines_from_phases", "peak_3d", "peak_sequential"]

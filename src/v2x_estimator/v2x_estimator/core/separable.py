@@ -2,16 +2,24 @@
 
 A path's unit-gain response is b_i = s_i kron d_i, with the spatial factor
 s_i = a_z(el_i) kron a_x(az_i, el_i) [N_z N_x] (flattened in the [Z, X] C order of
-``v2x_msgs_py.core.model``, n_x fastest) and the frequency factor d_i = d(tau_i) [S]. Every
-Jacobian column is again a single Kronecker product (d/dtau: s kron d', d/daz: s_az kron d,
-d/del: s_el kron d), so the Gram matrix J^H J of the whole Jacobian is the Hadamard product of
+``v2x_msgs_py.core.model``, n_x fastest) and the frequency factor d_i = d(tau_i) [S].
+
+The array sees a direction only through its direction cosines u_x = cos(el) sin(az) and
+u_z = sin(el) ([s]_{z,x} = exp(j (kd_z u_z z + kd_x u_x x))), so the estimator works with
+``theta`` = (delay, u_x, u_z): the phases are linear in them and nothing degenerates at
+endfire, where the lane of the default scene lies (az near +-87 deg, d u_x / d az ~ 0.05).
+Azimuth and elevation are mapped in and out at the edges (:func:`from_azel`, :func:`to_azel`).
+
+Every Jacobian column is again a single Kronecker product (d/dtau: s kron d', d/du_x:
+s_ux kron d, d/du_z: s_uz kron d), so the Gram matrix J^H J of the whole Jacobian is the
+Hadamard product of
 a small spatial Gram (3P x 3P, vectors of length N_z N_x) and a small delay Gram (2P x 2P,
 vectors of length S), and J^H r is read off the [3P, 2P] matrix conj(S) R conj(D)^T. The
 2304 x 5P Jacobian is never formed inside the estimator (:func:`jacobian` forms it only so that
 the tests can compare it with the shared ``mu_jacobian``).
 
-Parameters: ``theta`` [P, n] real, n = 3 on the UL (delay [s], azimuth [rad], elevation [rad])
-and n = 1 on the DL (delay [s]); complex gains [P] in sqrt(W). Observations are handled as the
+Parameters: ``theta`` [P, n] real, n = 3 on the UL (delay [s], u_x [1], u_z [1]) and n = 1 on
+the DL (delay [s]); complex gains [P] in sqrt(W). Observations are handled as the
 matrix ``ymat`` [N_z N_x, S] (= data.reshape(N_z N_x, S)).
 
 The ML polish is variable projection (gains eliminated by least squares, Kaufman's
@@ -33,7 +41,7 @@ ComplexArray = npt.NDArray[np.complex128]
 IntArray = npt.NDArray[np.intp]
 
 #: Relative Tikhonov floor of the gain normal matrix (keeps coincident paths solvable).
-_GAIN_REGULARISATION = 1e-12
+_GAIN_REGULARISATION = 1e-15
 
 
 @dataclass(frozen=True)
@@ -84,20 +92,39 @@ class Geometry:
         return 1.0 / self.subcarrier_spacing_hz
 
 
+def from_azel(delay_s: FloatArray, azimuth_rad: FloatArray, elevation_rad: FloatArray, geom: Geometry) -> FloatArray:
+    """theta [P, n] from delays and angles (UL: (tau, cos el sin az, sin el); DL: (tau,))."""
+    tau = np.asarray(delay_s, dtype=np.float64)
+    if geom.link is Link.DL:
+        return tau[:, None].copy()
+    az = np.asarray(azimuth_rad, dtype=np.float64)
+    el = np.asarray(elevation_rad, dtype=np.float64)
+    return np.stack([tau, np.cos(el) * np.sin(az), np.sin(el)], axis=1)
+
+
+def to_azel(theta: FloatArray, geom: Geometry) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """(delay [s], azimuth [rad], elevation [rad]) of theta; DL angles 0.0. Directions outside
+    the visible region (u_x^2 + u_z^2 > 1, reachable by noise near endfire) are put on its
+    edge (az = +-90 deg); az is in [-pi/2, pi/2] (front half-space, SPEC section 2)."""
+    tau = theta[:, 0].copy()
+    if geom.link is Link.DL:
+        return tau, np.zeros_like(tau), np.zeros_like(tau)
+    el = np.arcsin(np.clip(theta[:, 2], -1.0, 1.0))
+    ce = np.cos(el)
+    ratio = np.divide(theta[:, 1], ce, out=np.zeros_like(ce), where=ce > 1e-12)
+    return tau, np.arcsin(np.clip(ratio, -1.0, 1.0)), el
+
+
 def spatial_factors(theta: FloatArray, geom: Geometry) -> tuple[ComplexArray, ComplexArray, ComplexArray]:
-    """s, ds/daz, ds/del [P, N_z N_x] (paper eq. steering; DL: s = 1, derivatives 0)."""
+    """s, ds/du_x, ds/du_z [P, N_z N_x] (paper eq. steering; DL: s = 1, derivatives 0)."""
     p = theta.shape[0]
     if geom.link is Link.DL:
         ones = np.ones((p, 1), dtype=np.complex128)
         zeros = np.zeros((p, 1), dtype=np.complex128)
         return ones, zeros, zeros
-    az, el = theta[:, 1], theta[:, 2]
-    ce, se, ca, sa = np.cos(el), np.sin(el), np.cos(az), np.sin(az)
-    phase = np.outer(geom.kd_z * se, geom.z_of_sp) + np.outer(geom.kd_x * ce * sa, geom.x_of_sp)
+    phase = np.outer(geom.kd_z * theta[:, 2], geom.z_of_sp) + np.outer(geom.kd_x * theta[:, 1], geom.x_of_sp)
     s0 = np.exp(1j * phase)
-    s_az = s0 * (1j * np.outer(geom.kd_x * ce * ca, geom.x_of_sp))
-    s_el = s0 * (1j * (np.outer(geom.kd_z * ce, geom.z_of_sp) - np.outer(geom.kd_x * se * sa, geom.x_of_sp)))
-    return s0, s_az, s_el
+    return s0, s0 * (1j * geom.kd_x * geom.x_of_sp)[None, :], s0 * (1j * geom.kd_z * geom.z_of_sp)[None, :]
 
 
 def delay_factors(delay_s: FloatArray, geom: Geometry) -> tuple[ComplexArray, ComplexArray]:
@@ -170,10 +197,10 @@ class _Gather:
     path_t: IntArray
     si_t: IntArray
     di_t: IntArray
-    tt_s: tuple[IntArray, IntArray]
-    tt_d: tuple[IntArray, IntArray]
-    ta_s: tuple[IntArray, IntArray]
-    ta_d: tuple[IntArray, IntArray]
+    tt_s: tuple[IntArray, ...]
+    tt_d: tuple[IntArray, ...]
+    ta_s: tuple[IntArray, ...]
+    ta_d: tuple[IntArray, ...]
 
 
 _GATHER: dict[tuple[Link, int], _Gather] = {}
@@ -184,9 +211,7 @@ def _gather(p: int, geom: Geometry) -> _Gather:
     got = _GATHER.get(key)
     if got is None:
         path_t, si, di, sa, da = _column_index(p, geom)
-        got = _Gather(
-            path_t, si, di, np.ix_(si, si), np.ix_(di, di), np.ix_(si, sa), np.ix_(di, da)
-        )
+        got = _Gather(path_t, si, di, np.ix_(si, si), np.ix_(di, di), np.ix_(si, sa), np.ix_(di, da))
         _GATHER[key] = got
     return got
 
@@ -194,17 +219,14 @@ def _gather(p: int, geom: Geometry) -> _Gather:
 def _derivative_factors(
     theta: FloatArray, s0: ComplexArray, d0: ComplexArray, geom: Geometry
 ) -> tuple[ComplexArray, ComplexArray]:
-    """Stacked spatial [s; s_az; s_el] and delay [d; d'] factors from s = s0, d = d0."""
+    """Stacked spatial [s; s_ux; s_uz] and delay [d; d'] factors from s = s0, d = d0."""
     d1 = d0 * (-2j * math.pi * geom.subcarrier_spacing_hz * geom.k)[None, :]
     dv = np.concatenate([d0, d1], axis=0)
     if geom.link is Link.DL:
         return s0, dv
-    az, el = theta[:, 1], theta[:, 2]
-    ce, se, ca, sa = np.cos(el), np.sin(el), np.cos(az), np.sin(az)
-    xs, zs = geom.x_of_sp[None, :], geom.z_of_sp[None, :]
-    s_az = s0 * (1j * (geom.kd_x * ce * ca)[:, None] * xs)
-    s_el = s0 * (1j * ((geom.kd_z * ce)[:, None] * zs - (geom.kd_x * se * sa)[:, None] * xs))
-    return np.concatenate([s0, s_az, s_el], axis=0), dv
+    s_ux = s0 * (1j * geom.kd_x * geom.x_of_sp)[None, :]
+    s_uz = s0 * (1j * geom.kd_z * geom.z_of_sp)[None, :]
+    return np.concatenate([s0, s_ux, s_uz], axis=0), dv
 
 
 def _stacked(theta: FloatArray, geom: Geometry) -> tuple[ComplexArray, ComplexArray]:
@@ -213,9 +235,23 @@ def _stacked(theta: FloatArray, geom: Geometry) -> tuple[ComplexArray, ComplexAr
     return _derivative_factors(theta, s0, d0, geom)
 
 
-def normal_equations(
-    ev: Evaluation, geom: Geometry
-) -> tuple[FloatArray, FloatArray]:
+def _stacked_azel(theta_azel: FloatArray, geom: Geometry) -> tuple[ComplexArray, ComplexArray]:
+    """Like :func:`_stacked` but with d/daz, d/del (chain rule through u_x, u_z) for the
+    (tau, az, el) parameters of the shared model."""
+    if geom.link is Link.DL:
+        return _stacked(theta_azel, geom)
+    az, el = theta_azel[:, 1], theta_azel[:, 2]
+    theta = from_azel(theta_azel[:, 0], az, el, geom)
+    sv, dv = _stacked(theta, geom)
+    p = theta.shape[0]
+    s0, s_ux, s_uz = sv[:p], sv[p : 2 * p], sv[2 * p :]
+    ce, se, ca, sa = np.cos(el), np.sin(el), np.cos(az), np.sin(az)
+    s_az = (ce * ca)[:, None] * s_ux
+    s_el = (-se * sa)[:, None] * s_ux + ce[:, None] * s_uz
+    return np.concatenate([s0, s_az, s_el], axis=0), dv
+
+
+def normal_equations(ev: Evaluation, geom: Geometry) -> tuple[FloatArray, FloatArray]:
     """Reduced normal matrix and gradient of the variable-projection problem.
 
     S = Re{G_tt - G_ta G_aa^-1 G_at} (Schur complement of the gains in Re{J^H J}) and
@@ -240,11 +276,13 @@ def normal_equations(
     return 0.5 * (schur + schur.T), grad
 
 
-def jacobian(theta: FloatArray, gains: ComplexArray, geom: Geometry) -> ComplexArray:
-    """Full Jacobian [N_z N_x S, n P] in the column order of ``v2x_msgs_py.core.model.mu_jacobian``
-    (per path (tau, az, el, Re rho, Im rho) on the UL, (tau, Re rho, Im rho) on the DL)."""
+def jacobian(theta_azel: FloatArray, gains: ComplexArray, geom: Geometry) -> ComplexArray:
+    """Full Jacobian [N_z N_x S, n P] at ``theta_azel`` = (tau, az, el) per path (UL) in the
+    column order of ``v2x_msgs_py.core.model.mu_jacobian`` (per path (tau, az, el, Re rho,
+    Im rho) on the UL, (tau, Re rho, Im rho) on the DL)."""
+    theta = theta_azel
     p = theta.shape[0]
-    sv, dv = _stacked(theta, geom)
+    sv, dv = _stacked_azel(theta, geom)
     path_t, si_t, di_t, _, _ = _column_index(p, geom)
     n = geom.n_theta
     cols: list[ComplexArray] = []
@@ -260,12 +298,13 @@ def jacobian(theta: FloatArray, gains: ComplexArray, geom: Geometry) -> ComplexA
 
 
 def fisher_information(
-    theta: FloatArray, gains: ComplexArray, geom: Geometry, noise_variance_w: float
+    theta_azel: FloatArray, gains: ComplexArray, geom: Geometry, noise_variance_w: float
 ) -> FloatArray:
-    """Xi = 2 / sigma^2 Re{J^H J} (paper eq. FIM_compute) from the Kronecker Grams, in the
-    parameter order of :func:`jacobian`."""
+    """Xi = 2 / sigma^2 Re{J^H J} (paper eq. FIM_compute) from the Kronecker Grams, at
+    (tau, az, el) per path, in the parameter order of :func:`jacobian`."""
+    theta = theta_azel
     p = theta.shape[0]
-    sv, dv = _stacked(theta, geom)
+    sv, dv = _stacked_azel(theta, geom)
     gs = sv.conj() @ sv.T
     gd = dv.conj() @ dv.T
     path_t, si_t, di_t, _, _ = _column_index(p, geom)
@@ -288,23 +327,15 @@ def fisher_information(
 
 
 def normalise_theta(theta: FloatArray, geom: Geometry) -> FloatArray:
-    """Canonical representative of each path's parameters.
-
-    Delays modulo 1/df into [-1/(2 df), 1/(2 df)); angles mapped through the identifiable
-    direction cosines (u_x = cos el sin az, u_z = sin el) back to el in [-pi/2, pi/2] and
-    az in [-pi/2, pi/2] (a planar array cannot tell front from back, SPEC section 2).
-    """
+    """Canonical representative of each path's parameters (same model): delays modulo 1/df
+    into [-1/(2 df), 1/(2 df)); direction cosines modulo their grating period 2 pi / kd
+    (into [-pi, pi) / kd, i.e. [-1, 1) at lambda/2 spacing)."""
     out = np.array(theta, dtype=np.float64, copy=True)
     period = geom.delay_period_s
     out[:, 0] = (out[:, 0] + 0.5 * period) % period - 0.5 * period
     if geom.link is Link.UL and out.shape[0]:
-        ux = np.cos(out[:, 2]) * np.sin(out[:, 1])
-        uz = np.clip(np.sin(out[:, 2]), -1.0, 1.0)
-        el = np.arcsin(uz)
-        ce = np.cos(el)
-        ratio = np.divide(ux, ce, out=np.zeros_like(ux), where=ce > 1e-12)
-        out[:, 1] = np.arcsin(np.clip(ratio, -1.0, 1.0))
-        out[:, 2] = el
+        for col, kd in ((1, geom.kd_x), (2, geom.kd_z)):
+            out[:, col] = ((out[:, col] * kd + math.pi) % (2 * math.pi) - math.pi) / kd
     return out
 
 
@@ -333,8 +364,9 @@ def polish(
     """Joint ML polish of all paths (variable projection + Levenberg-Marquardt).
 
     Minimises ||Y - sum_i rho_i b(theta_i)||^2 over theta with the gains at their least-squares
-    value. Converged when the predicted decrease of an accepted step falls below ``tolerance``
-    (in units of sigma^2), or when no damped step lowers the cost.
+    value. Converged when the decrease predicted by the undamped Gauss-Newton model falls below
+    ``tolerance`` (in units of sigma^2; scaled down by cost / N when the residual is below the
+    noise level, so that noise-free data are fitted to rounding).
 
     ``abort_above``: give up (converged=False) from the third iteration on when even three
     times the decrease predicted by the undamped Gauss-Newton model cannot bring the cost
@@ -348,30 +380,31 @@ def polish(
     lam = 1e-5
     n_iter = 0
     converged = False
-    for n_iter in range(1, max_iterations + 1):  # noqa: B007
+    for n_iter in range(1, max_iterations + 1):
         schur, grad = normal_equations(ev, geom)
         diag = np.diag(schur).copy()
         floor = 1e-14 * max(float(np.max(diag)), 1e-300)
         scale = np.sqrt(np.maximum(diag, floor))
         sn = schur / np.outer(scale, scale)
         gn = grad / scale
-        if abort_above is not None and n_iter >= 3:
-            try:
-                z0 = np.linalg.solve(sn + 1e-9 * np.eye(sn.shape[0]), gn)
-                pred0 = float(z0 @ (2.0 * gn - sn @ z0)) / noise_variance_w
-            except np.linalg.LinAlgError:
-                pred0 = math.inf
-            if ev.cost - 3.0 * abs(pred0) > abort_above:
-                break
+        eye = np.eye(sn.shape[0])
+        try:
+            z0 = np.linalg.solve(sn + 1e-12 * eye, gn)
+            pred0 = abs(float(z0 @ (2.0 * gn - sn @ z0))) / noise_variance_w
+        except np.linalg.LinAlgError:
+            pred0 = math.inf
+        if pred0 < tolerance * min(1.0, ev.cost / ymat.size):
+            converged = True
+            break
+        if abort_above is not None and n_iter >= 3 and ev.cost - 3.0 * pred0 > abort_above:
+            break
         accepted = False
-        pred = 0.0
         for _ in range(12):
             try:
-                z = np.linalg.solve(sn + lam * np.eye(sn.shape[0]), gn)
+                z = np.linalg.solve(sn + lam * eye, gn)
             except np.linalg.LinAlgError:
                 lam *= 10.0
                 continue
-            pred = float(z @ (2.0 * gn - sn @ z)) / noise_variance_w
             cand = evaluate(ymat, theta + (z / scale).reshape(theta.shape), geom, noise_variance_w)
             if cand.cost <= ev.cost:
                 theta, ev = cand.theta, cand
@@ -379,11 +412,13 @@ def polish(
                 accepted = True
                 break
             lam *= 4.0
-        if not accepted or pred < tolerance:
-            converged = True
+        if not accepted:
+            # No damped step lowers the cost: a minimum to rounding when the model predicts
+            # less than one sigma^2 of further decrease.
+            converged = pred0 < 1.0
             break
-    # The canonical representative gives the same model (same direction cosines, delay modulo
-    # 1/df), so the gains and the residual of ``ev`` still hold.
+    # The canonical representative gives the same model (phases modulo 2 pi), so the gains and
+    # the residual of ``ev`` still hold.
     return Fit(normalise_theta(theta, geom), ev.gains, ev.cost, n_iter, converged, ev.residual)
 
 
@@ -394,6 +429,7 @@ __all__ = [
     "delay_factors",
     "evaluate",
     "fisher_information",
+    "from_azel",
     "jacobian",
     "normal_equations",
     "normalise_theta",
@@ -401,4 +437,5 @@ __all__ = [
     "solve_gains",
     "spatial_factors",
     "synthesize",
+    "to_azel",
 ]

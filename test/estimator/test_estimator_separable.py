@@ -1,0 +1,142 @@
+"""The structured (Kronecker) model of v2x_estimator.core.separable against the shared model."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from v2x_msgs_py.core import model
+from v2x_msgs_py.types import Link, SystemConfig
+
+from v2x_estimator import scenarios
+from v2x_estimator.core import separable as sp
+
+CFG = SystemConfig()
+SIGMA2 = CFG.noise_variance_w
+
+
+def _paths(link: Link) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    s = scenarios.scene(CFG, 30.0, ("los", "ground", "wall"))
+    ps = s.ul if link is Link.UL else s.dl
+    return ps.delay_s.copy(), ps.azimuth_rad.copy(), ps.elevation_rad.copy(), ps.gain.copy()
+
+
+def _theta(link: Link, tau: np.ndarray, az: np.ndarray, el: np.ndarray) -> np.ndarray:
+    return np.stack([tau, az, el], axis=1) if link is Link.UL else tau[:, None]
+
+
+@pytest.mark.parametrize("link", list(Link))
+def test_structured_model_and_jacobian_equal_the_shared_ones(link: Link) -> None:
+    tau, az, el, g = _paths(link)
+    geom = sp.Geometry.from_config(CFG, link)
+    th = _theta(link, tau, az, el)
+    ref = model.mu(tau, az, el, g, CFG, link)
+    got = sp.synthesize(sp.from_azel(tau, az, el, geom), g, geom).reshape(ref.shape)
+    assert np.max(np.abs(got - ref)) <= 1e-12 * np.max(np.abs(ref))
+    j_ref = model.mu_jacobian(tau, az, el, g, CFG, link)
+    j_got = sp.jacobian(th, g, geom)
+    assert j_got.shape == j_ref.shape
+    assert np.max(np.abs(j_got - j_ref)) <= 1e-12 * np.max(np.abs(j_ref))
+
+
+@pytest.mark.parametrize("link", list(Link))
+def test_structured_fisher_information_equals_shared_and_finite_differences(link: Link) -> None:
+    tau, az, el, g = _paths(link)
+    geom = sp.Geometry.from_config(CFG, link)
+    fim_ref = model.fisher_information(tau, az, el, g, CFG, link, SIGMA2)
+    fim = sp.fisher_information(_theta(link, tau, az, el), g, geom, SIGMA2)
+    assert np.max(np.abs(fim - fim_ref)) <= 1e-12 * np.max(np.abs(fim_ref))
+    # Independent reference: central differences of the shared mu, column by column.
+    n = 5 if link is Link.UL else 3
+    cols = []
+    for i in range(tau.shape[0]):
+        for c in range(n):
+            name = (model.PARAMS_UL if link is Link.UL else model.PARAMS_DL)[c]
+            h = {"delay_s": 1e-12, "azimuth_rad": 1e-6, "elevation_rad": 1e-6}.get(name, 1e-6 * abs(g[i]))
+            args_p = [tau.copy(), az.copy(), el.copy(), g.copy()]
+            args_m = [tau.copy(), az.copy(), el.copy(), g.copy()]
+            k = {"delay_s": 0, "azimuth_rad": 1, "elevation_rad": 2}.get(name, 3)
+            step: complex = h if name != "gain_im" else 1j * h
+            args_p[k][i] += step  # type: ignore[call-overload]
+            args_m[k][i] -= step  # type: ignore[call-overload]
+            diff = (model.mu(*args_p, CFG, link) - model.mu(*args_m, CFG, link)).reshape(-1) / (2 * h)
+            cols.append(diff)
+    j_fd = np.stack(cols, axis=1)
+    fim_fd = (2.0 / SIGMA2) * np.real(j_fd.conj().T @ j_fd)
+    scale = np.sqrt(np.outer(np.diag(fim_ref), np.diag(fim_ref)))
+    assert np.max(np.abs(fim_fd - fim_ref) / scale) < 1e-5
+
+
+@pytest.mark.parametrize("link", list(Link))
+def test_reduced_normal_matrix_is_the_schur_complement_of_the_fim(link: Link) -> None:
+    """2 S / sigma^2 of the VarPro step equals the FIM of (delay, direction cosines) with the
+    gains as nuisance: T^T (2 S / sigma^2) T is the Schur complement of the shared FIM in
+    (delay, az, el), T = d(tau, u_x, u_z) / d(tau, az, el) per path."""
+    tau, az, el, g = _paths(link)
+    geom = sp.Geometry.from_config(CFG, link)
+    th = sp.from_azel(tau, az, el, geom)
+    ymat = sp.synthesize(th, g, geom)
+    ev = sp.evaluate(ymat, th, geom, SIGMA2)
+    schur, _ = sp.normal_equations(ev, geom)
+    fim = model.fisher_information(tau, az, el, g, CFG, link, SIGMA2)
+    n = 5 if link is Link.UL else 3
+    nt = n - 2
+    idx_t = np.array([i * n + c for i in range(tau.shape[0]) for c in range(nt)])
+    idx_g = np.array([i * n + c for i in range(tau.shape[0]) for c in range(nt, n)])
+    ref = fim[np.ix_(idx_t, idx_t)] - fim[np.ix_(idx_t, idx_g)] @ np.linalg.solve(
+        fim[np.ix_(idx_g, idx_g)], fim[np.ix_(idx_g, idx_t)]
+    )
+    blocks = []
+    for i in range(tau.shape[0]):
+        if link is Link.UL:
+            ce, se, ca, sa = np.cos(el[i]), np.sin(el[i]), np.cos(az[i]), np.sin(az[i])
+            blocks.append(np.array([[1.0, 0.0, 0.0], [0.0, ce * ca, -se * sa], [0.0, 0.0, ce]]))
+        else:
+            blocks.append(np.eye(1))
+    t = np.zeros((nt * len(blocks), nt * len(blocks)))
+    for i, b in enumerate(blocks):
+        t[i * nt : (i + 1) * nt, i * nt : (i + 1) * nt] = b
+    got = t.T @ (2.0 * schur / SIGMA2) @ t
+    scale = np.sqrt(np.outer(np.diag(ref), np.diag(ref)))
+    assert np.max(np.abs(got - ref) / scale) < 1e-8
+    # Noise-free data at the true parameters: gains exact, cost zero.
+    assert np.max(np.abs(ev.gains - g)) <= 1e-9 * np.max(np.abs(g))
+    assert ev.cost < 1e-12
+
+
+def test_gradient_matches_finite_differences_of_the_projected_cost() -> None:
+    rng = np.random.default_rng(3)
+    link = Link.UL
+    tau, az, el, g = _paths(link)
+    geom = sp.Geometry.from_config(CFG, link)
+    th = sp.from_azel(tau, az, el, geom)
+    data = scenarios.observe(CFG, scenarios.scene(CFG, 30.0, ("los", "ground", "wall")).ul, rng).data
+    ymat = data.reshape(geom.n_spatial, -1)
+    th = th + np.array([[3e-11, 2e-3, -1e-3]] * th.shape[0])
+    ev = sp.evaluate(ymat, th, geom, SIGMA2)
+    _, grad = sp.normal_equations(ev, geom)
+    steps = np.array([1e-13, 1e-7, 1e-7])
+    for j in range(th.size):
+        e = np.zeros(th.size)
+        e[j] = steps[j % 3]
+        cp = sp.evaluate(ymat, th + e.reshape(th.shape), geom, SIGMA2).cost
+        cm = sp.evaluate(ymat, th - e.reshape(th.shape), geom, SIGMA2).cost
+        # d cost / d theta = -2 Re{J^H r} / sigma^2 at the LS gains (variable projection).
+        fd = (cp - cm) / (2 * steps[j % 3])
+        assert fd == pytest.approx(-2.0 * grad[j] / SIGMA2, rel=1e-4, abs=1e-3)
+
+
+def test_normalise_theta_keeps_the_model_and_angles_round_trip() -> None:
+    geom = sp.Geometry.from_config(CFG, Link.UL)
+    th = np.array([[1e-7 + 3 / CFG.subcarrier_spacing_hz, 0.9 + 2.0, -0.3], [2e-7, -0.2, 0.25 - 4.0]])
+    g = np.array([1.0 + 0.5j, -0.3j])
+    norm = sp.normalise_theta(th, geom)
+    assert np.all(np.abs(norm[:, 1:]) <= 1.0)
+    assert np.all(np.abs(norm[:, 0]) <= 0.5 / CFG.subcarrier_spacing_hz)
+    assert np.max(np.abs(sp.synthesize(th, g, geom) - sp.synthesize(norm, g, geom))) < 1e-9
+    tau, az, el = np.array([1e-7, 2e-7]), np.array([1.5, -0.4]), np.array([-0.3, 0.7])
+    back = sp.to_azel(sp.from_azel(tau, az, el, geom), geom)
+    assert np.allclose(back[1], az, atol=1e-12) and np.allclose(back[2], el, atol=1e-12)
+    # Outside the visible region (noise near endfire) the azimuth saturates at +-90 deg.
+    assert sp.to_azel(np.array([[0.0, 0.99, -0.3]]), geom)[1][0] == pytest.approx(math.pi / 2)

@@ -1,0 +1,160 @@
+"""estimator_node through real topics in an executor: round trip and malformed input."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import pytest
+from v2x_msgs_py import qos
+from v2x_msgs_py.conversions import diagnostics_from_ros, observation_to_ros, paths_from_ros, stamp_from_ros
+from v2x_msgs_py.types import DiagnosticLevel, Link, SystemConfig
+
+from v2x_estimator import scenarios
+from v2x_estimator.core.estimator import ChannelEstimator
+from v2x_estimator.errors import EstimatorError
+
+CFG = SystemConfig()
+
+
+def _spin_until(executor: Any, cond: Callable[[], bool], timeout_s: float = 10.0) -> bool:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.05)
+        if cond():
+            return True
+    return cond()
+
+
+@pytest.fixture
+def graph(ros_context: Any) -> Any:
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from sensor_msgs.msg import Image, PointCloud2
+
+    from v2x_estimator.node import EstimatorNode
+
+    node = EstimatorNode(
+        context=ros_context,
+        cli_args=["--ros-args", "-r", "csi:=/v2x/rsu/csi", "-r", "paths:=/v2x/rsu/paths", "-p", "link:=ul"],
+    )
+    probe = Node("estimator_probe", context=ros_context)
+    got_paths: list[Any] = []
+    got_diag: list[Any] = []
+    pub = probe.create_publisher(Image, "/v2x/rsu/csi", qos.DATA)
+    probe.create_subscription(PointCloud2, "/v2x/rsu/paths", got_paths.append, qos.DATA)
+    probe.create_subscription(DiagnosticArray, "/diagnostics", got_diag.append, qos.DATA)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    executor.add_node(probe)
+    assert _spin_until(
+        executor,
+        lambda: pub.get_subscription_count() >= 1
+        and node._pub_paths.get_subscription_count() >= 1
+        and node._pub_diag.get_subscription_count() >= 1,
+    )
+    yield node, pub, executor, got_paths, got_diag
+    executor.shutdown()
+    probe.destroy_node()
+    node.destroy_node()
+
+
+def _diag_reports(got_diag: list[Any]) -> list[Any]:
+    return [r for msg in got_diag for r in diagnostics_from_ros(msg)[1] if r.name.startswith("estimator")]
+
+
+def test_node_round_trips_an_observation_and_survives_malformed_input(graph: Any) -> None:
+    node, pub, executor, got_paths, got_diag = graph
+    rng = np.random.default_rng(1)
+    scene = scenarios.scene(CFG, 30.0, ("los", "ground"), stamp_ns=1_700_000_000_123_456_789)
+    obs = scenarios.observe(CFG, scene.ul, rng)
+
+    pub.publish(observation_to_ros(obs))
+    assert _spin_until(executor, lambda: len(got_paths) == 1)
+    msg = got_paths[0]
+    assert stamp_from_ros(msg.header.stamp) == obs.stamp_ns
+    paths = paths_from_ros(msg)
+    expected = ChannelEstimator(CFG).estimate(obs).paths  # the node's first exchange is a cold start
+    assert paths == expected
+    assert len(paths) == 2
+    assert _spin_until(executor, lambda: len(_diag_reports(got_diag)) == 1)
+    ok = _diag_reports(got_diag)[0]
+    assert ok.level is DiagnosticLevel.OK
+    assert ok.value("model_order") == "2" and float(ok.value("latency_ms") or "nan") > 0
+    assert float(ok.value("cost_sigma2") or "nan") > 0 and int(ok.value("n_iterations") or "0") >= 1
+
+    bad_encoding = observation_to_ros(obs)
+    bad_encoding.encoding = "32FC2"
+    bad_step = observation_to_ros(obs)
+    bad_step.step = bad_step.step - 16
+    nan_data = observation_to_ros(obs)
+    raw = bytearray(nan_data.data)
+    raw[0:8] = np.array([np.nan]).tobytes()
+    nan_data.data = bytes(raw)
+    wrong_frame = observation_to_ros(obs)
+    wrong_frame.header.frame_id = "base_link"
+    dl_obs = scenarios.observe(CFG, scene.dl, rng)
+    other_link = observation_to_ros(dl_obs)
+    cases = [
+        (bad_encoding, "encoding"),
+        (bad_step, "step"),
+        (nan_data, "Image.data"),
+        (wrong_frame, "frame_id"),
+        (other_link, "link"),
+    ]
+    for i, (bad, field) in enumerate(cases):
+        pub.publish(bad)
+        assert _spin_until(executor, lambda i=i: len(_diag_reports(got_diag)) == 2 + i), field
+        report = _diag_reports(got_diag)[-1]
+        assert report.level is DiagnosticLevel.ERROR, field
+        assert field in report.message, (field, report.message)
+    # Nothing was published for the bad inputs, and the node keeps serving.
+    executor.spin_once(timeout_sec=0.1)
+    assert len(got_paths) == 1
+    later = scenarios.observe(CFG, scenarios.scene(CFG, 28.6, ("los", "ground"), stamp_ns=obs.stamp_ns + 10**8).ul, rng)
+    pub.publish(observation_to_ros(later))
+    assert _spin_until(executor, lambda: len(got_paths) == 2)
+    second = paths_from_ros(got_paths[1])
+    assert second.stamp_ns == later.stamp_ns and len(second) == 2
+    assert _spin_until(executor, lambda: len(_diag_reports(got_diag)) == 2 + len(cases))
+    assert _diag_reports(got_diag)[-1].value("warm_started") == "true"
+
+
+def test_process_uses_warm_starts_and_rejects_the_other_link(ros_context: Any) -> None:
+    from v2x_estimator.node import EstimatorNode
+
+    node = EstimatorNode(context=ros_context, parameter_overrides=_overrides(link="dl"))
+    try:
+        rng = np.random.default_rng(3)
+        results = []
+        for k, d in enumerate((30.0, 28.6, 27.2)):
+            s = scenarios.scene(CFG, d, ("los",), stamp_ns=k * 10**8)
+            results.append(node.process(scenarios.observe(CFG, s.dl, rng)))
+        assert [r.warm_started for r in results] == [False, True, True]
+        assert all(r.model_order == 1 and r.paths.link is Link.DL for r in results)
+        s = scenarios.scene(CFG, 30.0, ("los",), stamp_ns=10**9)
+        with pytest.raises(EstimatorError, match="link"):
+            node.process(scenarios.observe(CFG, s.ul, rng))
+    finally:
+        node.destroy_node()
+
+
+def _overrides(**values: Any) -> list[Any]:
+    from rclpy.parameter import Parameter
+
+    return [Parameter(k, value=v) for k, v in values.items()]
+
+
+@pytest.mark.parametrize(
+    ("name", "value"),
+    [("link", "both"), ("mode", "music"), ("glrt_threshold", -5.0), ("max_paths", 0), ("n_subcarriers", 2),
+     ("rsu_rpy_rad", [0.0, 0.0]), ("glrt_threshold", 20)],
+)
+def test_bad_parameter_refuses_to_start_naming_it(ros_context: Any, name: str, value: Any) -> None:
+    from v2x_estimator.node import EstimatorNode
+
+    with pytest.raises(EstimatorError, match=name):
+        EstimatorNode(context=ros_context, parameter_overrides=_overrides(**{name: value}))

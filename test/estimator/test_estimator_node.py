@@ -8,13 +8,13 @@ from typing import Any
 
 import numpy as np
 import pytest
-from v2x_msgs_py import qos
+from v2x_estimator.core.estimator import ChannelEstimator
+from v2x_estimator.errors import EstimatorError
 from v2x_msgs_py.conversions import diagnostics_from_ros, observation_to_ros, paths_from_ros, stamp_from_ros
 from v2x_msgs_py.types import DiagnosticLevel, Link, SystemConfig
 
 from v2x_estimator import scenarios
-from v2x_estimator.core.estimator import ChannelEstimator
-from v2x_estimator.errors import EstimatorError
+from v2x_msgs_py import qos
 
 CFG = SystemConfig()
 
@@ -34,7 +34,6 @@ def graph(ros_context: Any) -> Any:
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from sensor_msgs.msg import Image, PointCloud2
-
     from v2x_estimator.node import EstimatorNode
 
     node = EstimatorNode(
@@ -52,9 +51,11 @@ def graph(ros_context: Any) -> Any:
     executor.add_node(probe)
     assert _spin_until(
         executor,
-        lambda: pub.get_subscription_count() >= 1
-        and node._pub_paths.get_subscription_count() >= 1
-        and node._pub_diag.get_subscription_count() >= 1,
+        lambda: (
+            pub.get_subscription_count() >= 1
+            and node._pub_paths.get_subscription_count() >= 1
+            and node._pub_diag.get_subscription_count() >= 1
+        ),
     )
     yield node, pub, executor, got_paths, got_diag
     executor.shutdown()
@@ -67,7 +68,7 @@ def _diag_reports(got_diag: list[Any]) -> list[Any]:
 
 
 def test_node_round_trips_an_observation_and_survives_malformed_input(graph: Any) -> None:
-    node, pub, executor, got_paths, got_diag = graph
+    _node, pub, executor, got_paths, got_diag = graph
     rng = np.random.default_rng(1)
     scene = scenarios.scene(CFG, 30.0, ("los", "ground"), stamp_ns=1_700_000_000_123_456_789)
     obs = scenarios.observe(CFG, scene.ul, rng)
@@ -150,8 +151,15 @@ def _overrides(**values: Any) -> list[Any]:
 
 @pytest.mark.parametrize(
     ("name", "value"),
-    [("link", "both"), ("mode", "music"), ("glrt_threshold", -5.0), ("max_paths", 0), ("n_subcarriers", 2),
-     ("rsu_rpy_rad", [0.0, 0.0]), ("glrt_threshold", 20)],
+    [
+        ("link", "both"),
+        ("mode", "music"),
+        ("glrt_threshold", -5.0),
+        ("max_paths", 0),
+        ("n_subcarriers", 2),
+        ("rsu_rpy_rad", [0.0, 0.0]),
+        ("glrt_threshold", 20),
+    ],
 )
 def test_bad_parameter_refuses_to_start_naming_it(ros_context: Any, name: str, value: Any) -> None:
     from v2x_estimator.node import EstimatorNode

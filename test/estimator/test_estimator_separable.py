@@ -6,11 +6,11 @@ import math
 
 import numpy as np
 import pytest
+from v2x_estimator.core import separable as sp
 from v2x_msgs_py.core import model
 from v2x_msgs_py.types import Link, SystemConfig
 
 from v2x_estimator import scenarios
-from v2x_estimator.core import separable as sp
 
 CFG = SystemConfig()
 SIGMA2 = CFG.noise_variance_w
@@ -108,7 +108,7 @@ def test_reduced_normal_matrix_is_the_schur_complement_of_the_fim(link: Link) ->
 def test_gradient_matches_finite_differences_of_the_projected_cost() -> None:
     rng = np.random.default_rng(3)
     link = Link.UL
-    tau, az, el, g = _paths(link)
+    tau, az, el, _ = _paths(link)
     geom = sp.Geometry.from_config(CFG, link)
     th = sp.from_azel(tau, az, el, geom)
     data = scenarios.observe(CFG, scenarios.scene(CFG, 30.0, ("los", "ground", "wall")).ul, rng).data

@@ -1,0 +1,209 @@
+"""Benchmark of the channel-parameter estimator (issue 4).
+
+In one run:
+1. RMSE / CRB of the LoS delay, azimuth and elevation (200 noise draws per case) of the three
+   modes (ml, sa-cpd, periodogram) at 10, 30 and 70 m for 1-4 paths (LoS, ground bounce, walls)
+   and for two resolvable paths (LoS + wall), on both links; the CRB is that of the TRUE model
+   (all paths, gains as nuisance; v2x_msgs_py.core.model.crb). Also the order-selection rate
+   and the per-call latency (median, p90; cold start).
+2. A drive along the default lane (y = -70..70 m, 1.4 m steps; LoS + ground, + a wall echo for
+   |y| > 38 m): UL + DL latency per exchange for ml with a cold start, a warm start from the
+   previous exchange, and the node's extrapolated warm start; order selection along the drive.
+
+Inputs are v2x_msgs_py.core.model.mu plus noise at the link budget (v2x_estimator.scenarios);
+one BLAS thread. Writes bench/results/estimator.json and prints tables. Takes a few minutes.
+Usage: python bench/estimator.py [--draws N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", "1")
+
+import numpy as np
+from v2x_estimator.core import separable as sp
+from v2x_estimator.core.estimator import ChannelEstimator, EstimationResult, EstimatorParams
+from v2x_estimator.core.glrt import cell_distance
+from v2x_estimator.core.warm import extrapolate
+from v2x_msgs_py.core import model
+from v2x_msgs_py.types import Link, PathSet, SystemConfig
+
+from v2x_estimator import scenarios
+
+RESULTS = Path(__file__).resolve().parent / "results" / "estimator.json"
+DISTANCES_M = (10.0, 30.0, 70.0)
+CASES: tuple[tuple[str, ...], ...] = (
+    ("los",),
+    ("los", "wall"),
+    ("los", "ground"),
+    ("los", "ground", "wall"),
+    ("los", "ground", "wall", "wall2"),
+)
+MODES = ("ml", "sa-cpd", "periodogram")
+
+
+def _los_index(res: EstimationResult, true: PathSet, geom: sp.Geometry) -> int | None:
+    """Estimated path nearest (in resolution cells) to the true LoS, or None if there is none."""
+    if res.model_order == 0:
+        return None
+    t = sp.from_azel(true.delay_s[:1], true.azimuth_rad[:1], true.elevation_rad[:1], geom)[0]
+    e = sp.from_azel(res.paths.delay_s, res.paths.azimuth_rad, res.paths.elevation_rad, geom)
+    return int(np.argmin([cell_distance(t, row, geom) for row in e]))
+
+
+def _case(
+    cfg: SystemConfig, mode: str, distance_m: float, kinds: tuple[str, ...], link: Link, draws: int
+) -> dict[str, Any]:
+    seed = [int(distance_m * 10), len(kinds), MODES.index(mode), 0 if link is Link.UL else 1, sum(map(len, kinds))]
+    rng = np.random.default_rng(seed)
+    scene = scenarios.scene(cfg, distance_m, kinds)
+    true = scene.ul if link is Link.UL else scene.dl
+    geom = sp.Geometry.from_config(cfg, link)
+    est = ChannelEstimator(cfg, EstimatorParams(mode=mode))
+    crb = model.crb(true.delay_s, true.azimuth_rad, true.elevation_rad, true.gain, cfg, link, cfg.noise_variance_w)
+    n = 5 if link is Link.UL else 3
+    crb_sd = {"delay_s": math.sqrt(crb[0, 0])}
+    if link is Link.UL:
+        crb_sd["azimuth_rad"] = math.sqrt(crb[1, 1])
+        crb_sd["elevation_rad"] = math.sqrt(crb[2, 2])
+    errs: dict[str, list[float]] = {k: [] for k in crb_sd}
+    orders: list[int] = []
+    lat: list[float] = []
+    missed = 0
+    for _ in range(draws):
+        obs = scenarios.observe(cfg, true, rng)
+        t0 = time.perf_counter()
+        res = est.estimate(obs)
+        lat.append(time.perf_counter() - t0)
+        orders.append(res.model_order)
+        j = _los_index(res, true, geom)
+        if j is None:
+            missed += 1
+            continue
+        errs["delay_s"].append(res.paths.delay_s[j] - true.delay_s[0])
+        if link is Link.UL:
+            errs["azimuth_rad"].append(res.paths.azimuth_rad[j] - true.azimuth_rad[0])
+            errs["elevation_rad"].append(res.paths.elevation_rad[j] - true.elevation_rad[0])
+    rmse = {k: (math.sqrt(float(np.mean(np.square(v)))) if v else math.nan) for k, v in errs.items()}
+    del n
+    lat_ms = np.array(lat) * 1e3
+    return {
+        "mode": mode,
+        "distance_m": distance_m,
+        "paths": list(kinds),
+        "link": link.value,
+        "draws": draws,
+        "order_correct_rate": float(np.mean(np.array(orders) == len(kinds))),
+        "order_histogram": np.bincount(orders, minlength=8).tolist(),
+        "los_missed": missed,
+        "rmse": rmse,
+        "crb_sd": crb_sd,
+        "rmse_over_crb": {k: rmse[k] / crb_sd[k] for k in crb_sd},
+        "latency_ms": {"median": float(np.median(lat_ms)), "p90": float(np.percentile(lat_ms, 90))},
+    }
+
+
+def _drive(cfg: SystemConfig) -> dict[str, Any]:
+    """UL + DL latency per exchange along the lane: cold, warm (previous) and extrapolated."""
+    est = ChannelEstimator(cfg)
+    rng = np.random.default_rng(2024)
+    ys = np.arange(-70.0, 70.0 + 1e-9, 1.4)
+    timings: dict[str, list[float]] = {"cold": [], "warm": [], "warm_extrapolated": []}
+    correct: dict[str, list[bool]] = {k: [] for k in timings}
+    last: dict[str, dict[Link, PathSet | None]] = {k: {Link.UL: None, Link.DL: None} for k in timings}
+    older: dict[Link, PathSet | None] = {Link.UL: None, Link.DL: None}
+    for k, y in enumerate(ys):
+        kinds = ("los", "ground", "wall") if abs(y) > 38.0 else ("los", "ground")
+        # scene() puts the CRU at y = -distance; y > 0 mirrors the geometry (same angles up to the sign of u_x).
+        scene = scenarios.scene(cfg, -y, kinds, stamp_ns=k * 100_000_000)
+        obs = {Link.UL: scenarios.observe(cfg, scene.ul, rng), Link.DL: scenarios.observe(cfg, scene.dl, rng)}
+        for kind in timings:
+            total = 0.0
+            ok = True
+            for link in (Link.UL, Link.DL):
+                warm: PathSet | None = None
+                if kind == "warm":
+                    warm = last[kind][link]
+                elif kind == "warm_extrapolated":
+                    warm = extrapolate(older[link], last[kind][link], obs[link].stamp_ns, bandwidth_hz=cfg.bandwidth_hz)
+                t0 = time.perf_counter()
+                res = est.estimate(obs[link], warm_start=warm)
+                total += time.perf_counter() - t0
+                if kind == "warm_extrapolated":
+                    older[link] = last[kind][link]
+                last[kind][link] = res.paths
+                if link is Link.UL:
+                    ok = res.model_order == len(kinds)
+            timings[kind].append(total)
+            correct[kind].append(ok)
+    out: dict[str, Any] = {"exchanges": len(ys)}
+    for kind, t in timings.items():
+        ms = np.array(t[1:]) * 1e3  # the first exchange of a warm run is a cold start
+        out[kind] = {
+            "ul_plus_dl_ms_median": float(np.median(ms)),
+            "ul_plus_dl_ms_p90": float(np.percentile(ms, 90)),
+            "ul_order_correct_rate": float(np.mean(correct[kind])),
+        }
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--draws", type=int, default=200)
+    parser.add_argument("--modes", default=",".join(MODES))
+    args = parser.parse_args()
+    cfg = SystemConfig()
+    t_start = time.perf_counter()
+    records = []
+    for mode in args.modes.split(","):
+        for d in DISTANCES_M:
+            for kinds in CASES:
+                for link in (Link.UL, Link.DL):
+                    rec = _case(cfg, mode, d, kinds, link, args.draws)
+                    records.append(rec)
+                    r = rec["rmse_over_crb"]
+                    print(
+                        f"{mode:11s} {d:4.0f} m {'+'.join(kinds):24s} {link.value}"
+                        f"  order {rec['order_correct_rate']:6.1%}"
+                        f"  tau {r['delay_s']:7.2f}  az {r.get('azimuth_rad', math.nan):7.2f}"
+                        f"  el {r.get('elevation_rad', math.nan):7.2f}  lat {rec['latency_ms']['median']:6.2f}"
+                        f"/{rec['latency_ms']['p90']:6.2f} ms",
+                        flush=True,
+                    )
+    drive = _drive(cfg)
+    for kind in ("cold", "warm", "warm_extrapolated"):
+        dr = drive[kind]
+        print(
+            f"drive {kind:18s} UL+DL median {dr['ul_plus_dl_ms_median']:6.2f} ms  p90 {dr['ul_plus_dl_ms_p90']:6.2f} ms"
+            f"  UL order correct {dr['ul_order_correct_rate']:.1%}"
+        )
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(
+        json.dumps(
+            {
+                "benchmark": "estimator",
+                "config": cfg.to_dict(),
+                "params": {k: v for k, v in EstimatorParams().__dict__.items()},
+                "machine": {"python": platform.python_version(), "processor": platform.processor(), "blas_threads": 1},
+                "wall_time_s": time.perf_counter() - t_start,
+                "cases": records,
+                "drive": drive,
+            },
+            indent=1,
+        )
+    )
+    print(f"wrote {RESULTS}")
+
+
+if __name__ == "__main__":
+    main()

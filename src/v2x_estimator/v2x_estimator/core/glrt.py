@@ -9,8 +9,8 @@ more than ``threshold`` (default 25, SPEC section 9). The search is greedy in bo
   smaller, so every removal is one the GLRT would make), then the rest is re-polished;
 * grow: proposals are the ground image of each unpaired down-looking path (image method,
   ground plane and heights known), the peak of the residual periodogram, and on the DL a split
-  of the earliest path; each proposal is polished jointly with all paths and accepted when
-  the cost drops by more than the threshold.
+  of the earliest path when no other path shares its resolution cell; each proposal is
+  polished jointly with all paths and accepted when the cost drops by more than the threshold.
 
 For pure noise and P free paths, the drop from one more path is roughly the maximum of a few
 thousand Exp(1) variables plus a few (about ln(N) + 3 ~ 11 on the UL), so 25 gives a tiny
@@ -187,8 +187,11 @@ def grow(
                 drops = [fit.cost - evaluate(ymat, _with(fit.theta, s), geom, noise_variance_w).cost for s in images]
                 trials.append(images[int(np.argmax(drops))])
         if geom.link is Link.DL and p:
-            first = fit.theta[int(np.argmin(fit.theta[:, 0]))]
-            trials.append(first + settings.split_delay_s)
+            i0 = int(np.argmin(fit.theta[:, 0]))
+            first = fit.theta[i0]
+            alone = all(cell_distance(first, fit.theta[j], geom) > 1.0 for j in range(p) if j != i0)
+            if alone:  # the earliest path has no partner in its resolution cell yet
+                trials.append(first + settings.split_delay_s)
         peak = normalise_theta(peak_sequential(fit.residual, geom)[None, :], geom)[0]
         peak_drop = fit.cost - evaluate(ymat, _with(fit.theta, peak), geom, noise_variance_w).cost
         if peak_drop > 0.5 * settings.threshold:

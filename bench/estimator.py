@@ -71,11 +71,17 @@ def _case(
     geom = sp.Geometry.from_config(cfg, link)
     est = ChannelEstimator(cfg, EstimatorParams(mode=mode))
     crb = model.crb(true.delay_s, true.azimuth_rad, true.elevation_rad, true.gain, cfg, link, cfg.noise_variance_w)
-    n = 5 if link is Link.UL else 3
     crb_sd = {"delay_s": math.sqrt(crb[0, 0])}
     if link is Link.UL:
         crb_sd["azimuth_rad"] = math.sqrt(crb[1, 1])
         crb_sd["elevation_rad"] = math.sqrt(crb[2, 2])
+        # Direction cosines u_x = cos el sin az, u_z = sin el (what the array measures; near
+        # endfire az is a strongly nonlinear function of them): CRB_u = T CRB_(az,el) T^T.
+        az0, el0 = float(true.azimuth_rad[0]), float(true.elevation_rad[0])
+        t = np.array([[math.cos(el0) * math.cos(az0), -math.sin(el0) * math.sin(az0)], [0.0, math.cos(el0)]])
+        crb_u = t @ crb[1:3, 1:3] @ t.T
+        crb_sd["u_x"] = math.sqrt(crb_u[0, 0])
+        crb_sd["u_z"] = math.sqrt(crb_u[1, 1])
     errs: dict[str, list[float]] = {k: [] for k in crb_sd}
     orders: list[int] = []
     lat: list[float] = []
@@ -92,10 +98,13 @@ def _case(
             continue
         errs["delay_s"].append(res.paths.delay_s[j] - true.delay_s[0])
         if link is Link.UL:
-            errs["azimuth_rad"].append(res.paths.azimuth_rad[j] - true.azimuth_rad[0])
-            errs["elevation_rad"].append(res.paths.elevation_rad[j] - true.elevation_rad[0])
+            az, el = res.paths.azimuth_rad[j], res.paths.elevation_rad[j]
+            errs["azimuth_rad"].append(az - true.azimuth_rad[0])
+            errs["elevation_rad"].append(el - true.elevation_rad[0])
+            u_true = sp.from_azel(true.delay_s[:1], true.azimuth_rad[:1], true.elevation_rad[:1], geom)[0]
+            errs["u_x"].append(math.cos(el) * math.sin(az) - u_true[1])
+            errs["u_z"].append(math.sin(el) - u_true[2])
     rmse = {k: (math.sqrt(float(np.mean(np.square(v)))) if v else math.nan) for k, v in errs.items()}
-    del n
     lat_ms = np.array(lat) * 1e3
     return {
         "mode": mode,
@@ -176,7 +185,8 @@ def main() -> None:
                         f"{mode:11s} {d:4.0f} m {'+'.join(kinds):24s} {link.value}"
                         f"  order {rec['order_correct_rate']:6.1%}"
                         f"  tau {r['delay_s']:7.2f}  az {r.get('azimuth_rad', math.nan):7.2f}"
-                        f"  el {r.get('elevation_rad', math.nan):7.2f}  lat {rec['latency_ms']['median']:6.2f}"
+                        f"  el {r.get('elevation_rad', math.nan):7.2f}  u_x {r.get('u_x', math.nan):6.2f}"
+                        f"  u_z {r.get('u_z', math.nan):6.2f}  lat {rec['latency_ms']['median']:6.2f}"
                         f"/{rec['latency_ms']['p90']:6.2f} ms",
                         flush=True,
                     )

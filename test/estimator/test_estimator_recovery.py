@@ -134,3 +134,22 @@ def test_result_is_sorted_by_delay_with_the_observation_stamp() -> None:
         assert np.all(np.diff(res.paths.delay_s) >= 0)
         assert res.model_order == len(res.paths)
         assert math.isfinite(res.cost) and res.n_iterations >= 1
+
+
+def test_periodogram_baseline_finds_an_on_grid_path_exactly() -> None:
+    """A path on the 4x zero-padded DFT grid is the grid's peak: delay m / (4 S df), phase steps
+    2 pi i / (4 N) (u = phase / kd)."""
+    from v2x_estimator.core import separable as sp
+
+    geom = sp.Geometry.from_config(CFG, Link.UL)
+    tau = 37 / (4 * CFG.n_subcarriers * CFG.subcarrier_spacing_hz)
+    ux = (2 * math.pi * 13 / (4 * CFG.n_x)) / geom.kd_x - 2 * math.pi / geom.kd_x
+    uz = (2 * math.pi * 1 / (4 * CFG.n_z)) / geom.kd_z
+    _, az, el = sp.to_azel(np.array([[tau, ux, uz]]), geom)
+    true = PathSet(Link.UL, 5, np.array([tau]), az, el, np.array([3e-6 + 1e-6j]))
+    res = ChannelEstimator(CFG, EstimatorParams(mode="periodogram")).estimate(scenarios.observe(CFG, true, None))
+    assert res.model_order == 1
+    assert res.paths.delay_s[0] == pytest.approx(tau, rel=1e-12)
+    assert res.paths.azimuth_rad[0] == pytest.approx(az[0], abs=1e-9)
+    assert res.paths.elevation_rad[0] == pytest.approx(el[0], abs=1e-9)
+    assert abs(res.paths.gain[0] - true.gain[0]) < 1e-9 * abs(true.gain[0])

@@ -6,7 +6,8 @@ more than ``threshold`` (default 25, SPEC section 9). The search is greedy in bo
 
 * prune: the path whose removal raises the cost least (other paths fixed, gains re-solved) is
   removed while that rise is below the threshold (the rise after re-polishing can only be
-  smaller, so every removal is one the GLRT would make), then the rest is re-polished;
+  smaller, so every removal is one the GLRT would make), then the rest is re-polished; a rise
+  below 4x the threshold gets the exact test (re-polished rise);
 * grow: proposals are the ground image of each unpaired down-looking path (image method,
   ground plane and heights known), the peak of the residual periodogram, and on the DL a split
   of the earliest path when no other path shares its resolution cell; each proposal is
@@ -144,7 +145,13 @@ def reseed_bounces(
 def prune(
     ymat: ComplexArray, fit: Fit, geom: Geometry, noise_variance_w: float, settings: OrderSettings, *, repolish: bool
 ) -> tuple[Fit, int]:
-    """Remove paths the GLRT rejects (module doc); returns the fit and the LM iterations."""
+    """Remove paths the GLRT rejects (module doc); returns the fit and the LM iterations.
+
+    The path with the smallest removal rise (others fixed) goes when that rise is below the
+    threshold; when it is below ``4 x threshold`` (and ``repolish``) the exact backward test is
+    made: the reduced model is polished and the path goes if the polished rise is below the
+    threshold (a stale warm-start path that the others have bent around).
+    """
     n_iter = 0
     while fit.theta.shape[0] > 0:
         p = fit.theta.shape[0]
@@ -152,11 +159,11 @@ def prune(
             [evaluate(ymat, np.delete(fit.theta, i, axis=0), geom, noise_variance_w).cost - fit.cost for i in range(p)]
         )
         i = int(np.argmin(rises))
-        if rises[i] >= settings.threshold:
+        if rises[i] >= (4.0 if repolish else 1.0) * settings.threshold:
             break
         reduced = np.delete(fit.theta, i, axis=0)
         if repolish:
-            fit = polish(
+            trial = polish(
                 ymat,
                 reduced,
                 geom,
@@ -164,7 +171,10 @@ def prune(
                 max_iterations=settings.lm_max_iterations,
                 tolerance=settings.lm_tolerance,
             )
-            n_iter += fit.n_iterations
+            n_iter += trial.n_iterations
+            if rises[i] >= settings.threshold and trial.cost - fit.cost >= settings.threshold:
+                break
+            fit = trial
         else:
             ev = evaluate(ymat, reduced, geom, noise_variance_w)
             fit = Fit(ev.theta, ev.gains, ev.cost, 0, True, ev.residual)

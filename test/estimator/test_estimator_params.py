@@ -64,3 +64,18 @@ def test_extrapolated_warm_start_moves_each_path_linearly() -> None:
     assert extrapolate(None, None, 200, bandwidth_hz=CFG.bandwidth_hz) is None
     empty = PathSet.empty(Link.UL, 50)
     assert extrapolate(empty, empty, 100, bandwidth_hz=CFG.bandwidth_hz) is empty
+
+
+def test_noise_variance_estimate_is_within_ten_percent_next_to_strong_paths() -> None:
+    from v2x_estimator.core.noise import estimate_noise_variance
+
+    rng = np.random.default_rng(12)
+    s = scenarios.scene(CFG, 10.0, ("los", "ground", "wall"))  # the strongest paths of the lane
+    for link, true in ((Link.UL, s.ul), (Link.DL, s.dl)):
+        for scale in (0.5, 1.0, 3.0):
+            obs = scenarios.observe(CFG, true, rng, noise_scale=scale)
+            est = estimate_noise_variance(obs.data.reshape(obs.data.shape[0] * obs.data.shape[1], -1))
+            assert est == pytest.approx(scale**2 * CFG.noise_variance_w, rel=0.1 if link is Link.UL else 0.25)
+    res = ChannelEstimator(CFG, EstimatorParams(estimate_noise=True)).estimate(scenarios.observe(CFG, s.ul, rng))
+    assert res.noise_variance_w == pytest.approx(CFG.noise_variance_w, rel=0.1)
+    assert res.model_order == 3

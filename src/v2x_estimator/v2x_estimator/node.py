@@ -85,6 +85,14 @@ class EstimatorNode(Node):
                 description="ml: extrapolate the last two exchanges' paths linearly to the new stamp",
             ),
         )
+        self.declare_parameter(
+            "estimate_noise",
+            False,
+            ParameterDescriptor(
+                type=ParameterType.PARAMETER_BOOL,
+                description="estimate the noise variance from each observation instead of the link budget",
+            ),
+        )
         self._declare_float("rsu_height_m", defaults.rsu_height_m, "RSU reference height above ground [m]", 0.01, 1e3)
         self._declare_float("cru_height_m", defaults.cru_height_m, "CRU antenna height above ground [m]", 0.01, 1e3)
         self._declare_float("ground_z_m", defaults.ground_z_m, "map z of the ground plane [m]", -1e4, 1e4)
@@ -143,6 +151,7 @@ class EstimatorNode(Node):
                 rsu_height_m=float(self._get("rsu_height_m")),
                 cru_height_m=float(self._get("cru_height_m")),
                 ground_z_m=float(self._get("ground_z_m")),
+                estimate_noise=bool(self._get("estimate_noise")),
             )
             self.estimator = ChannelEstimator(self.cfg, self.params)
         except V2xError as exc:
@@ -237,6 +246,7 @@ class EstimatorNode(Node):
                 ("cost_sigma2", f"{result.cost:.3f}"),
                 ("converged", str(result.converged).lower()),
                 ("warm_started", str(result.warm_started).lower()),
+                ("noise_variance_w", f"{result.noise_variance_w:.6g}"),
                 ("mode", self.params.mode),
             ),
         )

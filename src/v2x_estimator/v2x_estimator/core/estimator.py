@@ -34,6 +34,7 @@ from v2x_msgs_py.types import ChannelObservation, Link, PathSet, SystemConfig
 from ..errors import EstimatorError
 from . import cpd, delay, periodogram
 from .glrt import GroundModel, OrderSettings, cell_distance, grow, prune, reseed_bounces
+from .noise import estimate_noise_variance
 from .separable import Fit, Geometry, evaluate, from_azel, normalise_theta, polish, to_azel
 
 FloatArray = npt.NDArray[np.float64]
@@ -75,6 +76,7 @@ class EstimatorParams:
     split_delay_s: float = 10e-9
     cpd_rank_factor: float = 2.0
     cell_merge: float = 0.7
+    estimate_noise: bool = False
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -105,8 +107,9 @@ class EstimatorParams:
             raise EstimatorError(f"rsu_height_m={self.rsu_height_m!r} must be above the ground plane")
         if self.cru_height_m <= 0:
             raise EstimatorError(f"cru_height_m={self.cru_height_m!r} must be above the ground plane")
-        if not isinstance(self.seed_ground_bounce, bool):
-            raise EstimatorError(f"seed_ground_bounce={self.seed_ground_bounce!r} must be a bool")
+        for name in ("seed_ground_bounce", "estimate_noise"):
+            if not isinstance(getattr(self, name), bool):
+                raise EstimatorError(f"{name}={getattr(self, name)!r} must be a bool")
 
 
 @dataclass(frozen=True)
@@ -114,7 +117,8 @@ class EstimationResult:
     """paths: estimated PathSet (link and stamp of the observation, sorted by delay, DL angles
     0.0); model_order: len(paths); cost: final ||Y - mu||^2 / sigma^2; n_iterations: LM plus
     ALS iterations; converged: the last polish (or the CPD in ``sa-cpd``) converged;
-    warm_started: the warm start was used (not replaced by a cold start)."""
+    warm_started: the warm start was used (not replaced by a cold start); noise_variance_w:
+    the per-entry noise variance used [W] (configured or estimated)."""
 
     paths: PathSet
     model_order: int
@@ -122,6 +126,7 @@ class EstimationResult:
     n_iterations: int
     converged: bool
     warm_started: bool = False
+    noise_variance_w: float = math.nan
 
 
 class ChannelEstimator:
@@ -158,7 +163,9 @@ class ChannelEstimator:
             raise EstimatorError(f"data has shape {obs.data.shape} for link {obs.link.value!r}, expected {expected}")
         return geom
 
-    def _result(self, obs: ChannelObservation, fit: Fit, n_iter: int, converged: bool, warm: bool) -> EstimationResult:
+    def _result(
+        self, obs: ChannelObservation, s2: float, fit: Fit, n_iter: int, converged: bool, warm: bool
+    ) -> EstimationResult:
         geom = self._geom[obs.link]
         theta = normalise_theta(fit.theta, geom)
         order = np.argsort(theta[:, 0], kind="stable")
@@ -166,36 +173,36 @@ class ChannelEstimator:
         p = theta.shape[0]
         tau, az, el = to_azel(theta, geom)
         paths = PathSet(obs.link, obs.stamp_ns, tau, az, el, gains)
-        return EstimationResult(paths, p, float(fit.cost), int(n_iter), bool(converged), warm)
+        return EstimationResult(paths, p, float(fit.cost), int(n_iter), bool(converged), warm, float(s2))
 
-    def _start(self, ymat: ComplexArray, data: ComplexArray, geom: Geometry) -> tuple[FloatArray, int, bool]:
+    def _start(self, ymat: ComplexArray, data: ComplexArray, geom: Geometry, s2: float) -> tuple[FloatArray, int, bool]:
         """Cold start: SA-CPD components (UL) or ESPRIT delays (DL); (theta, ALS its, converged)."""
         p = self.params
         if geom.link is Link.DL:
             tau = delay.esprit_delays(
                 ymat[0],
                 geom.subcarrier_spacing_hz,
-                self.noise_variance_w,
+                s2,
                 max_paths=p.max_paths,
                 factor=p.cpd_rank_factor,
             )
             return tau[:, None], 0, True
         tensor = cpd.augment(data, p.n_z_aug, p.n_x_aug)
-        rank = min(cpd.noise_rank(tensor, self.noise_variance_w, factor=p.cpd_rank_factor), self._cpd_rank_cap)
+        rank = min(cpd.noise_rank(tensor, s2, factor=p.cpd_rank_factor), self._cpd_rank_cap)
         if rank == 0:
             return np.zeros((0, 3)), 0, True
         res = cpd.cpd_als(tensor, rank, max_iterations=p.als_max_iterations, tolerance=p.als_tolerance)
         tae = cpd.component_parameters(res, geom, p.n_z_aug, p.n_x_aug)
         return from_azel(tae[:, 0], tae[:, 1], tae[:, 2], geom), res.n_iterations, res.converged
 
-    def _separated(self, ymat: ComplexArray, theta: FloatArray, geom: Geometry) -> FloatArray:
+    def _separated(self, ymat: ComplexArray, theta: FloatArray, geom: Geometry, s2: float) -> FloatArray:
         """The ML start keeps one CPD component per resolution cell (the strongest): with several
         paths in a cell the raw factors are far off (SPEC section 9) and splitting a cell from a
         bad start ends in poor local optima; the GLRT's image and residual proposals restore
         the in-cell paths from a sound one-path fit."""
         if theta.shape[0] < 2:
             return theta
-        power = np.abs(evaluate(ymat, theta, geom, self.noise_variance_w).gains)
+        power = np.abs(evaluate(ymat, theta, geom, s2).gains)
         kept: list[int] = []
         for i in np.argsort(-power, kind="stable"):
             if all(cell_distance(theta[i], theta[j], geom) > self.params.cell_merge for j in kept):
@@ -203,35 +210,40 @@ class ChannelEstimator:
         return theta[np.sort(np.array(kept))]
 
     def _ml(
-        self, ymat: ComplexArray, theta0: FloatArray, geom: Geometry, *, cold: bool = False, reseed: bool = True
+        self,
+        ymat: ComplexArray,
+        theta0: FloatArray,
+        geom: Geometry,
+        s2: float,
+        *,
+        cold: bool = False,
+        reseed: bool = True,
     ) -> tuple[Fit, int]:
         """Polish, prune, grow. A cold start whose CPD components share resolution cells is run
         twice, from the raw components and from one component per cell, and the fit with the
         lower GLRT-penalised cost (cost + threshold x order) is kept."""
         if cold:
-            merged = self._separated(ymat, theta0, geom)
+            merged = self._separated(ymat, theta0, geom, s2)
             if merged.shape[0] < theta0.shape[0]:
-                fit_a, n_a = self._ml(ymat, theta0, geom, reseed=reseed)
-                fit_b, n_b = self._ml(ymat, merged, geom, reseed=reseed)
+                fit_a, n_a = self._ml(ymat, theta0, geom, s2, reseed=reseed)
+                fit_b, n_b = self._ml(ymat, merged, geom, s2, reseed=reseed)
                 thr = self.params.glrt_threshold
                 better_b = fit_b.cost + thr * fit_b.theta.shape[0] < fit_a.cost + thr * fit_a.theta.shape[0]
                 return (fit_b if better_b else fit_a), n_a + n_b
         s = self._settings
-        fit = polish(
-            ymat, theta0, geom, self.noise_variance_w, max_iterations=s.lm_max_iterations, tolerance=s.lm_tolerance
-        )
+        fit = polish(ymat, theta0, geom, s2, max_iterations=s.lm_max_iterations, tolerance=s.lm_tolerance)
         n_iter = fit.n_iterations
         if reseed:
-            fit, n = reseed_bounces(ymat, fit, geom, self.noise_variance_w, s)
+            fit, n = reseed_bounces(ymat, fit, geom, s2, s)
             n_iter += n
-        fit, n = prune(ymat, fit, geom, self.noise_variance_w, s, repolish=True)
+        fit, n = prune(ymat, fit, geom, s2, s, repolish=True)
         n_iter += n
         order = fit.theta.shape[0]
-        fit, n = grow(ymat, fit, geom, self.noise_variance_w, s)
+        fit, n = grow(ymat, fit, geom, s2, s)
         n_iter += n
         if reseed and fit.theta.shape[0] != order:
-            fit, n = reseed_bounces(ymat, fit, geom, self.noise_variance_w, s)
-            fit, n2 = prune(ymat, fit, geom, self.noise_variance_w, s, repolish=True)
+            fit, n = reseed_bounces(ymat, fit, geom, s2, s)
+            fit, n2 = prune(ymat, fit, geom, s2, s, repolish=True)
             n_iter += n + n2
         return fit, n_iter
 
@@ -248,39 +260,42 @@ class ChannelEstimator:
         the same link (ml mode only; ignored by the other modes)."""
         geom = self._check(obs)
         ymat = obs.data.reshape(geom.n_spatial, geom.n_subcarriers)
+        s2 = estimate_noise_variance(ymat) if self.params.estimate_noise else self.noise_variance_w
+        if not s2 > 0:
+            raise EstimatorError(f"estimated noise variance {s2!r} W is not positive (data all zero?)")
         mode = self.params.mode
         if mode == "periodogram":
-            fit = self._periodogram(ymat, geom)
-            return self._result(obs, fit, 0, True, False)
+            fit = self._periodogram(ymat, geom, s2)
+            return self._result(obs, s2, fit, 0, True, False)
         if mode == "sa-cpd":
-            theta0, n_als, conv = self._start(ymat, obs.data, geom)
-            ev = evaluate(ymat, theta0, geom, self.noise_variance_w)
+            theta0, n_als, conv = self._start(ymat, obs.data, geom, s2)
+            ev = evaluate(ymat, theta0, geom, s2)
             fit = Fit(ev.theta, ev.gains, ev.cost, 0, conv, ev.residual)
-            fit, _ = prune(ymat, fit, geom, self.noise_variance_w, self._settings, repolish=False)
-            return self._result(obs, fit, n_als, conv, False)
+            fit, _ = prune(ymat, fit, geom, s2, self._settings, repolish=False)
+            return self._result(obs, s2, fit, n_als, conv, False)
         sigma_units = float(ymat.size)
         if warm_start is not None:
             theta_w = self._warm_theta(warm_start, obs.link)
             if theta_w.shape[0]:
-                fit_w, n_w = self._ml(ymat, theta_w, geom, reseed=False)
+                fit_w, n_w = self._ml(ymat, theta_w, geom, s2, reseed=False)
                 if fit_w.cost <= sigma_units + 8.0 * math.sqrt(sigma_units):
-                    return self._result(obs, fit_w, n_w, fit_w.converged, True)
-                theta0, n_als, _ = self._start(ymat, obs.data, geom)
-                fit_c, n_c = self._ml(ymat, theta0, geom, cold=True)
+                    return self._result(obs, s2, fit_w, n_w, fit_w.converged, True)
+                theta0, n_als, _ = self._start(ymat, obs.data, geom, s2)
+                fit_c, n_c = self._ml(ymat, theta0, geom, s2, cold=True)
                 thr = self.params.glrt_threshold
                 if fit_w.cost + thr * fit_w.theta.shape[0] <= fit_c.cost + thr * fit_c.theta.shape[0]:
-                    return self._result(obs, fit_w, n_w + n_c + n_als, fit_w.converged, True)
-                return self._result(obs, fit_c, n_w + n_c + n_als, fit_c.converged, False)
-        theta0, n_als, _ = self._start(ymat, obs.data, geom)
-        fit, n = self._ml(ymat, theta0, geom, cold=True)
-        return self._result(obs, fit, n + n_als, fit.converged, False)
+                    return self._result(obs, s2, fit_w, n_w + n_c + n_als, fit_w.converged, True)
+                return self._result(obs, s2, fit_c, n_w + n_c + n_als, fit_c.converged, False)
+        theta0, n_als, _ = self._start(ymat, obs.data, geom, s2)
+        fit, n = self._ml(ymat, theta0, geom, s2, cold=True)
+        return self._result(obs, s2, fit, n + n_als, fit.converged, False)
 
-    def _periodogram(self, ymat: ComplexArray, geom: Geometry) -> Fit:
+    def _periodogram(self, ymat: ComplexArray, geom: Geometry, s2: float) -> Fit:
         theta = np.zeros((0, geom.n_theta))
-        ev = evaluate(ymat, theta, geom, self.noise_variance_w)
+        ev = evaluate(ymat, theta, geom, s2)
         while theta.shape[0] < self.params.max_paths:
             row = normalise_theta(periodogram.peak_3d(ev.residual, geom)[None, :], geom)
-            cand = evaluate(ymat, np.concatenate([theta, row], axis=0), geom, self.noise_variance_w)
+            cand = evaluate(ymat, np.concatenate([theta, row], axis=0), geom, s2)
             if ev.cost - cand.cost <= self.params.glrt_threshold:
                 break
             theta, ev = cand.theta, cand

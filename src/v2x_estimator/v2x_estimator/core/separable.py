@@ -1,0 +1,441 @@
+"""Separable (Kronecker) evaluation of the observation model of SPEC section 3 / paper eq. eq_yy_3d.
+
+A path's unit-gain response is b_i = s_i kron d_i, with the spatial factor
+s_i = a_z(el_i) kron a_x(az_i, el_i) [N_z N_x] (flattened in the [Z, X] C order of
+``v2x_msgs_py.core.model``, n_x fastest) and the frequency factor d_i = d(tau_i) [S].
+
+The array sees a direction only through its direction cosines u_x = cos(el) sin(az) and
+u_z = sin(el) ([s]_{z,x} = exp(j (kd_z u_z z + kd_x u_x x))), so the estimator works with
+``theta`` = (delay, u_x, u_z): the phases are linear in them and nothing degenerates at
+endfire, where the lane of the default scene lies (az near +-87 deg, d u_x / d az ~ 0.05).
+Azimuth and elevation are mapped in and out at the edges (:func:`from_azel`, :func:`to_azel`).
+
+Every Jacobian column is again a single Kronecker product (d/dtau: s kron d', d/du_x:
+s_ux kron d, d/du_z: s_uz kron d), so the Gram matrix J^H J of the whole Jacobian is the
+Hadamard product of
+a small spatial Gram (3P x 3P, vectors of length N_z N_x) and a small delay Gram (2P x 2P,
+vectors of length S), and J^H r is read off the [3P, 2P] matrix conj(S) R conj(D)^T. The
+2304 x 5P Jacobian is never formed inside the estimator (:func:`jacobian` forms it only so that
+the tests can compare it with the shared ``mu_jacobian``).
+
+Parameters: ``theta`` [P, n] real, n = 3 on the UL (delay [s], u_x [1], u_z [1]) and n = 1 on
+the DL (delay [s]); complex gains [P] in sqrt(W). Observations are handled as the
+matrix ``ymat`` [N_z N_x, S] (= data.reshape(N_z N_x, S)).
+
+The ML polish is variable projection (gains eliminated by least squares, Kaufman's
+approximation of the projected Jacobian, i.e. the Schur complement of the full normal matrix)
+with a Levenberg-Marquardt step on the delays and angles.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+from v2x_msgs_py.types import Link, SystemConfig
+
+FloatArray = npt.NDArray[np.float64]
+ComplexArray = npt.NDArray[np.complex128]
+IntArray = npt.NDArray[np.intp]
+
+#: Relative Tikhonov floor of the gain normal matrix (keeps coincident paths solvable).
+_GAIN_REGULARISATION = 1e-15
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """Constants of one link's model: sizes, subcarrier index, wavenumber x spacing."""
+
+    link: Link
+    n_z: int
+    n_x: int
+    n_subcarriers: int
+    subcarrier_spacing_hz: float
+    kd_x: float  # 2 pi d_x / lambda [rad]
+    kd_z: float  # 2 pi d_z / lambda [rad]
+    k: FloatArray  # subcarrier index [S]
+    z_of_sp: FloatArray  # n_z of the flattened spatial index [N_z N_x]
+    x_of_sp: FloatArray  # n_x of the flattened spatial index [N_z N_x]
+
+    @classmethod
+    def from_config(cls, cfg: SystemConfig, link: Link) -> Geometry:
+        link = Link(link)
+        n_z, n_x = (cfg.n_z, cfg.n_x) if link is Link.UL else (1, 1)
+        zz, xx = np.meshgrid(np.arange(n_z, dtype=np.float64), np.arange(n_x, dtype=np.float64), indexing="ij")
+        return cls(
+            link=link,
+            n_z=n_z,
+            n_x=n_x,
+            n_subcarriers=cfg.n_subcarriers,
+            subcarrier_spacing_hz=cfg.subcarrier_spacing_hz,
+            kd_x=2 * math.pi * cfg.d_x_m / cfg.wavelength_m,
+            kd_z=2 * math.pi * cfg.d_z_m / cfg.wavelength_m,
+            k=np.arange(cfg.n_subcarriers, dtype=np.float64),
+            z_of_sp=zz.reshape(-1),
+            x_of_sp=xx.reshape(-1),
+        )
+
+    @property
+    def n_theta(self) -> int:
+        """Nonlinear parameters per path (3 on the UL, 1 on the DL)."""
+        return 3 if self.link is Link.UL else 1
+
+    @property
+    def n_spatial(self) -> int:
+        return self.n_z * self.n_x
+
+    @property
+    def delay_period_s(self) -> float:
+        """1 / df: delays are identifiable modulo this period [s]."""
+        return 1.0 / self.subcarrier_spacing_hz
+
+
+def from_azel(delay_s: FloatArray, azimuth_rad: FloatArray, elevation_rad: FloatArray, geom: Geometry) -> FloatArray:
+    """theta [P, n] from delays and angles (UL: (tau, cos el sin az, sin el); DL: (tau,))."""
+    tau = np.asarray(delay_s, dtype=np.float64)
+    if geom.link is Link.DL:
+        return tau[:, None].copy()
+    az = np.asarray(azimuth_rad, dtype=np.float64)
+    el = np.asarray(elevation_rad, dtype=np.float64)
+    return np.stack([tau, np.cos(el) * np.sin(az), np.sin(el)], axis=1)
+
+
+def to_azel(theta: FloatArray, geom: Geometry) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """(delay [s], azimuth [rad], elevation [rad]) of theta; DL angles 0.0. Directions outside
+    the visible region (u_x^2 + u_z^2 > 1, reachable by noise near endfire) are put on its
+    edge (az = +-90 deg); az is in [-pi/2, pi/2] (front half-space, SPEC section 2)."""
+    tau = theta[:, 0].copy()
+    if geom.link is Link.DL:
+        return tau, np.zeros_like(tau), np.zeros_like(tau)
+    el = np.arcsin(np.clip(theta[:, 2], -1.0, 1.0))
+    ce = np.cos(el)
+    ratio = np.divide(theta[:, 1], ce, out=np.zeros_like(ce), where=ce > 1e-12)
+    return tau, np.arcsin(np.clip(ratio, -1.0, 1.0)), el
+
+
+def spatial_factors(theta: FloatArray, geom: Geometry) -> tuple[ComplexArray, ComplexArray, ComplexArray]:
+    """s, ds/du_x, ds/du_z [P, N_z N_x] (paper eq. steering; DL: s = 1, derivatives 0)."""
+    p = theta.shape[0]
+    if geom.link is Link.DL:
+        ones = np.ones((p, 1), dtype=np.complex128)
+        zeros = np.zeros((p, 1), dtype=np.complex128)
+        return ones, zeros, zeros
+    phase = np.outer(geom.kd_z * theta[:, 2], geom.z_of_sp) + np.outer(geom.kd_x * theta[:, 1], geom.x_of_sp)
+    s0 = np.exp(1j * phase)
+    return s0, s0 * (1j * geom.kd_x * geom.x_of_sp)[None, :], s0 * (1j * geom.kd_z * geom.z_of_sp)[None, :]
+
+
+def delay_factors(delay_s: FloatArray, geom: Geometry) -> tuple[ComplexArray, ComplexArray]:
+    """d(tau) and dd/dtau [P, S], [d]_k = exp(-j 2 pi k df tau) (paper eq. eq_yy_3d)."""
+    w = (-2j * math.pi * geom.subcarrier_spacing_hz) * geom.k
+    d0 = np.exp(np.outer(delay_s, w))
+    return d0, d0 * w[None, :]
+
+
+def synthesize(theta: FloatArray, gains: ComplexArray, geom: Geometry) -> ComplexArray:
+    """mu [N_z N_x, S] = sum_i rho_i s_i d_i^T."""
+    s0, _, _ = spatial_factors(theta, geom)
+    d0, _ = delay_factors(theta[:, 0], geom)
+    return np.asarray((s0.T * gains[None, :]) @ d0, dtype=np.complex128)
+
+
+def solve_gains(ymat: ComplexArray, s0: ComplexArray, d0: ComplexArray) -> ComplexArray:
+    """Least-squares gains rho = A^+ y with A = [s_i kron d_i] (paper: rho = A^dagger y)."""
+    p = s0.shape[0]
+    if p == 0:
+        return np.zeros(0, dtype=np.complex128)
+    d0c = d0.conj()
+    rhs = ((s0.conj() @ ymat) * d0c).sum(axis=1)
+    gram = (s0.conj() @ s0.T) * (d0c @ d0.T)
+    gram.flat[:: p + 1] += _GAIN_REGULARISATION * float(np.real(np.trace(gram))) / p
+    return np.asarray(np.linalg.solve(gram, rhs), dtype=np.complex128)
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """Model state at one theta: LS gains, residual matrix and cost ||Y - mu||^2 / sigma^2."""
+
+    theta: FloatArray
+    gains: ComplexArray
+    residual: ComplexArray
+    cost: float
+    s0: ComplexArray
+    d0: ComplexArray
+
+
+def evaluate(ymat: ComplexArray, theta: FloatArray, geom: Geometry, noise_variance_w: float) -> Evaluation:
+    """Gains by least squares at ``theta`` and the normalised residual cost."""
+    s0, _, _ = spatial_factors(theta, geom)
+    d0, _ = delay_factors(theta[:, 0], geom)
+    gains = solve_gains(ymat, s0, d0)
+    resid = ymat - (s0.T * gains) @ d0 if theta.shape[0] else ymat.copy()
+    cost = float(np.vdot(resid, resid).real) / noise_variance_w
+    return Evaluation(theta, gains, resid, cost, s0, d0)
+
+
+def _column_index(p: int, geom: Geometry) -> tuple[IntArray, IntArray, IntArray, IntArray, IntArray]:
+    """(path, spatial index, delay index) of the theta columns, and of the atom columns.
+
+    Spatial vectors are stacked [s (P), s_az (P), s_el (P)], delay vectors [d (P), d' (P)].
+    """
+    paths = np.arange(p)
+    if geom.link is Link.UL:
+        path_t = np.repeat(paths, 3)
+        si = np.stack([paths, p + paths, 2 * p + paths], axis=1).reshape(-1)
+        di = np.stack([p + paths, paths, paths], axis=1).reshape(-1)
+    else:
+        path_t = paths
+        si = paths.copy()
+        di = p + paths
+    return path_t, si, di, paths, paths
+
+
+@dataclass(frozen=True)
+class _Gather:
+    path_t: IntArray
+    si_t: IntArray
+    di_t: IntArray
+    tt_s: tuple[IntArray, ...]
+    tt_d: tuple[IntArray, ...]
+    ta_s: tuple[IntArray, ...]
+    ta_d: tuple[IntArray, ...]
+
+
+_GATHER: dict[tuple[Link, int], _Gather] = {}
+
+
+def _gather(p: int, geom: Geometry) -> _Gather:
+    key = (geom.link, p)
+    got = _GATHER.get(key)
+    if got is None:
+        path_t, si, di, sa, da = _column_index(p, geom)
+        got = _Gather(path_t, si, di, np.ix_(si, si), np.ix_(di, di), np.ix_(si, sa), np.ix_(di, da))
+        _GATHER[key] = got
+    return got
+
+
+def _derivative_factors(
+    theta: FloatArray, s0: ComplexArray, d0: ComplexArray, geom: Geometry
+) -> tuple[ComplexArray, ComplexArray]:
+    """Stacked spatial [s; s_ux; s_uz] and delay [d; d'] factors from s = s0, d = d0."""
+    d1 = d0 * (-2j * math.pi * geom.subcarrier_spacing_hz * geom.k)[None, :]
+    dv = np.concatenate([d0, d1], axis=0)
+    if geom.link is Link.DL:
+        return s0, dv
+    s_ux = s0 * (1j * geom.kd_x * geom.x_of_sp)[None, :]
+    s_uz = s0 * (1j * geom.kd_z * geom.z_of_sp)[None, :]
+    return np.concatenate([s0, s_ux, s_uz], axis=0), dv
+
+
+def _stacked(theta: FloatArray, geom: Geometry) -> tuple[ComplexArray, ComplexArray]:
+    s0, _, _ = spatial_factors(theta, geom)
+    d0, _ = delay_factors(theta[:, 0], geom)
+    return _derivative_factors(theta, s0, d0, geom)
+
+
+def _stacked_azel(theta_azel: FloatArray, geom: Geometry) -> tuple[ComplexArray, ComplexArray]:
+    """Like :func:`_stacked` but with d/daz, d/del (chain rule through u_x, u_z) for the
+    (tau, az, el) parameters of the shared model."""
+    if geom.link is Link.DL:
+        return _stacked(theta_azel, geom)
+    az, el = theta_azel[:, 1], theta_azel[:, 2]
+    theta = from_azel(theta_azel[:, 0], az, el, geom)
+    sv, dv = _stacked(theta, geom)
+    p = theta.shape[0]
+    s0, s_ux, s_uz = sv[:p], sv[p : 2 * p], sv[2 * p :]
+    ce, se, ca, sa = np.cos(el), np.sin(el), np.cos(az), np.sin(az)
+    s_az = (ce * ca)[:, None] * s_ux
+    s_el = (-se * sa)[:, None] * s_ux + ce[:, None] * s_uz
+    return np.concatenate([s0, s_az, s_el], axis=0), dv
+
+
+def normal_equations(ev: Evaluation, geom: Geometry) -> tuple[FloatArray, FloatArray]:
+    """Reduced normal matrix and gradient of the variable-projection problem.
+
+    S = Re{G_tt - G_ta G_aa^-1 G_at} (Schur complement of the gains in Re{J^H J}) and
+    g = Re{J_theta^H r} at the least-squares gains, in |.|^2 units (2 S / sigma^2 is the
+    Fisher information of the delays and angles with the gains as nuisance, paper eq.
+    FIM_compute).
+    """
+    p = ev.theta.shape[0]
+    sv, dv = _derivative_factors(ev.theta, ev.s0, ev.d0, geom)
+    gs = sv.conj() @ sv.T
+    gd = dv.conj() @ dv.T
+    ix = _gather(p, geom)
+    w = ev.gains[ix.path_t]
+    wc = w.conj()
+    g_tt = (wc[:, None] * w[None, :]) * gs[ix.tt_s] * gd[ix.tt_d]
+    g_ta = wc[:, None] * gs[ix.ta_s] * gd[ix.ta_d]
+    g_aa = gs[:p, :p] * gd[:p, :p]
+    g_aa.flat[:: p + 1] += _GAIN_REGULARISATION * float(np.real(np.trace(g_aa))) / p
+    tmat = (sv.conj() @ ev.residual) @ dv.conj().T
+    grad = np.real(wc * tmat[ix.si_t, ix.di_t])
+    schur = np.real(g_tt - g_ta @ np.linalg.solve(g_aa, g_ta.conj().T))
+    return 0.5 * (schur + schur.T), grad
+
+
+def jacobian(theta_azel: FloatArray, gains: ComplexArray, geom: Geometry) -> ComplexArray:
+    """Full Jacobian [N_z N_x S, n P] at ``theta_azel`` = (tau, az, el) per path (UL) in the
+    column order of ``v2x_msgs_py.core.model.mu_jacobian`` (per path (tau, az, el, Re rho,
+    Im rho) on the UL, (tau, Re rho, Im rho) on the DL)."""
+    theta = theta_azel
+    p = theta.shape[0]
+    sv, dv = _stacked_azel(theta, geom)
+    path_t, si_t, di_t, _, _ = _column_index(p, geom)
+    n = geom.n_theta
+    cols: list[ComplexArray] = []
+    for i in range(p):
+        for c in range(n):
+            j = i * n + c
+            cols.append(gains[path_t[j]] * np.kron(sv[si_t[j]], dv[di_t[j]]))
+        atom = np.kron(sv[i], dv[i])
+        cols.extend([atom, 1j * atom])
+    if not cols:
+        return np.zeros((geom.n_spatial * geom.n_subcarriers, 0), dtype=np.complex128)
+    return np.stack(cols, axis=1)
+
+
+def fisher_information(
+    theta_azel: FloatArray, gains: ComplexArray, geom: Geometry, noise_variance_w: float
+) -> FloatArray:
+    """Xi = 2 / sigma^2 Re{J^H J} (paper eq. FIM_compute) from the Kronecker Grams, at
+    (tau, az, el) per path, in the parameter order of :func:`jacobian`."""
+    theta = theta_azel
+    p = theta.shape[0]
+    sv, dv = _stacked_azel(theta, geom)
+    gs = sv.conj() @ sv.T
+    gd = dv.conj() @ dv.T
+    path_t, si_t, di_t, _, _ = _column_index(p, geom)
+    n = geom.n_theta
+    # Column list in mu_jacobian order: per path n theta columns then Re, Im of the gain.
+    si = np.empty(p * (n + 2), dtype=np.intp)
+    di = np.empty_like(si)
+    w = np.empty(p * (n + 2), dtype=np.complex128)
+    for i in range(p):
+        base = i * (n + 2)
+        si[base : base + n] = si_t[i * n : (i + 1) * n]
+        di[base : base + n] = di_t[i * n : (i + 1) * n]
+        w[base : base + n] = gains[path_t[i * n : (i + 1) * n]]
+        si[base + n : base + n + 2] = i
+        di[base + n : base + n + 2] = i
+        w[base + n] = 1.0
+        w[base + n + 1] = 1j
+    gram = np.outer(w.conj(), w) * gs[np.ix_(si, si)] * gd[np.ix_(di, di)]
+    return np.asarray((2.0 / noise_variance_w) * np.real(gram), dtype=np.float64)
+
+
+def normalise_theta(theta: FloatArray, geom: Geometry) -> FloatArray:
+    """Canonical representative of each path's parameters (same model): delays modulo 1/df
+    into [-1/(2 df), 1/(2 df)); direction cosines modulo their grating period 2 pi / kd
+    (into [-pi, pi) / kd, i.e. [-1, 1) at lambda/2 spacing)."""
+    out = np.array(theta, dtype=np.float64, copy=True)
+    period = geom.delay_period_s
+    out[:, 0] = (out[:, 0] + 0.5 * period) % period - 0.5 * period
+    if geom.link is Link.UL and out.shape[0]:
+        for col, kd in ((1, geom.kd_x), (2, geom.kd_z)):
+            out[:, col] = ((out[:, col] * kd + math.pi) % (2 * math.pi) - math.pi) / kd
+    return out
+
+
+@dataclass(frozen=True)
+class Fit:
+    """Result of :func:`polish`: parameters, LS gains, final cost [sigma^2 units], counts."""
+
+    theta: FloatArray
+    gains: ComplexArray
+    cost: float
+    n_iterations: int
+    converged: bool
+    residual: ComplexArray
+
+
+def polish(
+    ymat: ComplexArray,
+    theta0: FloatArray,
+    geom: Geometry,
+    noise_variance_w: float,
+    *,
+    max_iterations: int,
+    tolerance: float,
+    abort_above: float | None = None,
+) -> Fit:
+    """Joint ML polish of all paths (variable projection + Levenberg-Marquardt).
+
+    Minimises ||Y - sum_i rho_i b(theta_i)||^2 over theta with the gains at their least-squares
+    value. Converged when the decrease predicted by the undamped Gauss-Newton model falls below
+    ``tolerance`` (in units of sigma^2; scaled down by cost / N when the residual is below the
+    noise level, so that noise-free data are fitted to rounding).
+
+    ``abort_above``: give up (converged=False) from the third iteration on when even three
+    times the decrease predicted by the undamped Gauss-Newton model cannot bring the cost
+    below this value (the GLRT uses it to drop a hopeless proposal early).
+    """
+    theta = np.array(theta0, dtype=np.float64, copy=True).reshape(-1, geom.n_theta)
+    ev = evaluate(ymat, theta, geom, noise_variance_w)
+    p = theta.shape[0]
+    if p == 0:
+        return Fit(theta, ev.gains, ev.cost, 0, True, ev.residual)
+    lam = 1e-5
+    n_iter = 0
+    converged = False
+    for n_iter in range(1, max_iterations + 1):
+        schur, grad = normal_equations(ev, geom)
+        diag = np.diag(schur).copy()
+        floor = 1e-14 * max(float(np.max(diag)), 1e-300)
+        scale = np.sqrt(np.maximum(diag, floor))
+        sn = schur / np.outer(scale, scale)
+        gn = grad / scale
+        eye = np.eye(sn.shape[0])
+        try:
+            z0 = np.linalg.solve(sn + 1e-12 * eye, gn)
+            pred0 = abs(float(z0 @ (2.0 * gn - sn @ z0))) / noise_variance_w
+        except np.linalg.LinAlgError:
+            pred0 = math.inf
+        if pred0 < tolerance * min(1.0, ev.cost / ymat.size):
+            converged = True
+            break
+        if abort_above is not None and n_iter >= 3 and ev.cost - 3.0 * pred0 > abort_above:
+            break
+        accepted = False
+        for _ in range(12):
+            try:
+                z = np.linalg.solve(sn + lam * eye, gn)
+            except np.linalg.LinAlgError:
+                lam *= 10.0
+                continue
+            cand = evaluate(ymat, theta + (z / scale).reshape(theta.shape), geom, noise_variance_w)
+            if cand.cost <= ev.cost:
+                theta, ev = cand.theta, cand
+                lam = max(lam / 3.0, 1e-9)
+                accepted = True
+                break
+            lam *= 4.0
+        if not accepted:
+            # No damped step lowers the cost: a minimum to rounding when the model predicts
+            # less than one sigma^2 of further decrease.
+            converged = pred0 < 1.0
+            break
+    # The canonical representative gives the same model (phases modulo 2 pi), so the gains and
+    # the residual of ``ev`` still hold.
+    return Fit(normalise_theta(theta, geom), ev.gains, ev.cost, n_iter, converged, ev.residual)
+
+
+__all__ = [
+    "Evaluation",
+    "Fit",
+    "Geometry",
+    "delay_factors",
+    "evaluate",
+    "fisher_information",
+    "from_azel",
+    "jacobian",
+    "normal_equations",
+    "normalise_theta",
+    "polish",
+    "solve_gains",
+    "spatial_factors",
+    "synthesize",
+    "to_azel",
+]

@@ -20,6 +20,28 @@ channel_sim:
     reply_time_s: 1.0e-3
     clock_drift_ppm: 0.0
 
+estimator_ul:                      # estimator_node -r csi:=/v2x/rsu/csi -r paths:=/v2x/rsu/paths
+  ros__parameters:
+    link: ul
+    mode: ml                       # ml (default, at the CRB) | sa-cpd (the paper) | periodogram
+    max_paths: 6
+    glrt_threshold: 25.0           # cost drop per added path [sigma^2] (SPEC section 9)
+    warm_start: true
+    rsu_height_m: 10.0             # heights above the ground plane, for the bounce seed [m]
+    cru_height_m: 1.5
+    ground_z_m: 0.0
+
+estimator_dl:                      # estimator_node -r csi:=/v2x/cru/csi -r paths:=/v2x/cru/paths
+  ros__parameters:
+    link: dl
+    mode: ml
+    max_paths: 6
+    glrt_threshold: 25.0
+    warm_start: true
+    rsu_height_m: 10.0
+    cru_height_m: 1.5
+    ground_z_m: 0.0
+
 tracker:
   ros__parameters:
     identification: gated          # earliest | gated (paper eq. gate)

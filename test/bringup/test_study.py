@@ -8,13 +8,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 from matplotlib.image import imread
-
 from v2x_bringup.core.study import METHODS, mse_covariances, prior_for_run
 from v2x_bringup.study import main
 
 FILES = (
-    "fig_rmse_methods.png", "fig_range_rmse_gating.png", "fig_cdf_gating.png",
-    "rmse_methods.csv", "range_rmse_gating.csv", "cdf_gating.csv", "summary.json", "report.md",
+    "fig_rmse_methods.png",
+    "fig_range_rmse_gating.png",
+    "fig_cdf_gating.png",
+    "rmse_methods.csv",
+    "range_rmse_gating.csv",
+    "cdf_gating.csv",
+    "summary.json",
+    "report.md",
 )
 
 

@@ -12,12 +12,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
-
 from v2x_bringup.core.study import StudyConfig, pass1
 from v2x_bringup.pipeline import RunOptions, run_in_process, run_processes, study_prior_params
 from v2x_bringup.score import score_bag
 from v2x_channel_sim.core.scene import default_scene
 from v2x_channel_sim.core.simulate import trace_trajectory
+
 from v2x_msgs_py import conversions as cv
 from v2x_msgs_py import topics
 
@@ -50,8 +50,18 @@ def test_short_pass_records_and_scores(tmp_path: Path, processes: bool) -> None:
 
 def test_sigint_leaves_a_readable_bag(tmp_path: Path) -> None:
     env = dict(os.environ)
-    cmd = [sys.executable, "-m", "v2x_bringup.pipeline", "--params", str(PARAMS), "--bag", "cut",
-           "--rate-factor", "1.0", "--no-score"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "v2x_bringup.pipeline",
+        "--params",
+        str(PARAMS),
+        "--bag",
+        "cut",
+        "--rate-factor",
+        "1.0",
+        "--no-score",
+    ]
     proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     bag = tmp_path / "bags" / "cut"
     t_end = time.monotonic() + 60

@@ -11,15 +11,15 @@ import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
-
 from v2x_bringup.bagtool import iter_decoded
 from v2x_bringup.pipeline import GRAPH, RunOptions, run_in_process
 from v2x_bringup.player import PlayerNode
 from v2x_bringup.recorder import RecorderNode
 from v2x_estimator.node import EstimatorNode
+from v2x_tracker.node import TrackerNode
+
 from v2x_msgs_py import conversions as cv
 from v2x_msgs_py import topics
-from v2x_tracker.node import TrackerNode
 
 ROOT = Path(__file__).resolve().parents[2]
 PARAMS = ROOT / "config" / "intersection.yaml"
@@ -47,25 +47,32 @@ def test_replayed_observations_give_identical_paths_and_tracks(tmp_path: Path) -
     executor = SingleThreadedExecutor(context=context)
     nodes = []
     try:
-        rec = RecorderNode(context=context, parameter_overrides=[
-            Parameter("bag_path", value=str(replay)),
-            Parameter("topics", value=[topics.RSU_PATHS, topics.CRU_PATHS, topics.FIX, topics.TRACK]),
-        ])
+        rec = RecorderNode(
+            context=context,
+            parameter_overrides=[
+                Parameter("bag_path", value=str(replay)),
+                Parameter("topics", value=[topics.RSU_PATHS, topics.CRU_PATHS, topics.FIX, topics.TRACK]),
+            ],
+        )
         trk = TrackerNode(context=context, cli_args=_cli("tracker"))
         ul = EstimatorNode(context=context, cli_args=_cli("estimator_ul"))
         dl = EstimatorNode(context=context, cli_args=_cli("estimator_dl"))
-        player = PlayerNode(context=context, parameter_overrides=[
-            Parameter("bag_path", value=str(original)),
-            Parameter("topics", value=[topics.RSU_CSI, topics.CRU_CSI]),
-            Parameter("autostart", value=False),
-            Parameter("publish_clock", value=False),
-        ])
+        player = PlayerNode(
+            context=context,
+            parameter_overrides=[
+                Parameter("bag_path", value=str(original)),
+                Parameter("topics", value=[topics.RSU_CSI, topics.CRU_CSI]),
+                Parameter("autostart", value=False),
+                Parameter("publish_clock", value=False),
+            ],
+        )
         nodes = [rec, trk, ul, dl, player]
         for node in nodes:
             executor.add_node(node)
         t_end = time.monotonic() + 20
         while time.monotonic() < t_end and not (
-            ul.count_subscribers(topics.RSU_CSI) >= 1 and dl.count_subscribers(topics.CRU_CSI) >= 1
+            ul.count_subscribers(topics.RSU_CSI) >= 1
+            and dl.count_subscribers(topics.CRU_CSI) >= 1
             and rec.count_publishers(topics.TRACK) >= 1
         ):
             executor.spin_once(timeout_sec=0.05)

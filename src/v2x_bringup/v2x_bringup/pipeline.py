@@ -103,8 +103,11 @@ def study_prior_params(opts: RunOptions) -> dict[str, Any]:
     seed = int(opts.seed if opts.seed is not None else sim_sec.get("seed", 1))
     t0 = RunSimulator(scene, seed=seed).truth(0)
     mean, cov = prior_for_run([t0.position_m[0], t0.position_m[1], t0.velocity_mps[0], t0.velocity_mps[1]], seed)
-    return {"prior": "parameters", "prior_mean": [float(v) for v in mean],
-            "prior_covariance_diag": [float(cov[i, i]) for i in range(4)]}
+    return {
+        "prior": "parameters",
+        "prior_mean": [float(v) for v in mean],
+        "prior_covariance_diag": [float(cov[i, i]) for i in range(4)],
+    }
 
 
 # --------------------------------------------------------------------------- one process
@@ -114,15 +117,19 @@ def run_in_process(opts: RunOptions, *, stop_after_s: float | None = None) -> di
     from rclpy.context import Context
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.parameter import Parameter
-
     from v2x_channel_sim.node import ChannelSimNode
     from v2x_estimator.node import EstimatorNode
     from v2x_tracker.node import TrackerNode
 
     from .recorder import RecorderNode
 
-    classes = {"channel_sim": ChannelSimNode, "estimator_ul": EstimatorNode, "estimator_dl": EstimatorNode,
-               "tracker": TrackerNode, "recorder": RecorderNode}
+    classes = {
+        "channel_sim": ChannelSimNode,
+        "estimator_ul": EstimatorNode,
+        "estimator_dl": EstimatorNode,
+        "tracker": TrackerNode,
+        "recorder": RecorderNode,
+    }
     n_expected = expected_exchanges(opts)
     overrides = opts.overrides()
     context = Context()
@@ -155,8 +162,11 @@ def run_in_process(opts: RunOptions, *, stop_after_s: float | None = None) -> di
             if sim.finished and t_done is None:
                 t_done = time.monotonic()
             if t_done is not None and time.monotonic() - t_done > opts.drain_timeout_s:
-                print(f"v2x-pipeline: {topics.TRACK} has {c.get(topics.TRACK, 0)} of {n_expected} messages "
-                      f"{opts.drain_timeout_s:.0f} s after the last exchange; stopping", file=sys.stderr)
+                print(
+                    f"v2x-pipeline: {topics.TRACK} has {c.get(topics.TRACK, 0)} of {n_expected} messages "
+                    f"{opts.drain_timeout_s:.0f} s after the last exchange; stopping",
+                    file=sys.stderr,
+                )
                 break
             if stop_after_s is not None and time.monotonic() - t_start > stop_after_s:
                 raise KeyboardInterrupt
@@ -209,8 +219,12 @@ def run_processes(opts: RunOptions, *, stop_after_s: float | None = None) -> dic
     seen = {"track": 0, "truth": 0}
     from nav_msgs.msg import Odometry
 
-    watcher.create_subscription(Odometry, topics.TRACK, lambda _m: seen.__setitem__("track", seen["track"] + 1), qos.DATA)
-    watcher.create_subscription(Odometry, topics.TRUTH, lambda _m: seen.__setitem__("truth", seen["truth"] + 1), qos.DATA)
+    watcher.create_subscription(
+        Odometry, topics.TRACK, lambda _m: seen.__setitem__("track", seen["track"] + 1), qos.DATA
+    )
+    watcher.create_subscription(
+        Odometry, topics.TRUTH, lambda _m: seen.__setitem__("truth", seen["truth"] + 1), qos.DATA
+    )
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(watcher)
     interrupted = False
@@ -237,7 +251,9 @@ def run_processes(opts: RunOptions, *, stop_after_s: float | None = None) -> dic
                 last, t_last_change = seen["track"], time.monotonic()
             dead = [n for n, p in procs.items() if p.poll() is not None and n != "channel_sim"]
             if dead:
-                raise PipelineError(f"node process(es) {dead} exited early (codes {[procs[n].returncode for n in dead]})")
+                raise PipelineError(
+                    f"node process(es) {dead} exited early (codes {[procs[n].returncode for n in dead]})"
+                )
             if seen["truth"] >= n_expected and time.monotonic() - t_last_change > opts.drain_timeout_s:
                 print(f"v2x-pipeline: only {seen['track']} of {n_expected} tracks arrived", file=sys.stderr)
                 break
@@ -309,16 +325,22 @@ def default_bag_path(name: str | None) -> Path:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="v2x-pipeline", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--params", type=Path, default=None,
-                        help=f"ROS parameter file (default {DEFAULT_PARAMS} when it exists)")
+    parser.add_argument(
+        "--params", type=Path, default=None, help=f"ROS parameter file (default {DEFAULT_PARAMS} when it exists)"
+    )
     parser.add_argument("--bag", default=None, help="bag name under bags/ (default: UTC timestamp)")
-    parser.add_argument("--rate-factor", type=float, default=1.0,
-                        help="1 = real time at 10 Hz; > 1 = that many times faster on simulated time")
+    parser.add_argument(
+        "--rate-factor",
+        type=float,
+        default=1.0,
+        help="1 = real time at 10 Hz; > 1 = that many times faster on simulated time",
+    )
     parser.add_argument("--processes", action="store_true", help="one process per node over DDS (loopback)")
     parser.add_argument("--seed", type=int, default=None, help="simulator seed (overrides the parameter file)")
     parser.add_argument("--max-exchanges", type=int, default=0, help="stop after N exchanges (0 = whole pass)")
-    parser.add_argument("--study-prior", action="store_true",
-                        help="tracker prior as v2x-study draws it for this seed (batch == graph)")
+    parser.add_argument(
+        "--study-prior", action="store_true", help="tracker prior as v2x-study draws it for this seed (batch == graph)"
+    )
     parser.add_argument("--no-score", action="store_true", help="do not score the bag at the end")
     parser.add_argument("--force", action="store_true", help="overwrite an existing bag of that name")
     args = parser.parse_args(argv)
@@ -342,8 +364,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.study_prior:
         opts.extra["tracker"] = study_prior_params(opts)
     mode = "one process per node" if args.processes else "one process, one executor"
-    print(f"v2x-pipeline: {expected_exchanges(opts)} exchanges, {mode}, rate factor {args.rate_factor:g}, "
-          f"params {params}, bag {bag}")
+    print(
+        f"v2x-pipeline: {expected_exchanges(opts)} exchanges, {mode}, rate factor {args.rate_factor:g}, "
+        f"params {params}, bag {bag}"
+    )
     try:
         counts = run_processes(opts) if args.processes else run_in_process(opts)
     except PipelineError as exc:

@@ -28,7 +28,6 @@ from typing import Any, TextIO  # noqa: E402
 
 import numpy as np  # noqa: E402
 import yaml  # noqa: E402
-
 from v2x_channel_sim.core.scene import Scene, default_scene, load_scene  # noqa: E402
 from v2x_channel_sim.core.simulate import trace_trajectory  # noqa: E402
 
@@ -67,7 +66,9 @@ class Progress:
         self.stream.flush()
 
 
-def _ordered_map(pool: ProcessPoolExecutor | None, label: str) -> Callable[[Callable[[Any], Any], Iterable[Any]], Iterator[Any]]:
+def _ordered_map(
+    pool: ProcessPoolExecutor | None, label: str
+) -> Callable[[Callable[[Any], Any], Iterable[Any]], Iterator[Any]]:
     def mapper(fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Any]:
         items = list(items)
         bar = Progress(len(items), label)
@@ -150,7 +151,9 @@ def write_outputs(summary: dict[str, Any], out: Path) -> dict[str, Path]:
     for m in ("eeclb-los", "eeclb-nlos"):
         for ident, style in (("earliest", "-"), ("gated", "--")):
             x, f = metrics.empirical_cdf(np.asarray(methods[f"{m}/{ident}"]["errors_m"]))
-            ax.semilogx(np.maximum(x, 1e-4), f, style, label=f"{LABELS[m]}, {'gating' if ident == 'gated' else 'no gating'}")
+            ax.semilogx(
+                np.maximum(x, 1e-4), f, style, label=f"{LABELS[m]}, {'gating' if ident == 'gated' else 'no gating'}"
+            )
             cdf_rows.extend((f"{m}/{ident}", float(a), float(b)) for a, b in zip(x, f, strict=True))
     ax.set_xlabel("Absolute position error [m]")
     ax.set_ylabel("CDF")
@@ -207,11 +210,16 @@ def orderings(summary: dict[str, Any]) -> list[tuple[str, bool]]:
         ("non-stationary MSE best among trackers", r[trackers[2]] <= min(r[t] for t in trackers)),
         ("EECLB-LOS better than EECLB-NLOS", r[trackers[0]] < r[trackers[1]]),
         ("stationary MSE worst among trackers", r[trackers[3]] >= max(r[t] for t in trackers)),
-        ("every tracker better than snapshot and dead reckoning",
-         max(r[t] for t in trackers) < min(r[f"bm3-snapshot/{e}"], r[f"bm4-dead-reckoning/{e}"])),
+        (
+            "every tracker better than snapshot and dead reckoning",
+            max(r[t] for t in trackers) < min(r[f"bm3-snapshot/{e}"], r[f"bm4-dead-reckoning/{e}"]),
+        ),
         ("gating lowers the LoS-range RMSE", rr["eeclb-los/gated"] < rr["bm3-snapshot/earliest"]),
-        ("gating moves the EECLB-LOS error CDF left (lower p90)",
-         summary["methods"]["eeclb-los/gated"]["summary"]["p90_m"] < summary["methods"]["eeclb-los/earliest"]["summary"]["p90_m"]),
+        (
+            "gating moves the EECLB-LOS error CDF left (lower p90)",
+            summary["methods"]["eeclb-los/gated"]["summary"]["p90_m"]
+            < summary["methods"]["eeclb-los/earliest"]["summary"]["p90_m"],
+        ),
     ]
 
 

@@ -22,6 +22,7 @@ interrupted study resumes.
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, field, replace
@@ -30,7 +31,6 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-
 from v2x_channel_sim.core.scene import Scene
 from v2x_channel_sim.core.simulate import RunSimulator
 from v2x_estimator.core.estimator import ChannelEstimator, EstimatorParams
@@ -39,8 +39,8 @@ from v2x_msgs_py.core.geometry import rtt_range_m
 from v2x_msgs_py.types import Link, PathSet, SystemConfig
 from v2x_tracker.core.tracker import Tracker, TrackerParams
 
-from . import metrics
 from ..errors import StudyError
+from . import metrics
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -54,6 +54,7 @@ def los_range_tolerance_m(cfg: SystemConfig) -> float:
     """A fix is a correct LoS identification when its RTT range is within c / (2 W) of the
     true range (half the delay resolution; 8.67 m here), as ``v2x-score`` defines it."""
     return SPEED_OF_LIGHT_MPS / (2.0 * cfg.bandwidth_hz)
+
 
 #: Method name -> tracker covariance mode (the paper's six).
 METHODS: dict[str, str] = {
@@ -157,6 +158,8 @@ def track_run(cfg: SystemConfig, params: TrackerParams, run: RunEstimates) -> Tr
     ni = np.full(k_n, np.nan)
     for k in range(k_n):
         step = tracker.step(int(run.stamps_ns[k]), run.dl[k], run.ul[k], exchange_index=k)
+        if step.track is None:  # first-fix prior before its first fix: no state yet
+            continue
         st[k] = step.track.state
         pc[k] = step.track.covariance[:2, :2]
         up[k] = step.track.updated
@@ -188,9 +191,15 @@ class StudyConfig:
     def key(self, scene: Scene) -> str:
         """Cache key of a run's pass-1 result: everything that changes it but the seed."""
         blob = json.dumps(
-            {"scene": repr(scene), "max_exchanges": self.max_exchanges, "estimator": self.estimator,
-             "tracker": self.tracker, "version": 1},
-            sort_keys=True, default=str,
+            {
+                "scene": repr(scene),
+                "max_exchanges": self.max_exchanges,
+                "estimator": self.estimator,
+                "tracker": self.tracker,
+                "version": 1,
+            },
+            sort_keys=True,
+            default=str,
         )
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
@@ -212,7 +221,12 @@ def antenna_height_m(scene: Scene) -> float:
 
 
 def tracker_params(
-    base: dict[str, Any], scene: Scene, mode: str, identification: str, prior: tuple[FloatArray, FloatArray], **extra: Any
+    base: dict[str, Any],
+    scene: Scene,
+    mode: str,
+    identification: str,
+    prior: tuple[FloatArray, FloatArray],
+    **extra: Any,
 ) -> TrackerParams:
     kw = dict(base)
     kw.update(
@@ -228,8 +242,14 @@ def tracker_params(
 
 
 # --------------------------------------------------------------------------- pass 1 / pass 2 per run
-PASS1 = (("eeclb-los", "earliest"), ("eeclb-nlos", "earliest"), ("eeclb-los", "gated"), ("eeclb-nlos", "gated"),
-         ("bm3-snapshot", "earliest"), ("bm4-dead-reckoning", "earliest"))
+PASS1 = (
+    ("eeclb-los", "earliest"),
+    ("eeclb-nlos", "earliest"),
+    ("eeclb-los", "gated"),
+    ("eeclb-nlos", "gated"),
+    ("bm3-snapshot", "earliest"),
+    ("bm4-dead-reckoning", "earliest"),
+)
 
 
 def pass1(scene: Scene, cfg: StudyConfig, run_index: int, traced: Any) -> dict[str, Any]:
@@ -246,16 +266,27 @@ def pass1(scene: Scene, cfg: StudyConfig, run_index: int, traced: Any) -> dict[s
 
 
 def pass2(
-    scene: Scene, cfg: StudyConfig, run: RunEstimates, r_per_exchange: dict[str, FloatArray], r_fixed: dict[str, FloatArray]
+    scene: Scene,
+    cfg: StudyConfig,
+    run: RunEstimates,
+    r_per_exchange: dict[str, FloatArray],
+    r_fixed: dict[str, FloatArray],
 ) -> dict[str, TrackOutcome]:
     prior = prior_for_run(run.truth_state[0], run.seed)
     out: dict[str, TrackOutcome] = {}
     for ident in IDENTIFICATIONS:
-        p1 = tracker_params(cfg.tracker, scene, "per-exchange", ident, prior,
-                            per_exchange_covariance_m2=r_per_exchange[ident])
+        p1 = tracker_params(
+            cfg.tracker, scene, "per-exchange", ident, prior, per_exchange_covariance_m2=r_per_exchange[ident]
+        )
         out[f"bm1-nonstationary-mse/{ident}"] = track_run(scene.system, p1, run)
-        p2 = tracker_params(cfg.tracker, scene, "fixed", ident, prior,
-                            fixed_covariance_m2=tuple(float(v) for v in r_fixed[ident].ravel()))
+        p2 = tracker_params(
+            cfg.tracker,
+            scene,
+            "fixed",
+            ident,
+            prior,
+            fixed_covariance_m2=tuple(float(v) for v in r_fixed[ident].ravel()),
+        )
         out[f"bm2-stationary-mse/{ident}"] = track_run(scene.system, p2, run)
     return out
 
@@ -334,7 +365,7 @@ def run_study(
     cfg: StudyConfig,
     *,
     traced: Any,
-    map_runs: Callable[[Callable[[int], Any], Iterable[int]], Iterable[Any]] = map,
+    map_runs: Callable[[Callable[[Any], Any], Iterable[Any]], Iterable[Any]] = map,
     cache_dir: Path | None = None,
 ) -> tuple[list[RunEstimates], list[dict[str, TrackOutcome]], dict[str, Any]]:
     """Both passes and the aggregation. ``map_runs(fn, indices)`` may be a process pool's map
@@ -359,7 +390,9 @@ def run_study(
         merged["bm3-snapshot/gated"] = _snapshot_from_fixes(gated_fix)
         merged["bm4-dead-reckoning/gated"] = merged["bm4-dead-reckoning/earliest"]
         outcomes.append(merged)
-    summary = aggregate(runs, outcomes, snapshot_keys=snapshot_source, los_tolerance_m=los_range_tolerance_m(scene.system))
+    summary = aggregate(
+        runs, outcomes, snapshot_keys=snapshot_source, los_tolerance_m=los_range_tolerance_m(scene.system)
+    )
     summary["r_stationary_m2"] = {k: v.tolist() for k, v in r_fixed.items()}
     return runs, outcomes, summary
 
@@ -419,9 +452,15 @@ def _unpack_paths(link: Link, data: Any, prefix: str) -> tuple[PathSet, ...]:
     counts = data[f"{prefix}count"]
     edges = np.concatenate([[0], np.cumsum(counts)])
     return tuple(
-        PathSet(link, int(data[f"{prefix}stamp"][i]), data[f"{prefix}delay"][a:b], data[f"{prefix}az"][a:b],
-                data[f"{prefix}el"][a:b], data[f"{prefix}gain"][a:b])
-        for i, (a, b) in enumerate(zip(edges[:-1], edges[1:], strict=True))
+        PathSet(
+            link,
+            int(data[f"{prefix}stamp"][i]),
+            data[f"{prefix}delay"][a:b],
+            data[f"{prefix}az"][a:b],
+            data[f"{prefix}el"][a:b],
+            data[f"{prefix}gain"][a:b],
+        )
+        for i, (a, b) in enumerate(itertools.pairwise(edges))
     )
 
 
@@ -430,7 +469,10 @@ def save_pass1(path: Path, result: dict[str, Any]) -> None:
     truncated cache entry behind."""
     run: RunEstimates = result["run"]
     arrays: dict[str, npt.NDArray[Any]] = {
-        "seed": np.array(run.seed), "stamps": run.stamps_ns, "truth": run.truth_state, "range": run.true_range_m,
+        "seed": np.array(run.seed),
+        "stamps": run.stamps_ns,
+        "truth": run.truth_state,
+        "range": run.true_range_m,
     }
     for prefix, paths in (("dl_", run.dl), ("ul_", run.ul)):
         arrays.update({prefix + k: v for k, v in _pack_paths(paths).items()})
@@ -441,15 +483,19 @@ def save_pass1(path: Path, result: dict[str, Any]) -> None:
             arrays[f"{key}:{name}"] = value
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, **arrays)
+    np.savez(tmp, **arrays)  # type: ignore[arg-type]
     tmp.replace(path)
 
 
 def load_pass1(path: Path) -> dict[str, Any]:
     with np.load(path) as data:
         run = RunEstimates(
-            int(data["seed"]), data["stamps"], data["truth"], data["range"],
-            _unpack_paths(Link.DL, data, "dl_"), _unpack_paths(Link.UL, data, "ul_"),
+            int(data["seed"]),
+            data["stamps"],
+            data["truth"],
+            data["range"],
+            _unpack_paths(Link.DL, data, "dl_"),
+            _unpack_paths(Link.UL, data, "ul_"),
         )
         out: dict[str, Any] = {"run": run}
         for method, ident in PASS1:

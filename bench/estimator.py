@@ -11,7 +11,9 @@ In one run:
    previous exchange, and the node's extrapolated warm start; order selection along the drive.
 
 Inputs are v2x_msgs_py.core.model.mu plus noise at the link budget (v2x_estimator.scenarios);
-one BLAS thread. Writes bench/results/estimator.json and prints tables. Takes a few minutes.
+one BLAS thread. Latency is wall time (perf_counter) and, robust to other jobs on a shared
+machine, the thread's CPU time (thread_time). Writes bench/results/estimator.json and prints
+tables. Takes a few minutes.
 Usage: python bench/estimator.py [--draws N]
 """
 
@@ -85,12 +87,14 @@ def _case(
     errs: dict[str, list[float]] = {k: [] for k in crb_sd}
     orders: list[int] = []
     lat: list[float] = []
+    cpu: list[float] = []
     missed = 0
     for _ in range(draws):
         obs = scenarios.observe(cfg, true, rng)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         res = est.estimate(obs)
         lat.append(time.perf_counter() - t0)
+        cpu.append(time.thread_time() - c0)
         orders.append(res.model_order)
         j = _los_index(res, true, geom)
         if j is None:
@@ -119,6 +123,7 @@ def _case(
         "crb_sd": crb_sd,
         "rmse_over_crb": {k: rmse[k] / crb_sd[k] for k in crb_sd},
         "latency_ms": {"median": float(np.median(lat_ms)), "p90": float(np.percentile(lat_ms, 90))},
+        "cpu_ms": {"median": float(np.median(cpu)) * 1e3, "p90": float(np.percentile(cpu, 90)) * 1e3},
     }
 
 
@@ -128,6 +133,7 @@ def _drive(cfg: SystemConfig) -> dict[str, Any]:
     rng = np.random.default_rng(2024)
     ys = np.arange(-70.0, 70.0 + 1e-9, 1.4)
     timings: dict[str, list[float]] = {"cold": [], "warm": [], "warm_extrapolated": []}
+    cpu_times: dict[str, list[float]] = {k: [] for k in timings}
     correct: dict[str, list[bool]] = {k: [] for k in timings}
     last: dict[str, dict[Link, PathSet | None]] = {k: {Link.UL: None, Link.DL: None} for k in timings}
     older: dict[Link, PathSet | None] = {Link.UL: None, Link.DL: None}
@@ -138,6 +144,7 @@ def _drive(cfg: SystemConfig) -> dict[str, Any]:
         obs = {Link.UL: scenarios.observe(cfg, scene.ul, rng), Link.DL: scenarios.observe(cfg, scene.dl, rng)}
         for kind in timings:
             total = 0.0
+            total_cpu = 0.0
             ok = True
             for link in (Link.UL, Link.DL):
                 warm: PathSet | None = None
@@ -145,22 +152,27 @@ def _drive(cfg: SystemConfig) -> dict[str, Any]:
                     warm = last[kind][link]
                 elif kind == "warm_extrapolated":
                     warm = extrapolate(older[link], last[kind][link], obs[link].stamp_ns, bandwidth_hz=cfg.bandwidth_hz)
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.thread_time()
                 res = est.estimate(obs[link], warm_start=warm)
                 total += time.perf_counter() - t0
+                total_cpu += time.thread_time() - c0
                 if kind == "warm_extrapolated":
                     older[link] = last[kind][link]
                 last[kind][link] = res.paths
                 if link is Link.UL:
                     ok = res.model_order == len(kinds)
             timings[kind].append(total)
+            cpu_times[kind].append(total_cpu)
             correct[kind].append(ok)
     out: dict[str, Any] = {"exchanges": len(ys)}
     for kind, t in timings.items():
         ms = np.array(t[1:]) * 1e3  # the first exchange of a warm run is a cold start
+        cpu_ms = np.array(cpu_times[kind][1:]) * 1e3
         out[kind] = {
             "ul_plus_dl_ms_median": float(np.median(ms)),
             "ul_plus_dl_ms_p90": float(np.percentile(ms, 90)),
+            "ul_plus_dl_cpu_ms_median": float(np.median(cpu_ms)),
+            "ul_plus_dl_cpu_ms_p90": float(np.percentile(cpu_ms, 90)),
             "ul_order_correct_rate": float(np.mean(correct[kind])),
         }
     return out
@@ -195,6 +207,7 @@ def main() -> None:
         dr = drive[kind]
         print(
             f"drive {kind:18s} UL+DL median {dr['ul_plus_dl_ms_median']:6.2f} ms  p90 {dr['ul_plus_dl_ms_p90']:6.2f} ms"
+            f"  (CPU {dr['ul_plus_dl_cpu_ms_median']:6.2f} / {dr['ul_plus_dl_cpu_ms_p90']:6.2f} ms)"
             f"  UL order correct {dr['ul_order_correct_rate']:.1%}"
         )
     RESULTS.parent.mkdir(parents=True, exist_ok=True)

@@ -112,3 +112,18 @@ def test_ground_image_of_the_los_is_the_true_bounce() -> None:
         assert seed == pytest.approx(th[1], abs=1e-12, rel=1e-12)
     # A path looking up has no ground image.
     assert ground_image(np.array([1e-7, 0.5, 0.2]), ground) is None
+
+
+def test_removal_rise_formula_equals_re_evaluation() -> None:
+    from v2x_estimator.core.glrt import removal_rises
+    from v2x_estimator.core.separable import Fit
+
+    rng = np.random.default_rng(6)
+    s = scenarios.scene(CFG, 30.0, ("los", "ground", "wall"))
+    geom = sp.Geometry.from_config(CFG, Link.UL)
+    ymat = scenarios.observe(CFG, s.ul, rng).data.reshape(geom.n_spatial, -1)
+    th = sp.from_azel(s.ul.delay_s, s.ul.azimuth_rad, s.ul.elevation_rad, geom)
+    ev = sp.evaluate(ymat, th, geom, SIGMA2)
+    fit = Fit(ev.theta, ev.gains, ev.cost, 0, True, ev.residual)
+    ref = [sp.evaluate(ymat, np.delete(th, i, axis=0), geom, SIGMA2).cost - ev.cost for i in range(3)]
+    assert removal_rises(fit, geom, SIGMA2) == pytest.approx(ref, rel=1e-6)

@@ -29,7 +29,7 @@ from v2x_msgs_py.core.constants import SPEED_OF_LIGHT_MPS
 from v2x_msgs_py.types import Link
 
 from .periodogram import peak_sequential
-from .separable import Fit, Geometry, evaluate, normalise_theta, polish
+from .separable import Fit, Geometry, delay_factors, evaluate, normalise_theta, polish, spatial_factors
 
 FloatArray = npt.NDArray[np.float64]
 ComplexArray = npt.NDArray[np.complex128]
@@ -142,6 +142,22 @@ def reseed_bounces(
     return fit, n_iter
 
 
+def removal_rises(fit: Fit, geom: Geometry, noise_variance_w: float) -> FloatArray:
+    """Cost rise [sigma^2] from removing each path with the others fixed and the gains re-solved:
+    |rho_i|^2 / [G^-1]_ii / sigma^2 with G = A^H A the gain normal matrix (the least-squares
+    deletion formula; equal to re-evaluating without the path)."""
+    s0, _, _ = spatial_factors(fit.theta, geom)
+    d0, _ = delay_factors(fit.theta[:, 0], geom)
+    gram = (s0.conj() @ s0.T) * (d0.conj() @ d0.T)
+    try:
+        inv_diag = np.real(np.diag(np.linalg.inv(gram)))
+    except np.linalg.LinAlgError:
+        return np.zeros(fit.theta.shape[0])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rises = np.abs(fit.gains) ** 2 / inv_diag / noise_variance_w
+    return np.asarray(np.where(np.isfinite(rises) & (inv_diag > 0), rises, 0.0), dtype=np.float64)
+
+
 def prune(
     ymat: ComplexArray, fit: Fit, geom: Geometry, noise_variance_w: float, settings: OrderSettings, *, repolish: bool
 ) -> tuple[Fit, int]:
@@ -154,10 +170,7 @@ def prune(
     """
     n_iter = 0
     while fit.theta.shape[0] > 0:
-        p = fit.theta.shape[0]
-        rises = np.array(
-            [evaluate(ymat, np.delete(fit.theta, i, axis=0), geom, noise_variance_w).cost - fit.cost for i in range(p)]
-        )
+        rises = removal_rises(fit, geom, noise_variance_w)
         i = int(np.argmin(rises))
         if rises[i] >= (4.0 if repolish else 1.0) * settings.threshold:
             break
@@ -228,4 +241,13 @@ def grow(
     return fit, n_iter
 
 
-__all__ = ["GroundModel", "OrderSettings", "cell_distance", "ground_image", "grow", "prune", "reseed_bounces"]
+__all__ = [
+    "GroundModel",
+    "OrderSettings",
+    "cell_distance",
+    "ground_image",
+    "grow",
+    "prune",
+    "removal_rises",
+    "reseed_bounces",
+]

@@ -36,6 +36,7 @@ def _read(bag: Path, topic: str) -> list[object]:
 def test_short_pass_records_and_scores(tmp_path: Path, processes: bool) -> None:
     bag = tmp_path / "run"
     opts = RunOptions(PARAMS, bag, rate_factor=5.0, seed=3, max_exchanges=N, processes=processes)
+    opts.extra["tracker"] = study_prior_params(opts)  # a state from the first exchange on
     counts = run_processes(opts) if processes else run_in_process(opts)
     for topic in (topics.RSU_CSI, topics.CRU_CSI, topics.TRUTH, topics.RSU_PATHS, topics.CRU_PATHS, topics.TRACK):
         assert counts.get(topic, 0) == N, (topic, counts)

@@ -140,6 +140,9 @@ def run_in_process(opts: RunOptions, *, stop_after_s: float | None = None) -> di
     try:
         # Recorder first so that it matches every publisher before data flows.
         for name in ("recorder", "tracker", "estimator_ul", "estimator_dl", "channel_sim"):
+            if name == "channel_sim":
+                wanted = {t: n - 1 if t in ("/v2x/track", "/v2x/truth") else n for t, n in SUBSCRIBERS.items()}
+                _wait_for_subscribers(executor, nodes["recorder"], wanted, 30.0, {})
             _pkg, _exe, remaps = GRAPH[name]
             cli = ["--ros-args", "-r", f"__node:={name}"]
             for r in remaps:
@@ -230,6 +233,9 @@ def run_processes(opts: RunOptions, *, stop_after_s: float | None = None) -> dic
     interrupted = False
     try:
         for name in ("recorder", "tracker", "estimator_ul", "estimator_dl", "channel_sim"):
+            if name == "channel_sim":
+                # Data flows only once every consumer is matched (the simulator does not wait).
+                _wait_for_subscribers(executor, watcher, SUBSCRIBERS, 30.0, procs)
             pkg, exe, remaps = GRAPH[name]
             cmd = [*_executable(pkg, exe), "--ros-args", "-r", f"__node:={name}"]
             for r in remaps:
@@ -239,26 +245,28 @@ def run_processes(opts: RunOptions, *, stop_after_s: float | None = None) -> dic
             for k, v in overrides.get(name, {}).items():
                 cmd += ["-p", f"{k}:={_param_text(v)}"]
             procs[name] = subprocess.Popen(cmd, env=env)
-            if name == "recorder":
-                _wait_for_node(executor, watcher, "recorder", 15.0)
         t_start = time.monotonic()
-        t_last_change, last = time.monotonic(), -1
+        t_last_change, last = time.monotonic(), (-1, -1)
         while True:
             executor.spin_once(timeout_sec=0.05)
             if seen["track"] >= n_expected:
                 break
-            if seen["track"] != last:
-                last, t_last_change = seen["track"], time.monotonic()
-            dead = [n for n, p in procs.items() if p.poll() is not None and n != "channel_sim"]
+            now = (seen["track"], seen["truth"])
+            if now != last:
+                last, t_last_change = now, time.monotonic()
+            dead = [n for n, p in procs.items() if p.poll() is not None]
             if dead:
-                raise PipelineError(
-                    f"node process(es) {dead} exited early (codes {[procs[n].returncode for n in dead]})"
+                codes = [procs[n].returncode for n in dead]
+                raise PipelineError(f"node process(es) {dead} exited early (codes {codes})")
+            if seen["truth"] and time.monotonic() - t_last_change > opts.drain_timeout_s:
+                print(
+                    f"v2x-pipeline: {seen['track']} of {n_expected} tracks after {opts.drain_timeout_s:.0f} s "
+                    "without progress; stopping",
+                    file=sys.stderr,
                 )
-            if seen["truth"] >= n_expected and time.monotonic() - t_last_change > opts.drain_timeout_s:
-                print(f"v2x-pipeline: only {seen['track']} of {n_expected} tracks arrived", file=sys.stderr)
                 break
-            if time.monotonic() - t_last_change > 60.0:
-                raise PipelineError("no track for 60 s: the graph is stalled")
+            if not seen["truth"] and time.monotonic() - t_start > 60.0:
+                raise PipelineError("no exchange for 60 s after the simulator started: the graph is stalled")
             if stop_after_s is not None and time.monotonic() - t_start > stop_after_s:
                 raise KeyboardInterrupt
     except KeyboardInterrupt:
@@ -292,13 +300,32 @@ def _param_text(value: Any) -> str:
     return str(value)
 
 
-def _wait_for_node(executor: Any, node: Any, name: str, timeout_s: float) -> None:
+#: Subscriptions that must be matched before the simulator starts (topic -> count): each
+#: estimator and the recorder on the CSI, the tracker and the recorder on the paths, the
+#: recorder and this harness on the track.
+SUBSCRIBERS = {
+    "/v2x/rsu/csi": 2,
+    "/v2x/cru/csi": 2,
+    "/v2x/rsu/paths": 2,
+    "/v2x/cru/paths": 2,
+    "/v2x/track": 2,
+    "/v2x/truth": 2,
+}
+
+
+def _wait_for_subscribers(
+    executor: Any, node: Any, wanted: dict[str, int], timeout_s: float, procs: dict[str, Any]
+) -> None:
     t_end = time.monotonic() + timeout_s
     while time.monotonic() < t_end:
-        if name in node.get_node_names():
+        missing = {t: n for t, n in wanted.items() if node.count_subscribers(t) < n}
+        if not missing:
             return
+        dead = [n for n, p in procs.items() if p.poll() is not None]
+        if dead:
+            raise PipelineError(f"node process(es) {dead} exited during start-up")
         executor.spin_once(timeout_sec=0.05)
-    raise PipelineError(f"node {name!r} did not appear on the graph within {timeout_s:.0f} s")
+    raise PipelineError(f"subscriptions not matched within {timeout_s:.0f} s: {missing}")
 
 
 def _stop(proc: subprocess.Popen[bytes] | None, name: str, timeout_s: float = 10.0) -> None:

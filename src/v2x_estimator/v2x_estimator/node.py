@@ -32,7 +32,7 @@ from v2x_msgs_py.types import LINK_FRAMES, ChannelObservation, DiagnosticLevel, 
 from v2x_msgs_py import qos, topics
 
 from .core.estimator import MODES, ChannelEstimator, EstimationResult, EstimatorParams
-from .core.warm import extrapolate
+from .core.warm import SequentialEstimator
 from .errors import EstimatorError
 
 NODE_NAME = "estimator"
@@ -158,8 +158,9 @@ class EstimatorNode(Node):
             raise EstimatorError(f"parameter error: {exc}") from exc
         self.warm_start = bool(self._get("warm_start"))
         self.warm_extrapolate = bool(self._get("warm_extrapolate"))
-        self._last: EstimationResult | None = None
-        self._older: EstimationResult | None = None
+        self.sequence = SequentialEstimator(
+            self.estimator, warm_start=self.warm_start, warm_extrapolate=self.warm_extrapolate
+        )
 
         self._pub_paths = self.create_publisher(PointCloud2, topics.PATHS, qos.DATA)
         self._pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.DATA)
@@ -193,13 +194,7 @@ class EstimatorNode(Node):
                 f"observation link={obs.link.value!r} (frame {LINK_FRAMES[obs.link]!r}) but this node "
                 f"estimates link={self.link.value!r} (frame {LINK_FRAMES[self.link]!r})"
             )
-        warm = None
-        if self.warm_start and self._last is not None and self._last.paths.stamp_ns < obs.stamp_ns:
-            last = self._last.paths
-            older = self._older.paths if (self.warm_extrapolate and self._older is not None) else None
-            warm = extrapolate(older, last, obs.stamp_ns, bandwidth_hz=self.cfg.bandwidth_hz) if older else last
-        result = self.estimator.estimate(obs, warm_start=warm)
-        self._older, self._last = self._last, result
+        result = self.sequence.process(obs)
         return result
 
     def _diagnose(

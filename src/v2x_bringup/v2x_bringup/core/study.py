@@ -34,6 +34,7 @@ import numpy.typing as npt
 from v2x_channel_sim.core.scene import Scene
 from v2x_channel_sim.core.simulate import RunSimulator
 from v2x_estimator.core.estimator import ChannelEstimator, EstimatorParams
+from v2x_estimator.core.warm import SequentialEstimator
 from v2x_msgs_py.core.constants import SPEED_OF_LIGHT_MPS
 from v2x_msgs_py.core.geometry import rtt_range_m
 from v2x_msgs_py.types import Link, PathSet, SystemConfig
@@ -102,22 +103,21 @@ def estimate_run(
     max_exchanges: int | None = None,
     warm_start: bool = True,
 ) -> RunEstimates:
-    """Simulate one run and estimate both links at every exchange (warm start from the
-    previous exchange, as estimator_node does)."""
+    """Simulate one run and estimate both links at every exchange, warm-started as
+    estimator_node does (:class:`~v2x_estimator.core.warm.SequentialEstimator`)."""
     cfg = scene.system
     sim = RunSimulator(scene, seed=seed, traced=traced)
     n = sim.n_exchanges if max_exchanges is None else min(sim.n_exchanges, max_exchanges)
-    est = {link: ChannelEstimator(cfg, estimator_params) for link in Link}
-    prev: dict[Link, PathSet | None] = {Link.UL: None, Link.DL: None}
+    est = {
+        link: SequentialEstimator(ChannelEstimator(cfg, estimator_params), warm_start=warm_start) for link in Link
+    }
     stamps, states, ranges = [], [], []
     out: dict[Link, list[PathSet]] = {Link.UL: [], Link.DL: []}
     rsu = cfg.rsu_position
     for k in range(n):
         ex = sim.exchange(k)
         for link, obs in ((Link.DL, ex.dl), (Link.UL, ex.ul)):
-            paths = est[link].estimate(obs, warm_start=prev[link] if warm_start else None).paths
-            prev[link] = paths
-            out[link].append(paths)
+            out[link].append(est[link].process(obs).paths)
         t = ex.truth
         stamps.append(t.stamp_ns)
         states.append([t.position_m[0], t.position_m[1], t.velocity_mps[0], t.velocity_mps[1]])
@@ -285,7 +285,7 @@ def pass2(
             "fixed",
             ident,
             prior,
-            fixed_covariance_m2=tuple(float(v) for v in r_fixed[ident].ravel()),
+            fixed_covariance_m2=r_fixed[ident],
         )
         out[f"bm2-stationary-mse/{ident}"] = track_run(scene.system, p2, run)
     return out

@@ -9,6 +9,8 @@ one in order of delay (both sets are sorted by delay); a pair that moved more th
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import numpy.typing as npt
 from v2x_msgs_py.types import Link, PathSet
@@ -57,4 +59,37 @@ def extrapolate(
     )
 
 
-__all__ = ["extrapolate"]
+__all__ = ["SequentialEstimator", "extrapolate"]
+
+
+class SequentialEstimator:
+    """One link's estimator over a sequence of exchanges, each warm-started from the previous
+    ones (ml mode): the last result, or with ``warm_extrapolate`` the linear extrapolation of
+    the last two (:func:`extrapolate`). ``estimator_node`` and the Monte Carlo study both run
+    this, so a run is bit-identical through ROS topics and in the batch code.
+    """
+
+    def __init__(self, estimator: Any, *, warm_start: bool = True, warm_extrapolate: bool = True) -> None:
+        self.estimator = estimator
+        self.warm_start = bool(warm_start)
+        self.warm_extrapolate = bool(warm_extrapolate)
+        self._last: Any = None
+        self._older: Any = None
+
+    @property
+    def bandwidth_hz(self) -> float:
+        return float(self.estimator.cfg.bandwidth_hz)
+
+    def warm_for(self, stamp_ns: int) -> PathSet | None:
+        """The warm start an observation stamped ``stamp_ns`` gets (None: cold start)."""
+        if not self.warm_start or self._last is None or self._last.paths.stamp_ns >= stamp_ns:
+            return None
+        last = self._last.paths
+        older = self._older.paths if (self.warm_extrapolate and self._older is not None) else None
+        return extrapolate(older, last, stamp_ns, bandwidth_hz=self.bandwidth_hz) if older else last
+
+    def process(self, obs: Any) -> Any:
+        """Estimate ``obs`` (a ChannelObservation) and remember the result for the next one."""
+        result = self.estimator.estimate(obs, warm_start=self.warm_for(obs.stamp_ns))
+        self._older, self._last = self._last, result
+        return result

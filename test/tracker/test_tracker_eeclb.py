@@ -159,10 +159,14 @@ def test_singular_information_gives_large_finite_covariance_and_a_flag() -> None
     below = np.array([0.0, 0.0, 1.5])
     res = E.eeclb_detail(dl, ul, 0, 0, below, CFG)
     assert not res.well_posed and "below the RSU" in res.reason
-    # az = +-90 deg from boresight (endfire): no azimuth information on the array
+    # az = +-90 deg from boresight (endfire) with the prediction on the array axis too (map
+    # x = 0): no lateral information at all. Not ill-posed any more: information form, the
+    # unobserved variance capped (test_tracker_endfire.py has the rest).
     endfire = PathSet(Link.UL, 0, ul.delay_s, [np.pi / 2], [0.0], ul.gain)
-    res = E.eeclb_detail(dl, endfire, 0, 0, pos, CFG)
-    assert not res.well_posed and np.all(np.isfinite(res.covariance_m2))
+    res = E.eeclb_detail(dl, endfire, 0, 0, np.array([0.0, -30.0, 1.5]), CFG)
+    assert res.well_posed and res.information_form and res.angles_from_prediction
+    assert np.all(np.isfinite(res.covariance_m2))
+    np.testing.assert_allclose(np.linalg.eigvalsh(res.covariance_m2)[1], E.SINGULAR_COVARIANCE_M2, rtol=1e-12)
 
 
 def test_bad_arguments_name_the_field() -> None:

@@ -49,7 +49,7 @@ from __future__ import annotations
 
 import cmath
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Literal
 
@@ -70,6 +70,10 @@ EeclbMode = Literal["los", "nlos"]
 #: Covariance returned when the information is singular (ill-posed geometry, zero gain) [m^2]:
 #: (1 km)^2 per axis, large but finite so that the filter effectively ignores the fix.
 SINGULAR_COVARIANCE_M2 = 1.0e6
+#: Largest condition number of R_k kept in covariance form (eeclb_detail: the switch criterion).
+CONDITION_MAX = 1.0e8
+#: An UL azimuth within this of +-pi/2 is on the endfire boundary of the model [rad] (eeclb_detail).
+AZIMUTH_BOUNDARY_TOL_RAD = 1.0e-9
 
 # Power of (n_z, n_x, k) in v_p v_q for v = [1, n_z, n_x, k].
 _AXIS_OF_V = np.array([-1, 0, 1, 2])
@@ -127,11 +131,24 @@ def _pair_indices(n_paths: int) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.in
     return np.arange(n_paths), iu, ju
 
 
+def angle_jacobian_at(azimuth_rad: npt.ArrayLike, elevation_rad: npt.ArrayLike) -> FloatArray:
+    """G [P, 3] = (d u_x / d az, d u_x / d el, d u_z / d el) = (cos el cos az, -sin el sin az,
+    cos el) per path: the Jacobian of the array's spatial frequencies u_x = cos(el) sin(az),
+    u_z = sin(el) (SPEC section 2) with respect to the angles (d u_z / d az = 0)."""
+    az = np.atleast_1d(np.asarray(azimuth_rad, dtype=np.float64))
+    el = np.atleast_1d(np.asarray(elevation_rad, dtype=np.float64))
+    return np.stack([np.cos(el) * np.cos(az), -np.sin(el) * np.sin(az), np.cos(el)], axis=1)
+
+
 def _coefficients(
     delay_s: FloatArray, azimuth_rad: FloatArray, elevation_rad: FloatArray, gain: ComplexArray, cfg: SystemConfig,
-    link: Link,
+    link: Link, angle_jacobian: FloatArray | None = None,
 ) -> ComplexArray:
-    """C [P, n, 4]: Jacobian columns as atom (x) (C . [1, n_z, n_x, k]) (module docstring)."""
+    """C [P, n, 4]: Jacobian columns as atom (x) (C . [1, n_z, n_x, k]) (module docstring).
+
+    The angle columns are k0 d_x (d u_x / d theta) n_x + k0 d_z (d u_z / d theta) n_z with the
+    factors G = ``angle_jacobian`` [P, 3] (:func:`angle_jacobian_at` of the paths' own angles
+    when None)."""
     n_paths = delay_s.shape[0]
     d_tau = -2j * np.pi * cfg.subcarrier_spacing_hz * gain
     if link is Link.DL:
@@ -141,13 +158,12 @@ def _coefficients(
         c[:, 2, 0] = 1j
         return c
     k0 = 2.0 * np.pi / cfg.wavelength_m
-    ce, se = np.cos(elevation_rad), np.sin(elevation_rad)
-    ca, sa = np.cos(azimuth_rad), np.sin(azimuth_rad)
+    g = angle_jacobian_at(azimuth_rad, elevation_rad) if angle_jacobian is None else angle_jacobian
     c = np.zeros((n_paths, 5, 4), dtype=np.complex128)
     c[:, 0, 3] = d_tau
-    c[:, 1, 2] = 1j * k0 * cfg.d_x_m * ce * ca * gain
-    c[:, 2, 1] = 1j * k0 * cfg.d_z_m * ce * gain
-    c[:, 2, 2] = -1j * k0 * cfg.d_x_m * se * sa * gain
+    c[:, 1, 2] = 1j * k0 * cfg.d_x_m * g[:, 0] * gain
+    c[:, 2, 1] = 1j * k0 * cfg.d_z_m * g[:, 2] * gain
+    c[:, 2, 2] = 1j * k0 * cfg.d_x_m * g[:, 1] * gain
     c[:, 3, 0] = 1.0
     c[:, 4, 0] = 1j
     return c
@@ -161,11 +177,20 @@ def fisher_information(
     cfg: SystemConfig,
     link: Link,
     noise_variance_w: float,
+    *,
+    angle_jacobian: npt.ArrayLike | None = None,
 ) -> FloatArray:
     """Xi = 2 / sigma^2 Re{J^H J} [n P, n P] by separable moments (module docstring).
 
     Same value and parameter order as v2x_msgs_py.core.model.fisher_information (paper eq.
     FIM_compute), without building the Jacobian.
+
+    angle_jacobian [P, 3] (UL only): the factors (d u_x/d az, d u_x/d el, d u_z/d el) of the
+    angle columns (:func:`angle_jacobian_at`). None: at the paths' own angles (the model's
+    (az, el) parametrisation). A row (1, 0, 1) makes that path's two angle parameters the
+    spatial frequencies (u_x, u_z) themselves, whose information does not degenerate at endfire;
+    a row at other angles evaluates d u / d(az, el) there (see :func:`eeclb_detail`). The
+    atoms (the phases) always use the paths' own angles.
     """
     if not noise_variance_w > 0:
         raise TrackerError(f"noise_variance_w={noise_variance_w!r} must be positive")
@@ -185,7 +210,12 @@ def fisher_information(
         mz = _axis_moments(k0 * cfg.d_z_m * np.sin(el), cfg.n_z)
         mx = _axis_moments(k0 * cfg.d_x_m * np.cos(el) * np.sin(az), cfg.n_x)
     gram = mz[:, :, _ORDER[0]] * mx[:, :, _ORDER[1]] * mk[:, :, _ORDER[2]]  # [P, P, 4, 4]
-    c = _coefficients(tau, az, el, g, cfg, link)
+    grad: FloatArray | None = None
+    if angle_jacobian is not None and link is Link.UL:
+        grad = np.asarray(angle_jacobian, dtype=np.float64)
+        if grad.shape != (tau.shape[0], 3) or not np.all(np.isfinite(grad)):
+            raise TrackerError(f"angle_jacobian has shape {grad.shape} or non-finite values, expected [{tau.shape[0]}, 3]")
+    c = _coefficients(tau, az, el, g, cfg, link, grad)
     jhj = np.einsum("iap,ijpq,jbq->iajb", c.conj(), gram, c)
     n_par = c.shape[1]
     size = tau.shape[0] * n_par
@@ -264,13 +294,24 @@ def _schur(fim: FloatArray, n_keep: int) -> FloatArray:
 
 @dataclass(frozen=True)
 class EeclbResult:
-    """R_k and its intermediate quantities.
+    """R_k, the position information and the intermediate quantities.
 
-    covariance_m2 [2, 2]: R_k (x-y block) [m^2]; fix_covariance_m2 [3, 3]: the bound on the
-    3-D fix (x, y, z); channel_fim [4, 4]: F_eta of eta = [tau_DL, tau_UL, az, el] (block
-    diagonal); well_posed False when the information was singular (then covariance_m2 is
-    SINGULAR_COVARIANCE_M2 I and ``reason`` says why); n_dl_in_cell / n_ul_in_cell count the
-    paths used per link (1 in ``los`` mode).
+    covariance_m2 [2, 2]: R_k (x-y block) [m^2]; when ``information_form`` it is the capped
+    covariance V diag(min(1 / lambda_i, SINGULAR_COVARIANCE_M2)) V^T of the information
+    Y = V diag(lambda) V^T (finite, for the published fix), and SINGULAR_COVARIANCE_M2 I when
+    not ``well_posed``. fix_covariance_m2 [3, 3]: the bound on the 3-D fix (x, y, z), capped the
+    same way in information form (NaN when not well posed); channel_fim [4, 4]: F_eta of
+    eta = [tau_DL, tau_UL, az, el] (block diagonal); well_posed: the information is usable by
+    the filter (False: zero gain / no delay information, a predicted position straight below the
+    RSU, a singular nuisance block, non-finite or indefinite information, or no direction with
+    variance below the cap; ``reason`` says why and the tracker skips the update);
+    n_dl_in_cell / n_ul_in_cell: paths used per link (1 in ``los`` mode);
+    information_m2inv [2, 2] [1/m^2]: Y, the Fisher information of the horizontal position with
+    z and b marginalised (R_k^-1 when R_k is well conditioned; zeros when not well posed);
+    information_form: R_k is ill-conditioned (criterion in :func:`eeclb_detail`): the filter must
+    use Y (information-form update), not R_k; angles_from_prediction: the UL azimuth estimate was
+    on the endfire boundary and the angular derivatives were evaluated at the predicted angles
+    (:func:`eeclb_detail`). ``reason`` also carries a note in these two cases ("" otherwise).
     """
 
     covariance_m2: FloatArray
@@ -280,23 +321,100 @@ class EeclbResult:
     reason: str
     n_dl_in_cell: int
     n_ul_in_cell: int
+    information_m2inv: FloatArray = field(default_factory=lambda: np.zeros((2, 2)))
+    information_form: bool = False
+    angles_from_prediction: bool = False
 
 
 def _equivalent_fim(paths: PathSet, idx: npt.NDArray[np.intp], cfg: SystemConfig, noise_variance_w: float,
-                    n_keep: int) -> FloatArray:
-    """Equivalent FIM of the LoS path idx[0] (n_keep parameters), all else nuisance."""
+                    n_keep: int, los_angles_rad: tuple[float, float] | None = None) -> FloatArray:
+    """Equivalent FIM of the LoS path idx[0] (n_keep parameters), all else nuisance.
+
+    los_angles_rad: (az, el) at which the LoS path's angular derivatives are evaluated (None: its
+    own estimate). The angles of the other (nuisance) paths are parametrised by their spatial
+    frequencies (u_x, u_z): the Schur complement does not depend on an invertible
+    reparametrisation of the nuisance, and (u_x, u_z) stays regular at endfire where (az, el)
+    does not (a nuisance path estimated on the boundary would otherwise make the block singular).
+    """
+    i0 = int(idx[0])
+    if los_angles_rad is None:
+        los_angles_rad = (float(paths.azimuth_rad[i0]), float(paths.elevation_rad[i0]))
     if idx.shape[0] == 1:
-        i = int(idx[0])
-        return los_equivalent_fim(float(paths.delay_s[i]), float(paths.azimuth_rad[i]), float(paths.elevation_rad[i]),
-                                  complex(paths.gain[i]), cfg, paths.link, noise_variance_w)
+        # the angles enter the one-path FIM only through d u / d(az, el) (los_equivalent_fim)
+        return los_equivalent_fim(float(paths.delay_s[i0]), los_angles_rad[0], los_angles_rad[1],
+                                  complex(paths.gain[i0]), cfg, paths.link, noise_variance_w)
+    grad = None
+    if paths.link is Link.UL:
+        grad = np.tile(np.array([1.0, 0.0, 1.0]), (idx.shape[0], 1))
+        grad[0] = angle_jacobian_at(los_angles_rad[0], los_angles_rad[1])[0]
     fim = fisher_information(paths.delay_s[idx], paths.azimuth_rad[idx], paths.elevation_rad[idx], paths.gain[idx],
-                             cfg, paths.link, noise_variance_w)
+                             cfg, paths.link, noise_variance_w, angle_jacobian=grad)
     return _schur(fim, n_keep)
 
 
-def _ill_posed(reason: str, n_dl: int, n_ul: int) -> EeclbResult:
+def _ill_posed(reason: str, n_dl: int, n_ul: int, f_eta: FloatArray | None = None) -> EeclbResult:
     cov = SINGULAR_COVARIANCE_M2 * np.eye(2)
-    return EeclbResult(cov, np.full((3, 3), np.nan), np.full((4, 4), np.nan), False, reason, n_dl, n_ul)
+    fim = np.full((4, 4), np.nan) if f_eta is None else f_eta
+    return EeclbResult(cov, np.full((3, 3), np.nan), fim, False, reason, n_dl, n_ul)
+
+
+def _eig2(a: float, b: float, d: float) -> tuple[float, float]:
+    """(lambda_min, lambda_max) of the symmetric [[a, b], [b, d]] (closed form)."""
+    half_tr = 0.5 * (a + d)
+    rad = math.hypot(0.5 * (a - d), b)
+    return half_tr - rad, half_tr + rad
+
+
+def r_well_conditioned(cov_m2: FloatArray) -> bool:
+    """The switch criterion of :func:`eeclb_detail`: R = ``cov_m2`` [2, 2] is finite, positive
+    definite, lambda_max(R) <= SINGULAR_COVARIANCE_M2 and cond(R) = lambda_max / lambda_min
+    <= CONDITION_MAX."""
+    (a, b), (_, d) = np.asarray(cov_m2, dtype=np.float64).tolist()
+    if not (math.isfinite(a) and math.isfinite(b) and math.isfinite(d)):
+        return False
+    lo, hi = _eig2(a, b, d)
+    return lo > 0.0 and hi <= SINGULAR_COVARIANCE_M2 and hi <= CONDITION_MAX * lo
+
+
+def capped_covariance(information: FloatArray, cap_m2: float = SINGULAR_COVARIANCE_M2) -> FloatArray:
+    """V diag(min(1 / lambda_i, cap)) V^T for the PSD information V diag(lambda) V^T [n, n]:
+    the covariance with every direction of variance above ``cap_m2`` (or of no information)
+    capped at ``cap_m2`` [m^2]. Finite, symmetric positive definite."""
+    lam, vec = np.linalg.eigh(0.5 * (information + information.T))
+    var = np.full_like(lam, cap_m2)
+    seen = lam > 1.0 / cap_m2
+    var[seen] = 1.0 / lam[seen]
+    out = (vec * var) @ vec.T
+    return np.asarray(0.5 * (out + out.T))
+
+
+def position_information(f_eta: FloatArray, predicted_position_m: FloatArray, cfg: SystemConfig
+                         ) -> tuple[FloatArray, FloatArray]:
+    """(Y [2, 2], Y_3 [3, 3]) [1/m^2]: the Fisher information of the horizontal position (z and
+    b marginalised) and of the 3-D position (b marginalised), in information form.
+
+    F = T^T F_eta T [4, 4] in (x, y, z, b) with T = geometry.los_channel_jacobian at the
+    predicted position; Y_3 = F_xyz - F_xyz,b F_bb^-1 F_b,xyz and Y = Y_3,xy - Y_3,xy,z
+    Y_3,zz^-1 Y_3,z,xy (Schur complements). Only the scalars F_bb = J_DL + J_UL,tau (the clock
+    bias is seen with opposite signs on the two links) and Y_3,zz (the height, seen by the range
+    and the elevation) are divided by; neither degenerates when the azimuth information does, so
+    Y is accurate even when it is (near-)singular, which R_k = Y^-1 cannot be. Y = R_k^-1
+    whenever R_k exists (module docstring, step 5; tested). Raises TrackerError when F_bb or
+    Y_3,zz is not positive.
+    """
+    t = geometry.los_channel_jacobian(predicted_position_m, cfg.rsu_position, rsu_rotation(cfg))
+    f = t.T @ f_eta @ t
+    f = 0.5 * (f + f.T)
+    f_bb = float(f[3, 3])
+    if not (f_bb > 0.0 and math.isfinite(f_bb)):
+        raise TrackerError(f"no clock-bias information (F_bb = {f_bb!r})")
+    y3 = f[:3, :3] - np.outer(f[:3, 3], f[3, :3]) / f_bb
+    y3 = 0.5 * (y3 + y3.T)
+    f_zz = float(y3[2, 2])
+    if not (f_zz > 1e-12 * float(np.max(np.abs(y3))) and math.isfinite(f_zz)):
+        raise TrackerError(f"no height information to marginalise (Y_zz = {f_zz!r})")
+    y2 = y3[:2, :2] - np.outer(y3[:2, 2], y3[2, :2]) / f_zz
+    return np.asarray(0.5 * (y2 + y2.T)), np.asarray(y3)
 
 
 def fix_jacobian(predicted_position_m: FloatArray, cfg: SystemConfig) -> FloatArray:
@@ -328,10 +446,42 @@ def eeclb_detail(
 ) -> EeclbResult:
     """EECLB with diagnostics (module docstring); see :func:`eeclb`.
 
-    Evaluated as R_k = [D Sigma_q D^T]_{0:2, 0:2}, Sigma_q = L F_eta^{-1} L^T the bound on
-    q = [r, az, el] (L = d q / d eta, r = c (tau_DL + tau_UL) / 2) and D = :func:`fix_jacobian`:
-    the same number as the x-y block of (T^T F_eta T)^{-1} with T from
+    Covariance route (the common case): R_k = [D Sigma_q D^T]_{0:2, 0:2}, Sigma_q = L F_eta^{-1}
+    L^T the bound on q = [r, az, el] (L = d q / d eta, r = c (tau_DL + tau_UL) / 2) and
+    D = :func:`fix_jacobian`: the same number as the x-y block of (T^T F_eta T)^{-1} with T from
     geometry.los_channel_jacobian (tested, see :func:`eeclb_reference`), at a fraction of the cost.
+
+    Ill-conditioned R_k, the switch criterion. R_k is used as is (``information_form`` False,
+    Joseph update) iff it is finite, positive definite, lambda_max(R_k) <= SINGULAR_COVARIANCE_M2
+    (1e6 m^2) and cond(R_k) = lambda_max / lambda_min <= CONDITION_MAX (1e8), i.e. iff the
+    information Y = R_k^-1 has lambda_min(Y) >= 1e-6 m^-2 and cond(Y) <= 1e8
+    (:func:`r_well_conditioned`). Otherwise (typically the CRU near the array's endfire, where
+    the lateral position has almost no first-order information) Y is computed in information form
+    (:func:`position_information`, no inversion of an ill-conditioned matrix); if Y is finite and
+    positive semidefinite (eigenvalues >= -1e-10 lambda_max, then clipped at 0) with at least one
+    direction of variance <= the cap, the result is well posed with ``information_form`` True,
+    ``information_m2inv`` = Y and ``covariance_m2`` = :func:`capped_covariance` of Y (the
+    unobserved direction's variance capped at SINGULAR_COVARIANCE_M2). The filter then updates in
+    information form with Y (:func:`v2x_tracker.core.kalman.update_information`), which is exact
+    where Y is singular.
+
+    Azimuth estimate on the endfire boundary (``angles_from_prediction``). The model's direction
+    u_x = cos(el) sin(az) cannot exceed cos(el), so an ML estimate of a CRU near endfire often sits
+    exactly at |az| = pi/2 (here: within AZIMUTH_BOUNDARY_TOL_RAD = 1e-9 rad). The array measures
+    the spatial frequencies (u_x, u_z); their information does not depend on the angles (the
+    one-path FIM is G^T J_u G with J_u constant and G = d(u_x, u_z)/d(az, el) =
+    :func:`angle_jacobian_at`), and all the angular degeneracy at |az| = pi/2 sits in G
+    (d u_x / d az = cos(el) cos(az) = 0). That zero is a property of the constrained
+    parametrisation at the boundary point, not of the data: the plug-in at the boundary claims zero
+    lateral information for a CRU whose true azimuth (e.g. 88.5 deg at y = -60 m) carries plenty.
+    The EECLB already evaluates the geometry (T) at the predicted position m_{k|k-1}; on the
+    boundary we evaluate G there too, i.e. the FIM's angular derivatives at the angles predicted
+    from m_{k|k-1} (the gains, the delays and the phases of the atoms stay the estimates), which
+    makes the chain "information of u at the estimate, mapped to the position at the prediction"
+    consistent. When the prediction is itself on the array axis (or is the fix, as in snapshot
+    mode and for a first-fix start), G stays singular and the information form takes over. Off
+    the boundary (even 1e-6 rad below it) the plug-in is kept, as the paper defines the EECLB; a
+    near-singular plug-in then goes through the information form.
     """
     if mode not in ("los", "nlos"):
         raise TrackerError(f"mode={mode!r} must be 'los' or 'nlos'")
@@ -359,60 +509,97 @@ def eeclb_detail(
         idx_dl = resolution_cell(dl, dl_index, cfg)
         idx_ul = resolution_cell(ul, ul_index, cfg)
         n_dl, n_ul = int(idx_dl.shape[0]), int(idx_ul.shape[0])
+    rsu = cfg.rsu_position
+    if math.hypot(float(pos[0] - rsu[0]), float(pos[1] - rsu[1])) < 1e-6:
+        return _ill_posed("predicted position straight below the RSU (azimuth undefined)", n_dl, n_ul)
+    az_hat, el_hat = float(ul.azimuth_rad[ul_index]), float(ul.elevation_rad[ul_index])
+    on_boundary = abs(abs(az_hat) - 0.5 * math.pi) <= AZIMUTH_BOUNDARY_TOL_RAD
+    note = ""
+    if on_boundary:
+        _, az_g, el_g = geometry.range_azel(pos, rsu, rsu_rotation(cfg)).tolist()
+        note = (f"azimuth estimate {az_hat:.6f} rad on the endfire boundary: angular derivatives at the predicted "
+                f"angles (az {az_g:.6f}, el {el_g:.6f} rad)")
+    else:
+        az_g, el_g = az_hat, el_hat
     scalar = n_dl == 1 and n_ul == 1
     if scalar:
         # LoS alone: scalars, the delay decoupled from the angles (los_equivalent_fim).
         f_dl = _los_fim_scalars(0.0, 0.0, 0.0, complex(dl.gain[dl_index]), cfg, Link.DL, sigma2)[0]
-        f_tau, a_, b_, c_ = _los_fim_scalars(float(ul.delay_s[ul_index]), float(ul.azimuth_rad[ul_index]),
-                                             float(ul.elevation_rad[ul_index]), complex(ul.gain[ul_index]), cfg,
-                                             Link.UL, sigma2)
+        f_tau, a_, b_, c_ = _los_fim_scalars(float(ul.delay_s[ul_index]), az_g, el_g, complex(ul.gain[ul_index]),
+                                             cfg, Link.UL, sigma2)
         j_ul = np.array([[f_tau, 0.0, 0.0], [0.0, a_, b_], [0.0, b_, c_]])
-        det_ul = f_tau * (a_ * c_ - b_ * b_)
     else:
         assert idx_dl is not None and idx_ul is not None
         try:
             j_dl = _equivalent_fim(dl, idx_dl, cfg, sigma2, 1)
-            j_ul = _equivalent_fim(ul, idx_ul, cfg, sigma2, 3)
+            j_ul = _equivalent_fim(ul, idx_ul, cfg, sigma2, 3, (az_g, el_g))
         except np.linalg.LinAlgError as exc:
             return _ill_posed(f"singular nuisance information ({exc})", n_dl, n_ul)
         f_dl = float(j_dl[0, 0])
         j_ul = 0.5 * (j_ul + j_ul.T)
         f_tau = float(j_ul[0, 0])
-        det_ul = float(np.linalg.det(j_ul))
     if not (f_dl > 0.0 and f_tau > 0.0 and math.isfinite(f_dl) and math.isfinite(f_tau)):
         return _ill_posed(f"no delay information (DL {f_dl!r}, UL {f_tau!r})", n_dl, n_ul)
-    if not (math.isfinite(det_ul) and det_ul > 1e-12 * f_tau * j_ul[1, 1] * j_ul[2, 2]):
-        return _ill_posed(f"singular UL information (det {det_ul!r}): no angle information", n_dl, n_ul)
-    rsu = cfg.rsu_position
-    if math.hypot(float(pos[0] - rsu[0]), float(pos[1] - rsu[1])) < 1e-6:
-        return _ill_posed("predicted position straight below the RSU (azimuth undefined)", n_dl, n_ul)
-    half_c = 0.5 * SPEED_OF_LIGHT_MPS
-    if scalar:
-        det2 = a_ * c_ - b_ * b_
-        var_r = half_c * half_c * (1.0 / f_dl + 1.0 / f_tau)
-        cov_q = np.array([[var_r, 0.0, 0.0], [0.0, c_ / det2, -b_ / det2], [0.0, -b_ / det2, a_ / det2]])
-    else:
-        cov_ul = np.linalg.inv(j_ul)
-        cov_q = np.empty((3, 3))
-        cov_q[0, 0] = half_c * half_c * (1.0 / f_dl + cov_ul[0, 0])
-        cov_q[0, 1:] = cov_q[1:, 0] = half_c * cov_ul[0, 1:]
-        cov_q[1:, 1:] = cov_ul[1:, 1:]
-    d = fix_jacobian(pos, cfg)
-    cov3 = d @ cov_q @ d.T
-    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = cov3.tolist()
-    r01 = 0.5 * (r01 + r10)
-    cov3 = np.array([[r00, r01, 0.5 * (r02 + r20)], [r01, r11, 0.5 * (r12 + r21)],
-                     [0.5 * (r02 + r20), 0.5 * (r12 + r21), r22]])
-    # PD check of the 2x2 block without an eigen-decomposition: trace > 0 and det > 0.
-    tr = r00 + r11
-    det = r00 * r11 - r01 * r01
-    if not (math.isfinite(tr) and math.isfinite(det) and r00 > 0.0 and det > 0.0) or tr > SINGULAR_COVARIANCE_M2:
-        return _ill_posed(f"ill-conditioned position information (R_k = {[[r00, r01], [r01, r11]]})", n_dl, n_ul)
-    cov = np.array([[r00, r01], [r01, r11]])
     f_eta = np.zeros((4, 4))
     f_eta[0, 0] = f_dl
     f_eta[1:, 1:] = j_ul
-    return EeclbResult(cov, cov3, f_eta, True, "", n_dl, n_ul)
+    if not np.all(np.isfinite(j_ul)):
+        return _ill_posed(f"non-finite UL information {j_ul.tolist()}", n_dl, n_ul, f_eta)
+
+    # Covariance route; kept only when R_k is well conditioned (docstring).
+    half_c = 0.5 * SPEED_OF_LIGHT_MPS
+    cov_q: FloatArray | None = None
+    if scalar:
+        det2 = a_ * c_ - b_ * b_
+        if det2 > 0.0 and math.isfinite(det2):
+            var_r = half_c * half_c * (1.0 / f_dl + 1.0 / f_tau)
+            cov_q = np.array([[var_r, 0.0, 0.0], [0.0, c_ / det2, -b_ / det2], [0.0, -b_ / det2, a_ / det2]])
+    else:
+        det_ul = float(np.linalg.det(j_ul))
+        if math.isfinite(det_ul) and det_ul > 1e-12 * f_tau * abs(j_ul[1, 1] * j_ul[2, 2]) and det_ul > 0.0:
+            cov_ul = np.linalg.inv(j_ul)
+            cov_q = np.empty((3, 3))
+            cov_q[0, 0] = half_c * half_c * (1.0 / f_dl + cov_ul[0, 0])
+            cov_q[0, 1:] = cov_q[1:, 0] = half_c * cov_ul[0, 1:]
+            cov_q[1:, 1:] = cov_ul[1:, 1:]
+    if cov_q is not None:
+        d = fix_jacobian(pos, cfg)
+        cov3 = d @ cov_q @ d.T
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = cov3.tolist()
+        r01 = 0.5 * (r01 + r10)
+        cov3 = np.array([[r00, r01, 0.5 * (r02 + r20)], [r01, r11, 0.5 * (r12 + r21)],
+                         [0.5 * (r02 + r20), 0.5 * (r12 + r21), r22]])
+        cov = np.array([[r00, r01], [r01, r11]])
+        if r_well_conditioned(cov):
+            det = r00 * r11 - r01 * r01
+            info = np.array([[r11 / det, -r01 / det], [-r01 / det, r00 / det]])
+            return EeclbResult(cov, cov3, f_eta, True, note, n_dl, n_ul, info, False, on_boundary)
+
+    # Information route (docstring): Y without inverting an ill-conditioned matrix.
+    try:
+        y2, y3 = position_information(f_eta, pos, cfg)
+    except TrackerError as exc:
+        return _ill_posed(f"ill-conditioned position information: {exc}", n_dl, n_ul, f_eta)
+    if not (np.all(np.isfinite(y2)) and np.all(np.isfinite(y3))):
+        return _ill_posed(f"non-finite position information (Y = {y2.tolist()})", n_dl, n_ul, f_eta)
+    lo, hi = _eig2(float(y2[0, 0]), float(y2[0, 1]), float(y2[1, 1]))
+    if lo < -1e-10 * max(hi, 0.0) or hi <= 0.0:
+        return _ill_posed(f"position information is not positive semidefinite (eigenvalues {lo!r}, {hi!r})",
+                          n_dl, n_ul, f_eta)
+    if hi <= 1.0 / SINGULAR_COVARIANCE_M2:
+        return _ill_posed(f"no position information (largest eigenvalue of Y {hi!r} m^-2 <= "
+                          f"1 / {SINGULAR_COVARIANCE_M2:g} m^2)", n_dl, n_ul, f_eta)
+    if lo < 0.0:  # rounding below zero: clip the eigenvalue (Y = V diag(max(lambda, 0)) V^T)
+        lam, vec = np.linalg.eigh(y2)
+        y2 = (vec * np.maximum(lam, 0.0)) @ vec.T
+        y2 = 0.5 * (y2 + y2.T)
+        lo = 0.0
+    cond = hi / lo if lo > 0.0 else math.inf
+    why = (f"ill-conditioned R_k (cond(Y) = {cond:.3g}, largest variance {1.0 / lo if lo > 0 else math.inf:.3g} m^2): "
+           f"information form, unobserved variance capped at {SINGULAR_COVARIANCE_M2:g} m^2")
+    reason = f"{note}; {why}" if note else why
+    return EeclbResult(capped_covariance(y2), capped_covariance(y3), f_eta, True, reason, n_dl, n_ul, y2, True,
+                       on_boundary)
 
 
 def eeclb_reference(

@@ -21,6 +21,20 @@ Prediction (paper eqs. eq_pred_mean, eq_pred_cov): m = F m, P = F P F^T + Q.
 Update (paper eqs. Kamlam_update1-5) with the Joseph form of the covariance,
 P = (I - K H) P (I - K H)^T + K R K^T, symmetrised, which stays symmetric positive
 definite for any gain; innovation nu = z - H m, S = H P H^T + R, NIS = nu^T S^-1 nu.
+
+Information-form update (:func:`update_information`), for a measurement given by its Fisher
+information Y = R^-1 [2, 2] that may be (near-)singular (a fix with no lateral information):
+
+    P+ = (P^-1 + H^T Y H)^-1,   m+ = m + P+ H^T Y (z - H m),
+
+the Kalman update with R = Y^-1, exact where Y is singular (no information along that direction:
+the prior is kept there). It is evaluated without inverting P or Y: with Y = L L^T
+(L = V diag(sqrt(lambda)), eigenvalues clipped at 0) the measurement is whitened, z_w = L^T z
+with unit noise on the range of Y, and the Joseph update is run on it (C = L^T H,
+S_w = C P C^T + I, K_w = P C^T S_w^-1, P+ = (I - K_w C) P (I - K_w C)^T + K_w K_w^T,
+m+ = m + K_w L^T nu); by the Woodbury identity this is P+ = (P^-1 + H^T Y H)^-1 and
+m+ = m + P+ H^T Y nu. S_w has eigenvalues >= 1 and I - K_w C is invertible, so P+ stays
+symmetric positive definite. The NIS is taken over the observed subspace (:func:`nis_observed`).
 """
 
 from __future__ import annotations
@@ -124,3 +138,70 @@ def update(
     n0, n1 = nu.tolist()
     nis = (d * n0 * n0 - 2.0 * b * n0 * n1 + a * n1 * n1) / det
     return m_post, p_post, nu, np.array([[a, b], [b, d]]), nis
+
+
+#: Default largest variance of an "observed" direction of the measurement [m^2]: directions of
+#: the information Y with 1 / lambda above this do not count in the NIS (v2x_tracker.core.eeclb
+#: caps the published R_k at the same value, SINGULAR_COVARIANCE_M2).
+OBSERVED_VARIANCE_MAX_M2 = 1.0e6
+
+
+def _psd_eig(y: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """(eigenvalues clipped at 0, eigenvectors) of a finite symmetric PSD 2x2 information.
+    Raises LinAlgError if it is non-finite or indefinite beyond rounding (1e-10 lambda_max)."""
+    y = np.asarray(y, dtype=np.float64)
+    if y.shape != (2, 2) or not np.all(np.isfinite(y)):
+        raise np.linalg.LinAlgError(f"measurement information Y={y.tolist()} must be a finite 2x2 matrix")
+    lam, vec = np.linalg.eigh(0.5 * (y + y.T))
+    if lam[0] < -1e-10 * max(float(lam[1]), 0.0):
+        raise np.linalg.LinAlgError(f"measurement information Y is not positive semidefinite (eigenvalues {lam.tolist()})")
+    return np.maximum(lam, 0.0), vec
+
+
+def nis_observed(
+    nu: FloatArray, hph: FloatArray, y: FloatArray, observed_variance_max_m2: float = OBSERVED_VARIANCE_MAX_M2
+) -> tuple[float | None, int]:
+    """(NIS, dof) of an innovation nu [2] over the observed subspace of the information Y [2, 2].
+
+    With Y = V diag(lambda) V^T, the observed directions are the eigenvectors U with
+    1 / lambda <= observed_variance_max_m2 [m^2]; the measurement restricted to them, U^T z, has
+    covariance diag(1 / lambda_U), so NIS = (U^T nu)^T (U^T H P H^T U + diag(1 / lambda_U))^-1
+    (U^T nu), chi-square with dof = len(U) under the model. dof = 2 gives the usual
+    nu^T (H P H^T + Y^-1)^-1 nu; (None, 0) when no direction is observed. ``hph`` = H P H^T.
+    """
+    lam, vec = _psd_eig(y)
+    seen = lam * observed_variance_max_m2 >= 1.0
+    dof = int(np.count_nonzero(seen))
+    if dof == 0:
+        return None, 0
+    u = vec[:, seen]
+    s_o = u.T @ hph @ u + np.diag(1.0 / lam[seen])
+    nu_o = u.T @ np.asarray(nu, dtype=np.float64)
+    return float(nu_o @ np.linalg.solve(s_o, nu_o)), dof
+
+
+def update_information(
+    m: FloatArray, p: FloatArray, z: FloatArray, y: FloatArray, *,
+    observed_variance_max_m2: float = OBSERVED_VARIANCE_MAX_M2,
+) -> tuple[FloatArray, FloatArray, FloatArray, float | None, int]:
+    """Information-form update (module docstring) with a position measurement z [2] [m] of
+    Fisher information Y [2, 2] [1/m^2] (finite, PSD, possibly singular).
+
+    Returns (m_{k|k} [4], P_{k|k} [4, 4], innovation nu [2], NIS, dof) with NIS and dof over
+    the observed subspace (:func:`nis_observed`; NIS None when dof = 0). Raises
+    ``numpy.linalg.LinAlgError`` if Y is not finite PSD.
+    """
+    lam, vec = _psd_eig(y)
+    nu = np.asarray(z, dtype=np.float64) - m[:2]
+    ell = vec * np.sqrt(lam)  # Y = L L^T [2, 2] (a zero column per unobserved direction)
+    c = np.zeros((2, 4))
+    c[:, :2] = ell.T  # C = L^T H
+    pct = p @ c.T  # [4, 2]
+    s_w = c @ pct + np.eye(2)
+    k_w = np.linalg.solve(s_w, pct.T).T  # P C^T S_w^-1 (S_w symmetric)
+    m_post = m + k_w @ (ell.T @ nu)
+    ikc = _EYE4 - k_w @ c
+    p_post = ikc @ p @ ikc.T + k_w @ k_w.T
+    p_post = 0.5 * (p_post + p_post.T)
+    nis, dof = nis_observed(nu, p[:2, :2], y, observed_variance_max_m2)
+    return m_post, p_post, nu, nis, dof

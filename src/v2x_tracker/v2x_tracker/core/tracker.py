@@ -38,7 +38,7 @@ from v2x_msgs_py.types import Link, PathSet, PositionFix, SystemConfig, TrackEst
 
 from ..errors import StampError, TrackerError
 from . import kalman
-from .eeclb import EeclbMode, EeclbResult, eeclb_detail
+from .eeclb import SINGULAR_COVARIANCE_M2, EeclbMode, EeclbResult, eeclb_detail
 from .fix import position_fix
 from .identify import DEFAULT_GATE_FLOOR_STD, Identification, identify_los
 
@@ -179,11 +179,19 @@ class TrackStep:
     fix: the identified position fix with R_k (None without a LoS pair); track: the
     posterior, or the prediction (``updated=False``) when the update was skipped, or None
     before a first-fix start; identification; nis: nu^T S^-1 nu of the update (None when
-    skipped); skipped_reason: "" if the measurement was used; predicted: (m_{k|k-1},
-    P_{k|k-1}) or None; n_dropped_dl / n_dropped_ul: NaN paths dropped; innovation [2] and
-    innovation_covariance [2, 2] of the update; eeclb: the EECLB details (None in fixed and
-    per-exchange modes); fix_position_3d_m: the un-projected 3-D fix (the published fix has z at
-    the antenna height).
+    skipped; over the observed subspace in information form, see ``nis_dof``); skipped_reason:
+    "" if the measurement was used; predicted: (m_{k|k-1}, P_{k|k-1}) or None; n_dropped_dl /
+    n_dropped_ul: NaN paths dropped; innovation [2] and innovation_covariance [2, 2] of the
+    update (H P H^T + R_k, with the published, capped R_k in information form); eeclb: the EECLB
+    details (None in fixed and per-exchange modes); fix_position_3d_m: the un-projected 3-D fix
+    (the published fix has z at the antenna height); update_form: how the measurement was used:
+    ``joseph`` (Kalman update with R_k), ``information`` (information-form update with Y, R_k
+    ill-conditioned, see :func:`.eeclb.eeclb_detail`), ``snapshot`` / ``first-fix`` (the state
+    set from the fix), or "" (not used); information_m2inv [2, 2] [1/m^2]: the measurement
+    information used (the EECLB's Y, R_k^-1 in fixed and per-exchange modes; None when no
+    measurement was used); nis_dof: degrees of freedom of ``nis`` (2 for a Joseph update, the
+    dimension of the observed subspace in information form, :func:`.kalman.nis_observed`; None
+    without NIS).
     """
 
     stamp_ns: int
@@ -201,6 +209,9 @@ class TrackStep:
     fix_position_3d_m: FloatArray | None = None
     exchange_index: int = -1
     extra: dict[str, str] = field(default_factory=dict)
+    update_form: str = ""
+    information_m2inv: FloatArray | None = None
+    nis_dof: int | None = None
 
     @property
     def updated(self) -> bool:
@@ -354,6 +365,9 @@ class Tracker:
         reason = ""
         new_prev_fix = self._prev_fix
         mode = prm.covariance_mode
+        form = ""
+        info: FloatArray | None = None
+        dof: int | None = None
 
         if mode == "dead-reckoning" and predicted is not None:
             reason = "dead reckoning (measurements not used)"
@@ -378,13 +392,27 @@ class Tracker:
             new_p = 0.5 * (new_p + new_p.T)
             new_prev_fix = (stamp_ns, z.copy(), r_k)
             updated = True
+            form = "snapshot" if mode == "snapshot" else "first-fix"
+            info = _information_of(r_k, eeclb_res)
         elif fix is not None and predicted is not None:
+            r_k = np.array(fix.covariance_m2)
             try:
-                new_m, new_p, nu, s_mat, nis = kalman.update(predicted[0], predicted[1], fix.position_m[:2],
-                                                             np.array(fix.covariance_m2))
+                if eeclb_res is not None and eeclb_res.information_form:
+                    # R_k ill-conditioned: update with the information Y (eeclb_detail, kalman).
+                    info = np.array(eeclb_res.information_m2inv)
+                    new_m, new_p, nu, nis, dof = kalman.update_information(
+                        predicted[0], predicted[1], fix.position_m[:2], info,
+                        observed_variance_max_m2=SINGULAR_COVARIANCE_M2)
+                    s_mat = predicted[1][:2, :2] + r_k
+                    s_mat = 0.5 * (s_mat + s_mat.T)
+                    form = "information"
+                else:
+                    new_m, new_p, nu, s_mat, nis = kalman.update(predicted[0], predicted[1], fix.position_m[:2], r_k)
+                    info, dof, form = _information_of(r_k, eeclb_res), 2, "joseph"
                 updated = True
             except np.linalg.LinAlgError as exc:
                 reason = f"update failed: {exc}"
+                info, dof, form = None, None, ""
 
         track: TrackEstimate | None = None
         if new_m is not None and new_p is not None:
@@ -414,4 +442,14 @@ class Tracker:
             eeclb=eeclb_res,
             fix_position_3d_m=fix3,
             exchange_index=exchange_index,
+            update_form=form,
+            information_m2inv=info,
+            nis_dof=dof if nis is not None else None,
         )
+
+
+def _information_of(r_k: FloatArray, eeclb_res: EeclbResult | None) -> FloatArray:
+    """The measurement information used: the EECLB's Y, or R_k^-1 (fixed, per-exchange modes)."""
+    if eeclb_res is not None:
+        return np.array(eeclb_res.information_m2inv)
+    return np.asarray(np.linalg.inv(r_k))

@@ -214,7 +214,8 @@ def fisher_information(
     if angle_jacobian is not None and link is Link.UL:
         grad = np.asarray(angle_jacobian, dtype=np.float64)
         if grad.shape != (tau.shape[0], 3) or not np.all(np.isfinite(grad)):
-            raise TrackerError(f"angle_jacobian has shape {grad.shape} or non-finite values, expected [{tau.shape[0]}, 3]")
+            raise TrackerError(f"angle_jacobian has shape {grad.shape} or non-finite values, "
+                               f"expected [{tau.shape[0]}, 3] finite")
     c = _coefficients(tau, az, el, g, cfg, link, grad)
     jhj = np.einsum("iap,ijpq,jbq->iajb", c.conj(), gram, c)
     n_par = c.shape[1]

@@ -154,7 +154,8 @@ def _psd_eig(y: FloatArray) -> tuple[FloatArray, FloatArray]:
         raise np.linalg.LinAlgError(f"measurement information Y={y.tolist()} must be a finite 2x2 matrix")
     lam, vec = np.linalg.eigh(0.5 * (y + y.T))
     if lam[0] < -1e-10 * max(float(lam[1]), 0.0):
-        raise np.linalg.LinAlgError(f"measurement information Y is not positive semidefinite (eigenvalues {lam.tolist()})")
+        raise np.linalg.LinAlgError(
+            f"measurement information Y is not positive semidefinite (eigenvalues {lam.tolist()})")
     return np.maximum(lam, 0.0), vec
 
 

@@ -9,7 +9,20 @@ deliver them). Timed, per exchange, over several passes:
   10 ms steps, gated identification, fix, EECLB, Joseph update), gated identification;
 - the components: predict, gate (identify_los gated), EECLB-LOS, EECLB-NLOS, update;
 - references: FilterPy's KalmanFilter predict + update (the same Q and Joseph form), and the
-  EECLB through the shared Jacobian-based model.fisher_information (eeclb_reference).
+  EECLB through the shared Jacobian-based model.fisher_information (eeclb_reference);
+- near endfire (CRU at (1.6, -60, 1.5), 88.5 deg off boresight): the EECLB with the azimuth
+  estimate on the boundary pi/2 (angular derivatives at the prediction), just below it
+  (pi/2 - 1e-6: ill-conditioned, information route), and the information-form update.
+
+Quality section ``endfire_lane`` (not timed): the same lane at lateral offsets 1.6 m and
+0.5 m, LoS only, with channel errors drawn from the CRB of each link (times k = 1 or 3, an
+inefficient estimator) in the array's native spatial frequencies (u_x, u_z), and the azimuth
+clipped to +-pi/2 where |u_x| > cos(el) as an ML estimator constrained to the model does;
+gated EECLB-LOS tracker from a prior drawn from N(truth, I), 40 runs. Reported: the fraction
+of boundary estimates, of information-form updates and of skipped updates, position RMSE per
+axis, the largest error and the mean 2-D NEES (2 for a consistent filter at k = 1), for the
+default boundary handling and for the ablation without it (plug-in at the boundary, i.e. no
+lateral information, AZIMUTH_BOUNDARY_TOL_RAD < 0).
 
 Writes bench/results/tracker.json and prints a table. Times in microseconds: median and p90
 over all samples, and the best per-block median (the machine is shared with other jobs; the
@@ -80,6 +93,71 @@ def _lane(rng: np.random.Generator) -> list[tuple[int, PathSet, PathSet]]:
 
 
 BLOCKS = 7
+QUALITY_RUNS = 40
+
+
+def _endfire_lane(
+    rng: np.random.Generator, k_crb: float, lateral_m: float
+) -> list[tuple[int, np.ndarray, PathSet, PathSet]]:
+    """LoS-only lane at x = lateral_m with CRB-distributed channel errors (times k_crb) drawn
+    in (tau, u_x, u_z), the azimuth clipped to +-pi/2 where |u_x| > cos(el) (module docstring)."""
+    out = []
+    sigma2 = CFG.noise_variance_w
+    native = np.array([[1.0, 0.0, 1.0]])
+    for k in range(N_EXCHANGES):
+        stamp = (k + 1) * PERIOD_NS
+        pos = np.array([lateral_m, -70.0 + 1.4 * k, 1.5])
+        dl, ul = synthetic.path_sets(pos, CFG, stamp_ns=stamp, clock_bias_s=3e-7)
+        fim_u = E.fisher_information(ul.delay_s, ul.azimuth_rad, ul.elevation_rad, ul.gain, CFG, Link.UL, sigma2,
+                                     angle_jacobian=native)
+        cov_u = np.linalg.inv(fim_u[:3, :3] - fim_u[:3, 3:] @ np.linalg.solve(fim_u[3:, 3:], fim_u[3:, :3]))
+        j_dl = E.los_equivalent_fim(float(dl.delay_s[0]), 0.0, 0.0, complex(dl.gain[0]), CFG, Link.DL, sigma2)
+        d = rng.multivariate_normal(np.zeros(3), cov_u) * k_crb
+        el0, az0 = float(ul.elevation_rad[0]), float(ul.azimuth_rad[0])
+        el = float(np.arcsin(np.sin(el0) + d[2]))
+        az = float(np.arcsin(np.clip((np.cos(el0) * np.sin(az0) + d[1]) / np.cos(el), -1.0, 1.0)))
+        ul_hat = PathSet(Link.UL, stamp, ul.delay_s + d[0], [az], [el], ul.gain)
+        dl_hat = PathSet(Link.DL, stamp, dl.delay_s + rng.normal() * k_crb / np.sqrt(j_dl[0, 0]), dl.azimuth_rad,
+                         dl.elevation_rad, dl.gain)
+        out.append((stamp, pos, dl_hat, ul_hat))
+    return out
+
+
+def _endfire_quality() -> dict[str, dict[str, float]]:
+    out: dict[str, dict[str, float]] = {}
+    default_tol = E.AZIMUTH_BOUNDARY_TOL_RAD
+    for k_crb in (1.0, 3.0):
+        for lateral in (1.6, 0.5):
+            lanes = [_endfire_lane(np.random.default_rng(run), k_crb, lateral) for run in range(QUALITY_RUNS)]
+            for handling, tol in (("predicted-angles", default_tol), ("plug-in", -1.0)):
+                E.AZIMUTH_BOUNDARY_TOL_RAD = tol  # ablation switch (restored below)
+                err, nees = [], []
+                n_bnd = n_info = n_skip = 0
+                for run, lane in enumerate(lanes):
+                    rng = np.random.default_rng(1000 + run)
+                    prior_mean = [lateral + rng.normal(), -70.0 + rng.normal(), rng.normal(), 14.0 + rng.normal()]
+                    tracker = Tracker(CFG, TrackerParams(identification="gated", covariance_mode="eeclb-los",
+                                                         prior_stamp_ns=0, prior_mean=prior_mean,
+                                                         prior_covariance=np.eye(4)))
+                    for stamp, pos, dl, ul in lane:
+                        step = tracker.step(stamp, dl, ul)
+                        assert step.track is not None
+                        n_bnd += int(abs(abs(float(ul.azimuth_rad[0])) - np.pi / 2) <= 1e-9)
+                        n_info += int(step.update_form == "information")
+                        n_skip += int(not step.updated)
+                        e = step.track.state[:2] - pos[:2]
+                        err.append(e)
+                        nees.append(float(e @ np.linalg.solve(step.track.covariance[:2, :2], e)))
+                E.AZIMUTH_BOUNDARY_TOL_RAD = default_tol
+                ea = np.array(err)
+                n = ea.shape[0]
+                out[f"k{k_crb:g}_x{lateral:g}m_{handling}"] = {
+                    "boundary_fraction": n_bnd / n, "information_form_fraction": n_info / n,
+                    "skipped_fraction": n_skip / n, "rmse_x_m": float(np.sqrt(np.mean(ea[:, 0] ** 2))),
+                    "rmse_y_m": float(np.sqrt(np.mean(ea[:, 1] ** 2))),
+                    "max_error_m": float(np.max(np.hypot(ea[:, 0], ea[:, 1]))), "mean_nees_2d": float(np.mean(nees)),
+                }
+    return out
 
 
 def _stats(samples_ns: list[int], blocks: int = BLOCKS) -> dict[str, float]:
@@ -150,6 +228,23 @@ def main() -> None:
     results["reference_eeclb_nlos_shared_model"] = _stats(_time_each(
         lambda: E.eeclb_reference(dl, ul, 0, 0, pos, CFG, mode="nlos"), 500))
 
+    # Near endfire: boundary azimuth (predicted angles), just below (information route), and
+    # the information-form update with that Y.
+    truth = np.array([1.6, -60.0, 1.5])
+    dl_e, ul_e = synthetic.path_sets(truth, CFG)
+    pred_e = truth + np.array([0.3, 0.2, 0.0])
+    for name, az in (("eeclb_los_boundary_azimuth", np.pi / 2), ("eeclb_los_ill_conditioned", np.pi / 2 - 1e-6)):
+        ul_b = PathSet(Link.UL, 0, ul_e.delay_s, [az], ul_e.elevation_rad, ul_e.gain)
+        res = E.eeclb_detail(dl_e, ul_b, 0, 0, pred_e, CFG)
+        assert res.well_posed and (res.information_form == (name == "eeclb_los_ill_conditioned"))
+        results[name] = _stats(_time_each(lambda ul_b=ul_b: E.eeclb_detail(dl_e, ul_b, 0, 0, pred_e, CFG), reps))
+    y_e = res.information_m2inv
+    m_e = np.array([1.9, -59.8, 0.0, 14.0])
+    results["update_information_rank1"] = _stats(_time_each(
+        lambda: kalman.update_information(m_e, p, truth[:2], y_e), reps))
+    results["update_information_full_rank"] = _stats(_time_each(
+        lambda: kalman.update_information(m, p, z, np.linalg.inv(r)), reps))
+
     f, q = kalman.transition(0.1, 0.1, 0.01)
     kf = KalmanFilter(dim_x=4, dim_z=2)
     kf.H = np.hstack([np.eye(2), np.zeros((2, 2))])
@@ -164,6 +259,8 @@ def main() -> None:
 
     results["reference_filterpy_predict_update"] = _stats(_time_each(filterpy_cycle, reps))
 
+    quality = _endfire_quality()
+
     meta = {
         "python": platform.python_version(),
         "numpy": np.__version__,
@@ -174,11 +271,17 @@ def main() -> None:
         "target_median_us": 100.0,
     }
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps({"meta": meta, "results": results}, indent=2) + "\n")
+    RESULTS.write_text(json.dumps({"meta": meta, "results": results, "endfire_lane": quality}, indent=2) + "\n")
     print(f"tracker benchmark (one core: cpu {cpu}; times in us)")
     print(f"{'item':40s} {'median':>9s} {'p90':>9s} {'best blk':>9s} {'n':>7s}")
     for name, st in results.items():
         print(f"{name:40s} {st['median_us']:9.1f} {st['p90_us']:9.1f} {st['best_block_median_us']:9.1f} {st['n']:7d}")
+    print("\nendfire lane (gated EECLB-LOS, 40 runs; CRB errors x k, azimuth clipped at +-pi/2)")
+    print(f"{'case':34s} {'bnd':>6s} {'info':>6s} {'skip':>6s} {'rmse_x':>7s} {'rmse_y':>7s} {'max':>6s} {'NEES':>6s}")
+    for name, q_ in quality.items():
+        print(f"{name:34s} {q_['boundary_fraction']:6.3f} {q_['information_form_fraction']:6.3f} "
+              f"{q_['skipped_fraction']:6.3f} {q_['rmse_x_m']:7.3f} {q_['rmse_y_m']:7.4f} {q_['max_error_m']:6.2f} "
+              f"{q_['mean_nees_2d']:6.2f}")
     print(f"wrote {RESULTS}")
 
 

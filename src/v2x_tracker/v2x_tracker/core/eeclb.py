@@ -31,6 +31,17 @@ u_x = (2 d_x / lambda) cos(el) sin(az) and u_z = (2 d_z / lambda) sin(el),
 the array's beam, the Rayleigh resolution in u-space, per axis). The DL has no array:
 the delay condition alone. Paths outside the cell are omitted (paper).
 
+Ill-conditioned information (near the array's endfire). With the array's horizontal axis
+along the lane, a CRU far down the lane arrives close to |az| = 90 deg, where the lateral
+position has almost no first-order information while the range is excellent. R_k is then
+(near-)singular in one direction; instead of discarding the fix, :func:`eeclb_detail` computes
+the position information Y = R_k^-1 in information form (:func:`position_information`, Schur
+complements of the well-conditioned z and b pivots, no ill-conditioned inverse) and flags
+``information_form``: the filter updates with Y (exact where Y is singular), the published R_k
+has the unobserved variance capped at SINGULAR_COVARIANCE_M2. An azimuth estimate exactly on the
+model's boundary |az| = pi/2 has its angular derivatives evaluated at the predicted angles
+(``angles_from_prediction``); the criterion and the reasons are in :func:`eeclb_detail`.
+
 Speed: the FIM is built from separable moments instead of an [N_z N_x S, n P] Jacobian.
 Every Jacobian column of path i is atom_i (x) (c0 + c_z n_z + c_x n_x + c_k k) with complex
 coefficients C_i (d/dtau: c_k = -j 2 pi df rho; d/daz: c_x = j k0 d_x cos(el) cos(az) rho;
@@ -67,8 +78,9 @@ ComplexArray = npt.NDArray[np.complex128]
 
 EeclbMode = Literal["los", "nlos"]
 
-#: Covariance returned when the information is singular (ill-posed geometry, zero gain) [m^2]:
-#: (1 km)^2 per axis, large but finite so that the filter effectively ignores the fix.
+#: [m^2] (1 km)^2: the variance cap of an unobserved direction in the published R_k
+#: (information form), the largest variance R_k may have to be used in covariance form, and the
+#: covariance (per axis) returned when the information is unusable (ill-posed).
 SINGULAR_COVARIANCE_M2 = 1.0e6
 #: Largest condition number of R_k kept in covariance form (eeclb_detail: the switch criterion).
 CONDITION_MAX = 1.0e8
@@ -371,6 +383,11 @@ def r_well_conditioned(cov_m2: FloatArray) -> bool:
     definite, lambda_max(R) <= SINGULAR_COVARIANCE_M2 and cond(R) = lambda_max / lambda_min
     <= CONDITION_MAX."""
     (a, b), (_, d) = np.asarray(cov_m2, dtype=np.float64).tolist()
+    return _well_conditioned(a, b, d)
+
+
+def _well_conditioned(a: float, b: float, d: float) -> bool:
+    """:func:`r_well_conditioned` of [[a, b], [b, d]] (scalars)."""
     if not (math.isfinite(a) and math.isfinite(b) and math.isfinite(d)):
         return False
     lo, hi = _eig2(a, b, d)
@@ -482,7 +499,18 @@ def eeclb_detail(
     consistent. When the prediction is itself on the array axis (or is the fix, as in snapshot
     mode and for a first-fix start), G stays singular and the information form takes over. Off
     the boundary (even 1e-6 rad below it) the plug-in is kept, as the paper defines the EECLB; a
-    near-singular plug-in then goes through the information form.
+    near-singular plug-in then goes through the information form. The alternative, the plug-in at
+    the boundary (zero lateral information, handled exactly by the information form; it is
+    continuous in the estimate, which this choice is not at |az| = pi/2), was measured and
+    rejected (bench/tracker.py ``endfire_lane``, CRB-distributed errors in (u_x, u_z), azimuth
+    clipped, gated EECLB-LOS, 40 runs): at 0.5 m lateral offset (16 % of the estimates on the
+    boundary) it gives RMSE_x 0.28 m and mean NEES 3.2 against 0.17 m and 2.4 here (2 is
+    consistent). Dropping the lateral information of exactly the clipped estimates leaves the
+    filter the other ones, whose u_x errors happened to point inwards: a truncated, biased
+    sample. Keeping them with the information of the predicted geometry treats a clipped estimate
+    like a winsorised one. In ``nlos`` mode the other in-cell (nuisance) paths are parametrised
+    by (u_x, u_z) anyway (:func:`_equivalent_fim`), so a bounce on the boundary cannot make the
+    nuisance block singular.
     """
     if mode not in ("los", "nlos"):
         raise TrackerError(f"mode={mode!r} must be 'los' or 'nlos'")
@@ -544,7 +572,7 @@ def eeclb_detail(
     f_eta = np.zeros((4, 4))
     f_eta[0, 0] = f_dl
     f_eta[1:, 1:] = j_ul
-    if not np.all(np.isfinite(j_ul)):
+    if not (math.isfinite(a_) and math.isfinite(b_) and math.isfinite(c_) if scalar else np.all(np.isfinite(j_ul))):
         return _ill_posed(f"non-finite UL information {j_ul.tolist()}", n_dl, n_ul, f_eta)
 
     # Covariance route; kept only when R_k is well conditioned (docstring).
@@ -570,8 +598,8 @@ def eeclb_detail(
         r01 = 0.5 * (r01 + r10)
         cov3 = np.array([[r00, r01, 0.5 * (r02 + r20)], [r01, r11, 0.5 * (r12 + r21)],
                          [0.5 * (r02 + r20), 0.5 * (r12 + r21), r22]])
-        cov = np.array([[r00, r01], [r01, r11]])
-        if r_well_conditioned(cov):
+        if _well_conditioned(r00, r01, r11):
+            cov = np.array([[r00, r01], [r01, r11]])
             det = r00 * r11 - r01 * r01
             info = np.array([[r11 / det, -r01 / det], [-r01 / det, r00 / det]])
             return EeclbResult(cov, cov3, f_eta, True, note, n_dl, n_ul, info, False, on_boundary)

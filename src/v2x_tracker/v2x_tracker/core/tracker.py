@@ -21,6 +21,16 @@ first step's stamp when that is None, so the first step is an update without pre
 ``first-fix``: the state starts at the first fix ([x, y, 0, 0], covariance diag(R_k, v I)
 with v the prior velocity variance) and no track exists before it (``track`` is None).
 
+Update form: the Joseph update with R_k (:func:`.kalman.update`), or, when the EECLB flags R_k
+as ill-conditioned (``EeclbResult.information_form``, criterion in :func:`.eeclb.eeclb_detail`:
+cond(R_k) > 1e8 or a variance > 1e6 m^2, typically the CRU near the array's endfire), the
+information-form update with the EECLB's information Y (:func:`.kalman.update_information`): the
+fix's range is used and the lateral direction it does not observe keeps the prior. ``TrackStep``
+reports the form, the information used and the NIS with its dof (over the observed subspace).
+A gated pair inside the gate is used whatever the conditioning of its EECLB. In ``snapshot`` mode
+and for a first-fix start the state covariance takes the published R_k, whose unobserved
+variance is capped at 1e6 m^2 (finite, SPD).
+
 Time comes only from the stamps: a stamp <= the last processed one raises
 :class:`~v2x_tracker.errors.StampError` before any state changes. NaN paths are dropped and
 counted. The same inputs give bit-identical outputs (no randomness, no clock).

@@ -108,6 +108,8 @@ def test_node_publishes_fix_and_track_with_the_input_stamp(harness: Any) -> None
     rep = harness.reports()[-1]
     assert rep.value("updated") == "true" and rep.value("in_gate") == "true" and rep.value("ul_index") == "0"
     assert rep.value("covariance_mode") == "eeclb-los" and float(rep.value("nis") or "nan") >= 0.0
+    assert rep.value("update_form") == "joseph" and rep.value("nis_dof") == "2"
+    assert rep.value("eeclb_information_form") == "false" and rep.value("eeclb_angles_from_prediction") == "false"
 
 
 def test_malformed_out_of_order_and_unpaired_inputs_get_diagnostics(harness: Any) -> None:
@@ -235,5 +237,39 @@ def test_no_candidate_in_gate_is_diagnosed_and_the_prediction_published(ros_cont
         assert rep.value("n_candidates") == "0" and "no pair in gate" in (rep.value("skipped_reason") or "")
         assert rep.level == 1 and len(h.fixes) == 0
         np.testing.assert_allclose(track_from_ros(h.tracks[-1]).state[:2], [1.6, -40.0])
+    finally:
+        h.close()
+
+
+def test_endfire_fix_is_used_in_information_form_and_published_capped(ros_context: Any) -> None:
+    # CRU at (1.6, -60, 1.5), 88.5 deg off boresight, the azimuth estimate just below the
+    # boundary: R_k ill-conditioned; the node updates (information form) and publishes a finite,
+    # capped fix covariance.
+    from v2x_msgs_py.conversions import paths_from_ros
+    from v2x_msgs_py.types import Link, PathSet
+    from v2x_tracker.core import eeclb as E
+
+    h = _Harness(ros_context, [
+        Parameter("identification", value="gated"),
+        Parameter("prior", value="parameters"),
+        Parameter("prior_mean", Parameter.Type.DOUBLE_ARRAY, [1.9, -59.5, 0.0, 14.0]),
+        Parameter("prior_covariance_diag", Parameter.Type.DOUBLE_ARRAY, [1.0, 1.0, 1.0, 1.0]),
+    ])
+    try:
+        pos = np.array([1.6, -60.0, 1.5])
+        dl, ul = syn.path_sets(pos, CFG, stamp_ns=PERIOD_NS, clock_bias_s=2e-7)
+        ul = PathSet(Link.UL, PERIOD_NS, ul.delay_s, [np.pi / 2 - 1e-6], ul.elevation_rad, ul.gain)
+        h.dl_pub.publish(paths_to_ros(dl))
+        h.ul_pub.publish(paths_to_ros(ul))
+        assert h.spin_until(lambda: len(h.tracks) == 1 and len(h.fixes) == 1 and len(h.reports()) >= 1)
+        rep = h.reports()[-1]
+        assert rep.value("updated") == "true" and rep.value("update_form") == "information"
+        assert rep.value("nis_dof") == "1" and rep.value("eeclb_information_form") == "true"
+        fix = fix_from_ros(h.fixes[-1])
+        assert np.all(np.isfinite(fix.covariance_m2))
+        np.testing.assert_allclose(np.linalg.eigvalsh(fix.covariance_m2)[1], E.SINGULAR_COVARIANCE_M2, rtol=1e-6)
+        track = track_from_ros(h.tracks[-1])
+        assert track.updated and abs(track.state[1] - pos[1]) < 0.1  # the range corrected y
+        assert paths_from_ros(paths_to_ros(ul)).azimuth_rad[0] == ul.azimuth_rad[0]
     finally:
         h.close()

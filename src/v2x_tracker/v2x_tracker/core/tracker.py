@@ -462,4 +462,6 @@ def _information_of(r_k: FloatArray, eeclb_res: EeclbResult | None) -> FloatArra
     """The measurement information used: the EECLB's Y, or R_k^-1 (fixed, per-exchange modes)."""
     if eeclb_res is not None:
         return np.array(eeclb_res.information_m2inv)
-    return np.asarray(np.linalg.inv(r_k))
+    (a, b), (c, d) = r_k.tolist()
+    det = a * d - b * c  # R_k was validated SPD (TrackerParams)
+    return np.array([[d / det, -b / det], [-c / det, a / det]])

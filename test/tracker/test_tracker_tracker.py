@@ -129,6 +129,8 @@ def test_fixed_and_per_exchange_covariances_are_used() -> None:
         b = t_seq.step(stamp, dl, ul, exchange_index=k)
         assert a.fix is not None and b.fix is not None
         assert np.array_equal(a.fix.covariance_m2, r_fixed)
+        assert a.update_form == "joseph" and a.nis_dof == 2 and a.information_m2inv is not None
+        np.testing.assert_allclose(a.information_m2inv, np.linalg.inv(r_fixed), rtol=1e-12)
         assert np.array_equal(b.fix.covariance_m2, r_seq[k])
         assert a.eeclb is None
     stamp, _, dl, ul = _exchange(3)
@@ -150,7 +152,10 @@ def test_filter_step_equals_predict_then_update() -> None:
     assert step.track is not None
     np.testing.assert_array_equal(step.track.state, m2)
     np.testing.assert_array_equal(step.track.covariance, p2)
-    assert step.nis == nis
+    assert step.nis == nis and step.update_form == "joseph" and step.nis_dof == 2
+    assert step.eeclb is not None and not step.eeclb.information_form
+    assert step.information_m2inv is not None
+    np.testing.assert_allclose(step.information_m2inv @ r, np.eye(2), atol=1e-9)
 
 
 def test_snapshot_mode_is_the_fix_with_difference_velocity() -> None:

@@ -147,16 +147,34 @@ OBSERVED_VARIANCE_MAX_M2 = 1.0e6
 
 
 def _psd_eig(y: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """(eigenvalues clipped at 0, eigenvectors) of a finite symmetric PSD 2x2 information.
-    Raises LinAlgError if it is non-finite or indefinite beyond rounding (1e-10 lambda_max)."""
+    """(eigenvalues [2] ascending, clipped at 0; eigenvectors [2, 2] as columns) of a finite
+    symmetric PSD 2x2 information, in closed form (the Jacobi rotation, accurate for any
+    conditioning). Raises LinAlgError if it is non-finite or indefinite beyond rounding
+    (lambda_min < -1e-10 lambda_max)."""
     y = np.asarray(y, dtype=np.float64)
     if y.shape != (2, 2) or not np.all(np.isfinite(y)):
         raise np.linalg.LinAlgError(f"measurement information Y={y.tolist()} must be a finite 2x2 matrix")
-    lam, vec = np.linalg.eigh(0.5 * (y + y.T))
-    if lam[0] < -1e-10 * max(float(lam[1]), 0.0):
-        raise np.linalg.LinAlgError(
-            f"measurement information Y is not positive semidefinite (eigenvalues {lam.tolist()})")
-    return np.maximum(lam, 0.0), vec
+    (a, b), (c, d) = y.tolist()
+    b = 0.5 * (b + c)
+    theta = 0.5 * math.atan2(2.0 * b, a - d)
+    co, si = math.cos(theta), math.sin(theta)
+    hi = a * co * co + 2.0 * b * co * si + d * si * si  # along (cos, sin)
+    lo = a * si * si - 2.0 * b * co * si + d * co * co  # along (-sin, cos)
+    if lo < -1e-10 * max(hi, 0.0) or hi < 0.0:
+        raise np.linalg.LinAlgError(f"measurement information Y is not positive semidefinite (eigenvalues {[lo, hi]})")
+    return np.array([max(lo, 0.0), max(hi, 0.0)]), np.array([[-si, co], [co, si]])
+
+
+def _nis_from_eig(nu: FloatArray, hph: FloatArray, lam: FloatArray, vec: FloatArray,
+                  observed_variance_max_m2: float) -> tuple[float | None, int]:
+    seen = lam * observed_variance_max_m2 >= 1.0
+    dof = int(np.count_nonzero(seen))
+    if dof == 0:
+        return None, 0
+    u = vec[:, seen]
+    s_o = u.T @ hph @ u + np.diag(1.0 / lam[seen])
+    nu_o = u.T @ np.asarray(nu, dtype=np.float64)
+    return float(nu_o @ np.linalg.solve(s_o, nu_o)), dof
 
 
 def nis_observed(
@@ -171,14 +189,7 @@ def nis_observed(
     nu^T (H P H^T + Y^-1)^-1 nu; (None, 0) when no direction is observed. ``hph`` = H P H^T.
     """
     lam, vec = _psd_eig(y)
-    seen = lam * observed_variance_max_m2 >= 1.0
-    dof = int(np.count_nonzero(seen))
-    if dof == 0:
-        return None, 0
-    u = vec[:, seen]
-    s_o = u.T @ hph @ u + np.diag(1.0 / lam[seen])
-    nu_o = u.T @ np.asarray(nu, dtype=np.float64)
-    return float(nu_o @ np.linalg.solve(s_o, nu_o)), dof
+    return _nis_from_eig(nu, hph, lam, vec, observed_variance_max_m2)
 
 
 def update_information(
@@ -204,5 +215,5 @@ def update_information(
     ikc = _EYE4 - k_w @ c
     p_post = ikc @ p @ ikc.T + k_w @ k_w.T
     p_post = 0.5 * (p_post + p_post.T)
-    nis, dof = nis_observed(nu, p[:2, :2], y, observed_variance_max_m2)
+    nis, dof = _nis_from_eig(nu, p[:2, :2], lam, vec, observed_variance_max_m2)
     return m_post, p_post, nu, nis, dof

@@ -506,9 +506,9 @@ def eeclb_detail(
     clipped, gated EECLB-LOS, 40 runs): at 0.5 m lateral offset (16 % of the estimates on the
     boundary) it gives RMSE_x 0.28 m and mean NEES 3.2 against 0.17 m and 2.4 here (2 is
     consistent). Dropping the lateral information of exactly the clipped estimates leaves the
-    filter the other ones, whose u_x errors happened to point inwards: a truncated, biased
-    sample. Keeping them with the information of the predicted geometry treats a clipped estimate
-    like a winsorised one. In ``nlos`` mode the other in-cell (nuisance) paths are parametrised
+    filter the others, whose u_x errors mostly point away from the boundary: a truncated sample,
+    biased laterally. Keeping them with the information of the predicted geometry treats a
+    clipped estimate like a winsorised one. In ``nlos`` mode the other in-cell (nuisance) paths are parametrised
     by (u_x, u_z) anyway (:func:`_equivalent_fim`), so a bounce on the boundary cannot make the
     nuisance block singular.
     """

@@ -198,7 +198,8 @@ class TrackStep:
     ``joseph`` (Kalman update with R_k), ``information`` (information-form update with Y, R_k
     ill-conditioned, see :func:`.eeclb.eeclb_detail`), ``snapshot`` / ``first-fix`` (the state
     set from the fix), or "" (not used); information_m2inv [2, 2] [1/m^2]: the measurement
-    information used (the EECLB's Y, R_k^-1 in fixed and per-exchange modes; None when no
+    information used (the EECLB's Y, R_k^-1 in fixed and per-exchange modes; in snapshot and
+    first-fix steps the EECLB's Y, while the state covariance takes the capped R_k; None when no
     measurement was used); nis_dof: degrees of freedom of ``nis`` (2 for a Joseph update, the
     dimension of the observed subspace in information form, :func:`.kalman.nis_observed`; None
     without NIS).

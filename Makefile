@@ -27,8 +27,12 @@ $(STAMP): requirements.txt $(foreach p,$(PACKAGES),src/$(p)/setup.py) | $(PY)
 	@for p in $(PACKAGES); do for f in $(VENV)/lib/$$p/*; do [ -e "$$f" ] && ln -sf "$(CURDIR)/$$f" $(VENV)/bin/; done; done; true
 	touch $(STAMP)
 
+DEMO_BAG ?= demo
+DEMO_RATE ?= 5.0
 demo: $(STAMP)
-	$(VENV)/bin/v2x-demo
+	@echo "== v2x-pipeline: the default lane pass (config/intersection.yaml), $(DEMO_RATE)x real time on simulated time"
+	$(VENV)/bin/v2x-pipeline --params config/intersection.yaml --bag $(DEMO_BAG) --rate-factor $(DEMO_RATE) --force
+	@echo "== the bag and its score: bags/$(DEMO_BAG)/ (score in bags/$(DEMO_BAG)/score/)"
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src test bench

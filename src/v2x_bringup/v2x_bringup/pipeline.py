@@ -21,6 +21,7 @@ import signal  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
+from collections.abc import Callable  # noqa: E402
 from dataclasses import dataclass, field  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
@@ -111,8 +112,14 @@ def study_prior_params(opts: RunOptions) -> dict[str, Any]:
 
 
 # --------------------------------------------------------------------------- one process
-def run_in_process(opts: RunOptions, *, stop_after_s: float | None = None) -> dict[str, int]:
-    """All nodes on one SingleThreadedExecutor; returns the recorder's per-topic counts."""
+def run_in_process(
+    opts: RunOptions,
+    *,
+    stop_after_s: float | None = None,
+    on_nodes: Callable[[dict[str, Any]], None] | None = None,
+) -> dict[str, int]:
+    """All nodes on one SingleThreadedExecutor; returns the recorder's per-topic counts.
+    ``on_nodes`` is called with the nodes once they exist (benchmarks instrument them)."""
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -141,7 +148,7 @@ def run_in_process(opts: RunOptions, *, stop_after_s: float | None = None) -> di
         # Recorder first so that it matches every publisher before data flows.
         for name in ("recorder", "tracker", "estimator_ul", "estimator_dl", "channel_sim"):
             if name == "channel_sim":
-                wanted = {t: n - 1 if t in ("/v2x/track", "/v2x/truth") else n for t, n in SUBSCRIBERS.items()}
+                wanted = subscribers_before_start(watcher=False)
                 _wait_for_subscribers(executor, nodes["recorder"], wanted, 30.0, {})
             _pkg, _exe, remaps = GRAPH[name]
             cli = ["--ros-args", "-r", f"__node:={name}"]
@@ -152,6 +159,8 @@ def run_in_process(opts: RunOptions, *, stop_after_s: float | None = None) -> di
             params = [Parameter(k, value=v) for k, v in overrides.get(name, {}).items()]
             nodes[name] = classes[name](context=context, cli_args=cli, parameter_overrides=params)
             executor.add_node(nodes[name])
+        if on_nodes is not None:
+            on_nodes(nodes)
         recorder, sim = nodes["recorder"], nodes["channel_sim"]
         t_start = time.monotonic()
         t_done: float | None = None
@@ -219,8 +228,14 @@ def run_processes(opts: RunOptions, *, stop_after_s: float | None = None) -> dic
     context = Context()
     rclpy.init(context=context)
     watcher = Node("pipeline_watch", context=context)
-    seen = {"track": 0, "truth": 0}
+    seen = {"track": 0, "truth": 0, "paths": 0}
     from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import PointCloud2
+
+    for topic in (topics.RSU_PATHS, topics.CRU_PATHS):
+        watcher.create_subscription(
+            PointCloud2, topic, lambda _m: seen.__setitem__("paths", seen["paths"] + 1), qos.DATA
+        )
 
     watcher.create_subscription(
         Odometry, topics.TRACK, lambda _m: seen.__setitem__("track", seen["track"] + 1), qos.DATA
@@ -235,7 +250,7 @@ def run_processes(opts: RunOptions, *, stop_after_s: float | None = None) -> dic
         for name in ("recorder", "tracker", "estimator_ul", "estimator_dl", "channel_sim"):
             if name == "channel_sim":
                 # Data flows only once every consumer is matched (the simulator does not wait).
-                _wait_for_subscribers(executor, watcher, SUBSCRIBERS, 30.0, procs)
+                _wait_for_subscribers(executor, watcher, subscribers_before_start(watcher=True), 30.0, procs)
             pkg, exe, remaps = GRAPH[name]
             cmd = [*_executable(pkg, exe), "--ros-args", "-r", f"__node:={name}"]
             for r in remaps:
@@ -246,15 +261,18 @@ def run_processes(opts: RunOptions, *, stop_after_s: float | None = None) -> dic
                 cmd += ["-p", f"{k}:={_param_text(v)}"]
             procs[name] = subprocess.Popen(cmd, env=env)
         t_start = time.monotonic()
-        t_last_change, last = time.monotonic(), (-1, -1)
+        t_last_change, last = time.monotonic(), (-1, -1, -1)
         while True:
             executor.spin_once(timeout_sec=0.05)
             if seen["track"] >= n_expected:
                 break
-            now = (seen["track"], seen["truth"])
+            now = (seen["track"], seen["truth"], seen["paths"])
             if now != last:
                 last, t_last_change = now, time.monotonic()
-            dead = [n for n, p in procs.items() if p.poll() is not None]
+            # channel_sim_node exits by itself (code 0) at the end of a non-looping pass.
+            dead = [
+                n for n, p in procs.items() if p.poll() is not None and not (n == "channel_sim" and p.returncode == 0)
+            ]
             if dead:
                 codes = [procs[n].returncode for n in dead]
                 raise PipelineError(f"node process(es) {dead} exited early (codes {codes})")
@@ -300,17 +318,19 @@ def _param_text(value: Any) -> str:
     return str(value)
 
 
-#: Subscriptions that must be matched before the simulator starts (topic -> count): each
-#: estimator and the recorder on the CSI, the tracker and the recorder on the paths, the
-#: recorder and this harness on the track.
-SUBSCRIBERS = {
-    "/v2x/rsu/csi": 2,
-    "/v2x/cru/csi": 2,
-    "/v2x/rsu/paths": 2,
-    "/v2x/cru/paths": 2,
-    "/v2x/track": 2,
-    "/v2x/truth": 2,
-}
+def subscribers_before_start(*, watcher: bool) -> dict[str, int]:
+    """Subscriptions that must be matched before the simulator starts (topic -> count):
+    estimator + recorder on each CSI, tracker + recorder on the paths, the recorder on the
+    truth and the track; plus the harness's watcher (``--processes``) on paths, truth, track."""
+    extra = 1 if watcher else 0
+    return {
+        "/v2x/rsu/csi": 2,
+        "/v2x/cru/csi": 2,
+        "/v2x/rsu/paths": 2 + extra,
+        "/v2x/cru/paths": 2 + extra,
+        "/v2x/truth": 1 + extra,
+        "/v2x/track": 1 + extra,
+    }
 
 
 def _wait_for_subscribers(

@@ -1,0 +1,234 @@
+"""Benchmark of the graph end to end (issue 7), written to bench/results/pipeline.json.
+
+1. Latency per exchange at 10 Hz (real time): from the simulator publishing the exchange's
+   observations to the tracker publishing its track, one process (publishers instrumented)
+   and one process per node (a probe subscriber in this process; DDS on the loopback).
+2. Accelerated mode on simulated time: the whole 101-exchange pass at increasing rate
+   factors; the achieved factor is (simulated span) / (wall time from the first to the last
+   track), "sustained" when every track arrives and the achieved factor is >= 90 % of the
+   requested one.
+3. The wall time of ``v2x-study --runs 100`` (all methods, both identifications, 2 workers).
+
+Run: ``python bench/pipeline.py [--quick]`` (about 4 minutes; --quick skips the study).
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+os.environ.setdefault("ROS_DOMAIN_ID", str(60 + os.getpid() % 30))
+for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import platform  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import threading  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
+
+import numpy as np  # noqa: E402
+from v2x_bringup.pipeline import RunOptions, run_in_process, run_processes  # noqa: E402
+from v2x_msgs_py.conversions import stamp_from_ros  # noqa: E402
+
+from v2x_msgs_py import topics  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+PARAMS = ROOT / "config" / "intersection.yaml"
+OUT = ROOT / "bench" / "results" / "pipeline.json"
+
+
+def _percentiles(values_ms: list[float]) -> dict[str, float]:
+    v = np.asarray(values_ms, dtype=float)
+    if v.size == 0:
+        return {"n": 0}
+    return {
+        "n": int(v.size),
+        "median_ms": float(np.median(v)),
+        "p90_ms": float(np.percentile(v, 90)),
+        "max_ms": float(v.max()),
+    }
+
+
+class _Clock:
+    """Wall times of the first CSI and of the track, per exchange stamp."""
+
+    def __init__(self) -> None:
+        self.csi: dict[int, float] = {}
+        self.track: dict[int, float] = {}
+        self.lock = threading.Lock()
+
+    def mark(self, topic: str, stamp_ns: int) -> None:
+        t = time.perf_counter()
+        with self.lock:
+            if topic == topics.TRACK:
+                self.track.setdefault(stamp_ns, t)
+            else:
+                self.csi.setdefault(stamp_ns, t)
+
+    def latencies_ms(self) -> list[float]:
+        return [1e3 * (self.track[s] - self.csi[s]) for s in sorted(self.track) if s in self.csi]
+
+    def span_s(self) -> float:
+        ts = sorted(self.track.values())
+        return ts[-1] - ts[0] if len(ts) > 1 else float("nan")
+
+
+def _instrument(clock: _Clock) -> Any:
+    def hook(nodes: dict[str, Any]) -> None:
+        for node in nodes.values():
+            for pub in node.publishers:
+                name = pub.topic_name
+                if name in (topics.RSU_CSI, topics.CRU_CSI, topics.TRACK):
+                    original = pub.publish
+
+                    def publish(msg: Any, _orig: Any = original, _name: str = name) -> None:
+                        _orig(msg)  # the time is taken after the publish call returns
+                        clock.mark(_name, stamp_from_ros(msg.header.stamp))
+
+                    pub.publish = publish
+
+    return hook
+
+
+def in_process(rate_factor: float, n: int, work: Path) -> dict[str, Any]:
+    clock = _Clock()
+    bag = work / f"inproc_{rate_factor:g}"
+    opts = RunOptions(PARAMS, bag, rate_factor, seed=1, max_exchanges=n, drain_timeout_s=3.0)
+    t0 = time.perf_counter()
+    counts = run_in_process(opts, on_nodes=_instrument(clock))
+    wall = time.perf_counter() - t0
+    return {
+        "rate_factor": rate_factor,
+        "exchanges": n,
+        "tracks": counts.get(topics.TRACK, 0),
+        "wall_s": wall,
+        "latency": _percentiles(clock.latencies_ms()),
+        "track_span_s": clock.span_s(),
+    }
+
+
+def processes(rate_factor: float, n: int, work: Path) -> dict[str, Any]:
+    """One process per node; a probe in this process timestamps what it receives."""
+    import rclpy
+    from nav_msgs.msg import Odometry
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import Image
+
+    from v2x_msgs_py import qos
+
+    clock = _Clock()
+    context = Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("bench_probe", context=context)
+    for topic, cls in ((topics.RSU_CSI, Image), (topics.CRU_CSI, Image), (topics.TRACK, Odometry)):
+        node.create_subscription(cls, topic, lambda m, t=topic: clock.mark(t, stamp_from_ros(m.header.stamp)), qos.DATA)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    stop = threading.Event()
+
+    def spin() -> None:
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=0.01)
+
+    th = threading.Thread(target=spin, daemon=True)
+    th.start()
+    try:
+        bag = work / f"procs_{rate_factor:g}"
+        t0 = time.perf_counter()
+        counts = run_processes(
+            RunOptions(PARAMS, bag, rate_factor, seed=1, max_exchanges=n, processes=True, drain_timeout_s=3.0)
+        )
+        wall = time.perf_counter() - t0
+    finally:
+        stop.set()
+        th.join()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+    return {
+        "rate_factor": rate_factor,
+        "exchanges": n,
+        "tracks": counts.get(topics.TRACK, 0),
+        "wall_s": wall,
+        "latency": _percentiles(clock.latencies_ms()),
+        "track_span_s": clock.span_s(),
+    }
+
+
+def accelerated(kind: str, factors: list[float], work: Path) -> list[dict[str, Any]]:
+    out = []
+    for f in factors:
+        r = in_process(f, 101, work) if kind == "in-process" else processes(f, 101, work)
+        sim_span_s = 10.0  # 101 exchanges, 100 ms apart
+        achieved = sim_span_s / r["track_span_s"] if r["track_span_s"] > 0 else float("nan")
+        r.update(achieved_factor=achieved, sustained=bool(r["tracks"] >= 100 and achieved >= 0.9 * f))
+        out.append(r)
+        print(
+            f"  {kind:10s} x{f:<6g} achieved x{achieved:6.1f}  tracks {r['tracks']}/101  "
+            f"latency median {r['latency'].get('median_ms', float('nan')):.2f} ms",
+            flush=True,
+        )
+        if not r["sustained"]:
+            break
+    return out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--quick", action="store_true", help="skip the 100-run study")
+    args = parser.parse_args()
+    result: dict[str, Any] = {
+        "benchmark": "pipeline",
+        "python": platform.python_version(),
+        "machine": platform.machine(),
+        "cpus": os.cpu_count(),
+    }
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        print("latency at 10 Hz (real time), 40 exchanges", flush=True)
+        result["latency_10hz_in_process"] = in_process(1.0, 40, work)
+        print("  in-process:", result["latency_10hz_in_process"]["latency"], flush=True)
+        result["latency_10hz_processes"] = processes(1.0, 40, work)
+        print("  processes: ", result["latency_10hz_processes"]["latency"], flush=True)
+        print("accelerated, whole pass", flush=True)
+        result["accelerated_in_process"] = accelerated("in-process", [10.0, 25.0, 50.0, 100.0, 200.0], work)
+        result["accelerated_processes"] = accelerated("processes", [10.0, 25.0, 50.0, 100.0], work)
+        for key in ("accelerated_in_process", "accelerated_processes"):
+            ok = [r["achieved_factor"] for r in result[key] if r["sustained"]]
+            result[f"highest_sustained_{key.split('_', 1)[1]}"] = max(ok) if ok else None
+        if not args.quick:
+            print("v2x-study --runs 100 --workers 2", flush=True)
+            t0 = time.perf_counter()
+            proc = subprocess.run(
+                [
+                    sys.executable,
+                    "-m",
+                    "v2x_bringup.study",
+                    "--runs",
+                    "100",
+                    "--workers",
+                    "2",
+                    "--no-cache",
+                    "--out",
+                    str(work / "study"),
+                ],
+                capture_output=True,
+                text=True,
+            )
+            result["study_100_runs"] = {"wall_s": time.perf_counter() - t0, "returncode": proc.returncode}
+            print(f"  {result['study_100_runs']['wall_s']:.1f} s", flush=True)
+    OUT.parent.mkdir(parents=True, exist_ok=True)
+    OUT.write_text(json.dumps(result, indent=2))
+    print(f"written {OUT}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

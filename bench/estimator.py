@@ -128,52 +128,56 @@ def _case(
 
 
 def _drive(cfg: SystemConfig) -> dict[str, Any]:
-    """UL + DL latency per exchange along the lane: cold, warm (previous) and extrapolated."""
-    est = ChannelEstimator(cfg)
+    """UL + DL latency per exchange along the lane: cold, warm (previous) and extrapolated.
+
+    Each kind is a separate pass over the whole drive (as one node would run), so that the
+    cold starts of one kind do not evict the caches of another.
+    """
     rng = np.random.default_rng(2024)
     ys = np.arange(-70.0, 70.0 + 1e-9, 1.4)
-    timings: dict[str, list[float]] = {"cold": [], "warm": [], "warm_extrapolated": []}
-    cpu_times: dict[str, list[float]] = {k: [] for k in timings}
-    correct: dict[str, list[bool]] = {k: [] for k in timings}
-    last: dict[str, dict[Link, PathSet | None]] = {k: {Link.UL: None, Link.DL: None} for k in timings}
-    older: dict[Link, PathSet | None] = {Link.UL: None, Link.DL: None}
+    drive: list[tuple[tuple[str, ...], dict[Link, Any]]] = []
     for k, y in enumerate(ys):
         kinds = ("los", "ground", "wall") if abs(y) > 38.0 else ("los", "ground")
-        # scene() puts the CRU at y = -distance; y > 0 mirrors the geometry (same angles up to the sign of u_x).
+        # scene() puts the CRU at y = -distance; y > 0 mirrors the geometry (u_x changes sign).
         scene = scenarios.scene(cfg, -y, kinds, stamp_ns=k * 100_000_000)
-        obs = {Link.UL: scenarios.observe(cfg, scene.ul, rng), Link.DL: scenarios.observe(cfg, scene.dl, rng)}
-        for kind in timings:
-            total = 0.0
-            total_cpu = 0.0
+        drive.append(
+            (kinds, {Link.UL: scenarios.observe(cfg, scene.ul, rng), Link.DL: scenarios.observe(cfg, scene.dl, rng)})
+        )
+    out: dict[str, Any] = {"exchanges": len(ys)}
+    for kind in ("cold", "warm", "warm_extrapolated"):
+        est = ChannelEstimator(cfg)
+        last: dict[Link, PathSet | None] = {Link.UL: None, Link.DL: None}
+        older: dict[Link, PathSet | None] = {Link.UL: None, Link.DL: None}
+        wall: list[float] = []
+        cpu: list[float] = []
+        correct: list[bool] = []
+        for kinds, obs in drive:
+            total = total_cpu = 0.0
             ok = True
             for link in (Link.UL, Link.DL):
                 warm: PathSet | None = None
                 if kind == "warm":
-                    warm = last[kind][link]
+                    warm = last[link]
                 elif kind == "warm_extrapolated":
-                    warm = extrapolate(older[link], last[kind][link], obs[link].stamp_ns, bandwidth_hz=cfg.bandwidth_hz)
+                    warm = extrapolate(older[link], last[link], obs[link].stamp_ns, bandwidth_hz=cfg.bandwidth_hz)
                 t0, c0 = time.perf_counter(), time.thread_time()
                 res = est.estimate(obs[link], warm_start=warm)
                 total += time.perf_counter() - t0
                 total_cpu += time.thread_time() - c0
-                if kind == "warm_extrapolated":
-                    older[link] = last[kind][link]
-                last[kind][link] = res.paths
+                older[link], last[link] = last[link], res.paths
                 if link is Link.UL:
                     ok = res.model_order == len(kinds)
-            timings[kind].append(total)
-            cpu_times[kind].append(total_cpu)
-            correct[kind].append(ok)
-    out: dict[str, Any] = {"exchanges": len(ys)}
-    for kind, t in timings.items():
-        ms = np.array(t[1:]) * 1e3  # the first exchange of a warm run is a cold start
-        cpu_ms = np.array(cpu_times[kind][1:]) * 1e3
+            wall.append(total)
+            cpu.append(total_cpu)
+            correct.append(ok)
+        ms = np.array(wall[1:]) * 1e3  # the first exchange of a warm run is a cold start
+        cpu_ms = np.array(cpu[1:]) * 1e3
         out[kind] = {
             "ul_plus_dl_ms_median": float(np.median(ms)),
             "ul_plus_dl_ms_p90": float(np.percentile(ms, 90)),
             "ul_plus_dl_cpu_ms_median": float(np.median(cpu_ms)),
             "ul_plus_dl_cpu_ms_p90": float(np.percentile(cpu_ms, 90)),
-            "ul_order_correct_rate": float(np.mean(correct[kind])),
+            "ul_order_correct_rate": float(np.mean(correct)),
         }
     return out
 

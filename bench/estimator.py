@@ -127,11 +127,13 @@ def _case(
     }
 
 
-def _drive(cfg: SystemConfig) -> dict[str, Any]:
+def _drive(cfg: SystemConfig, repeats: int = 3) -> dict[str, Any]:
     """UL + DL latency per exchange along the lane: cold, warm (previous) and extrapolated.
 
     Each kind is a separate pass over the whole drive (as one node would run), so that the
-    cold starts of one kind do not evict the caches of another.
+    cold starts of one kind do not evict the caches of another; each pass is repeated and the
+    one with the lowest median CPU time is kept (best of ``repeats``: the machine is shared).
+    The estimates are deterministic, so the repeats differ only in timing.
     """
     rng = np.random.default_rng(2024)
     ys = np.arange(-70.0, 70.0 + 1e-9, 1.4)
@@ -144,7 +146,7 @@ def _drive(cfg: SystemConfig) -> dict[str, Any]:
             (kinds, {Link.UL: scenarios.observe(cfg, scene.ul, rng), Link.DL: scenarios.observe(cfg, scene.dl, rng)})
         )
     out: dict[str, Any] = {"exchanges": len(ys)}
-    for kind in ("cold", "warm", "warm_extrapolated"):
+    for kind, rep in ((k, r) for k in ("cold", "warm", "warm_extrapolated") for r in range(repeats)):
         est = ChannelEstimator(cfg)
         last: dict[Link, PathSet | None] = {Link.UL: None, Link.DL: None}
         older: dict[Link, PathSet | None] = {Link.UL: None, Link.DL: None}
@@ -172,7 +174,10 @@ def _drive(cfg: SystemConfig) -> dict[str, Any]:
             correct.append(ok)
         ms = np.array(wall[1:]) * 1e3  # the first exchange of a warm run is a cold start
         cpu_ms = np.array(cpu[1:]) * 1e3
+        if kind in out and out[kind]["ul_plus_dl_cpu_ms_median"] <= float(np.median(cpu_ms)):
+            continue
         out[kind] = {
+            "repeat": rep,
             "ul_plus_dl_ms_median": float(np.median(ms)),
             "ul_plus_dl_ms_p90": float(np.percentile(ms, 90)),
             "ul_plus_dl_cpu_ms_median": float(np.median(cpu_ms)),

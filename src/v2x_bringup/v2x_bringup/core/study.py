@@ -142,7 +142,7 @@ class TrackOutcome:
     fix_cov: FloatArray  # [K, 2, 2]
     fix_range_m: FloatArray  # [K]
     updated: npt.NDArray[np.bool_]  # [K]
-    nis: FloatArray  # [K]
+    nis: FloatArray  # [K] NIS of the 2-dof updates (NaN otherwise)
 
 
 def track_run(cfg: SystemConfig, params: TrackerParams, run: RunEstimates) -> TrackOutcome:
@@ -163,7 +163,7 @@ def track_run(cfg: SystemConfig, params: TrackerParams, run: RunEstimates) -> Tr
         st[k] = step.track.state
         pc[k] = step.track.covariance[:2, :2]
         up[k] = step.track.updated
-        if step.nis is not None:
+        if step.nis is not None and step.nis_dof == 2:  # information-form steps have fewer dof
             ni[k] = step.nis
         if step.fix is not None:
             fx[k] = step.fix.position_m[:2]

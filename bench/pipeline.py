@@ -180,6 +180,67 @@ def accelerated(kind: str, factors: list[float], work: Path) -> list[dict[str, A
     return out
 
 
+def replay(bag: Path, factor: float, work: Path) -> dict[str, Any]:
+    """Accelerated replay: player_node plays the recorded paths of a run at ``factor`` x real
+    time through a fresh tracker_node into a recorder (one process, one executor)."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from v2x_bringup.player import PlayerNode
+    from v2x_bringup.recorder import RecorderNode
+    from v2x_tracker.node import TrackerNode
+
+    clock = _Clock()
+    context = Context()
+    rclpy.init(context=context)
+    executor = SingleThreadedExecutor(context=context)
+    out_bag = work / f"replay_{factor:g}"
+    rec = RecorderNode(
+        context=context,
+        parameter_overrides=[
+            Parameter("bag_path", value=str(out_bag)),
+            Parameter("topics", value=[topics.TRACK, topics.FIX]),
+        ],
+    )
+    trk = TrackerNode(context=context, cli_args=["--ros-args", "--params-file", str(PARAMS)])
+    player = PlayerNode(
+        context=context,
+        parameter_overrides=[
+            Parameter("bag_path", value=str(bag)),
+            Parameter("topics", value=[topics.RSU_PATHS, topics.CRU_PATHS]),
+            Parameter("rate_factor", value=float(factor)),
+            Parameter("publish_clock", value=False),
+            Parameter("delay_s", value=1.0),
+            Parameter("tick_period_s", value=0.0005),
+        ],
+    )
+    nodes = [rec, trk, player]
+    for n in nodes:
+        executor.add_node(n)
+    _instrument(clock)({"tracker": trk})
+    t_end = time.monotonic() + 120
+    while time.monotonic() < t_end and not (player.finished and rec.counts.get(topics.TRACK, 0) >= 100):
+        executor.spin_once(timeout_sec=0.001)
+    if player.finished:
+        t_drain = time.monotonic() + 2.0
+        while time.monotonic() < t_drain and rec.counts.get(topics.TRACK, 0) < 101:
+            executor.spin_once(timeout_sec=0.01)
+    counts = rec.close()
+    for n in nodes:
+        executor.remove_node(n)
+        n.destroy_node()
+    executor.shutdown()
+    rclpy.shutdown(context=context)
+    achieved = 10.0 / clock.span_s() if clock.span_s() > 0 else float("nan")
+    return {
+        "rate_factor": factor,
+        "tracks": counts.get(topics.TRACK, 0),
+        "achieved_factor": achieved,
+        "sustained": bool(counts.get(topics.TRACK, 0) >= 100 and achieved >= 0.9 * factor),
+    }
+
+
 def main() -> int:
     parser = argparse.ArgumentParser()
     parser.add_argument("--quick", action="store_true", help="skip the 100-run study")
@@ -200,6 +261,15 @@ def main() -> int:
         print("accelerated, whole pass", flush=True)
         result["accelerated_in_process"] = accelerated("in-process", [10.0, 25.0, 50.0, 100.0, 200.0], work)
         result["accelerated_processes"] = accelerated("processes", [10.0, 25.0, 50.0, 100.0], work)
+        print("accelerated replay of recorded paths through a fresh tracker", flush=True)
+        source = work / "inproc_10"
+        result["replay_paths_through_tracker"] = []
+        for f in (10.0, 25.0, 50.0, 100.0):
+            r = replay(source, f, work)
+            result["replay_paths_through_tracker"].append(r)
+            print(f"  replay x{f:<6g} achieved x{r['achieved_factor']:6.1f} tracks {r['tracks']}", flush=True)
+        ok = [r["achieved_factor"] for r in result["replay_paths_through_tracker"] if r["sustained"]]
+        result["highest_sustained_replay"] = max(ok) if ok else None
         for key in ("accelerated_in_process", "accelerated_processes"):
             ok = [r["achieved_factor"] for r in result[key] if r["sustained"]]
             result[f"highest_sustained_{key.split('_', 1)[1]}"] = max(ok) if ok else None

@@ -37,6 +37,7 @@ def test_short_pass_records_and_scores(tmp_path: Path, processes: bool) -> None:
     bag = tmp_path / "run"
     opts = RunOptions(PARAMS, bag, rate_factor=5.0, seed=3, max_exchanges=N, processes=processes)
     opts.extra["tracker"] = study_prior_params(opts)  # a state from the first exchange on
+    opts.extra["tracker"]["pairing_timeout_s"] = 20.0  # a loaded CI machine must not split pairs
     counts = run_processes(opts) if processes else run_in_process(opts)
     for topic in (topics.RSU_CSI, topics.CRU_CSI, topics.TRUTH, topics.RSU_PATHS, topics.CRU_PATHS, topics.TRACK):
         assert counts.get(topic, 0) == N, (topic, counts)
@@ -84,6 +85,7 @@ def test_batch_and_graph_give_identical_fixes_and_tracks(tmp_path: Path) -> None
     bag = tmp_path / "same"
     opts = RunOptions(PARAMS, bag, rate_factor=5.0, seed=seed, max_exchanges=n)
     opts.extra["tracker"] = study_prior_params(opts)
+    opts.extra["tracker"]["pairing_timeout_s"] = 20.0
     run_in_process(opts)
     batch = pass1(scene, StudyConfig(runs=1, seed=seed, max_exchanges=n), 0, trace_trajectory(scene))
     ref = batch["eeclb-los/gated"]

@@ -39,7 +39,10 @@ def _cli(name: str) -> list[str]:
 
 def test_replayed_observations_give_identical_paths_and_tracks(tmp_path: Path) -> None:
     original = tmp_path / "original"
-    run_in_process(RunOptions(PARAMS, original, rate_factor=5.0, seed=5, max_exchanges=N))
+    # A generous pairing timeout: on a loaded machine no exchange is split into two halves.
+    opts = RunOptions(PARAMS, original, rate_factor=5.0, seed=5, max_exchanges=N)
+    opts.extra["tracker"] = {"pairing_timeout_s": 20.0}
+    run_in_process(opts)
 
     replay = tmp_path / "replay"
     context = Context()
@@ -54,7 +57,9 @@ def test_replayed_observations_give_identical_paths_and_tracks(tmp_path: Path) -
                 Parameter("topics", value=[topics.RSU_PATHS, topics.CRU_PATHS, topics.FIX, topics.TRACK]),
             ],
         )
-        trk = TrackerNode(context=context, cli_args=_cli("tracker"))
+        trk = TrackerNode(
+            context=context, cli_args=_cli("tracker"), parameter_overrides=[Parameter("pairing_timeout_s", value=20.0)]
+        )
         ul = EstimatorNode(context=context, cli_args=_cli("estimator_ul"))
         dl = EstimatorNode(context=context, cli_args=_cli("estimator_dl"))
         player = PlayerNode(

@@ -39,8 +39,9 @@ GRAPH: dict[str, tuple[str, str, tuple[str, ...]]] = {
     "tracker": ("v2x_tracker", "tracker_node", ()),
     "recorder": ("v2x_bringup", "recorder_node", ()),
 }
-#: Parameters the harness sets on top of the parameter file (they win over it).
 DEFAULT_PARAMS = Path("config/intersection.yaml")
+#: A run is complete when every exchange has both links' paths, the truth and a track.
+DONE_TOPICS = ("/v2x/rsu/paths", "/v2x/cru/paths", "/v2x/truth", "/v2x/track")
 
 
 @dataclass
@@ -169,7 +170,7 @@ def run_in_process(
         while context.ok():
             executor.spin_once(timeout_sec=0.01)
             c = recorder.counts
-            if c.get(topics.TRACK, 0) >= n_expected and c.get(topics.TRUTH, 0) >= n_expected:
+            if all(c.get(t, 0) >= n_expected for t in DONE_TOPICS):
                 break
             if sim.finished and t_done is None:
                 t_done = time.monotonic()
@@ -228,14 +229,19 @@ def run_processes(opts: RunOptions, *, stop_after_s: float | None = None) -> dic
     context = Context()
     rclpy.init(context=context)
     watcher = Node("pipeline_watch", context=context)
-    seen = {"track": 0, "truth": 0, "paths": 0}
+    seen = {"track": 0, "truth": 0, "paths": 0, topics.RSU_PATHS: 0, topics.CRU_PATHS: 0}
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import PointCloud2
 
+    def on_paths(topic: str) -> Callable[[Any], None]:
+        def callback(_msg: Any) -> None:
+            seen["paths"] += 1
+            seen[topic] += 1
+
+        return callback
+
     for topic in (topics.RSU_PATHS, topics.CRU_PATHS):
-        watcher.create_subscription(
-            PointCloud2, topic, lambda _m: seen.__setitem__("paths", seen["paths"] + 1), qos.DATA
-        )
+        watcher.create_subscription(PointCloud2, topic, on_paths(topic), qos.DATA)
 
     watcher.create_subscription(
         Odometry, topics.TRACK, lambda _m: seen.__setitem__("track", seen["track"] + 1), qos.DATA
@@ -264,7 +270,7 @@ def run_processes(opts: RunOptions, *, stop_after_s: float | None = None) -> dic
         t_last_change, last = time.monotonic(), (-1, -1, -1)
         while True:
             executor.spin_once(timeout_sec=0.05)
-            if seen["track"] >= n_expected:
+            if min(seen["track"], seen[topics.RSU_PATHS], seen[topics.CRU_PATHS]) >= n_expected:
                 break
             now = (seen["track"], seen["truth"], seen["paths"])
             if now != last:

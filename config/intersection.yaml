@@ -14,6 +14,7 @@ channel_sim:
     max_order: 2
     start_delay_s: 1.0             # wait for subscribers before exchange 0 [s]
     max_exchanges: 0               # 0 = the whole trajectory
+    wait_for_subscribers: 0        # >0: hold exchange 0 until each CSI topic has this many matched readers
     start_stamp_ns: 0              # 0 = 1_000_000_000 (t = 1 s)
     clock_bias_std_s: 1.0e-7
     clock_bias_walk_std_s: 1.0e-9

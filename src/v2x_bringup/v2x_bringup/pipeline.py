@@ -58,7 +58,10 @@ class RunOptions:
 
     def overrides(self) -> dict[str, dict[str, Any]]:
         """Per-node parameters set by the harness (they beat the parameter file)."""
-        sim: dict[str, Any] = {"loop": False}
+        # The simulator waits until its own publishers have matched the estimator and the
+        # recorder on each CSI topic (and the recorder on the truth): graph-level subscription
+        # counts do not prove that discovery has completed between two processes.
+        sim: dict[str, Any] = {"loop": False, "wait_for_subscribers": 2}
         if self.rate_factor > 1.0:
             sim.update(use_sim_clock=True, rate_factor=float(self.rate_factor))
         elif self.rate_factor > 0:

@@ -111,6 +111,15 @@ _PARAMS: dict[str, tuple[Any, int, str, tuple[float, float] | None, bool]] = {
         (0.0, 3600.0),
         False,
     ),
+    "wait_for_subscribers": (
+        0,
+        ParameterType.PARAMETER_INTEGER,
+        "before the first exchange, also wait until each CSI publisher has this many matched "
+        "subscriptions and the truth publisher at least one (0 = do not wait; a harness that "
+        "knows its graph sets it, so that nothing published before discovery completes is lost) [-]",
+        (0, 1000),
+        False,
+    ),
     "max_exchanges": (
         0,
         ParameterType.PARAMETER_INTEGER,
@@ -244,8 +253,21 @@ class ChannelSimNode(Node):
         )
 
     # ------------------------------------------------------------------ publication
+    def _matched(self) -> bool:
+        """True once the publishers have matched the subscriptions the harness announced."""
+        n = int(self._p["wait_for_subscribers"])
+        if n <= 0 or self.published > 0:
+            return True
+        return (
+            self._pub_ul.get_subscription_count() >= n
+            and self._pub_dl.get_subscription_count() >= n
+            and self._pub_truth.get_subscription_count() >= 1
+        )
+
     def _tick(self) -> None:
         if self.finished or time.monotonic() - self._t_start < float(self._p["start_delay_s"]):
+            return
+        if not self._matched():
             return
         n = self._sim.n_exchanges
         k = self.published - self._lap * n

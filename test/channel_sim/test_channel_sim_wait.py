@@ -13,8 +13,8 @@ def test_simulator_waits_for_matched_subscriptions(ros_context: Any) -> None:
     from rclpy.node import Node
     from rclpy.parameter import Parameter
     from sensor_msgs.msg import Image
-
     from v2x_channel_sim.node import ChannelSimNode
+
     from v2x_msgs_py import conversions, qos
 
     sim = ChannelSimNode(

@@ -33,6 +33,7 @@ from v2x_msgs_py.types import ChannelObservation, Link, PathSet, SystemConfig
 
 from ..errors import EstimatorError
 from . import cpd, delay, periodogram
+from .alias import resolve_aliases
 from .glrt import GroundModel, OrderSettings, cell_distance, grow, prune, reseed_bounces
 from .noise import estimate_noise_variance
 from .separable import Fit, Geometry, evaluate, from_azel, normalise_theta, polish, to_azel
@@ -56,7 +57,9 @@ class EstimatorParams:
     images (image method); rsu_height_m / cru_height_m: heights of the RSU reference point and
     of the CRU antenna above the ground plane [m]; ground_z_m: map z of the ground plane [m]
     (the image method only uses the heights relative to it); split_delay_s: offset of the DL
-    split proposal [s]; cpd_rank_factor: noise-edge factor of the starting rank.
+    split proposal [s]; cpd_rank_factor: noise-edge factor of the starting rank;
+    endfire_mirror: also polish from the mirrored endfire side of near-endfire UL paths
+    (``core.alias.mirror_candidates``; off: measured no gain on the lane, tens of ms).
     """
 
     mode: str = "ml"
@@ -77,6 +80,7 @@ class EstimatorParams:
     cpd_rank_factor: float = 2.0
     cell_merge: float = 0.7
     estimate_noise: bool = False
+    endfire_mirror: bool = False
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -107,7 +111,7 @@ class EstimatorParams:
             raise EstimatorError(f"rsu_height_m={self.rsu_height_m!r} must be above the ground plane")
         if self.cru_height_m <= 0:
             raise EstimatorError(f"cru_height_m={self.cru_height_m!r} must be above the ground plane")
-        for name in ("seed_ground_bounce", "estimate_noise"):
+        for name in ("seed_ground_bounce", "estimate_noise", "endfire_mirror"):
             if not isinstance(getattr(self, name), bool):
                 raise EstimatorError(f"{name}={getattr(self, name)!r} must be a bool")
 
@@ -167,6 +171,10 @@ class ChannelEstimator:
         self, obs: ChannelObservation, s2: float, fit: Fit, n_iter: int, converged: bool, warm: bool
     ) -> EstimationResult:
         geom = self._geom[obs.link]
+        if self.params.mode == "ml":  # endfire aliases of the final ML fit (core.alias)
+            ymat = obs.data.reshape(geom.n_spatial, geom.n_subcarriers)
+            fit, n_alias = resolve_aliases(ymat, fit, geom, s2, self._settings, mirror=self.params.endfire_mirror)
+            n_iter += n_alias
         theta = normalise_theta(fit.theta, geom)
         order = np.argsort(theta[:, 0], kind="stable")
         theta, gains = theta[order], fit.gains[order]

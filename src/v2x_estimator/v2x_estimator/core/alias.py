@@ -17,15 +17,16 @@ phase per element from u by only 2 pi (1 - |u|):
   (|el| > 30 deg: a path from below near the foot of the RSU, |y| < ~15 m on the default lane,
   has a near-alias from above). It is handled by the same test.
 
-Two steps, both cheap and only for paths near an edge:
+Two steps, only for paths near an edge (step 1 is optional, ``EstimatorParams.endfire_mirror``:
+it costs a joint polish per flagged path; step 2 a few cost evaluations):
 
 1. :func:`mirror_candidates`: for every path past the threshold on an axis, the mirrored start
    (that cosine -> -u, the other cosine re-optimised over its visible range on a grid with the
    gains re-solved by least squares, and the path's ground-image partner, if any, moved with
    it by the image method) is polished jointly with all paths by ``separable.polish`` (the
    estimator's ML polish), and the fit with the lower ML cost is kept.
-2. :func:`visible_representative`: a path the polish left outside the visible disk (noise, or
-   the bias of an unresolved ground bounce) has no physical direction; it is reported at the
+2. :func:`visible_representative`: a path the polish left outside the visible disk (noise, made
+   large by an unresolved ground bounce) has no physical direction; it is reported at the
    visible-disk point (projection of itself or of one of its aliases) with the lowest
    cost, the other paths fixed and the gains re-solved. Without this step the sign of such a
    path's azimuth is decided by which side of u_x = +-1 its phase happens to fall.
@@ -34,8 +35,9 @@ The ML polish itself works on the periodic phases (``separable.normalise_theta``
 stopped at an edge: a start on the wrong endfire side walks across u_x = +-1 to the right one
 whenever the likelihood prefers it. Measured on the ray-traced lane (docs/estimator.md,
 "Endfire aliases"), the wrong-sign LoS estimates at the lane ends are not a basin the polish
-cannot leave: they are fits of the unresolved LoS + ground-bounce pair whose cost is within a
-few sigma^2 of the true parameters', i.e. the data do not tell the sides apart there.
+cannot leave: they are fits of the unresolved LoS + ground-bounce pair whose cost is at most
+a few sigma^2 above (mostly below) the true parameters', i.e. the free pair does not tell the
+sides apart there (the image-constrained pair does; see the docs).
 """
 
 from __future__ import annotations

@@ -38,6 +38,7 @@ from rcl_interfaces.msg import (
     ParameterDescriptor,
     ParameterType,
 )
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
@@ -466,19 +467,26 @@ def main(args: Sequence[str] | None = None) -> None:
         sys.exit(2)
     # rclpy's handlers shut the context down on SIGINT; do the same on SIGTERM explicitly so
     # that spin returns and the bag is finished whatever rclpy's signal options are.
+    # SIGTERM only sets a flag: the loop below then stops between two callbacks, so a message
+    # being written is never cut (shutting the context down from the handler raced with the
+    # executor creating its next wait set).
     previous = signal.getsignal(signal.SIGTERM)
+    stop = {"term": False}
 
     def on_term(signum: int, frame: Any) -> None:
-        if rclpy.ok():
-            rclpy.try_shutdown()
+        stop["term"] = True
 
     signal.signal(signal.SIGTERM, on_term)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
-        executor.spin()
+        while rclpy.ok() and not stop["term"]:
+            executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RCLError:
+        if rclpy.ok():  # a genuine failure, not the context going away under SIGINT
+            raise
     finally:
         signal.signal(signal.SIGTERM, previous)
         counts = node.close()

@@ -46,6 +46,7 @@ import math
 
 import numpy as np
 import numpy.typing as npt
+from v2x_msgs_py.core.model import mirror_alias_threshold
 from v2x_msgs_py.types import Link
 
 from .glrt import OrderSettings, cell_distance, ground_image
@@ -62,17 +63,9 @@ _INSIDE = 1.0 - 1e-12
 
 
 def alias_threshold(n_elements: int, kd_rad: float = math.pi) -> float:
-    """|u| beyond which u and its mirror -u are within one Rayleigh cell of an axis of
-    ``n_elements`` elements at phase step ``kd_rad`` per unit cosine. With the grating period
-    P = 2 pi / kd, the mirror is P - 2 |u| away from u modulo P, and one Rayleigh cell is P / N,
-    so the threshold is P / 2 (1 - 1/N): 1 - 1/N at lambda/2 (P = 2). Returns inf when it is not
-    inside the visible range |u| < 1 (spacing enough below lambda/2: no near-alias)."""
-    if n_elements < 2:
-        return math.inf  # one element: no phase, no direction, nothing to alias
-    period = 2.0 * math.pi / kd_rad  # grating period of the cosine
-    # mirror at -u differs by period - 2|u| (mod period); need it < period / N.
-    thr = 0.5 * period * (1.0 - 1.0 / n_elements)
-    return thr if thr < 1.0 else math.inf
+    """|u| beyond which u and its mirror -u are within one Rayleigh cell (the shared
+    :func:`v2x_msgs_py.core.model.mirror_alias_threshold`: 1 - 1/N at lambda/2)."""
+    return mirror_alias_threshold(n_elements, kd_rad)
 
 
 def _partner(theta: FloatArray, i: int, geom: Geometry, settings: OrderSettings) -> int | None:

@@ -31,6 +31,20 @@ PARAMS_UL: tuple[str, ...] = ("delay_s", "azimuth_rad", "elevation_rad", "gain_r
 PARAMS_DL: tuple[str, ...] = ("delay_s", "gain_re", "gain_im")
 
 
+def mirror_alias_threshold(n_elements: int, kd_rad: float = np.pi) -> float:
+    """|u| beyond which a direction cosine u and its mirror -u are within one Rayleigh cell on
+    an axis of ``n_elements`` elements with phase step ``kd_rad`` per unit cosine (2 pi d /
+    lambda; pi at lambda/2). With the grating period P = 2 pi / kd the mirror lies P - 2|u|
+    away modulo P and a Rayleigh cell is P / N, so the threshold is P/2 (1 - 1/N): 1 - 1/N at
+    lambda/2. inf when it falls outside the visible range |u| < 1 (no near-alias).
+    """
+    if n_elements < 2:
+        return float("inf")  # one element: no phase, no direction, nothing to alias
+    period = 2.0 * np.pi / kd_rad
+    thr = 0.5 * period * (1.0 - 1.0 / n_elements)
+    return float(thr) if thr < 1.0 else float("inf")
+
+
 def params_per_path(link: Link) -> int:
     return len(PARAMS_UL) if Link(link) is Link.UL else len(PARAMS_DL)
 

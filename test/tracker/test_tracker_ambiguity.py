@@ -4,7 +4,6 @@ alias of the array (steering vectors within one Rayleigh cell), while a broadsid
 from __future__ import annotations
 
 import numpy as np
-
 from v2x_msgs_py.core import model
 from v2x_msgs_py.types import Link, PathSet, SystemConfig
 from v2x_tracker.core.ambiguity import endfire_mirror, near_endfire

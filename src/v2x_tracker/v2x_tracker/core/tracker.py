@@ -38,9 +38,10 @@ counted. The same inputs give bit-identical outputs (no randomness, no clock).
 
 from __future__ import annotations
 
+import cmath
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -53,6 +54,7 @@ from .fix import position_fix
 from .identify import DEFAULT_GATE_FLOOR_STD, Identification, identify_los
 
 FloatArray = npt.NDArray[np.float64]
+_T = TypeVar("_T")
 
 IDENTIFICATIONS = ("earliest", "gated")
 COVARIANCE_MODES = ("eeclb-los", "eeclb-nlos", "fixed", "per-exchange", "snapshot", "dead-reckoning")
@@ -229,10 +231,59 @@ class TrackStep:
         return self.skipped_reason == ""
 
 
+def _trusted(cls: type[_T], **values: Any) -> _T:
+    """An instance of the frozen dataclass ``cls`` from values that are already valid, without
+    running its ``__init__``/``__post_init__`` (the hot path of :meth:`Tracker.step`, for
+    results the tracker computed itself; the public constructors keep validating external
+    input). The caller guarantees what ``__post_init__`` would check: arrays of the right shape
+    and dtype, owned, read-only, finite, and symmetric where required; every field is given."""
+    obj = object.__new__(cls)
+    obj.__dict__.update(values)
+    return obj
+
+
+def _frozen(arr: FloatArray) -> FloatArray:
+    """A read-only float64 copy (what the shared types store)."""
+    out = np.array(arr, dtype=np.float64)
+    out.setflags(write=False)
+    return out
+
+
+def _all_finite(*arrays: FloatArray) -> bool:
+    """Every entry finite: a finite sum implies finite entries (a non-finite or overflowing sum
+    sends the caller to the validating constructor, which decides)."""
+    return all(math.isfinite(float(a.sum())) for a in arrays)
+
+
+def _track_estimate(stamp_ns: int, m: FloatArray, p: FloatArray, height_m: float, updated: bool) -> TrackEstimate:
+    """TrackEstimate of the tracker's own (m, P): P is exactly symmetric by construction
+    (every producer symmetrises it, 0.5 (P + P^T)); finiteness is checked, and anything
+    unusual goes through the validating constructor (which raises as before)."""
+    if m.shape == (4,) and p.shape == (4, 4) and _all_finite(m, p):
+        return _trusted(TrackEstimate, stamp_ns=stamp_ns, state=_frozen(m), covariance=_frozen(p),
+                        height_m=float(height_m), updated=updated)
+    return TrackEstimate(stamp_ns, m, p, height_m, updated)
+
+
+def _position_fix(stamp_ns: int, position_m: FloatArray, cov_m2: FloatArray, dl_index: int, ul_index: int,
+                  label: str) -> PositionFix:
+    """PositionFix of the tracker's own fix and R_k (R_k symmetric by construction: the EECLB
+    builds it from one off-diagonal value, the fixed / per-exchange R were symmetrised by
+    TrackerParams); non-finite values go through the validating constructor."""
+    if _all_finite(position_m, cov_m2) and np.array_equal(cov_m2, cov_m2.T):
+        return _trusted(PositionFix, stamp_ns=stamp_ns, position_m=_frozen(position_m), covariance_m2=_frozen(cov_m2),
+                        dl_index=dl_index, ul_index=ul_index, covariance_mode=label)
+    return PositionFix(stamp_ns, position_m, cov_m2, dl_index, ul_index, label)
+
+
 def _drop_nonfinite(paths: PathSet | None) -> tuple[PathSet | None, int, npt.NDArray[np.intp] | None]:
     """(finite paths, number dropped, original index of each kept path or None if none dropped)."""
     if paths is None:
         return None, 0, None
+    # Fast path: finite sums mean finite entries (the common case, no NaN path).
+    if (math.isfinite(float(paths.delay_s.sum()) + float(paths.azimuth_rad.sum()) + float(paths.elevation_rad.sum()))
+            and cmath.isfinite(complex(paths.gain.sum()))):
+        return paths, 0, None
     mask = paths.finite_mask()
     n_bad = int(mask.shape[0] - np.count_nonzero(mask))
     if n_bad == 0:
@@ -365,7 +416,7 @@ class Tracker:
             # Map the original (pre-drop) indices back for the published fix.
             dl_idx = ident.dl_index if dl_keep is None else int(dl_keep[ident.dl_index])
             ul_idx = ident.ul_index if ul_keep is None else int(ul_keep[ident.ul_index])
-            fix = PositionFix(stamp_ns, np.array([fix3[0], fix3[1], h]), r_k, dl_idx, ul_idx, label)
+            fix = _position_fix(stamp_ns, np.array([fix3[0], fix3[1], h]), r_k, dl_idx, ul_idx, label)
 
         usable = fix is not None and (eeclb_res is None or eeclb_res.well_posed)
         new_m, new_p = (predicted if predicted is not None else (None, None))
@@ -427,7 +478,7 @@ class Tracker:
 
         track: TrackEstimate | None = None
         if new_m is not None and new_p is not None:
-            track = TrackEstimate(stamp_ns, new_m, new_p, h, updated)
+            track = _track_estimate(stamp_ns, new_m, new_p, h, updated)
         elif not reason:
             reason = "no state yet (first-fix prior)"
         if new_m is None and reason and "first-fix" not in reason:
@@ -435,10 +486,13 @@ class Tracker:
 
         # Commit (nothing above changed the tracker).
         self._stamp = stamp_ns
-        if new_m is not None and new_p is not None:
+        if track is not None:  # its arrays are read-only copies of (new_m, new_p)
+            self._m, self._p = track.state, track.covariance
+        elif new_m is not None and new_p is not None:
             self._m, self._p = np.array(new_m), np.array(new_p)
         self._prev_fix = new_prev_fix
-        return TrackStep(
+        return _trusted(
+            TrackStep,
             stamp_ns=stamp_ns,
             fix=fix,
             track=track,
@@ -456,6 +510,7 @@ class Tracker:
             update_form=form,
             information_m2inv=info,
             nis_dof=dof if nis is not None else None,
+            extra={},
         )
 
 

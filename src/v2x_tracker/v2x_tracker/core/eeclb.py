@@ -71,6 +71,7 @@ from v2x_msgs_py.core.constants import SPEED_OF_LIGHT_MPS
 from v2x_msgs_py.types import Link, PathSet, SystemConfig
 
 from ..errors import TrackerError
+from ._trusted import trusted
 from .fix import rsu_rotation
 
 FloatArray = npt.NDArray[np.float64]
@@ -132,6 +133,16 @@ def _index_sums(n_len: int) -> FloatArray:
 @lru_cache(maxsize=64)
 def _index_range(n_len: int) -> FloatArray:
     out = np.arange(n_len, dtype=np.float64)
+    out.setflags(write=False)
+    return out
+
+
+@lru_cache(maxsize=16)
+def _dl_array_moments(n_paths: int) -> ComplexArray:
+    """The z and x moments of the DL, which has no array (one element, index 0): 1 for the
+    power 0, 0 otherwise, for every pair; exactly _axis_moments(zeros(P), 1) (read-only, cached)."""
+    out = np.zeros((n_paths, n_paths, 3), dtype=np.complex128)
+    out[:, :, 0] = 1.0
     out.setflags(write=False)
     return out
 
@@ -215,8 +226,7 @@ def fisher_information(
     # steering_x, delay_response); the tests compare the result with model.fisher_information.
     mk = _axis_moments(-2.0 * np.pi * cfg.subcarrier_spacing_hz * tau, cfg.n_subcarriers)
     if link is Link.DL:
-        zero = np.zeros(tau.shape[0])
-        mz = mx = _axis_moments(zero, 1)
+        mz = mx = _dl_array_moments(tau.shape[0])
     else:
         k0 = 2.0 * np.pi / cfg.wavelength_m
         mz = _axis_moments(k0 * cfg.d_z_m * np.sin(el), cfg.n_z)
@@ -293,8 +303,8 @@ def resolution_cell(paths: PathSet, index: int, cfg: SystemConfig) -> npt.NDArra
         uz = (2.0 * cfg.d_z_m / cfg.wavelength_m) * np.sin(paths.elevation_rad)
         inside &= np.abs(ux - ux[index]) < 2.0 / cfg.n_x
         inside &= np.abs(uz - uz[index]) < 2.0 / cfg.n_z
-    others = [int(i) for i in np.flatnonzero(inside) if i != index]
-    return np.array([index, *others], dtype=np.intp)
+    inside[index] = False
+    return np.concatenate((np.array([index], dtype=np.intp), np.flatnonzero(inside)))
 
 
 def _schur(fim: FloatArray, n_keep: int) -> FloatArray:
@@ -602,7 +612,9 @@ def eeclb_detail(
             cov = np.array([[r00, r01], [r01, r11]])
             det = r00 * r11 - r01 * r01
             info = np.array([[r11 / det, -r01 / det], [-r01 / det, r00 / det]])
-            return EeclbResult(cov, cov3, f_eta, True, note, n_dl, n_ul, info, False, on_boundary)
+            return trusted(EeclbResult, covariance_m2=cov, fix_covariance_m2=cov3, channel_fim=f_eta, well_posed=True,
+                           reason=note, n_dl_in_cell=n_dl, n_ul_in_cell=n_ul, information_m2inv=info,
+                           information_form=False, angles_from_prediction=on_boundary)
 
     # Information route (docstring): Y without inverting an ill-conditioned matrix.
     try:

@@ -43,6 +43,7 @@ from v2x_msgs_py.core.constants import SPEED_OF_LIGHT_MPS
 from v2x_msgs_py.types import PathSet, SystemConfig
 
 from ..errors import TrackerError
+from ._trusted import trusted
 from .fix import rsu_rotation
 
 FloatArray = npt.NDArray[np.float64]
@@ -182,12 +183,15 @@ def identify_los(
                                   method, q_pred, beta)
         cost = np.where(inside, np.abs(rng - q_pred[0]), np.inf)
         i_c, j_c = divmod(int(np.argmin(cost)), n_ul)
-        return Identification(i_c, j_c, n_cand, float(d2[i_c, j_c]), True,
-                              f"gated: nearest predicted range among {n_cand} in gate", method, q_pred, beta)
+        return trusted(Identification, dl_index=i_c, ul_index=j_c, n_candidates=n_cand, gate_d2=float(d2[i_c, j_c]),
+                       in_gate=True, reason=f"gated: nearest predicted range among {n_cand} in gate", method=method,
+                       predicted_q=q_pred, threshold=beta)
 
     i = int(np.argmin(dl.delay_s))
     j = int(np.argmin(ul.delay_s))
     if d2 is None:
         reason = "earliest" if method == "earliest" else "earliest (gated without a prediction)"
         return Identification(i, j, 0, math.nan, False, reason, method, None, beta)
-    return Identification(i, j, n_cand, float(d2[i, j]), bool(d2[i, j] <= beta), "earliest", method, q_pred, beta)
+    d2_ij = float(d2[i, j])
+    return trusted(Identification, dl_index=i, ul_index=j, n_candidates=n_cand, gate_d2=d2_ij, in_gate=d2_ij <= beta,
+                   reason="earliest", method=method, predicted_q=q_pred, threshold=beta)

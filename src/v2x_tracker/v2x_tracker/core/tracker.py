@@ -38,10 +38,9 @@ counted. The same inputs give bit-identical outputs (no randomness, no clock).
 
 from __future__ import annotations
 
-import cmath
 import math
 from dataclasses import dataclass, field
-from typing import Any, TypeVar
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -49,12 +48,12 @@ from v2x_msgs_py.types import Link, PathSet, PositionFix, SystemConfig, TrackEst
 
 from ..errors import StampError, TrackerError
 from . import kalman
+from ._trusted import all_finite, frozen, trusted
 from .eeclb import SINGULAR_COVARIANCE_M2, EeclbMode, EeclbResult, eeclb_detail
 from .fix import position_fix
 from .identify import DEFAULT_GATE_FLOOR_STD, Identification, identify_los
 
 FloatArray = npt.NDArray[np.float64]
-_T = TypeVar("_T")
 
 IDENTIFICATIONS = ("earliest", "gated")
 COVARIANCE_MODES = ("eeclb-los", "eeclb-nlos", "fixed", "per-exchange", "snapshot", "dead-reckoning")
@@ -231,36 +230,12 @@ class TrackStep:
         return self.skipped_reason == ""
 
 
-def _trusted(cls: type[_T], **values: Any) -> _T:
-    """An instance of the frozen dataclass ``cls`` from values that are already valid, without
-    running its ``__init__``/``__post_init__`` (the hot path of :meth:`Tracker.step`, for
-    results the tracker computed itself; the public constructors keep validating external
-    input). The caller guarantees what ``__post_init__`` would check: arrays of the right shape
-    and dtype, owned, read-only, finite, and symmetric where required; every field is given."""
-    obj = object.__new__(cls)
-    obj.__dict__.update(values)
-    return obj
-
-
-def _frozen(arr: FloatArray) -> FloatArray:
-    """A read-only float64 copy (what the shared types store)."""
-    out = np.array(arr, dtype=np.float64)
-    out.setflags(write=False)
-    return out
-
-
-def _all_finite(*arrays: FloatArray) -> bool:
-    """Every entry finite: a finite sum implies finite entries (a non-finite or overflowing sum
-    sends the caller to the validating constructor, which decides)."""
-    return all(math.isfinite(float(a.sum())) for a in arrays)
-
-
 def _track_estimate(stamp_ns: int, m: FloatArray, p: FloatArray, height_m: float, updated: bool) -> TrackEstimate:
     """TrackEstimate of the tracker's own (m, P): P is exactly symmetric by construction
     (every producer symmetrises it, 0.5 (P + P^T)); finiteness is checked, and anything
     unusual goes through the validating constructor (which raises as before)."""
-    if m.shape == (4,) and p.shape == (4, 4) and _all_finite(m, p):
-        return _trusted(TrackEstimate, stamp_ns=stamp_ns, state=_frozen(m), covariance=_frozen(p),
+    if m.shape == (4,) and p.shape == (4, 4) and all_finite(m, p):
+        return trusted(TrackEstimate, stamp_ns=stamp_ns, state=frozen(m), covariance=frozen(p),
                         height_m=float(height_m), updated=updated)
     return TrackEstimate(stamp_ns, m, p, height_m, updated)
 
@@ -270,8 +245,8 @@ def _position_fix(stamp_ns: int, position_m: FloatArray, cov_m2: FloatArray, dl_
     """PositionFix of the tracker's own fix and R_k (R_k symmetric by construction: the EECLB
     builds it from one off-diagonal value, the fixed / per-exchange R were symmetrised by
     TrackerParams); non-finite values go through the validating constructor."""
-    if _all_finite(position_m, cov_m2) and np.array_equal(cov_m2, cov_m2.T):
-        return _trusted(PositionFix, stamp_ns=stamp_ns, position_m=_frozen(position_m), covariance_m2=_frozen(cov_m2),
+    if all_finite(position_m, cov_m2) and np.array_equal(cov_m2, cov_m2.T):
+        return trusted(PositionFix, stamp_ns=stamp_ns, position_m=frozen(position_m), covariance_m2=frozen(cov_m2),
                         dl_index=dl_index, ul_index=ul_index, covariance_mode=label)
     return PositionFix(stamp_ns, position_m, cov_m2, dl_index, ul_index, label)
 
@@ -280,9 +255,7 @@ def _drop_nonfinite(paths: PathSet | None) -> tuple[PathSet | None, int, npt.NDA
     """(finite paths, number dropped, original index of each kept path or None if none dropped)."""
     if paths is None:
         return None, 0, None
-    # Fast path: finite sums mean finite entries (the common case, no NaN path).
-    if (math.isfinite(float(paths.delay_s.sum()) + float(paths.azimuth_rad.sum()) + float(paths.elevation_rad.sum()))
-            and cmath.isfinite(complex(paths.gain.sum()))):
+    if all_finite(paths.delay_s, paths.azimuth_rad, paths.elevation_rad, paths.gain):  # no NaN path (common)
         return paths, 0, None
     mask = paths.finite_mask()
     n_bad = int(mask.shape[0] - np.count_nonzero(mask))
@@ -491,7 +464,7 @@ class Tracker:
         elif new_m is not None and new_p is not None:
             self._m, self._p = np.array(new_m), np.array(new_p)
         self._prev_fix = new_prev_fix
-        return _trusted(
+        return trusted(
             TrackStep,
             stamp_ns=stamp_ns,
             fix=fix,

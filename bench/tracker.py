@@ -7,6 +7,8 @@ deliver them). Timed, per exchange, over several passes:
 
 - ``step_eeclb_los`` / ``step_eeclb_nlos``: the whole Tracker.step (NaN check, predict in
   10 ms steps, gated identification, fix, EECLB, Joseph update), gated identification;
+  ``..._recorded_run``: the same on the recorded real estimator outputs of study run 1
+  (test/tracker/data, 26 exchanges);
 - the components: predict, gate (identify_los gated), EECLB-LOS, EECLB-NLOS, update;
 - references: FilterPy's KalmanFilter predict + update (the same Q and Joseph form), and the
   EECLB through the shared Jacobian-based model.fisher_information (eeclb_reference);
@@ -57,6 +59,18 @@ PERIOD_NS = 100_000_000
 N_EXCHANGES = 101
 PASSES = 15
 RESULTS = Path(__file__).resolve().parent / "results" / "tracker.json"
+
+
+def _recorded_sequence() -> dict[str, Any]:
+    """The recorded real sequence (test/tracker/data/record_tracker_sequence.py)."""
+    import importlib.util
+
+    script = Path(__file__).resolve().parents[1] / "test" / "tracker" / "data" / "record_tracker_sequence.py"
+    spec = importlib.util.spec_from_file_location("record_tracker_sequence", script)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.load_sequence()  # type: ignore[no-any-return]
 
 
 def _pin_one_core() -> int | None:
@@ -194,6 +208,21 @@ def main() -> None:
                 tracker.step(stamp, dl, ul)
                 samples.append(time.perf_counter_ns() - t0)
         results[f"step_{mode.replace('-', '_')}"] = _stats(samples, blocks=PASSES)
+
+    # The same on the recorded real estimator outputs (test/tracker/data, 26 exchanges of study
+    # run 1: bounce and spurious paths as the estimator delivers them, endfire at the start).
+    seq = _recorded_sequence()
+    for mode in ("eeclb-los", "eeclb-nlos"):
+        samples = []
+        for _ in range(PASSES * 4):
+            tracker = Tracker(seq["cfg"], TrackerParams(
+                identification="gated", covariance_mode=mode, antenna_height_m=seq["antenna_height_m"],
+                prior_mean=seq["prior_mean"], prior_covariance=seq["prior_covariance"]))
+            for k, stamp in enumerate(seq["stamps_ns"]):
+                t0 = time.perf_counter_ns()
+                tracker.step(stamp, seq["dl"][k], seq["ul"][k], exchange_index=k)
+                samples.append(time.perf_counter_ns() - t0)
+        results[f"step_{mode.replace('-', '_')}_recorded_run"] = _stats(samples, blocks=PASSES)
 
     # Components on one representative exchange (y = -30 m) with a converged-looking prediction.
     _, dl, ul = lane[28]

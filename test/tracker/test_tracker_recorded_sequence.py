@@ -55,3 +55,30 @@ def test_same_numbers_as_recorded(replayed: tuple[dict, dict], case: str) -> Non
     assert np.all(err <= bound), (
         f"{case}: entry {np.flatnonzero(fin)[worst]} differs by {err[worst]:.3g} (ref {r_nums[fin][worst]!r})")
     assert [[_loose(s) for s in row] for row in strs] == [[_loose(s) for s in row] for row in r_strs]
+
+
+def test_trusted_results_equal_validated_ones() -> None:
+    """The hot path builds PositionFix / TrackEstimate without re-validating (core._trusted):
+    they must equal (bit-exact ==) the validating constructors' results and be read-only."""
+    from v2x_msgs_py.types import PositionFix, TrackEstimate
+    from v2x_tracker.core.tracker import Tracker
+
+    seq = rec.load_sequence()
+    tracker = Tracker(seq["cfg"], rec.case_params(seq, "eeclb-los", "gated", "parameters"))
+    n_fix = 0
+    for k, stamp in enumerate(seq["stamps_ns"][:8]):
+        step = tracker.step(stamp, seq["dl"][k], seq["ul"][k], exchange_index=k)
+        tr = step.track
+        assert tr is not None
+        assert tr == TrackEstimate(tr.stamp_ns, tr.state, tr.covariance, tr.height_m, tr.updated)
+        assert not tr.state.flags.writeable and not tr.covariance.flags.writeable
+        if step.fix is not None:
+            f = step.fix
+            assert f == PositionFix(f.stamp_ns, f.position_m, f.covariance_m2, f.dl_index, f.ul_index,
+                                    f.covariance_mode)
+            assert not f.position_m.flags.writeable and not f.covariance_m2.flags.writeable
+            n_fix += 1
+        state = tracker.state
+        assert state is not None
+        np.testing.assert_array_equal(state[0], tr.state)  # the tracker keeps what it published
+    assert n_fix >= 6

@@ -245,7 +245,7 @@ def _position_fix(stamp_ns: int, position_m: FloatArray, cov_m2: FloatArray, dl_
     """PositionFix of the tracker's own fix and R_k (R_k symmetric by construction: the EECLB
     builds it from one off-diagonal value, the fixed / per-exchange R were symmetrised by
     TrackerParams); non-finite values go through the validating constructor."""
-    if all_finite(position_m, cov_m2) and np.array_equal(cov_m2, cov_m2.T):
+    if cov_m2.shape == (2, 2) and all_finite(position_m, cov_m2) and cov_m2[0, 1] == cov_m2[1, 0]:
         return trusted(PositionFix, stamp_ns=stamp_ns, position_m=frozen(position_m), covariance_m2=frozen(cov_m2),
                         dl_index=dl_index, ul_index=ul_index, covariance_mode=label)
     return PositionFix(stamp_ns, position_m, cov_m2, dl_index, ul_index, label)

@@ -8,7 +8,7 @@ tracker computed itself. :func:`trusted` sets the fields directly; the caller gu
 
 from __future__ import annotations
 
-import math
+import cmath
 from typing import Any, TypeVar
 
 import numpy as np
@@ -34,4 +34,5 @@ def frozen(arr: npt.ArrayLike) -> npt.NDArray[np.float64]:
 def all_finite(*arrays: npt.NDArray[Any]) -> bool:
     """Every entry of every array finite: a finite sum implies finite entries (a non-finite or
     overflowing sum returns False and sends the caller to the validating path, which decides)."""
-    return all(math.isfinite(abs(complex(np.add.reduce(a, axis=None)))) for a in arrays)
+    # (small arrays: the Python sum of the entries is cheaper than any numpy reduction)
+    return all(cmath.isfinite(sum(a.ravel().tolist())) for a in arrays)

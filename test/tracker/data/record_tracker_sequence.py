@@ -38,7 +38,7 @@ REFERENCE = HERE / "tracker_sequence_reference.npz"
 N_EXCHANGES = 26
 RUN_SEED = 1
 
-#: (name, covariance_mode, identification, prior, extra) of the replayed configurations.
+#: (name, covariance_mode, identification, prior) of the replayed configurations.
 CASES: tuple[tuple[str, str, str, str], ...] = (
     ("eeclb-los/earliest", "eeclb-los", "earliest", "parameters"),
     ("eeclb-los/gated", "eeclb-los", "gated", "parameters"),
@@ -66,10 +66,7 @@ def _flat(value: Any, n: int) -> npt.NDArray[np.float64]:
 
 
 def _num(value: Any) -> float:
-    return math_nan if value is None else float(value)
-
-
-math_nan = float("nan")
+    return float("nan") if value is None else float(value)
 
 
 def step_numbers(step: TrackStep) -> npt.NDArray[np.float64]:

@@ -46,12 +46,18 @@ estimator_dl:                      # estimator_node -r csi:=/v2x/cru/csi -r path
 tracker:
   ros__parameters:
     identification: gated          # earliest | gated (paper eq. gate)
-    covariance_mode: eeclb-los     # eeclb-los | eeclb-nlos | fixed | snapshot | dead-reckoning
+    # eeclb-los | eeclb-nlos | fixed | snapshot | dead-reckoning. EECLB-NLOS is the default:
+    # the estimator resolves the ground bounce inside the LoS cell, and only the bound that
+    # includes it is consistent with the fix errors (median fix NEES ~2 against 7-285 for
+    # EECLB-LOS along the lane; docs/tracker.md, docs/pipeline.md).
+    covariance_mode: eeclb-nlos
     sigma_a_mps2: 0.1              # acceleration noise std [m/s^2]
     predict_step_s: 0.01           # T [s]
     gate_probability: 0.99         # beta = chi2.ppf(p, 3)
     antenna_height_m: 1.5          # known CRU antenna height [m]
-    prior: first-fix               # first-fix | parameters
+    # first-fix | parameters. v2x-pipeline --study-prior (make demo) sets parameters to the
+    # paper's prior instead; a first-fix start at the lane end (array endfire) is fragile.
+    prior: first-fix
     pairing_timeout_s: 0.5
     publish_predictions: false
 

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from rosbags.highlevel import AnyReader
 from v2x_bringup.core.study import StudyConfig, pass1
 from v2x_bringup.pipeline import RunOptions, run_in_process, run_processes, study_prior_params
@@ -88,7 +89,8 @@ def test_batch_and_graph_give_identical_fixes_and_tracks(tmp_path: Path) -> None
     opts.extra["tracker"]["pairing_timeout_s"] = 20.0
     run_in_process(opts)
     batch = pass1(scene, StudyConfig(runs=1, seed=seed, max_exchanges=n), 0, trace_trajectory(scene))
-    ref = batch["eeclb-los/gated"]
+    tracker = yaml.safe_load(PARAMS.read_text())["tracker"]["ros__parameters"]
+    ref = batch[f"{tracker['covariance_mode']}/{tracker['identification']}"]  # what the graph's tracker runs
     tracks = [cv.track_from_ros(m) for m in _read(bag, topics.TRACK)]
     assert len(tracks) == n
     np.testing.assert_array_equal(np.array([t.state for t in tracks]), ref.track_state)

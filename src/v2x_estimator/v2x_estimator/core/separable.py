@@ -34,6 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+from scipy.linalg import lapack
 from v2x_msgs_py.types import Link, SystemConfig
 
 FloatArray = npt.NDArray[np.float64]
@@ -42,6 +43,16 @@ IntArray = npt.NDArray[np.intp]
 
 #: Relative Tikhonov floor of the gain normal matrix (keeps coincident paths solvable).
 _GAIN_REGULARISATION = 1e-15
+
+
+def _solve_pd(a: npt.NDArray[np.generic], b: npt.NDArray[np.generic]) -> npt.NDArray[np.generic] | None:
+    """x = a^-1 b for a Hermitian (real symmetric) positive definite ``a`` by Cholesky (LAPACK
+    ?posv, upper triangle); None when ``a`` is not numerically positive definite. The systems
+    here are tiny (at most 3 max_paths unknowns), so numpy.linalg.solve's per-call overhead
+    would dominate."""
+    posv = lapack.zposv if np.iscomplexobj(a) or np.iscomplexobj(b) else lapack.dposv
+    _, x, info = posv(a, b)
+    return None if info != 0 else np.asarray(x)
 
 
 @dataclass(frozen=True)
@@ -150,7 +161,8 @@ def solve_gains(ymat: ComplexArray, s0: ComplexArray, d0: ComplexArray) -> Compl
     rhs = ((s0.conj() @ ymat) * d0c).sum(axis=1)
     gram = (s0.conj() @ s0.T) * (d0c @ d0.T)
     gram.flat[:: p + 1] += _GAIN_REGULARISATION * float(np.real(np.trace(gram))) / p
-    return np.asarray(np.linalg.solve(gram, rhs), dtype=np.complex128)
+    x = _solve_pd(gram, rhs)
+    return np.asarray(np.linalg.solve(gram, rhs) if x is None else x, dtype=np.complex128)
 
 
 @dataclass(frozen=True)
@@ -272,7 +284,9 @@ def normal_equations(ev: Evaluation, geom: Geometry) -> tuple[FloatArray, FloatA
     g_aa.flat[:: p + 1] += _GAIN_REGULARISATION * float(np.real(np.trace(g_aa))) / p
     tmat = (sv.conj() @ ev.residual) @ dv.conj().T
     grad = np.real(wc * tmat[ix.si_t, ix.di_t])
-    schur = np.real(g_tt - g_ta @ np.linalg.solve(g_aa, g_ta.conj().T))
+    g_at = g_ta.conj().T
+    x = _solve_pd(g_aa, g_at)
+    schur = np.real(g_tt - g_ta @ (np.linalg.solve(g_aa, g_at) if x is None else x))
     return 0.5 * (schur + schur.T), grad
 
 
@@ -385,24 +399,27 @@ def polish(
         diag = np.diag(schur).copy()
         floor = 1e-14 * max(float(np.max(diag)), 1e-300)
         scale = np.sqrt(np.maximum(diag, floor))
-        sn = schur / np.outer(scale, scale)
+        sn = schur / (scale[:, None] * scale[None, :])
         gn = grad / scale
-        eye = np.eye(sn.shape[0])
-        try:
-            z0 = np.linalg.solve(sn + 1e-12 * eye, gn)
-            pred0 = abs(float(z0 @ (2.0 * gn - sn @ z0))) / noise_variance_w
-        except np.linalg.LinAlgError:
-            pred0 = math.inf
+        diag_idx = np.diag_indices(sn.shape[0])
+        z0 = _solve_pd(sn + 1e-12 * np.eye(sn.shape[0]), gn)
+        if z0 is None:  # not numerically positive definite: the general solver decides
+            try:
+                z0 = np.linalg.solve(sn + 1e-12 * np.eye(sn.shape[0]), gn)
+            except np.linalg.LinAlgError:
+                z0 = None
+        pred0 = math.inf if z0 is None else abs(float(z0 @ (2.0 * gn - sn @ z0))) / noise_variance_w
         if pred0 < tolerance * min(1.0, ev.cost / ymat.size):
             converged = True
             break
         if abort_above is not None and n_iter >= 3 and ev.cost - 3.0 * pred0 > abort_above:
             break
         accepted = False
+        damped = sn.copy()
         for _ in range(12):
-            try:
-                z = np.linalg.solve(sn + lam * eye, gn)
-            except np.linalg.LinAlgError:
+            damped[diag_idx] = sn[diag_idx] + lam
+            z = _solve_pd(damped, gn)
+            if z is None:
                 lam *= 10.0
                 continue
             cand = evaluate(ymat, theta + (z / scale).reshape(theta.shape), geom, noise_variance_w)

@@ -126,29 +126,57 @@ def to_azel(theta: FloatArray, geom: Geometry) -> tuple[FloatArray, FloatArray, 
     return tau, np.arcsin(np.clip(ratio, -1.0, 1.0)), el
 
 
+def _spatial_atoms(theta: FloatArray, geom: Geometry) -> ComplexArray:
+    """s [P, N_z N_x] alone (DL: 1)."""
+    if geom.link is Link.DL:
+        return np.ones((theta.shape[0], 1), dtype=np.complex128)
+    phase = (geom.kd_z * theta[:, 2])[:, None] * geom.z_of_sp + (geom.kd_x * theta[:, 1])[:, None] * geom.x_of_sp
+    return np.asarray(np.exp(1j * phase), dtype=np.complex128)
+
+
 def spatial_factors(theta: FloatArray, geom: Geometry) -> tuple[ComplexArray, ComplexArray, ComplexArray]:
     """s, ds/du_x, ds/du_z [P, N_z N_x] (paper eq. steering; DL: s = 1, derivatives 0)."""
-    p = theta.shape[0]
+    s0 = _spatial_atoms(theta, geom)
     if geom.link is Link.DL:
-        ones = np.ones((p, 1), dtype=np.complex128)
-        zeros = np.zeros((p, 1), dtype=np.complex128)
-        return ones, zeros, zeros
-    phase = np.outer(geom.kd_z * theta[:, 2], geom.z_of_sp) + np.outer(geom.kd_x * theta[:, 1], geom.x_of_sp)
-    s0 = np.exp(1j * phase)
+        zeros = np.zeros_like(s0)
+        return s0, zeros, zeros.copy()
     return s0, s0 * (1j * geom.kd_x * geom.x_of_sp)[None, :], s0 * (1j * geom.kd_z * geom.z_of_sp)[None, :]
+
+
+#: Block length of the delay atoms: exp(-j 2 pi df tau k) with k = B m + l is built as the
+#: product of exp(-j 2 pi df tau B m) and exp(-j 2 pi df tau l) (two short exponentials
+#: instead of one per subcarrier; the product is exact to a few ulp).
+_DELAY_BLOCK = 16
+_DELAY_GRIDS: dict[int, tuple[FloatArray, FloatArray]] = {}
+
+
+def _delay_atoms(delay_s: FloatArray, geom: Geometry) -> ComplexArray:
+    """d(tau) [P, S], [d]_k = exp(-j 2 pi k df tau) (paper eq. eq_yy_3d)."""
+    n_sc = geom.n_subcarriers
+    grids = _DELAY_GRIDS.get(n_sc)
+    if grids is None:
+        n_blocks = -(-n_sc // _DELAY_BLOCK)
+        grids = (np.arange(_DELAY_BLOCK, dtype=np.float64), _DELAY_BLOCK * np.arange(n_blocks, dtype=np.float64))
+        _DELAY_GRIDS[n_sc] = grids
+    tau = np.asarray(delay_s, dtype=np.float64)
+    rate = (-2.0 * math.pi * geom.subcarrier_spacing_hz) * tau
+    low = np.exp(1j * (rate[:, None] * grids[0]))
+    high = np.exp(1j * (rate[:, None] * grids[1]))
+    full = (high[:, :, None] * low[:, None, :]).reshape(tau.shape[0], high.shape[1] * _DELAY_BLOCK)
+    return np.asarray(full[:, :n_sc] if full.shape[1] != n_sc else full, dtype=np.complex128)
 
 
 def delay_factors(delay_s: FloatArray, geom: Geometry) -> tuple[ComplexArray, ComplexArray]:
     """d(tau) and dd/dtau [P, S], [d]_k = exp(-j 2 pi k df tau) (paper eq. eq_yy_3d)."""
     w = (-2j * math.pi * geom.subcarrier_spacing_hz) * geom.k
-    d0 = np.exp(np.outer(delay_s, w))
+    d0 = _delay_atoms(delay_s, geom)
     return d0, d0 * w[None, :]
 
 
 def synthesize(theta: FloatArray, gains: ComplexArray, geom: Geometry) -> ComplexArray:
     """mu [N_z N_x, S] = sum_i rho_i s_i d_i^T."""
-    s0, _, _ = spatial_factors(theta, geom)
-    d0, _ = delay_factors(theta[:, 0], geom)
+    s0 = _spatial_atoms(theta, geom)
+    d0 = _delay_atoms(theta[:, 0], geom)
     return np.asarray((s0.T * gains[None, :]) @ d0, dtype=np.complex128)
 
 
@@ -158,8 +186,9 @@ def solve_gains(ymat: ComplexArray, s0: ComplexArray, d0: ComplexArray) -> Compl
     if p == 0:
         return np.zeros(0, dtype=np.complex128)
     d0c = d0.conj()
-    rhs = ((s0.conj() @ ymat) * d0c).sum(axis=1)
-    gram = (s0.conj() @ s0.T) * (d0c @ d0.T)
+    s0c = s0.conj()
+    rhs = ((s0c @ ymat) * d0c).sum(axis=1)
+    gram = (s0c @ s0.T) * (d0c @ d0.T)
     gram.flat[:: p + 1] += _GAIN_REGULARISATION * float(np.real(np.trace(gram))) / p
     x = _solve_pd(gram, rhs)
     return np.asarray(np.linalg.solve(gram, rhs) if x is None else x, dtype=np.complex128)
@@ -179,8 +208,8 @@ class Evaluation:
 
 def evaluate(ymat: ComplexArray, theta: FloatArray, geom: Geometry, noise_variance_w: float) -> Evaluation:
     """Gains by least squares at ``theta`` and the normalised residual cost."""
-    s0, _, _ = spatial_factors(theta, geom)
-    d0, _ = delay_factors(theta[:, 0], geom)
+    s0 = _spatial_atoms(theta, geom)
+    d0 = _delay_atoms(theta[:, 0], geom)
     gains = solve_gains(ymat, s0, d0)
     resid = ymat - (s0.T * gains) @ d0 if theta.shape[0] else ymat.copy()
     cost = float(np.vdot(resid, resid).real) / noise_variance_w
@@ -242,9 +271,7 @@ def _derivative_factors(
 
 
 def _stacked(theta: FloatArray, geom: Geometry) -> tuple[ComplexArray, ComplexArray]:
-    s0, _, _ = spatial_factors(theta, geom)
-    d0, _ = delay_factors(theta[:, 0], geom)
-    return _derivative_factors(theta, s0, d0, geom)
+    return _derivative_factors(theta, _spatial_atoms(theta, geom), _delay_atoms(theta[:, 0], geom), geom)
 
 
 def _stacked_azel(theta_azel: FloatArray, geom: Geometry) -> tuple[ComplexArray, ComplexArray]:
@@ -273,8 +300,9 @@ def normal_equations(ev: Evaluation, geom: Geometry) -> tuple[FloatArray, FloatA
     """
     p = ev.theta.shape[0]
     sv, dv = _derivative_factors(ev.theta, ev.s0, ev.d0, geom)
-    gs = sv.conj() @ sv.T
-    gd = dv.conj() @ dv.T
+    svc, dvc = sv.conj(), dv.conj()
+    gs = svc @ sv.T
+    gd = dvc @ dv.T
     ix = _gather(p, geom)
     w = ev.gains[ix.path_t]
     wc = w.conj()
@@ -282,7 +310,7 @@ def normal_equations(ev: Evaluation, geom: Geometry) -> tuple[FloatArray, FloatA
     g_ta = wc[:, None] * gs[ix.ta_s] * gd[ix.ta_d]
     g_aa = gs[:p, :p] * gd[:p, :p]
     g_aa.flat[:: p + 1] += _GAIN_REGULARISATION * float(np.real(np.trace(g_aa))) / p
-    tmat = (sv.conj() @ ev.residual) @ dv.conj().T
+    tmat = svc @ (ev.residual @ dvc.T)
     grad = np.real(wc * tmat[ix.si_t, ix.di_t])
     g_at = g_ta.conj().T
     x = _solve_pd(g_aa, g_at)
@@ -382,9 +410,11 @@ def polish(
     ``tolerance`` (in units of sigma^2; scaled down by cost / N when the residual is below the
     noise level, so that noise-free data are fitted to rounding).
 
-    ``abort_above``: give up (converged=False) from the third iteration on when even three
-    times the decrease predicted by the undamped Gauss-Newton model cannot bring the cost
-    below this value (the GLRT uses it to drop a hopeless proposal early).
+    ``abort_above``: give up (converged=False) when even k times the decrease predicted by the
+    undamped Gauss-Newton model cannot bring the cost below this value, k = 5 in the first two
+    iterations and 3 from the third on (the GLRT uses it to drop a hopeless proposal early; on
+    the default lane no proposal that the full polish accepts comes within a factor 2 of the
+    first-iteration test, while most rejected ones fail it).
     """
     theta = np.array(theta0, dtype=np.float64, copy=True).reshape(-1, geom.n_theta)
     ev = evaluate(ymat, theta, geom, noise_variance_w)
@@ -412,7 +442,7 @@ def polish(
         if pred0 < tolerance * min(1.0, ev.cost / ymat.size):
             converged = True
             break
-        if abort_above is not None and n_iter >= 3 and ev.cost - 3.0 * pred0 > abort_above:
+        if abort_above is not None and ev.cost - (3.0 if n_iter >= 3 else 5.0) * pred0 > abort_above:
             break
         accepted = False
         damped = sn.copy()

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -45,7 +46,7 @@ IntArray = npt.NDArray[np.intp]
 _GAIN_REGULARISATION = 1e-15
 
 
-def _solve_pd(a: npt.NDArray[np.generic], b: npt.NDArray[np.generic]) -> npt.NDArray[np.generic] | None:
+def _solve_pd(a: npt.NDArray[Any], b: npt.NDArray[Any]) -> npt.NDArray[Any] | None:
     """x = a^-1 b for a Hermitian (real symmetric) positive definite ``a`` by Cholesky (LAPACK
     ?posv, upper triangle); None when ``a`` is not numerically positive definite. The systems
     here are tiny (at most 3 max_paths unknowns), so numpy.linalg.solve's per-call overhead

@@ -9,12 +9,17 @@ In one run:
 2. A drive along the default lane (y = -70..70 m, 1.4 m steps; LoS + ground, + a wall echo for
    |y| > 38 m): UL + DL latency per exchange for ml with a cold start, a warm start from the
    previous exchange, and the node's extrapolated warm start; order selection along the drive.
+3. The REAL chain lane: the ray-traced default scene of v2x_channel_sim (101 exchanges, seeds
+   1-3, the study's estimator parameters), each link through
+   v2x_estimator.core.warm.SequentialEstimator exactly as estimator_node runs it; UL and DL
+   CPU time per call (median, mean, p90, max), model orders and the LoS errors vs the truth.
 
 Inputs are v2x_msgs_py.core.model.mu plus noise at the link budget (v2x_estimator.scenarios);
 one BLAS thread. Latency is wall time (perf_counter) and, robust to other jobs on a shared
 machine, the thread's CPU time (thread_time). Writes bench/results/estimator.json and prints
 tables. Takes a few minutes.
-Usage: python bench/estimator.py [--draws N]
+Usage: python bench/estimator.py [--draws N] [--latency-only]
+(--latency-only reruns sections 2 and 3 and replaces them in an existing JSON.)
 """
 
 from __future__ import annotations
@@ -187,13 +192,123 @@ def _drive(cfg: SystemConfig, repeats: int = 3) -> dict[str, Any]:
     return out
 
 
+def _lane(seeds: tuple[int, ...] = (1, 2, 3), repeats: int = 2) -> dict[str, Any]:
+    """Section 3: the ray-traced default lane through SequentialEstimator, per link.
+
+    Each (seed, link) pass is repeated ``repeats`` times and the per-call minimum CPU time is
+    kept (the estimates are deterministic; the machine is shared). LoS errors: the estimated
+    path nearest (in resolution cells) to the earliest true path.
+    """
+    from v2x_bringup.core.study import estimator_params
+    from v2x_channel_sim.core.scene import default_scene
+    from v2x_channel_sim.core.simulate import RunSimulator, trace_trajectory
+    from v2x_estimator.core.warm import SequentialEstimator
+
+    sc = default_scene()
+    traced = trace_trajectory(sc)
+    params = estimator_params(sc, {})
+    cpu: dict[str, list[float]] = {"ul": [], "dl": []}
+    orders: dict[str, list[int]] = {"ul": [], "dl": []}
+    errs: dict[str, list[list[float]]] = {"ul": [], "dl": []}
+    n_exchanges = 0
+    for seed in seeds:
+        sim = RunSimulator(sc, seed=seed, traced=traced)
+        exs = [sim.exchange(k) for k in range(len(traced))]
+        n_exchanges = len(exs)
+        for link in ("ul", "dl"):
+            geom = sp.Geometry.from_config(sc.system, Link(link))
+            best: list[float] = []
+            for _ in range(repeats):
+                seq = SequentialEstimator(ChannelEstimator(sc.system, params))
+                times: list[float] = []
+                results = []
+                for ex in exs:
+                    c0 = time.thread_time()
+                    res = seq.process(getattr(ex, link))
+                    times.append(time.thread_time() - c0)
+                    results.append(res)
+                best = times if not best else [min(a, b) for a, b in zip(best, times, strict=True)]
+            cpu[link].extend(best)
+            for ex, res in zip(exs, results, strict=True):
+                true = getattr(ex, f"{link}_paths")
+                orders[link].append(res.model_order)
+                i0 = int(np.argmin(true.delay_s))
+                j = _los_index(res, true.subset(np.array([i0])), geom)
+                if j is None:
+                    errs[link].append([math.nan] * 3)
+                    continue
+                errs[link].append(
+                    [
+                        float(res.paths.delay_s[j] - true.delay_s[i0]),
+                        float(res.paths.azimuth_rad[j] - true.azimuth_rad[i0]),
+                        float(res.paths.elevation_rad[j] - true.elevation_rad[i0]),
+                    ]
+                )
+    out: dict[str, Any] = {"seeds": list(seeds), "exchanges_per_seed": n_exchanges, "repeats": repeats}
+    for link in ("ul", "dl"):
+        ms = np.array(cpu[link]) * 1e3
+        e = np.array(errs[link])
+        rmse = np.sqrt(np.nanmean(np.square(e), axis=0))
+        out[link] = {
+            "cpu_ms": {
+                "median": float(np.median(ms)),
+                "mean": float(np.mean(ms)),
+                "p90": float(np.percentile(ms, 90)),
+                "max": float(np.max(ms)),
+            },
+            "order_histogram": np.bincount(orders[link], minlength=8).tolist(),
+            "los_rmse": {"delay_s": float(rmse[0]), "azimuth_rad": float(rmse[1]), "elevation_rad": float(rmse[2])},
+            "los_median_abs_error": {
+                "delay_s": float(np.nanmedian(np.abs(e[:, 0]))),
+                "azimuth_rad": float(np.nanmedian(np.abs(e[:, 1]))),
+                "elevation_rad": float(np.nanmedian(np.abs(e[:, 2]))),
+            },
+        }
+    ul, dl = np.array(cpu["ul"]) * 1e3, np.array(cpu["dl"]) * 1e3
+    out["ul_plus_dl_cpu_ms"] = {"median": float(np.median(ul + dl)), "mean": float(np.mean(ul + dl))}
+    return out
+
+
+def _print_latency(drive: dict[str, Any], lane: dict[str, Any]) -> None:
+    for kind in ("cold", "warm", "warm_extrapolated"):
+        dr = drive[kind]
+        print(
+            f"drive {kind:18s} UL+DL median {dr['ul_plus_dl_ms_median']:6.2f} ms  p90 {dr['ul_plus_dl_ms_p90']:6.2f} ms"
+            f"  (CPU {dr['ul_plus_dl_cpu_ms_median']:6.2f} / {dr['ul_plus_dl_cpu_ms_p90']:6.2f} ms)"
+            f"  UL order correct {dr['ul_order_correct_rate']:.1%}"
+        )
+    for link in ("ul", "dl"):
+        c = lane[link]["cpu_ms"]
+        r = lane[link]["los_rmse"]
+        print(
+            f"lane {link}: CPU median {c['median']:6.2f} mean {c['mean']:6.2f} p90 {c['p90']:6.2f}"
+            f" max {c['max']:6.1f} ms"
+            f"  orders {lane[link]['order_histogram']}  LoS RMSE tau {r['delay_s'] * 1e9:.3f} ns"
+            f" az {math.degrees(r['azimuth_rad']):.3f} el {math.degrees(r['elevation_rad']):.3f} deg"
+        )
+    print(
+        f"lane UL+DL per exchange: CPU median {lane['ul_plus_dl_cpu_ms']['median']:.2f} ms"
+        f" mean {lane['ul_plus_dl_cpu_ms']['mean']:.2f} ms"
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--draws", type=int, default=200)
     parser.add_argument("--modes", default=",".join(MODES))
+    parser.add_argument("--latency-only", action="store_true", help="rerun the drive and lane sections only")
     args = parser.parse_args()
     cfg = SystemConfig()
     t_start = time.perf_counter()
+    if args.latency_only:
+        previous = json.loads(RESULTS.read_text())
+        drive, lane = _drive(cfg), _lane()
+        _print_latency(drive, lane)
+        previous["drive"], previous["lane"] = drive, lane
+        previous["latency_wall_time_s"] = time.perf_counter() - t_start
+        RESULTS.write_text(json.dumps(previous, indent=1))
+        print(f"updated {RESULTS}")
+        return
     records = []
     for mode in args.modes.split(","):
         for d in DISTANCES_M:
@@ -211,14 +326,8 @@ def main() -> None:
                         f"/{rec['latency_ms']['p90']:6.2f} ms",
                         flush=True,
                     )
-    drive = _drive(cfg)
-    for kind in ("cold", "warm", "warm_extrapolated"):
-        dr = drive[kind]
-        print(
-            f"drive {kind:18s} UL+DL median {dr['ul_plus_dl_ms_median']:6.2f} ms  p90 {dr['ul_plus_dl_ms_p90']:6.2f} ms"
-            f"  (CPU {dr['ul_plus_dl_cpu_ms_median']:6.2f} / {dr['ul_plus_dl_cpu_ms_p90']:6.2f} ms)"
-            f"  UL order correct {dr['ul_order_correct_rate']:.1%}"
-        )
+    drive, lane = _drive(cfg), _lane()
+    _print_latency(drive, lane)
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(
         json.dumps(
@@ -230,6 +339,7 @@ def main() -> None:
                 "wall_time_s": time.perf_counter() - t_start,
                 "cases": records,
                 "drive": drive,
+                "lane": lane,
             },
             indent=1,
         )

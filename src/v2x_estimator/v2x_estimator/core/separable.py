@@ -46,13 +46,12 @@ IntArray = npt.NDArray[np.intp]
 _GAIN_REGULARISATION = 1e-15
 
 
-def _solve_pd(a: npt.NDArray[Any], b: npt.NDArray[Any]) -> npt.NDArray[Any] | None:
-    """x = a^-1 b for a Hermitian (real symmetric) positive definite ``a`` by Cholesky (LAPACK
-    ?posv, upper triangle); None when ``a`` is not numerically positive definite. The systems
-    here are tiny (at most 3 max_paths unknowns), so numpy.linalg.solve's per-call overhead
-    would dominate."""
-    posv = lapack.zposv if np.iscomplexobj(a) or np.iscomplexobj(b) else lapack.dposv
-    _, x, info = posv(a, b)
+def _solve_pd(a: npt.NDArray[Any], b: npt.NDArray[Any], *, complex_: bool = True) -> npt.NDArray[Any] | None:
+    """x = a^-1 b for a Hermitian (``complex_``) or real symmetric positive definite ``a`` by
+    Cholesky (LAPACK zposv / dposv, upper triangle); None when ``a`` is not numerically
+    positive definite. The systems here are tiny (at most 3 max_paths unknowns), so
+    numpy.linalg.solve's per-call overhead would dominate."""
+    _, x, info = (lapack.zposv if complex_ else lapack.dposv)(a, b)
     return None if info != 0 else np.asarray(x)
 
 
@@ -190,7 +189,7 @@ def solve_gains(ymat: ComplexArray, s0: ComplexArray, d0: ComplexArray) -> Compl
     s0c = s0.conj()
     rhs = ((s0c @ ymat) * d0c).sum(axis=1)
     gram = (s0c @ s0.T) * (d0c @ d0.T)
-    gram.flat[:: p + 1] += _GAIN_REGULARISATION * float(np.real(np.trace(gram))) / p
+    gram.flat[:: p + 1] += _GAIN_REGULARISATION * float(gram.diagonal().real.sum()) / p
     x = _solve_pd(gram, rhs)
     return np.asarray(np.linalg.solve(gram, rhs) if x is None else x, dtype=np.complex128)
 
@@ -310,7 +309,7 @@ def normal_equations(ev: Evaluation, geom: Geometry) -> tuple[FloatArray, FloatA
     g_tt = (wc[:, None] * w[None, :]) * gs[ix.tt_s] * gd[ix.tt_d]
     g_ta = wc[:, None] * gs[ix.ta_s] * gd[ix.ta_d]
     g_aa = gs[:p, :p] * gd[:p, :p]
-    g_aa.flat[:: p + 1] += _GAIN_REGULARISATION * float(np.real(np.trace(g_aa))) / p
+    g_aa.flat[:: p + 1] += _GAIN_REGULARISATION * float(g_aa.diagonal().real.sum()) / p
     tmat = svc @ (ev.residual @ dvc.T)
     grad = np.real(wc * tmat[ix.si_t, ix.di_t])
     g_at = g_ta.conj().T
@@ -433,7 +432,7 @@ def polish(
         sn = schur / (scale[:, None] * scale[None, :])
         gn = grad / scale
         diag_idx = np.diag_indices(sn.shape[0])
-        z0 = _solve_pd(sn + 1e-12 * np.eye(sn.shape[0]), gn)
+        z0 = _solve_pd(sn + 1e-12 * np.eye(sn.shape[0]), gn, complex_=False)
         if z0 is None:  # not numerically positive definite: the general solver decides
             try:
                 z0 = np.linalg.solve(sn + 1e-12 * np.eye(sn.shape[0]), gn)
@@ -449,7 +448,7 @@ def polish(
         damped = sn.copy()
         for _ in range(12):
             damped[diag_idx] = sn[diag_idx] + lam
-            z = _solve_pd(damped, gn)
+            z = _solve_pd(damped, gn, complex_=False)
             if z is None:
                 lam *= 10.0
                 continue

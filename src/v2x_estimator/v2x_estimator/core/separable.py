@@ -413,8 +413,8 @@ def polish(
     ``abort_above``: give up (converged=False) when even k times the decrease predicted by the
     undamped Gauss-Newton model cannot bring the cost below this value, k = 5 in the first two
     iterations and 3 from the third on (the GLRT uses it to drop a hopeless proposal early; on
-    the default lane no proposal that the full polish accepts comes within a factor 2 of the
-    first-iteration test, while most rejected ones fail it).
+    the default lane no proposal that the full polish accepts would fail it even with k = 2,
+    while three quarters of the rejected ones fail it in the first iteration).
     """
     theta = np.array(theta0, dtype=np.float64, copy=True).reshape(-1, geom.n_theta)
     ev = evaluate(ymat, theta, geom, noise_variance_w)

@@ -29,7 +29,7 @@ from v2x_msgs_py.core.constants import SPEED_OF_LIGHT_MPS
 from v2x_msgs_py.types import Link
 
 from .periodogram import peak_sequential
-from .separable import Fit, Geometry, delay_factors, evaluate, normalise_theta, polish, spatial_factors
+from .separable import Evaluation, Fit, Geometry, delay_factors, evaluate, normalise_theta, polish, spatial_factors
 
 FloatArray = npt.NDArray[np.float64]
 ComplexArray = npt.NDArray[np.complex128]
@@ -203,24 +203,26 @@ def grow(
         p = fit.theta.shape[0]
         if p >= settings.max_paths:
             break
-        trials: list[FloatArray] = []
+        # (proposal, evaluation of the model with it added when already computed)
+        trials: list[tuple[FloatArray, Evaluation | None]] = []
         if settings.ground is not None and geom.link is Link.UL and p:
             images = _image_proposals(fit.theta, geom, settings.ground)
             if images:
-                drops = [fit.cost - evaluate(ymat, _with(fit.theta, s), geom, noise_variance_w).cost for s in images]
-                trials.append(images[int(np.argmax(drops))])
+                evs = [evaluate(ymat, _with(fit.theta, s), geom, noise_variance_w) for s in images]
+                k = int(np.argmax([fit.cost - e.cost for e in evs]))
+                trials.append((images[k], evs[k]))
         if geom.link is Link.DL and p:
             i0 = int(np.argmin(fit.theta[:, 0]))
             first = fit.theta[i0]
             alone = all(cell_distance(first, fit.theta[j], geom) > 1.0 for j in range(p) if j != i0)
             if alone:  # the earliest path has no partner in its resolution cell yet
-                trials.append(first + settings.split_delay_s)
+                trials.append((first + settings.split_delay_s, None))
         peak = normalise_theta(peak_sequential(fit.residual, geom)[None, :], geom)[0]
-        peak_drop = fit.cost - evaluate(ymat, _with(fit.theta, peak), geom, noise_variance_w).cost
-        if peak_drop > 0.5 * settings.threshold:
-            trials.insert(0, peak)
+        peak_ev = evaluate(ymat, _with(fit.theta, peak), geom, noise_variance_w)
+        if fit.cost - peak_ev.cost > 0.5 * settings.threshold:
+            trials.insert(0, (peak, peak_ev))
         best: Fit | None = None
-        for row in trials:
+        for row, start in trials:
             trial = polish(
                 ymat,
                 _with(fit.theta, row),
@@ -229,6 +231,7 @@ def grow(
                 max_iterations=settings.lm_max_iterations,
                 tolerance=settings.lm_tolerance,
                 abort_above=fit.cost - settings.threshold,
+                start=start,
             )
             n_iter += trial.n_iterations
             if fit.cost - trial.cost > settings.threshold:

@@ -257,17 +257,39 @@ def _gather(p: int, geom: Geometry) -> _Gather:
     return got
 
 
+_Weights = tuple[ComplexArray, ComplexArray, ComplexArray]
+_DERIVATIVE_WEIGHTS: dict[tuple[float, int, float, float, int, int], _Weights] = {}
+
+
+def _derivative_weights(geom: Geometry) -> _Weights:
+    """-j 2 pi df k [S], j kd_x n_x and j kd_z n_z [N_z N_x] (d/dtau, d/du_x, d/du_z of the atoms)."""
+    key = (geom.subcarrier_spacing_hz, geom.n_subcarriers, geom.kd_x, geom.kd_z, geom.n_z, geom.n_x)
+    got = _DERIVATIVE_WEIGHTS.get(key)
+    if got is not None:
+        return got
+    w_tau = np.asarray((-2j * math.pi * geom.subcarrier_spacing_hz) * geom.k, dtype=np.complex128)
+    w_ux = np.asarray((1j * geom.kd_x) * geom.x_of_sp, dtype=np.complex128)
+    w_uz = np.asarray((1j * geom.kd_z) * geom.z_of_sp, dtype=np.complex128)
+    _DERIVATIVE_WEIGHTS[key] = (w_tau, w_ux, w_uz)
+    return w_tau, w_ux, w_uz
+
+
 def _derivative_factors(
     theta: FloatArray, s0: ComplexArray, d0: ComplexArray, geom: Geometry
 ) -> tuple[ComplexArray, ComplexArray]:
     """Stacked spatial [s; s_ux; s_uz] and delay [d; d'] factors from s = s0, d = d0."""
-    d1 = d0 * (-2j * math.pi * geom.subcarrier_spacing_hz * geom.k)[None, :]
-    dv = np.concatenate([d0, d1], axis=0)
+    w_tau, w_ux, w_uz = _derivative_weights(geom)
+    p = d0.shape[0]
+    dv = np.empty((2 * p, d0.shape[1]), dtype=np.complex128)
+    dv[:p] = d0
+    np.multiply(d0, w_tau, out=dv[p:])
     if geom.link is Link.DL:
         return s0, dv
-    s_ux = s0 * (1j * geom.kd_x * geom.x_of_sp)[None, :]
-    s_uz = s0 * (1j * geom.kd_z * geom.z_of_sp)[None, :]
-    return np.concatenate([s0, s_ux, s_uz], axis=0), dv
+    sv = np.empty((3 * p, s0.shape[1]), dtype=np.complex128)
+    sv[:p] = s0
+    np.multiply(s0, w_ux, out=sv[p : 2 * p])
+    np.multiply(s0, w_uz, out=sv[2 * p :])
+    return sv, dv
 
 
 def _stacked(theta: FloatArray, geom: Geometry) -> tuple[ComplexArray, ComplexArray]:
@@ -402,6 +424,7 @@ def polish(
     max_iterations: int,
     tolerance: float,
     abort_above: float | None = None,
+    start: Evaluation | None = None,
 ) -> Fit:
     """Joint ML polish of all paths (variable projection + Levenberg-Marquardt).
 
@@ -410,6 +433,8 @@ def polish(
     ``tolerance`` (in units of sigma^2; scaled down by cost / N when the residual is below the
     noise level, so that noise-free data are fitted to rounding).
 
+    ``start``: the evaluation at ``theta0`` when the caller already has it (same result).
+
     ``abort_above``: give up (converged=False) when even k times the decrease predicted by the
     undamped Gauss-Newton model cannot bring the cost below this value, k = 5 in the first two
     iterations and 3 from the third on (the GLRT uses it to drop a hopeless proposal early; on
@@ -417,7 +442,9 @@ def polish(
     while three quarters of the rejected ones fail it in the first iteration).
     """
     theta = np.array(theta0, dtype=np.float64, copy=True).reshape(-1, geom.n_theta)
-    ev = evaluate(ymat, theta, geom, noise_variance_w)
+    if start is not None and not np.array_equal(start.theta, theta):
+        raise ValueError("polish: start.theta differs from theta0")
+    ev = evaluate(ymat, theta, geom, noise_variance_w) if start is None else start
     p = theta.shape[0]
     if p == 0:
         return Fit(theta, ev.gains, ev.cost, 0, True, ev.residual)

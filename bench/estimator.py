@@ -192,7 +192,7 @@ def _drive(cfg: SystemConfig, repeats: int = 3) -> dict[str, Any]:
     return out
 
 
-def _lane(seeds: tuple[int, ...] = (1, 2, 3), repeats: int = 2) -> dict[str, Any]:
+def _lane(seeds: tuple[int, ...] = (1, 2, 3), repeats: int = 3) -> dict[str, Any]:
     """Section 3: the ray-traced default lane through SequentialEstimator, per link.
 
     Each (seed, link) pass is repeated ``repeats`` times and the per-call minimum CPU time is

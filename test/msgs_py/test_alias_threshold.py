@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-
 from v2x_msgs_py.core import model
 from v2x_msgs_py.types import SystemConfig
 

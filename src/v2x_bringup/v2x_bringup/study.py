@@ -32,7 +32,7 @@ from v2x_channel_sim.core.scene import Scene, default_scene, load_scene  # noqa:
 from v2x_channel_sim.core.simulate import trace_trajectory  # noqa: E402
 
 from .core import metrics  # noqa: E402
-from .core.study import IDENTIFICATIONS, METHODS, StudyConfig, run_study  # noqa: E402
+from .core.study import IDENTIFICATIONS, METHODS, SNAPSHOT_SOURCE, StudyConfig, run_study  # noqa: E402
 from .errors import StudyError  # noqa: E402
 
 LABELS = {
@@ -134,7 +134,7 @@ def write_outputs(summary: dict[str, Any], out: Path) -> dict[str, Path]:
     fig, ax = plt.subplots(figsize=(8, 4))
     rows = {"y_m": y}
     for ident, style in (("earliest", ":"), ("gated", "-")):
-        key = "bm3-snapshot/earliest" if ident == "earliest" else "eeclb-los/gated"
+        key = SNAPSHOT_SOURCE[ident]
         r = np.asarray(methods[key]["range_rmse_along_lane_m"])
         ax.semilogy(y, r, style, label="Without gating" if ident == "earliest" else "Gating")
         rows[f"range_rmse_{ident}_m"] = r
@@ -202,11 +202,12 @@ def report_markdown(summary: dict[str, Any]) -> str:
 
 def orderings(summary: dict[str, Any]) -> list[tuple[str, bool]]:
     """The paper's qualitative claims, checked on this study's overall RMSEs."""
-    r = {k: v["summary"]["rmse_m"] for k, v in summary["methods"].items()}
+    m = summary["methods"]
+    r = {k: v["summary"]["rmse_m"] for k, v in m.items()}
     e = "earliest"
-    trackers = [f"{m}/{e}" for m in ("eeclb-los", "eeclb-nlos", "bm1-nonstationary-mse", "bm2-stationary-mse")]
-    rr = {k: summary["methods"][k]["range_rmse_m"] for k in ("bm3-snapshot/earliest", "eeclb-los/gated")}
-    return [
+    trackers = [f"{x}/{e}" for x in ("eeclb-los", "eeclb-nlos", "bm1-nonstationary-mse", "bm2-stationary-mse")]
+    no_gate, gate = SNAPSHOT_SOURCE["earliest"], SNAPSHOT_SOURCE["gated"]
+    checks = [
         ("non-stationary MSE best among trackers", r[trackers[2]] <= min(r[t] for t in trackers)),
         ("EECLB-LOS better than EECLB-NLOS", r[trackers[0]] < r[trackers[1]]),
         ("stationary MSE worst among trackers", r[trackers[3]] >= max(r[t] for t in trackers)),
@@ -214,13 +215,16 @@ def orderings(summary: dict[str, Any]) -> list[tuple[str, bool]]:
             "every tracker better than snapshot and dead reckoning",
             max(r[t] for t in trackers) < min(r[f"bm3-snapshot/{e}"], r[f"bm4-dead-reckoning/{e}"]),
         ),
-        ("gating lowers the LoS-range RMSE", rr["eeclb-los/gated"] < rr["bm3-snapshot/earliest"]),
-        (
-            "gating moves the EECLB-LOS error CDF left (lower p90)",
-            summary["methods"]["eeclb-los/gated"]["summary"]["p90_m"]
-            < summary["methods"]["eeclb-los/earliest"]["summary"]["p90_m"],
-        ),
+        ("gating lowers the LoS-range RMSE", m[gate]["range_rmse_m"] < m[no_gate]["range_rmse_m"]),
     ]
+    for x in ("eeclb-los", "eeclb-nlos"):
+        checks.append(
+            (
+                f"gating moves the {LABELS[x]} error CDF left (lower p90)",
+                m[f"{x}/gated"]["summary"]["p90_m"] < m[f"{x}/earliest"]["summary"]["p90_m"],
+            )
+        )
+    return checks
 
 
 def _save(fig: Any, path: Path) -> Path:

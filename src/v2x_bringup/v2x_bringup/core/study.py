@@ -10,7 +10,8 @@ Per run, pass 1 simulates every exchange, estimates both links once (the estimat
 depend on the tracker) and runs the trackers whose covariance comes from the data:
 EECLB-LOS and EECLB-NLOS, each with ``earliest`` and ``gated`` LoS identification. The fixes
 that feed the MSE benchmarks are the ``earliest`` snapshot fixes (no gating) and the fixes
-chosen by the gated EECLB-LOS tracker (gating). Between the passes the per-exchange error
+chosen by the gated EECLB-NLOS tracker, the graph's default (gating; :data:`SNAPSHOT_SOURCE`).
+Between the passes the per-exchange error
 second moment E[e e^T] over the runs gives BM1's R_k (non-stationary MSE) and its average over
 exchanges and runs BM2's R (stationary MSE). Pass 2 runs BM1 and BM2; BM3 (snapshot) is the
 fixes themselves and BM4 (dead reckoning) the prediction from the prior.
@@ -67,6 +68,10 @@ METHODS: dict[str, str] = {
     "bm4-dead-reckoning": "dead-reckoning",
 }
 IDENTIFICATIONS: tuple[str, ...] = ("earliest", "gated")
+#: Whose fixes are "the" fixes of an identification (BM1/BM2's MSE, BM3, the LoS-range RMSE):
+#: without gating the earliest pair (no tracker involved); with gating, the pairs the gated
+#: tracker of the graph's default configuration (EECLB-NLOS, config/intersection.yaml) chose.
+SNAPSHOT_SOURCE: dict[str, str] = {"earliest": "bm3-snapshot/earliest", "gated": "eeclb-nlos/gated"}
 
 
 def prior_for_run(initial_state: npt.ArrayLike, run_seed: int) -> tuple[FloatArray, FloatArray]:
@@ -375,7 +380,7 @@ def run_study(
     truth_xy = np.stack([r.truth_state[:, :2] for r in runs])
     r_k: dict[str, FloatArray] = {}
     r_fixed: dict[str, FloatArray] = {}
-    snapshot_source = {"earliest": "bm3-snapshot/earliest", "gated": "eeclb-los/gated"}
+    snapshot_source = SNAPSHOT_SOURCE
     for ident, src in snapshot_source.items():
         fix_xy = np.stack([p[src].fix_xy for p in pass1_results])
         r_k[ident], r_fixed[ident] = mse_covariances(fix_xy, truth_xy)
@@ -384,9 +389,9 @@ def run_study(
     for p1, p2 in zip(pass1_results, pass2_results, strict=True):
         merged = {k: v for k, v in p1.items() if k != "run"}
         merged.update(p2)
-        # BM3 and BM4 under gating: the snapshot is the gated EECLB-LOS tracker's fixes; dead
+        # BM3 and BM4 under gating: the snapshot is the fixes the gated tracker chose; dead
         # reckoning uses no measurement, so it is the same in both.
-        gated_fix = merged["eeclb-los/gated"]
+        gated_fix = merged[SNAPSHOT_SOURCE["gated"]]
         merged["bm3-snapshot/gated"] = _snapshot_from_fixes(gated_fix)
         merged["bm4-dead-reckoning/gated"] = merged["bm4-dead-reckoning/earliest"]
         outcomes.append(merged)

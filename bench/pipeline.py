@@ -33,7 +33,7 @@ from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
-from v2x_bringup.pipeline import RunOptions, run_in_process, run_processes  # noqa: E402
+from v2x_bringup.pipeline import RunOptions, run_in_process, run_processes, study_prior_params  # noqa: E402
 from v2x_msgs_py.conversions import stamp_from_ros  # noqa: E402
 
 from v2x_msgs_py import topics  # noqa: E402
@@ -99,7 +99,8 @@ def _instrument(clock: _Clock) -> Any:
 def in_process(rate_factor: float, n: int, work: Path) -> dict[str, Any]:
     clock = _Clock()
     bag = work / f"inproc_{rate_factor:g}"
-    opts = RunOptions(PARAMS, bag, rate_factor, seed=1, max_exchanges=n, drain_timeout_s=3.0)
+    opts = RunOptions(PARAMS, bag, rate_factor, seed=1, max_exchanges=n, drain_timeout_s=5.0)
+    opts.extra["tracker"] = study_prior_params(opts)  # a state from exchange 0: every exchange is timed
     t0 = time.perf_counter()
     counts = run_in_process(opts, on_nodes=_instrument(clock))
     wall = time.perf_counter() - t0
@@ -142,9 +143,9 @@ def processes(rate_factor: float, n: int, work: Path) -> dict[str, Any]:
     try:
         bag = work / f"procs_{rate_factor:g}"
         t0 = time.perf_counter()
-        counts = run_processes(
-            RunOptions(PARAMS, bag, rate_factor, seed=1, max_exchanges=n, processes=True, drain_timeout_s=3.0)
-        )
+        opts = RunOptions(PARAMS, bag, rate_factor, seed=1, max_exchanges=n, processes=True, drain_timeout_s=5.0)
+        opts.extra["tracker"] = study_prior_params(opts)
+        counts = run_processes(opts)
         wall = time.perf_counter() - t0
     finally:
         stop.set()

@@ -181,9 +181,10 @@ def accelerated(kind: str, factors: list[float], work: Path) -> list[dict[str, A
     return out
 
 
-def replay(bag: Path, factor: float, work: Path) -> dict[str, Any]:
-    """Accelerated replay: player_node plays the recorded paths of a run at ``factor`` x real
-    time through a fresh tracker_node into a recorder (one process, one executor)."""
+def replay(bag: Path, factor: float, work: Path, n: int) -> dict[str, Any]:
+    """Accelerated replay: player_node plays the recorded paths of a real-time run (log time =
+    real time) at ``factor`` x real time through a fresh tracker_node into a recorder (one
+    process, one executor); achieved = recorded span / replayed span of the tracks."""
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
@@ -221,11 +222,11 @@ def replay(bag: Path, factor: float, work: Path) -> dict[str, Any]:
         executor.add_node(n)
     _instrument(clock)({"tracker": trk})
     t_end = time.monotonic() + 120
-    while time.monotonic() < t_end and not (player.finished and rec.counts.get(topics.TRACK, 0) >= 100):
+    while time.monotonic() < t_end and not (player.finished and rec.counts.get(topics.TRACK, 0) >= n):
         executor.spin_once(timeout_sec=0.001)
     if player.finished:
         t_drain = time.monotonic() + 2.0
-        while time.monotonic() < t_drain and rec.counts.get(topics.TRACK, 0) < 101:
+        while time.monotonic() < t_drain and rec.counts.get(topics.TRACK, 0) < n:
             executor.spin_once(timeout_sec=0.01)
     counts = rec.close()
     for n in nodes:
@@ -263,10 +264,10 @@ def main() -> int:
         result["accelerated_in_process"] = accelerated("in-process", [10.0, 25.0, 50.0, 100.0, 200.0], work)
         result["accelerated_processes"] = accelerated("processes", [10.0, 25.0, 50.0, 100.0], work)
         print("accelerated replay of recorded paths through a fresh tracker", flush=True)
-        source = work / "inproc_10"
+        source = work / "inproc_1"  # the real-time run of the latency measurement (40 exchanges)
         result["replay_paths_through_tracker"] = []
-        for f in (10.0, 25.0, 50.0, 100.0):
-            r = replay(source, f, work)
+        for f in (10.0, 25.0, 50.0, 100.0, 200.0):
+            r = replay(source, f, work, 40)
             result["replay_paths_through_tracker"].append(r)
             print(f"  replay x{f:<6g} achieved x{r['achieved_factor']:6.1f} tracks {r['tracks']}", flush=True)
         ok = [r["achieved_factor"] for r in result["replay_paths_through_tracker"] if r["sustained"]]

@@ -218,8 +218,8 @@ def replay(bag: Path, factor: float, work: Path, n: int) -> dict[str, Any]:
         ],
     )
     nodes = [rec, trk, player]
-    for n in nodes:
-        executor.add_node(n)
+    for node in nodes:
+        executor.add_node(node)
     _instrument(clock)({"tracker": trk})
     t_end = time.monotonic() + 120
     while time.monotonic() < t_end and not (player.finished and rec.counts.get(topics.TRACK, 0) >= n):
@@ -229,9 +229,9 @@ def replay(bag: Path, factor: float, work: Path, n: int) -> dict[str, Any]:
         while time.monotonic() < t_drain and rec.counts.get(topics.TRACK, 0) < n:
             executor.spin_once(timeout_sec=0.01)
     counts = rec.close()
-    for n in nodes:
-        executor.remove_node(n)
-        n.destroy_node()
+    for node in nodes:
+        executor.remove_node(node)
+        node.destroy_node()
     executor.shutdown()
     rclpy.shutdown(context=context)
     achieved = 10.0 / clock.span_s() if clock.span_s() > 0 else float("nan")

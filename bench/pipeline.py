@@ -266,7 +266,7 @@ def main() -> int:
         print("accelerated replay of recorded paths through a fresh tracker", flush=True)
         source = work / "inproc_1"  # the real-time run of the latency measurement (40 exchanges)
         result["replay_paths_through_tracker"] = []
-        for f in (10.0, 25.0, 50.0, 100.0, 200.0):
+        for f in (10.0, 25.0, 50.0, 100.0):  # player_node caps rate_factor at 100
             r = replay(source, f, work, 40)
             result["replay_paths_through_tracker"].append(r)
             print(f"  replay x{f:<6g} achieved x{r['achieved_factor']:6.1f} tracks {r['tracks']}", flush=True)

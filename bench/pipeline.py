@@ -234,19 +234,49 @@ def replay(bag: Path, factor: float, work: Path, n: int) -> dict[str, Any]:
         node.destroy_node()
     executor.shutdown()
     rclpy.shutdown(context=context)
-    achieved = 10.0 / clock.span_s() if clock.span_s() > 0 else float("nan")
+    from v2x_bringup.bagtool import iter_raw
+
+    log_ns = [t for _topic, t, _raw in iter_raw(bag, [topics.RSU_PATHS])]
+    recorded_span_s = (max(log_ns) - min(log_ns)) / 1e9  # the player replays the log-time axis
+    achieved = recorded_span_s / clock.span_s() if clock.span_s() > 0 else float("nan")
     return {
         "rate_factor": factor,
         "tracks": counts.get(topics.TRACK, 0),
         "achieved_factor": achieved,
-        "sustained": bool(counts.get(topics.TRACK, 0) >= 100 and achieved >= 0.9 * factor),
+        "recorded_span_s": recorded_span_s,
+        "replayed_track_span_s": clock.span_s(),
+        "sustained": bool(counts.get(topics.TRACK, 0) >= n and achieved >= 0.9 * factor),
     }
+
+
+def _replays(work: Path) -> dict[str, Any]:
+    print("accelerated replay of recorded paths through a fresh tracker", flush=True)
+    source = work / "inproc_1"  # the real-time run of the latency measurement (40 exchanges)
+    rows = []
+    for f in (10.0, 25.0, 50.0, 100.0):  # player_node caps rate_factor at 100
+        r = replay(source, f, work, 40)
+        rows.append(r)
+        print(f"  replay x{f:<6g} achieved x{r['achieved_factor']:6.1f} tracks {r['tracks']}", flush=True)
+    ok = [r["achieved_factor"] for r in rows if r["sustained"]]
+    return {"replay_paths_through_tracker": rows, "highest_sustained_replay": max(ok) if ok else None}
 
 
 def main() -> int:
     parser = argparse.ArgumentParser()
     parser.add_argument("--quick", action="store_true", help="skip the 100-run study")
+    parser.add_argument(
+        "--replay-only", action="store_true", help="redo only the replay section (merged into the JSON)"
+    )
     args = parser.parse_args()
+    if args.replay_only:
+        result = json.loads(OUT.read_text()) if OUT.exists() else {}
+        with tempfile.TemporaryDirectory() as tmp:
+            work = Path(tmp)
+            in_process(1.0, 40, work)
+            result.update(_replays(work))
+        OUT.write_text(json.dumps(result, indent=2))
+        print(f"written {OUT}")
+        return 0
     result: dict[str, Any] = {
         "benchmark": "pipeline",
         "python": platform.python_version(),
@@ -263,15 +293,7 @@ def main() -> int:
         print("accelerated, whole pass", flush=True)
         result["accelerated_in_process"] = accelerated("in-process", [10.0, 25.0, 50.0, 100.0, 200.0], work)
         result["accelerated_processes"] = accelerated("processes", [10.0, 25.0, 50.0, 100.0], work)
-        print("accelerated replay of recorded paths through a fresh tracker", flush=True)
-        source = work / "inproc_1"  # the real-time run of the latency measurement (40 exchanges)
-        result["replay_paths_through_tracker"] = []
-        for f in (10.0, 25.0, 50.0, 100.0):  # player_node caps rate_factor at 100
-            r = replay(source, f, work, 40)
-            result["replay_paths_through_tracker"].append(r)
-            print(f"  replay x{f:<6g} achieved x{r['achieved_factor']:6.1f} tracks {r['tracks']}", flush=True)
-        ok = [r["achieved_factor"] for r in result["replay_paths_through_tracker"] if r["sustained"]]
-        result["highest_sustained_replay"] = max(ok) if ok else None
+        result.update(_replays(work))
         for key in ("accelerated_in_process", "accelerated_processes"):
             ok = [r["achieved_factor"] for r in result[key] if r["sustained"]]
             result[f"highest_sustained_{key.split('_', 1)[1]}"] = max(ok) if ok else None

@@ -23,8 +23,6 @@ $(PY):
 $(STAMP): requirements.txt $(foreach p,$(PACKAGES),src/$(p)/setup.py) | $(PY)
 	$(PIP) install --quiet --disable-pip-version-check -r requirements.txt
 	$(PIP) install --quiet --disable-pip-version-check --no-deps --no-build-isolation $(foreach p,$(PACKAGES),-e src/$(p))
-	@# ament setup.cfg puts console scripts in lib/<pkg>/ (where `ros2 run` looks); link them onto PATH too
-	@for p in $(PACKAGES); do for f in $(VENV)/lib/$$p/*; do [ -e "$$f" ] && ln -sf "$(CURDIR)/$$f" $(VENV)/bin/; done; done; true
 	touch $(STAMP)
 
 DEMO_BAG ?= demo

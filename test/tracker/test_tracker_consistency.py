@@ -25,6 +25,18 @@ SIGMA_A = 0.5
 STEP_S = 0.01
 
 
+
+def _propagate_truth(x: np.ndarray, dt: float, rng: np.random.Generator) -> np.ndarray:
+    """The true state after dt: constant velocity with a fresh white acceleration held over
+    each sub-step of at most STEP_S (the model the filter assumes)."""
+    n = kalman.n_substeps(dt, STEP_S)
+    h = dt / n
+    for _ in range(n):
+        acc = rng.normal(size=2) * SIGMA_A
+        x = np.array([x[0] + h * x[2] + 0.5 * h * h * acc[0], x[1] + h * x[3] + 0.5 * h * h * acc[1],
+                      x[2] + h * acc[0], x[3] + h * acc[1]])
+    return x
+
 def _band(n: int, dof: int) -> tuple[float, float]:
     return float(chi2.ppf(0.025, n * dof) / n), float(chi2.ppf(0.975, n * dof) / n)
 
@@ -48,12 +60,7 @@ def _simulate(seed: int, r_scale_in_filter: float) -> tuple[np.ndarray, np.ndarr
         for k, t in enumerate(stamps_ns):
             dt = (int(t) - t_prev) / 1e9
             t_prev = int(t)
-            n = kalman.n_substeps(dt, STEP_S)
-            h = dt / n
-            for _ in range(n):
-                acc = rng.normal(size=2) * SIGMA_A
-                x = np.array([x[0] + h * x[2] + 0.5 * h * h * acc[0], x[1] + h * x[3] + 0.5 * h * h * acc[1],
-                              x[2] + h * acc[0], x[3] + h * acc[1]])
+            x = _propagate_truth(x, dt, rng)
             z = x[:2] + np.linalg.cholesky(r_seq[k]) @ rng.normal(size=2)
             m, p = kalman.predict(m, p, dt, SIGMA_A, STEP_S)
             m, p, _, _, nis[run, k] = kalman.update(m, p, z, r_scale_in_filter * r_seq[k])
@@ -108,12 +115,7 @@ def _simulate_rank_one(seed: int, y_scale_in_filter: float) -> tuple[np.ndarray,
         for k, t in enumerate(stamps_ns):
             dt = (int(t) - t_prev) / 1e9
             t_prev = int(t)
-            n = kalman.n_substeps(dt, STEP_S)
-            h = dt / n
-            for _ in range(n):
-                acc = rng.normal(size=2) * SIGMA_A
-                x = np.array([x[0] + h * x[2] + 0.5 * h * h * acc[0], x[1] + h * x[3] + 0.5 * h * h * acc[1],
-                              x[2] + h * acc[0], x[3] + h * acc[1]])
+            x = _propagate_truth(x, dt, rng)
             v = np.array([np.cos(angles[k]), np.sin(angles[k])])
             w = np.array([-v[1], v[0]])
             z = x[:2] + v * rng.normal() / np.sqrt(lams[k]) + w * rng.normal() * 1e3

@@ -26,8 +26,9 @@ from dataclasses import dataclass, field  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
-import yaml  # noqa: E402
+from v2x_msgs_py import topics  # noqa: E402
 
+from . import paramfile  # noqa: E402
 from .errors import PipelineError  # noqa: E402
 
 #: Node name -> (package, executable, remappings). The names are the sections of the
@@ -41,7 +42,7 @@ GRAPH: dict[str, tuple[str, str, tuple[str, ...]]] = {
 }
 DEFAULT_PARAMS = Path("config/intersection.yaml")
 #: A run is complete when every exchange has both links' paths, the truth and a track.
-DONE_TOPICS = ("/v2x/rsu/paths", "/v2x/cru/paths", "/v2x/truth", "/v2x/track")
+DONE_TOPICS = (topics.RSU_PATHS, topics.CRU_PATHS, topics.TRUTH, topics.TRACK)
 
 
 @dataclass
@@ -76,35 +77,22 @@ class RunOptions:
         return out
 
 
-def _section(params_file: Path | None, node: str) -> dict[str, Any]:
-    if params_file is None:
-        return {}
-    data = yaml.safe_load(params_file.read_text()) or {}
-    return dict((data.get(node) or {}).get("ros__parameters", {}))
-
-
 def expected_exchanges(opts: RunOptions) -> int:
     """How many exchanges the simulator will publish (trajectory length, capped)."""
-    from v2x_channel_sim.core.scene import default_scene, load_scene
-
-    sim = _section(opts.params_file, "channel_sim")
-    scene_file = str(sim.get("scene_file", "") or "")
-    scene = load_scene(Path(scene_file)) if scene_file else default_scene()
-    n = scene.build_trajectory().n_exchanges
+    sim = paramfile.section(opts.params_file, "channel_sim")
+    n = paramfile.scene(opts.params_file).build_trajectory().n_exchanges
     cap = opts.max_exchanges or int(sim.get("max_exchanges", 0) or 0)
     return min(n, cap) if cap else n
 
 
 def study_prior_params(opts: RunOptions) -> dict[str, Any]:
     """Tracker prior equal to the Monte Carlo study's for this seed (batch == graph)."""
-    from v2x_channel_sim.core.scene import default_scene, load_scene
     from v2x_channel_sim.core.simulate import RunSimulator
 
     from .core.study import prior_for_run
 
-    sim_sec = _section(opts.params_file, "channel_sim")
-    scene_file = str(sim_sec.get("scene_file", "") or "")
-    scene = load_scene(Path(scene_file)) if scene_file else default_scene()
+    sim_sec = paramfile.section(opts.params_file, "channel_sim")
+    scene = paramfile.scene(opts.params_file)
     seed = int(opts.seed if opts.seed is not None else sim_sec.get("seed", 1))
     t0 = RunSimulator(scene, seed=seed).truth(0)
     mean, cov = prior_for_run([t0.position_m[0], t0.position_m[1], t0.velocity_mps[0], t0.velocity_mps[1]], seed)
@@ -168,8 +156,6 @@ def run_in_process(
         recorder, sim = nodes["recorder"], nodes["channel_sim"]
         t_start = time.monotonic()
         t_done: float | None = None
-        from v2x_msgs_py import topics
-
         while context.ok():
             executor.spin_once(timeout_sec=0.01)
             c = recorder.counts
@@ -221,7 +207,7 @@ def run_processes(opts: RunOptions, *, stop_after_s: float | None = None) -> dic
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
 
-    from v2x_msgs_py import qos, topics
+    from v2x_msgs_py import qos
 
     from .bagtool import iter_raw
 
@@ -232,13 +218,12 @@ def run_processes(opts: RunOptions, *, stop_after_s: float | None = None) -> dic
     context = Context()
     rclpy.init(context=context)
     watcher = Node("pipeline_watch", context=context)
-    seen = {"track": 0, "truth": 0, "paths": 0, topics.RSU_PATHS: 0, topics.CRU_PATHS: 0}
+    seen = {"track": 0, "truth": 0, topics.RSU_PATHS: 0, topics.CRU_PATHS: 0}
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import PointCloud2
 
     def on_paths(topic: str) -> Callable[[Any], None]:
         def callback(_msg: Any) -> None:
-            seen["paths"] += 1
             seen[topic] += 1
 
         return callback
@@ -270,12 +255,13 @@ def run_processes(opts: RunOptions, *, stop_after_s: float | None = None) -> dic
                 cmd += ["-p", f"{k}:={_param_text(v)}"]
             procs[name] = subprocess.Popen(cmd, env=env)
         t_start = time.monotonic()
-        t_last_change, last = time.monotonic(), (-1, -1, -1)
+        t_last_change = time.monotonic()
+        last: tuple[int, ...] = ()
         while True:
             executor.spin_once(timeout_sec=0.05)
             if min(seen["track"], seen[topics.RSU_PATHS], seen[topics.CRU_PATHS]) >= n_expected:
                 break
-            now = (seen["track"], seen["truth"], seen["paths"])
+            now = tuple(seen.values())
             if now != last:
                 last, t_last_change = now, time.monotonic()
             # channel_sim_node exits by itself (code 0) at the end of a non-looping pass.
@@ -333,12 +319,12 @@ def subscribers_before_start(*, watcher: bool) -> dict[str, int]:
     truth and the track; plus the harness's watcher (``--processes``) on paths, truth, track."""
     extra = 1 if watcher else 0
     return {
-        "/v2x/rsu/csi": 2,
-        "/v2x/cru/csi": 2,
-        "/v2x/rsu/paths": 2 + extra,
-        "/v2x/cru/paths": 2 + extra,
-        "/v2x/truth": 1 + extra,
-        "/v2x/track": 1 + extra,
+        topics.RSU_CSI: 2,
+        topics.CRU_CSI: 2,
+        topics.RSU_PATHS: 2 + extra,
+        topics.CRU_PATHS: 2 + extra,
+        topics.TRUTH: 1 + extra,
+        topics.TRACK: 1 + extra,
     }
 
 

@@ -295,11 +295,15 @@ def score_bag(bag_path: Path | str, *, los_tolerance_m: float | None = None) -> 
 
 
 # --------------------------------------------------------------------------- outputs
-def _jsonable(value: Any) -> Any:
+def jsonable(value: Any) -> Any:
+    """``value`` with numpy scalars and arrays as plain Python and non-finite floats as None
+    (JSON has no NaN); used for every JSON the bring-up tools write."""
     if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
+        return {str(k): jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
+        return [jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return jsonable(value.tolist())
     if isinstance(value, (float, np.floating)):
         return float(value) if math.isfinite(float(value)) else None
     if isinstance(value, (np.integer, np.bool_)):
@@ -326,7 +330,7 @@ def write_outputs(
     if existing and not force:
         raise OutputExistsError(f"{existing[0]} exists (and {len(existing) - 1} more); use --force to overwrite")
     out.mkdir(parents=True, exist_ok=True)
-    paths[0].write_text(json.dumps(_jsonable(dict(summary)), indent=2, allow_nan=False) + "\n", "utf-8")
+    paths[0].write_text(json.dumps(jsonable(dict(summary)), indent=2, allow_nan=False) + "\n", "utf-8")
     names = list(per_exchange)
     n = len(next(iter(per_exchange.values()))) if per_exchange else 0
     with paths[1].open("w", newline="", encoding="utf-8") as f:

@@ -27,13 +27,14 @@ from pathlib import Path  # noqa: E402
 from typing import Any, TextIO  # noqa: E402
 
 import numpy as np  # noqa: E402
-import yaml  # noqa: E402
 from v2x_channel_sim.core.scene import Scene, default_scene, load_scene  # noqa: E402
 from v2x_channel_sim.core.simulate import trace_trajectory  # noqa: E402
 
+from . import paramfile  # noqa: E402
 from .core import metrics  # noqa: E402
 from .core.study import IDENTIFICATIONS, METHODS, SNAPSHOT_SOURCE, StudyConfig, run_study  # noqa: E402
 from .errors import StudyError  # noqa: E402
+from .score import jsonable  # noqa: E402
 
 LABELS = {
     "eeclb-los": "EECLB-LOS",
@@ -90,11 +91,8 @@ def _ordered_map(
 def _load_params(path: Path | None) -> dict[str, Any]:
     """Estimator and tracker settings from a ROS parameter file (the estimator_ul and tracker
     sections), so that the study and the graph run the same configuration."""
-    if path is None:
-        return {"estimator": {}, "tracker": {}}
-    data = yaml.safe_load(path.read_text()) or {}
-    est = dict((data.get("estimator_ul") or {}).get("ros__parameters", {}))
-    trk = dict((data.get("tracker") or {}).get("ros__parameters", {}))
+    est = paramfile.section(path, "estimator_ul")
+    trk = paramfile.section(path, "tracker")
     est_keys = {"mode", "max_paths", "glrt_threshold"}
     trk_keys = {"sigma_a_mps2", "predict_step_s", "gate_probability"}
     return {
@@ -168,7 +166,9 @@ def write_outputs(summary: dict[str, Any], out: Path) -> dict[str, Path]:
     files["cdf_gating_csv"] = path
 
     files["summary_json"] = out / "summary.json"
-    files["summary_json"].write_text(json.dumps(_jsonable(summary), indent=2, allow_nan=True))
+    without_errors = {**summary, "methods": {k: {n: v for n, v in e.items() if n != "errors_m"}
+                                             for k, e in summary["methods"].items()}}
+    files["summary_json"].write_text(json.dumps(jsonable(without_errors), indent=2, allow_nan=True))
     files["report_md"] = out / "report.md"
     files["report_md"].write_text(report_markdown(summary))
     return files
@@ -244,20 +244,6 @@ def _csv(path: Path, cols: dict[str, Any]) -> Path:
         for row in zip(*(np.asarray(cols[n]) for n in names), strict=True):
             w.writerow([f"{float(v):.9g}" for v in row])
     return path
-
-
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {k: _jsonable(v) for k, v in obj.items() if k != "errors_m"}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return [_jsonable(v) for v in obj.tolist()]
-    if isinstance(obj, (np.floating, float)):
-        return None if not np.isfinite(obj) else float(obj)
-    if isinstance(obj, np.integer):
-        return int(obj)
-    return obj
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -334,10 +334,12 @@ def aggregate(
         err = np.hypot(est[..., 0] - truth[..., 0], est[..., 1] - truth[..., 1])  # [M, K]
         cov = np.stack([o.track_cov_xy for o in oc])
         e_xy = (est[..., :2] - truth[..., :2]).reshape(-1, 2)
-        ok = np.all(np.isfinite(cov.reshape(-1, 4)), axis=1) & (np.linalg.det(cov.reshape(-1, 2, 2)) > 0)
+        cov_flat = cov.reshape(-1, 2, 2)
+        ok = np.all(np.isfinite(cov_flat.reshape(-1, 4)), axis=1)
+        ok[ok] = np.linalg.det(cov_flat[ok]) > 0
         nees_all = np.full(e_xy.shape[0], np.nan)
         if np.any(ok):
-            nees_all[ok] = metrics.nees(e_xy[ok], cov.reshape(-1, 2, 2)[ok])
+            nees_all[ok] = metrics.nees(e_xy[ok], cov_flat[ok])
         nees_k = np.nanmean(nees_all.reshape(m_runs, k_n), axis=0)
         fix_range = np.stack([o.fix_range_m for o in oc])
         range_err = fix_range - true_range

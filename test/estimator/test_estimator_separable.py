@@ -140,3 +140,39 @@ def test_normalise_theta_keeps_the_model_and_angles_round_trip() -> None:
     assert np.allclose(back[1], az, atol=1e-12) and np.allclose(back[2], el, atol=1e-12)
     # Outside the visible region (noise near endfire) the azimuth saturates at +-90 deg.
     assert sp.to_azel(np.array([[0.0, 0.99, -0.3]]), geom)[1][0] == pytest.approx(math.pi / 2)
+
+
+def test_default_stopping_rules_stay_within_a_fraction_of_a_crb_sd_of_the_converged_ml() -> None:
+    """The default polish stops on ``lm_tolerance`` (predicted decrease) or on a stall (three
+    accepted steps lowering the cost by < ``lm_stall_tolerance`` sigma^2). At the endfire lane
+    end (70 m, LoS + ground bounce in one resolution cell, the slowest case) its LoS delay and
+    angles must stay within 0.5 CRB sd of the fully converged ML fit in every draw and within
+    0.15 sd rms (an MSE inflation below 2.3 %), in no more iterations. Noise-free data are still
+    fitted to rounding (both rules scale with cost / N below the noise floor)."""
+    from v2x_estimator.core.estimator import EstimatorParams
+
+    defaults = EstimatorParams()
+    link = Link.UL
+    geom = sp.Geometry.from_config(CFG, link)
+    truth = scenarios.scene(CFG, 70.0, ("los", "ground")).ul
+    th = sp.from_azel(truth.delay_s, truth.azimuth_rad, truth.elevation_rad, geom)
+    crb = model.crb(truth.delay_s, truth.azimuth_rad, truth.elevation_rad, truth.gain, CFG, link, SIGMA2)
+    crb_sd = np.sqrt(np.diag(crb))[:3]
+    start = th + np.array([[2e-10, 3e-3, -2e-3], [-2e-10, -3e-3, 2e-3]])
+    rules = {"tolerance": defaults.lm_tolerance, "stall_tolerance": defaults.lm_stall_tolerance}
+    rng = np.random.default_rng(5)
+    diffs = []
+    for _ in range(20):
+        ymat = scenarios.observe(CFG, truth, rng).data.reshape(geom.n_spatial, -1)
+        full = sp.polish(ymat, start, geom, SIGMA2, max_iterations=500, tolerance=1e-6)
+        fast = sp.polish(ymat, start, geom, SIGMA2, max_iterations=500, **rules)
+        assert fast.n_iterations <= full.n_iterations
+        assert fast.cost >= full.cost - 1e-6
+        a, b = np.array(sp.to_azel(full.theta, geom)), np.array(sp.to_azel(fast.theta, geom))
+        diffs.append(np.abs(a[:, np.argmin(a[0])] - b[:, np.argmin(b[0])]) / crb_sd)
+    d = np.array(diffs)
+    assert d.max() < 0.5
+    assert np.sqrt(np.mean(d**2, axis=0)).max() < 0.15
+    clean = sp.synthesize(th, truth.gain, geom)
+    exact = sp.polish(clean, start, geom, SIGMA2, max_iterations=500, **rules)
+    assert np.max(np.abs(exact.theta - th) / np.array([1e-9, 1e-3, 1e-3])) < 1e-6

@@ -100,6 +100,16 @@ class EstimatorNode(Node):
         self._declare_int("n_x_aug", defaults.n_x_aug, "SA-CPD horizontal augmentation n_x' [1]", 0, 64)
         self._declare_int("als_max_iterations", defaults.als_max_iterations, "CPD iteration cap [1]", 0, 100000)
         self._declare_int("lm_max_iterations", defaults.lm_max_iterations, "ML polish iteration cap [1]", 0, 100000)
+        self._declare_float(
+            "lm_tolerance", defaults.lm_tolerance, "ML polish: predicted-decrease convergence [sigma^2]", 1e-12, 1e6
+        )
+        self._declare_float(
+            "lm_stall_tolerance",
+            defaults.lm_stall_tolerance,
+            "ML polish: stop when 3 accepted steps lower the cost by less than this [sigma^2] (0: off)",
+            0.0,
+            1e6,
+        )
         self._declare_int("n_z", defaults_cfg.n_z, "array rows N_z [elements]", 1, 256)
         self._declare_int("n_x", defaults_cfg.n_x, "array columns N_x [elements]", 1, 256)
         self._declare_float("carrier_hz", defaults_cfg.carrier_hz, "carrier frequency [Hz]", 1e6, 1e12)
@@ -148,6 +158,8 @@ class EstimatorNode(Node):
                 n_x_aug=int(self._get("n_x_aug")),
                 als_max_iterations=int(self._get("als_max_iterations")),
                 lm_max_iterations=int(self._get("lm_max_iterations")),
+                lm_tolerance=float(self._get("lm_tolerance")),
+                lm_stall_tolerance=float(self._get("lm_stall_tolerance")),
                 rsu_height_m=float(self._get("rsu_height_m")),
                 cru_height_m=float(self._get("cru_height_m")),
                 ground_z_m=float(self._get("ground_z_m")),

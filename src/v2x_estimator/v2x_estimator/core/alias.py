@@ -138,8 +138,7 @@ def mirror_candidates(
                 start,
                 geom,
                 noise_variance_w,
-                max_iterations=settings.lm_max_iterations,
-                tolerance=settings.lm_tolerance,
+                **settings.lm_options(),
                 abort_above=fit.cost,
             )
             n_iter += trial.n_iterations

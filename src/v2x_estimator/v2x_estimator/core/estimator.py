@@ -53,7 +53,9 @@ class EstimatorParams:
     per-entry noise variance [W] (None: SystemConfig.noise_variance_w); n_z_aug / n_x_aug:
     spatial augmentation sizes n_z', n_x' of paper eq. eq_sa_steering; als_max_iterations /
     als_tolerance: CPD cap and relative tolerance; lm_max_iterations / lm_tolerance: ML polish
-    cap and tolerance on the predicted decrease [sigma^2]; seed_ground_bounce: propose ground
+    cap and tolerance on the predicted decrease [sigma^2]; lm_stall_tolerance: the polish also
+    stops when three accepted steps together lowered the cost by less than this [sigma^2]
+    (0: off; :func:`.separable.polish`); seed_ground_bounce: propose ground
     images (image method); rsu_height_m / cru_height_m: heights of the RSU reference point and
     of the CRU antenna above the ground plane [m]; ground_z_m: map z of the ground plane [m]
     (the image method only uses the heights relative to it); split_delay_s: offset of the DL
@@ -71,7 +73,8 @@ class EstimatorParams:
     als_max_iterations: int = 50
     als_tolerance: float = 1e-8
     lm_max_iterations: int = 50
-    lm_tolerance: float = 1e-3
+    lm_tolerance: float = 0.01
+    lm_stall_tolerance: float = 0.2
     seed_ground_bounce: bool = True
     rsu_height_m: float = 10.0
     cru_height_m: float = 1.5
@@ -99,6 +102,9 @@ class EstimatorParams:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise EstimatorError(f"{name}={value!r} must be a positive finite number")
+        stall = self.lm_stall_tolerance
+        if isinstance(stall, bool) or not (isinstance(stall, (int, float)) and math.isfinite(stall) and stall >= 0):
+            raise EstimatorError(f"lm_stall_tolerance={stall!r} must be a finite number >= 0 (0: off)")
         if self.noise_variance_w is not None and not (
             math.isfinite(self.noise_variance_w) and self.noise_variance_w > 0
         ):
@@ -157,6 +163,7 @@ class ChannelEstimator:
             lm_tolerance=p.lm_tolerance,
             ground=ground if p.seed_ground_bounce else None,
             split_delay_s=p.split_delay_s,
+            lm_stall_tolerance=p.lm_stall_tolerance if p.lm_stall_tolerance > 0 else None,
         )
 
     # ------------------------------------------------------------------ helpers
@@ -239,7 +246,7 @@ class ChannelEstimator:
                 better_b = fit_b.cost + thr * fit_b.theta.shape[0] < fit_a.cost + thr * fit_a.theta.shape[0]
                 return (fit_b if better_b else fit_a), n_a + n_b
         s = self._settings
-        fit = polish(ymat, theta0, geom, s2, max_iterations=s.lm_max_iterations, tolerance=s.lm_tolerance)
+        fit = polish(ymat, theta0, geom, s2, **s.lm_options())
         n_iter = fit.n_iterations
         if reseed:
             fit, n = reseed_bounces(ymat, fit, geom, s2, s)

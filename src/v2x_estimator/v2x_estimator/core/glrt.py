@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -53,6 +54,16 @@ class OrderSettings:
     lm_tolerance: float
     ground: GroundModel | None
     split_delay_s: float
+    lm_stall_tolerance: float | None = None
+
+    def lm_options(self) -> dict[str, Any]:
+        """Keyword arguments of :func:`.separable.polish` (iteration cap and both convergence
+        tests)."""
+        return {
+            "max_iterations": self.lm_max_iterations,
+            "tolerance": self.lm_tolerance,
+            "stall_tolerance": self.lm_stall_tolerance,
+        }
 
 
 def ground_image(row: FloatArray, ground: GroundModel) -> FloatArray | None:
@@ -133,8 +144,7 @@ def reseed_bounces(
             start,
             geom,
             noise_variance_w,
-            max_iterations=settings.lm_max_iterations,
-            tolerance=settings.lm_tolerance,
+            **settings.lm_options(),
         )
         n_iter += trial.n_iterations
         if trial.cost < fit.cost - settings.lm_tolerance:
@@ -181,8 +191,7 @@ def prune(
                 reduced,
                 geom,
                 noise_variance_w,
-                max_iterations=settings.lm_max_iterations,
-                tolerance=settings.lm_tolerance,
+                **settings.lm_options(),
             )
             n_iter += trial.n_iterations
             if rises[i] >= settings.threshold and trial.cost - fit.cost >= settings.threshold:
@@ -228,8 +237,7 @@ def grow(
                 _with(fit.theta, row),
                 geom,
                 noise_variance_w,
-                max_iterations=settings.lm_max_iterations,
-                tolerance=settings.lm_tolerance,
+                **settings.lm_options(),
                 abort_above=fit.cost - settings.threshold,
                 start=start,
             )

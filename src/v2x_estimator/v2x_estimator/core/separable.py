@@ -425,6 +425,8 @@ def polish(
     tolerance: float,
     abort_above: float | None = None,
     start: Evaluation | None = None,
+    stall_tolerance: float | None = None,
+    stall_steps: int = 3,
 ) -> Fit:
     """Joint ML polish of all paths (variable projection + Levenberg-Marquardt).
 
@@ -434,6 +436,13 @@ def polish(
     noise level, so that noise-free data are fitted to rounding).
 
     ``start``: the evaluation at ``theta0`` when the caller already has it (same result).
+
+    ``stall_tolerance``: also converged when the last ``stall_steps`` accepted steps together
+    lowered the cost by less than this [sigma^2] (same cost / N scaling). Near-coincident
+    paths (an in-cell LoS + ground pair at the endfire lane ends) leave a nearly flat, curved
+    valley in which LM crawls by 1e-3..1e-1 sigma^2 per step for tens of iterations while the
+    Gauss-Newton model still predicts more; a crawl of under 0.1 sigma^2 per step is far below
+    the cost's own noise (sd sqrt(2 N) ~ 68 sigma^2) and the GLRT threshold (25 sigma^2).
 
     ``abort_above``: give up (converged=False) when even k times the decrease predicted by the
     undamped Gauss-Newton model cannot bring the cost below this value, k = 5 in the first two
@@ -451,6 +460,7 @@ def polish(
     lam = 1e-5
     n_iter = 0
     converged = False
+    recent: list[float] = []  # cost decrease of each accepted step [sigma^2]
     for n_iter in range(1, max_iterations + 1):
         schur, grad = normal_equations(ev, geom)
         diag = np.diag(schur).copy()
@@ -481,11 +491,20 @@ def polish(
                 continue
             cand = evaluate(ymat, theta + (z / scale).reshape(theta.shape), geom, noise_variance_w)
             if cand.cost <= ev.cost:
+                recent.append(ev.cost - cand.cost)
                 theta, ev = cand.theta, cand
                 lam = max(lam / 3.0, 1e-9)
                 accepted = True
                 break
             lam *= 4.0
+        if (
+            accepted
+            and stall_tolerance is not None
+            and len(recent) >= stall_steps
+            and sum(recent[-stall_steps:]) < stall_tolerance * min(1.0, ev.cost / ymat.size)
+        ):
+            converged = True
+            break
         if not accepted:
             # No damped step lowers the cost: a minimum to rounding when the model predicts
             # less than one sigma^2 of further decrease.

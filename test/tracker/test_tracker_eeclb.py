@@ -137,6 +137,38 @@ def test_nlos_equals_los_when_no_path_is_in_the_cell() -> None:
     assert E.resolution_cell(dl2, 0, CFG).tolist() == [0, 1]  # the DL sees delay only
 
 
+@pytest.mark.parametrize(("d_angle_rad", "d_delay_s"), [(1e-4, 1e-11), (1e-5, 1e-12), (3e-6, 3e-13)])
+def test_nlos_schur_complement_is_accurate_for_nearly_coincident_in_cell_paths(
+    d_angle_rad: float, d_delay_s: float
+) -> None:
+    """A nuisance path almost on top of the LoS (the merged ground bounce at the endfire lane
+    end) makes the nuisance block near singular (scaled condition 1e14 .. inf): the Schur
+    complement taken from the FIM then loses all digits of its small eigenvalue (it even comes
+    out negative). The equivalent FIM used by the EECLB must equal an independent reference,
+    J_k^T (I - U U^T) J_k with U an orthonormal basis (SVD) of the whitened nuisance columns of
+    the shared model's Jacobian, formed as the norm of explicitly projected residual columns: to
+    1e-10 of its largest entry and to 1e-4 relative on its smallest eigenvalue."""
+    import math
+
+    tau = np.array([2e-7, 2e-7 + d_delay_s])
+    az = np.array([0.5, 0.5 + d_angle_rad])
+    el = np.array([-0.2, -0.2 - d_angle_rad])
+    gain = np.array([3e-6 + 1e-6j, -1e-6 + 2e-6j])
+    s2 = CFG.noise_variance_w
+    ul = PathSet(Link.UL, 0, tau, az, el, gain)
+    got = E._equivalent_fim(ul, np.array([0, 1]), CFG, s2, 3)
+    jac = model.mu_jacobian(tau, az, el, gain, CFG, Link.UL)
+    a = np.vstack([jac.real, jac.imag]) * math.sqrt(2.0 / s2)
+    u, _, _ = np.linalg.svd(a[:, 3:], full_matrices=False)
+    resid = a[:, :3] - u @ (u.T @ a[:, :3])
+    ref = resid.T @ resid
+    assert np.max(np.abs(got - ref)) <= 1e-10 * np.max(np.abs(ref))
+    lam_got, lam_ref = np.linalg.eigvalsh(got), np.linalg.eigvalsh(ref)
+    assert lam_got[0] == pytest.approx(lam_ref[0], rel=1e-4) and lam_ref[0] > 0.0
+    fim = E.fisher_information(tau, az, el, gain, CFG, Link.UL, s2)
+    assert E._scaled_condition(fim[3:, 3:]) > E.NUISANCE_CONDITION_MAX  # the hard case indeed
+
+
 def test_nlos_with_in_cell_paths_on_one_link_only() -> None:
     pos = np.array([1.6, -30.0, 1.5])
     dl, ul = syn.path_sets(pos, CFG, extra=[syn.ExtraPath(syn.ground_image(pos), -0.5)])

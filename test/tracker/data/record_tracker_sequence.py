@@ -4,6 +4,8 @@ Usage (from the repository root, in the venv)::
 
     python test/tracker/data/record_tracker_sequence.py            # estimate + reference
     python test/tracker/data/record_tracker_sequence.py --check    # compare the current code
+    python test/tracker/data/record_tracker_sequence.py --reference-only  # keep the sequence,
+                                                                     # re-record the reference
 
 The sequence: the first ``N_EXCHANGES`` exchanges of run seed 1 of the Monte Carlo study
 (v2x_bringup.core.study: default scene, estimate_run, warm-started estimator), DL and UL
@@ -232,5 +234,8 @@ if __name__ == "__main__":
             same = (np.isnan(nums) == np.isnan(r_nums)).all()
             rel = np.nanmax(np.where(np.isnan(r_nums), 0.0, np.abs(nums - r_nums) / scale))
             print(f"{name:30s} nan-pattern {same} max rel {rel:.3g} strings {strs == r_strs}")
+    elif "--reference-only" in sys.argv:  # after an intended change of the tracker's numbers
+        save_reference(REFERENCE, replay(load_sequence()))
+        print(f"wrote {REFERENCE} ({REFERENCE.stat().st_size} B) from the stored sequence")
     else:
         record()

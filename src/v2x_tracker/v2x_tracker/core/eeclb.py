@@ -315,6 +315,57 @@ def _schur(fim: FloatArray, n_keep: int) -> FloatArray:
     return a - b @ np.linalg.solve(dmat, b.T)
 
 
+#: Largest condition number of the (diagonally scaled) nuisance block for which the Schur
+#: complement is taken from the FIM itself; above it :func:`_schur_from_jacobian` is used.
+NUISANCE_CONDITION_MAX = 1.0e8
+
+
+def _scaled_condition(dmat: FloatArray) -> float:
+    """cond(S D S), S = diag(D)^-1/2 (inf when D is not positive definite)."""
+    d = np.diag(dmat)
+    if not np.all(d > 0.0) or not np.all(np.isfinite(dmat)):
+        return math.inf
+    inv = 1.0 / np.sqrt(d)
+    lam = np.linalg.eigvalsh(dmat * np.outer(inv, inv))
+    return math.inf if lam[0] <= 0.0 else float(lam[-1] / lam[0])
+
+
+def _schur_from_jacobian(
+    delay_s: FloatArray, azimuth_rad: FloatArray, elevation_rad: FloatArray, gain: ComplexArray,
+    cfg: SystemConfig, link: Link, noise_variance_w: float, n_keep: int, angle_jacobian: FloatArray | None,
+) -> FloatArray:
+    """Equivalent FIM of the first n_keep parameters from a QR factorisation of the whitened
+    Jacobian (numerically stable where the nuisance block is near singular).
+
+    Xi = A^T A with A = sqrt(2 / sigma^2) [Re J; Im J]; with the nuisance columns first,
+    A = Q R and the Schur complement of the nuisance in Xi is exactly R_kk^T R_kk (R_kk the
+    trailing n_keep x n_keep block of R). Forming Xi squares the condition number, so the
+    Schur complement taken from Xi loses about log10 cond(D) digits: with two in-cell paths
+    that nearly coincide (a ground bounce at the endfire lane end, cond(D) > 1e12) it came out
+    wrong by up to 50 % or indefinite, against 1e-6 for this route (both checked against a
+    60-digit evaluation of the same Jacobian). Columns as :func:`fisher_information` (atom (x)
+    (C . [1, n_z, n_x, k])); the columns are scaled to unit norm before the factorisation.
+    """
+    n_paths = delay_s.shape[0]
+    atoms = model.path_atoms(delay_s, azimuth_rad, elevation_rad, cfg, link).reshape(n_paths, -1)
+    n_z, n_x = (cfg.n_z, cfg.n_x) if link is Link.UL else (1, 1)
+    grid = np.meshgrid(np.arange(n_z), np.arange(n_x), np.arange(cfg.n_subcarriers), indexing="ij")
+    basis = np.stack([np.ones(atoms.shape[1])] + [g.reshape(-1).astype(np.float64) for g in grid])  # [4, N]
+    c = _coefficients(delay_s, azimuth_rad, elevation_rad, gain, cfg, link, angle_jacobian)  # [P, n, 4]
+    n_par = c.shape[1]
+    cols = (atoms[:, None, :] * (c @ basis)).reshape(n_paths * n_par, -1)  # [P n, N]
+    order = np.concatenate([np.arange(n_keep, n_paths * n_par), np.arange(n_keep)])
+    a = math.sqrt(2.0 / noise_variance_w) * np.concatenate([cols[order].real, cols[order].imag], axis=1).T
+    norms = np.linalg.norm(a, axis=0)
+    if not np.all(norms > 0.0) or not np.all(np.isfinite(norms)):
+        raise np.linalg.LinAlgError(f"Jacobian column norms {norms.tolist()} not positive and finite")
+    r = np.asarray(np.linalg.qr(a / norms, mode="r"), dtype=np.float64)
+    n_nuis = order.shape[0] - n_keep
+    r_kk = r[n_nuis:, n_nuis:] * norms[n_nuis:]
+    out = r_kk.T @ r_kk
+    return np.asarray(0.5 * (out + out.T), dtype=np.float64)
+
+
 @dataclass(frozen=True)
 class EeclbResult:
     """R_k, the position information and the intermediate quantities.
@@ -358,6 +409,9 @@ def _equivalent_fim(paths: PathSet, idx: npt.NDArray[np.intp], cfg: SystemConfig
     frequencies (u_x, u_z): the Schur complement does not depend on an invertible
     reparametrisation of the nuisance, and (u_x, u_z) stays regular at endfire where (az, el)
     does not (a nuisance path estimated on the boundary would otherwise make the block singular).
+    The Schur complement is taken from the FIM when the scaled nuisance block has a condition
+    number <= NUISANCE_CONDITION_MAX (rounding error below 1e-8 relative, measured on the lane),
+    else from the QR factorisation of the Jacobian (:func:`_schur_from_jacobian`).
     """
     i0 = int(idx[0])
     if los_angles_rad is None:
@@ -372,7 +426,10 @@ def _equivalent_fim(paths: PathSet, idx: npt.NDArray[np.intp], cfg: SystemConfig
         grad[0] = angle_jacobian_at(los_angles_rad[0], los_angles_rad[1])[0]
     fim = fisher_information(paths.delay_s[idx], paths.azimuth_rad[idx], paths.elevation_rad[idx], paths.gain[idx],
                              cfg, paths.link, noise_variance_w, angle_jacobian=grad)
-    return _schur(fim, n_keep)
+    if _scaled_condition(fim[n_keep:, n_keep:]) <= NUISANCE_CONDITION_MAX:
+        return _schur(fim, n_keep)
+    return _schur_from_jacobian(paths.delay_s[idx], paths.azimuth_rad[idx], paths.elevation_rad[idx],
+                                paths.gain[idx], cfg, paths.link, noise_variance_w, n_keep, grad)
 
 
 def _ill_posed(reason: str, n_dl: int, n_ul: int, f_eta: FloatArray | None = None) -> EeclbResult:

@@ -75,3 +75,22 @@ def test_prior_draw_is_deterministic_and_has_p0_spread() -> None:
     draws = np.array([prior_for_run([0, 0, 0, 0], s)[0] for s in range(2000)])
     # sample variance of 2000 N(0, 1) draws: within +-0.15 with overwhelming probability
     assert np.all(np.abs(draws.var(axis=0) - 1.0) < 0.15)
+
+
+def test_study_takes_every_estimator_setting_but_the_heights_from_a_parameter_file(tmp_path: Path) -> None:
+    """`v2x-study --params FILE` reads the estimator_ul and tracker sections: every
+    EstimatorParams field except the heights (which come from the scene), the tracker's
+    motion and gate settings (list values as tuples); node-only keys are ignored."""
+    from v2x_bringup.study import _load_params
+
+    f = tmp_path / "p.yaml"
+    f.write_text(
+        "estimator_ul:\n  ros__parameters:\n    mode: sa-cpd\n    lm_stall_tolerance: 0.0\n"
+        "    rsu_height_m: 99.0\n    link: ul\n"
+        "tracker:\n  ros__parameters:\n    sigma_a_mps2: 2.5\n    gate_floor_std: [1.0, 0.1, 0.2]\n"
+        "    covariance_mode: fixed\n"
+    )
+    got = _load_params(f)
+    assert got["estimator"] == {"mode": "sa-cpd", "lm_stall_tolerance": 0.0}
+    assert got["tracker"] == {"sigma_a_mps2": 2.5, "gate_floor_std": (1.0, 0.1, 0.2)}
+    assert _load_params(None) == {"estimator": {}, "tracker": {}}

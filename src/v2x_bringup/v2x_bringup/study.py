@@ -17,6 +17,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import csv  # noqa: E402
+import dataclasses  # noqa: E402
 import json  # noqa: E402
 import multiprocessing  # noqa: E402
 import sys  # noqa: E402
@@ -29,6 +30,7 @@ from typing import Any, TextIO  # noqa: E402
 import numpy as np  # noqa: E402
 from v2x_channel_sim.core.scene import Scene, default_scene, load_scene  # noqa: E402
 from v2x_channel_sim.core.simulate import trace_trajectory  # noqa: E402
+from v2x_estimator.core.estimator import EstimatorParams  # noqa: E402
 
 from . import paramfile  # noqa: E402
 from .core import metrics  # noqa: E402
@@ -93,11 +95,12 @@ def _load_params(path: Path | None) -> dict[str, Any]:
     sections), so that the study and the graph run the same configuration."""
     est = paramfile.section(path, "estimator_ul")
     trk = paramfile.section(path, "tracker")
-    est_keys = {"mode", "max_paths", "glrt_threshold"}
-    trk_keys = {"sigma_a_mps2", "predict_step_s", "gate_probability"}
+    # Every estimator setting except the heights, which the study takes from the scene.
+    est_keys = {f.name for f in dataclasses.fields(EstimatorParams)} - {"rsu_height_m", "cru_height_m", "ground_z_m"}
+    trk_keys = {"sigma_a_mps2", "predict_step_s", "gate_probability", "gate_floor_std"}
     return {
         "estimator": {k: v for k, v in est.items() if k in est_keys},
-        "tracker": {k: v for k, v in trk.items() if k in trk_keys},
+        "tracker": {k: tuple(v) if isinstance(v, list) else v for k, v in trk.items() if k in trk_keys},
     }
 
 

@@ -55,9 +55,15 @@ tracker:
     predict_step_s: 0.01           # T [s]
     gate_probability: 0.99         # beta = chi2.ppf(p, 3)
     antenna_height_m: 1.5          # known CRU antenna height [m]
-    # first-fix | parameters. v2x-pipeline --study-prior (make demo) sets parameters to the
-    # paper's prior instead; a first-fix start at the lane end (array endfire) is fragile.
+    # first-fix | parameters. v2x-pipeline --study-prior sets parameters to the paper's prior
+    # (the true start plus a draw from P_0) instead. A blind first-fix start at the lane end
+    # (array endfire: lateral position unobservable, mirrored fixes) diverges in ~1 run in 5;
+    # the start below waits for 3 observable fixes consistent with constant velocity
+    # (docs/tracker.md, "Track initiation": 50 runs, RMSE 0.75 m, no run off by > 10 m).
     prior: first-fix
+    init_max_std_m: 5.0            # a starting fix needs R_k in covariance form, largest std <= this [m] (0 = off)
+    init_confirm_fixes: 3          # fixes consistent with constant velocity (chi-square at gate_probability) [1]
+    reinit_after_misses: 10        # drop the track after 10 exchanges (1 s) without a pair in the gate; 0 = never
     pairing_timeout_s: 0.5
     publish_predictions: false
 

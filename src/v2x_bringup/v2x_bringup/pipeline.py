@@ -86,7 +86,8 @@ def expected_exchanges(opts: RunOptions) -> int:
 
 
 def study_prior_params(opts: RunOptions) -> dict[str, Any]:
-    """Tracker prior equal to the Monte Carlo study's for this seed (batch == graph)."""
+    """Tracker prior equal to the Monte Carlo study's for this seed, and no re-initialisation
+    (the study's trackers have none, as in the paper): batch == graph."""
     from v2x_channel_sim.core.simulate import RunSimulator
 
     from .core.study import prior_for_run
@@ -100,6 +101,7 @@ def study_prior_params(opts: RunOptions) -> dict[str, Any]:
         "prior": "parameters",
         "prior_mean": [float(v) for v in mean],
         "prior_covariance_diag": [float(cov[i, i]) for i in range(4)],
+        "reinit_after_misses": 0,
     }
 
 

@@ -111,6 +111,16 @@ PARAMETERS: dict[str, tuple[Any, ParameterDescriptor]] = {
         "prior covariance diagonal [m^2, m^2, (m/s)^2, (m/s)^2] (prior=parameters)", _DA)),
     "first_fix_velocity_variance_m2ps2": (400.0, _describe(
         "velocity variance of a first-fix start (zero velocity) [(m/s)^2]", _D, lo=1e-6, hi=1e6)),
+    "init_max_std_m": (0.0, _describe(
+        "track initiation: a fix may start the track only if its R_k is in covariance form with largest std <= "
+        "this [m]; 0 = off (docs/tracker.md, Track initiation)", _D, lo=0.0, hi=1e6)),
+    "init_confirm_fixes": (1, _describe(
+        "track initiation: consecutive observable fixes consistent with constant velocity (chi-square at "
+        "gate_probability) needed to start the track [1]; 1 = start from the first (observable) fix", _I, lo=1, hi=100,
+        integer=True)),
+    "reinit_after_misses": (0, _describe(
+        "drop the track and initiate again after this many consecutive exchanges without an update because no "
+        "pair was in the gate or the EECLB was ill-posed [1]; 0 = never", _I, lo=0, hi=1000000, integer=True)),
     "pairing_timeout_s": (0.5, _describe("wait for the other link of an exchange at most this long [s] (node clock)",
                                          _D, lo=0.001, hi=60.0)),
     "buffer_size": (16, _describe("maximum number of exchanges waiting for their pair [1]", _I, lo=1, hi=10000,
@@ -137,6 +147,13 @@ def _array(name: str, value: Any, n: int) -> list[float]:
     if len(vals) != n or not all(math.isfinite(v) for v in vals):
         raise TrackerError(f"parameter {name}={list(value)!r} must be {n} finite numbers")
     return vals
+
+
+def _off_if_zero(name: str, value: Any) -> float | None:
+    v = float(value)
+    if not (math.isfinite(v) and v >= 0.0):
+        raise TrackerError(f"parameter {name}={value!r} must be >= 0 (0 = off)")
+    return v if v > 0.0 else None
 
 
 class TrackerNode(Node):
@@ -205,6 +222,9 @@ class TrackerNode(Node):
             prior_mean=prior_mean if p["prior"] == "parameters" else None,
             prior_covariance=np.diag(diag) if p["prior"] == "parameters" else None,
             first_fix_velocity_variance_m2ps2=float(p["first_fix_velocity_variance_m2ps2"]),
+            init_max_std_m=_off_if_zero("init_max_std_m", p["init_max_std_m"]),
+            init_confirm_fixes=int(p["init_confirm_fixes"]),
+            reinit_after_misses=int(p["reinit_after_misses"]),
         )
         timeout = float(p["pairing_timeout_s"])
         if not (math.isfinite(timeout) and timeout > 0):
@@ -255,6 +275,9 @@ class TrackerNode(Node):
         if step.n_dropped_dl or step.n_dropped_ul:
             level = max(level, DiagnosticLevel.WARN)
         message = "updated" if not step.skipped_reason else f"update skipped: {skipped}"
+        if step.reinitialised:
+            level = max(level, DiagnosticLevel.WARN)
+            message = f"track lost: {skipped}"  # names the miss count (TrackStep.skipped_reason)
         if step.n_dropped_dl or step.n_dropped_ul:
             message += f" (dropped NaN paths: DL {step.n_dropped_dl}, UL {step.n_dropped_ul})"
         age_ms = (self._now_ns() - stamp_ns) / 1e6
@@ -281,6 +304,9 @@ class TrackerNode(Node):
             ("eeclb_angles_from_prediction",
              str(step.eeclb.angles_from_prediction).lower() if step.eeclb is not None else "n/a"),
             ("eeclb_reason", step.eeclb.reason if step.eeclb is not None else ""),
+            ("consecutive_misses", str(step.consecutive_misses)),
+            ("reinitialised", str(step.reinitialised).lower()),
+            ("init_fixes", str(step.init_fixes)),
             ("processing_ms", _fmt(processing_ms)),
             ("age_ms", _fmt(age_ms)),
         )

@@ -52,6 +52,7 @@ from ._trusted import all_finite, frozen, trusted
 from .eeclb import SINGULAR_COVARIANCE_M2, EeclbMode, EeclbResult, eeclb_detail
 from .fix import position_fix
 from .identify import DEFAULT_GATE_FLOOR_STD, Identification, identify_los
+from .initiation import Tentative, confirm, observable
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -96,6 +97,14 @@ class TrackerParams:
     first_fix_velocity_variance_m2ps2 [(m/s)^2]: velocity variance of a first-fix start (and of
     the first snapshot) when prior_covariance is None; noise_variance_w [W]: the EECLB's noise
     variance (None = cfg.noise_variance_w).
+
+    Track initiation and re-initialisation (module docstring, :mod:`.initiation`; the defaults
+    switch them off and reproduce the plain first-fix start): init_max_std_m [m] or None: a
+    fix starts a track only if its R_k is in covariance form with sqrt(lambda_max) <= this;
+    init_confirm_fixes [1] >= 1: number of mutually consistent (constant-velocity, chi-square at
+    gate_probability) fixes needed to start; reinit_after_misses [1] >= 0: drop the track after
+    this many consecutive exchanges without an update because no pair was in the gate or the
+    EECLB was ill-posed, and initiate again (0 = never).
     """
 
     identification: str = "earliest"
@@ -113,6 +122,9 @@ class TrackerParams:
     prior_stamp_ns: int | None = None
     first_fix_velocity_variance_m2ps2: float = 400.0
     noise_variance_w: float | None = None
+    init_max_std_m: float | None = None
+    init_confirm_fixes: int = 1
+    reinit_after_misses: int = 0
 
     def __post_init__(self) -> None:
         def choice(name: str, options: tuple[str, ...]) -> None:
@@ -142,6 +154,13 @@ class TrackerParams:
         object.__setattr__(self, "gate_floor_std", floor)
         if self.noise_variance_w is not None:
             positive("noise_variance_w")
+        if self.init_max_std_m is not None:
+            positive("init_max_std_m")
+        for name, lo in (("init_confirm_fixes", 1), ("reinit_after_misses", 0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
+                raise TrackerError(f"{name}={v!r} must be an int >= {lo}")
+            object.__setattr__(self, name, int(v))
         if self.prior_stamp_ns is not None and (
             isinstance(self.prior_stamp_ns, bool) or not isinstance(self.prior_stamp_ns, (int, np.integer))
             or self.prior_stamp_ns < 0
@@ -176,6 +195,11 @@ class TrackerParams:
                 raise TrackerError("prior_covariance=None but prior='parameters' needs a 4x4 covariance")
             object.__setattr__(self, "prior_covariance", _spd("prior_covariance", self.prior_covariance, (4, 4)))
 
+    @property
+    def initiation_tests(self) -> bool:
+        """A start from fixes waits for an observable and/or confirmed fix (:mod:`.initiation`)."""
+        return self.init_max_std_m is not None or self.init_confirm_fixes > 1
+
     def velocity_prior_m2ps2(self) -> FloatArray:
         """Velocity covariance [2, 2] used by a first-fix start and the first snapshot."""
         if self.prior_covariance is not None:
@@ -204,6 +228,15 @@ class TrackStep:
     measurement was used); nis_dof: degrees of freedom of ``nis`` (2 for a Joseph update, the
     dimension of the observed subspace in information form, :func:`.kalman.nis_observed`; None
     without NIS).
+
+    Initiation (:mod:`.initiation`): while there is no track, ``init_fixes`` is the number of
+    mutually consistent observable fixes of the tentative track (0 without one) and
+    ``skipped_reason`` starts with "initialising:" and names the test that failed and its value;
+    the step that starts the track has ``update_form="first-fix"`` and, after a confirmation,
+    the NIS of the last fix against the tentative track. ``consecutive_misses``: exchanges in a
+    row without an update because no pair was in the gate or the EECLB was ill-posed (0 after an
+    update); ``reinitialised``: this step dropped the track after ``reinit_after_misses`` such
+    misses (``track`` None; initiation starts again with the next exchange).
     """
 
     stamp_ns: int
@@ -224,6 +257,9 @@ class TrackStep:
     update_form: str = ""
     information_m2inv: FloatArray | None = None
     nis_dof: int | None = None
+    reinitialised: bool = False
+    consecutive_misses: int = 0
+    init_fixes: int = 0
 
     @property
     def updated(self) -> bool:
@@ -279,6 +315,9 @@ class Tracker:
         self._m: FloatArray | None = None
         self._p: FloatArray | None = None
         self._prev_fix: tuple[int, FloatArray, FloatArray] | None = None
+        self._tentative: Tentative | None = None
+        self._misses = 0
+        self._dropped = False  # the track was dropped (re-initialisation), no state since
         if params.prior == "parameters":
             self._m = np.array(params.prior_mean, dtype=np.float64)
             self._p = np.array(params.prior_covariance, dtype=np.float64)
@@ -403,12 +442,57 @@ class Tracker:
         form = ""
         info: FloatArray | None = None
         dof: int | None = None
+        new_tentative = self._tentative
+        start_from_fix = predicted is None  # the plain first-fix start (no initiation tests)
+        started_confirmed = False
 
-        if mode == "dead-reckoning" and predicted is not None:
+        if predicted is None and mode != "snapshot" and prm.initiation_tests and usable and fix is not None:
+            # Track initiation (module docstring, .initiation): observable and confirmed fixes only.
+            r_k = np.array(fix.covariance_m2)
+            ok, why = observable(r_k, eeclb_res, prm.init_max_std_m)
+            start_from_fix = False
+            if not ok:
+                reason = f"initialising: {why}"
+            elif prm.init_confirm_fixes == 1:
+                start_from_fix = True
+            else:
+                y_inf = (np.array(eeclb_res.information_m2inv)
+                         if eeclb_res is not None and eeclb_res.information_form else None)
+                try:
+                    res = confirm(self._tentative, stamp_ns, fix.position_m[:2], r_k, y_inf,
+                                  prm.velocity_prior_m2ps2(), sigma_a_mps2=prm.sigma_a_mps2,
+                                  predict_step_s=prm.predict_step_s, gate_probability=prm.gate_probability)
+                except np.linalg.LinAlgError as exc:
+                    new_tentative = None
+                    reason = f"initialising: tentative update failed ({exc}); tentative track dropped"
+                else:
+                    new_tentative = res.tentative
+                    n_ok, need = res.tentative.n_fixes, prm.init_confirm_fixes
+                    if res.restarted:
+                        reason = (f"initialising: fix inconsistent with the tentative track (NIS {res.nis:.3g} > "
+                                  f"{res.threshold:.3g}, {res.nis_dof} dof); restarted from this fix, 1 of {need}")
+                    elif n_ok >= need:
+                        started_confirmed = True
+                        new_m, new_p = res.tentative.mean, res.tentative.covariance
+                        nis, dof, info = res.nis, res.nis_dof, _information_of(r_k, eeclb_res)
+                        new_tentative = None
+                        updated = True
+                        form = "first-fix"
+                    elif res.form and res.nis is None:  # Y observes no direction: not counted
+                        reason = f"initialising: fix observes no direction, {n_ok} of {need} consistent fixes"
+                    else:
+                        reason = f"initialising: {n_ok} of {need} consistent fixes" + (
+                            f" (NIS {res.nis:.3g} <= {res.threshold:.3g})" if res.nis is not None else "")
+
+        if started_confirmed:
+            pass
+        elif reason:
+            pass  # initialising, no start yet
+        elif mode == "dead-reckoning" and predicted is not None:
             reason = "dead reckoning (measurements not used)"
         elif not usable:
             reason = no_fix_reason or "no fix"
-        elif fix is not None and (mode == "snapshot" or predicted is None):
+        elif fix is not None and (mode == "snapshot" or start_from_fix):
             z = fix.position_m[:2]
             r_k = np.array(fix.covariance_m2)
             new_m = np.zeros(4)
@@ -449,21 +533,49 @@ class Tracker:
                 reason = f"update failed: {exc}"
                 info, dof, form = None, None, ""
 
+        # Lost gate (re-initialisation): misses counted on a filter's track only.
+        misses = self._misses
+        reinitialised = False
+        if updated:
+            misses = 0
+        elif predicted is not None and mode not in ("snapshot", "dead-reckoning"):
+            gate_miss = ident.method == "gated" and ident.predicted_q is not None and not ident.found
+            ill_posed = fix is not None and eeclb_res is not None and not eeclb_res.well_posed
+            if gate_miss or ill_posed:
+                misses += 1
+                if 0 < prm.reinit_after_misses <= misses:
+                    reinitialised = True
+                    reason = (f"track dropped after {misses} consecutive exchanges without an update "
+                              f"(reinit_after_misses={prm.reinit_after_misses}; last: {reason}); "
+                              "re-initialising from the next observable, consistent fixes")
+                    new_m = new_p = None
+                    new_tentative = None
+                    misses = 0
+        if new_m is not None and predicted is not None:
+            new_tentative = None  # a track exists: no tentative one
+
         track: TrackEstimate | None = None
         if new_m is not None and new_p is not None:
             track = _track_estimate(stamp_ns, new_m, new_p, h, updated)
         elif not reason:
             reason = "no state yet (first-fix prior)"
-        if new_m is None and reason and "first-fix" not in reason:
-            reason = f"{reason}; no state yet (first-fix prior)"
+        if new_m is None and reason and "first-fix" not in reason and not reinitialised:
+            reason = f"{reason}; " + ("no state since the track was dropped (re-initialising)" if self._dropped
+                                      else "no state yet (first-fix prior)")
 
         # Commit (nothing above changed the tracker).
         self._stamp = stamp_ns
         if track is not None:  # its arrays are read-only copies of (new_m, new_p)
             self._m, self._p = track.state, track.covariance
+            self._dropped = False
         elif new_m is not None and new_p is not None:
             self._m, self._p = np.array(new_m), np.array(new_p)
+        elif reinitialised:
+            self._m = self._p = None
+            self._dropped = True
         self._prev_fix = new_prev_fix
+        self._tentative = new_tentative
+        self._misses = misses
         return trusted(
             TrackStep,
             stamp_ns=stamp_ns,
@@ -483,6 +595,9 @@ class Tracker:
             update_form=form,
             information_m2inv=info,
             nis_dof=dof if nis is not None else None,
+            reinitialised=reinitialised,
+            consecutive_misses=misses if not reinitialised else prm.reinit_after_misses,
+            init_fixes=new_tentative.n_fixes if new_tentative is not None and track is None else 0,
             extra={},
         )
 

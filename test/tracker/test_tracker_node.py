@@ -172,6 +172,9 @@ def test_nan_paths_are_dropped_with_a_diagnostic(harness: Any) -> None:
          "prior_covariance_diag"),
         (Parameter("fixed_covariance_m2", Parameter.Type.DOUBLE_ARRAY, [1.0, 0.0]), "fixed_covariance_m2"),
         (Parameter("gate_probability", value=0.2), "gate_probability"),
+        (Parameter("init_max_std_m", value=-1.0), "init_max_std_m"),
+        (Parameter("init_confirm_fixes", value=0), "init_confirm_fixes"),
+        (Parameter("reinit_after_misses", value=-1), "reinit_after_misses"),
     ],
 )
 def test_bad_parameters_refuse_to_start(ros_context: Any, param: Parameter, field: str) -> None:
@@ -271,5 +274,42 @@ def test_endfire_fix_is_used_in_information_form_and_published_capped(ros_contex
         track = track_from_ros(h.tracks[-1])
         assert track.updated and abs(track.state[1] - pos[1]) < 0.1  # the range corrected y
         assert paths_from_ros(paths_to_ros(ul)).azimuth_rad[0] == ul.azimuth_rad[0]
+    finally:
+        h.close()
+
+
+def test_lost_track_is_dropped_with_a_warning_and_initiated_again(ros_context: Any) -> None:
+    # A confident prior 30 m off: no pair in the gate twice -> dropped (WARN naming the count);
+    # then two observable, consistent fixes start the track again.
+    h = _Harness(ros_context, [
+        Parameter("identification", value="gated"),
+        Parameter("covariance_mode", value="eeclb-nlos"),
+        Parameter("prior", value="parameters"),
+        Parameter("prior_mean", Parameter.Type.DOUBLE_ARRAY, [1.6, -40.0, 0.0, 14.0]),
+        Parameter("prior_covariance_diag", Parameter.Type.DOUBLE_ARRAY, [0.01, 0.01, 0.01, 0.01]),
+        Parameter("init_max_std_m", value=5.0),
+        Parameter("init_confirm_fixes", value=2),
+        Parameter("reinit_after_misses", value=2),
+    ])
+    try:
+        for k in range(4):
+            dl, ul, _ = _pair(k)
+            h.dl_pub.publish(dl)
+            h.ul_pub.publish(ul)
+            assert h.spin_until(lambda k=k: len(h.reports()) >= k + 1)
+        reps = h.reports()
+        assert [r.value("consecutive_misses") for r in reps] == ["1", "2", "0", "0"]
+        assert [r.value("reinitialised") for r in reps] == ["false", "true", "false", "false"]
+        drop = reps[1]
+        assert drop.level == 1 and "track lost" in drop.message and "after 2 consecutive exchanges" in drop.message
+        assert reps[2].value("init_fixes") == "1" and "initialising: 1 of 2" in (reps[2].value("skipped_reason") or "")
+        assert reps[3].value("update_form") == "first-fix" and reps[3].value("updated") == "true"
+        assert h.spin_until(lambda: len(h.tracks) == 2)  # exchange 0 (prediction) and 3 (the new start)
+        _, _, pos = _pair(3)
+        track = track_from_ros(h.tracks[-1])
+        # noise-free fixes; the zero-mean velocity prior pulls the start towards the first fix
+        # by about R / (R + dt^2 V) of the 1.4 m step: within one std of the start covariance
+        err = np.hypot(*(track.state[:2] - pos[:2]))
+        assert track.stamp_ns == 4 * PERIOD_NS and err < np.sqrt(np.linalg.eigvalsh(track.covariance[:2, :2])[-1])
     finally:
         h.close()

@@ -206,6 +206,15 @@ class TrackerParams:
             return np.array(self.prior_covariance[2:, 2:])
         return self.first_fix_velocity_variance_m2ps2 * np.eye(2)
 
+    def initiation_velocity_m2ps2(self) -> FloatArray:
+        """Velocity covariance [2, 2] about zero of a start from fixes (:mod:`.initiation`): that of
+        a first-fix start; with ``prior='parameters'`` (a re-initialisation) the prior covariance
+        describes the spread about ``prior_mean``, not about zero, so
+        ``first_fix_velocity_variance_m2ps2`` is used."""
+        if self.prior == "parameters":
+            return self.first_fix_velocity_variance_m2ps2 * np.eye(2)
+        return self.velocity_prior_m2ps2()
+
 
 @dataclass(frozen=True, eq=False)
 class TrackStep:
@@ -460,7 +469,7 @@ class Tracker:
                          if eeclb_res is not None and eeclb_res.information_form else None)
                 try:
                     res = confirm(self._tentative, stamp_ns, fix.position_m[:2], r_k, y_inf,
-                                  prm.velocity_prior_m2ps2(), sigma_a_mps2=prm.sigma_a_mps2,
+                                  prm.initiation_velocity_m2ps2(), sigma_a_mps2=prm.sigma_a_mps2,
                                   predict_step_s=prm.predict_step_s, gate_probability=prm.gate_probability)
                 except np.linalg.LinAlgError as exc:
                     new_tentative = None
@@ -507,7 +516,7 @@ class Tracker:
                 new_p[2:, :2] = r_k / dt
                 new_p[2:, 2:] = (r_k + r_prev) / (dt * dt)
             else:
-                new_p[2:, 2:] = prm.velocity_prior_m2ps2()
+                new_p[2:, 2:] = prm.velocity_prior_m2ps2() if mode == "snapshot" else prm.initiation_velocity_m2ps2()
             new_p = 0.5 * (new_p + new_p.T)
             new_prev_fix = (stamp_ns, z.copy(), r_k)
             updated = True

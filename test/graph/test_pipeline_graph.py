@@ -99,3 +99,30 @@ def test_batch_and_graph_give_identical_fixes_and_tracks(tmp_path: Path) -> None
     assert len(fixes) == int(have.sum())
     np.testing.assert_array_equal(np.array([f.position_m[:2] for f in fixes]), ref.fix_xy[have])
     np.testing.assert_array_equal(np.array([f.covariance_m2 for f in fixes]), ref.fix_cov[have])
+
+
+def test_first_fix_start_of_the_parameter_file_equals_the_core_and_stops_promptly(tmp_path: Path) -> None:
+    # No --study-prior: the tracker initiates from fixes (config: first-fix, init_max_std_m,
+    # init_confirm_fixes), so the first exchanges have no track; the run must still end when
+    # the tracker has processed the last exchange (not after the drain timeout), and the graph's
+    # tracks equal the core tracker's on the same estimates.
+    from v2x_tracker.core.tracker import Tracker, TrackerParams
+
+    seed, n = 2, 12
+    scene = default_scene()
+    bag = tmp_path / "ff"
+    opts = RunOptions(PARAMS, bag, rate_factor=5.0, seed=seed, max_exchanges=n, drain_timeout_s=30.0)
+    opts.extra["tracker"] = {"pairing_timeout_s": 20.0}
+    t0 = time.monotonic()
+    run_in_process(opts)
+    assert time.monotonic() - t0 < 25.0  # well before the 30 s drain timeout
+    est = pass1(scene, StudyConfig(runs=1, seed=seed, max_exchanges=n), 0, trace_trajectory(scene))["run"]
+    sec = yaml.safe_load(PARAMS.read_text())["tracker"]["ros__parameters"]
+    assert sec["prior"] == "first-fix" and sec["init_confirm_fixes"] > 1
+    keys = ("identification", "covariance_mode", "sigma_a_mps2", "predict_step_s", "gate_probability",
+            "antenna_height_m", "prior", "init_max_std_m", "init_confirm_fixes", "reinit_after_misses")
+    core = Tracker(scene.system, TrackerParams(**{k: sec[k] for k in keys}))
+    want = [s.track for k in range(n) if (s := core.step(int(est.stamps_ns[k]), est.dl[k], est.ul[k])).track]
+    tracks = [cv.track_from_ros(m) for m in _read(bag, topics.TRACK)]
+    assert 0 < len(tracks) < n and len(tracks) == len(want)
+    np.testing.assert_array_equal(np.array([t.state for t in tracks]), np.array([w.state for w in want]))

@@ -41,8 +41,19 @@ GRAPH: dict[str, tuple[str, str, tuple[str, ...]]] = {
     "recorder": ("v2x_bringup", "recorder_node", ()),
 }
 DEFAULT_PARAMS = Path("config/intersection.yaml")
-#: A run is complete when every exchange has both links' paths, the truth and a track.
+#: A run is complete when every exchange has both links' paths, the truth and a track, or when
+#: the tracker has processed every exchange (no track exists before a first-fix start or after a
+#: dropped track, docs/tracker.md "Track initiation"; one tracker /diagnostics report per exchange).
 DONE_TOPICS = (topics.RSU_PATHS, topics.CRU_PATHS, topics.TRUTH, topics.TRACK)
+#: Name of tracker_node's per-exchange /diagnostics status (v2x_tracker.node.DIAG_NAME) and a
+#: key only its per-exchange reports carry.
+TRACKER_STATUS = ("tracker", "updated")
+
+
+def _tracker_exchange_reports(msg: Any) -> int:
+    """Per-exchange tracker reports in a DiagnosticArray (rejections carry no ``updated``)."""
+    name, key = TRACKER_STATUS
+    return sum(1 for st in msg.status if st.name == name and any(kv.key == key for kv in st.values))
 
 
 @dataclass
@@ -161,7 +172,9 @@ def run_in_process(
         while context.ok():
             executor.spin_once(timeout_sec=0.01)
             c = recorder.counts
-            if all(c.get(t, 0) >= n_expected for t in DONE_TOPICS):
+            if all(c.get(t, 0) >= n_expected for t in DONE_TOPICS[:3]) and (
+                c.get(topics.TRACK, 0) >= n_expected or nodes["tracker"].n_processed >= n_expected
+            ):
                 break
             if sim.finished and t_done is None:
                 t_done = time.monotonic()
@@ -220,7 +233,8 @@ def run_processes(opts: RunOptions, *, stop_after_s: float | None = None) -> dic
     context = Context()
     rclpy.init(context=context)
     watcher = Node("pipeline_watch", context=context)
-    seen = {"track": 0, "truth": 0, topics.RSU_PATHS: 0, topics.CRU_PATHS: 0}
+    seen = {"track": 0, "truth": 0, topics.RSU_PATHS: 0, topics.CRU_PATHS: 0, "tracker_reports": 0}
+    from diagnostic_msgs.msg import DiagnosticArray
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import PointCloud2
 
@@ -235,6 +249,12 @@ def run_processes(opts: RunOptions, *, stop_after_s: float | None = None) -> dic
 
     watcher.create_subscription(
         Odometry, topics.TRACK, lambda _m: seen.__setitem__("track", seen["track"] + 1), qos.DATA
+    )
+    watcher.create_subscription(
+        DiagnosticArray,
+        topics.DIAGNOSTICS,
+        lambda m: seen.__setitem__("tracker_reports", seen["tracker_reports"] + _tracker_exchange_reports(m)),
+        qos.DATA,
     )
     watcher.create_subscription(
         Odometry, topics.TRUTH, lambda _m: seen.__setitem__("truth", seen["truth"] + 1), qos.DATA
@@ -261,7 +281,9 @@ def run_processes(opts: RunOptions, *, stop_after_s: float | None = None) -> dic
         last: tuple[int, ...] = ()
         while True:
             executor.spin_once(timeout_sec=0.05)
-            if min(seen["track"], seen[topics.RSU_PATHS], seen[topics.CRU_PATHS]) >= n_expected:
+            if min(max(seen["track"], seen["tracker_reports"]), seen[topics.RSU_PATHS], seen[topics.CRU_PATHS]) >= (
+                n_expected
+            ):
                 break
             now = tuple(seen.values())
             if now != last:

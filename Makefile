@@ -29,7 +29,7 @@ DEMO_BAG ?= demo
 DEMO_RATE ?= 5.0
 demo: $(STAMP)
 	@echo "== v2x-pipeline: the default lane pass (config/intersection.yaml), $(DEMO_RATE)x real time on simulated time"
-	$(VENV)/bin/v2x-pipeline --params config/intersection.yaml --bag $(DEMO_BAG) --rate-factor $(DEMO_RATE) --study-prior --force
+	$(VENV)/bin/v2x-pipeline --params config/intersection.yaml --bag $(DEMO_BAG) --rate-factor $(DEMO_RATE) --force
 	@echo "== the bag and its score: bags/$(DEMO_BAG)/ (score in bags/$(DEMO_BAG)/score/)"
 
 lint: $(STAMP)

@@ -21,6 +21,14 @@ first step's stamp when that is None, so the first step is an update without pre
 ``first-fix``: the state starts at the first fix ([x, y, 0, 0], covariance diag(R_k, v I)
 with v the prior velocity variance) and no track exists before it (``track`` is None).
 
+Track initiation (:mod:`.initiation`, off by default): with ``init_max_std_m`` and/or
+``init_confirm_fixes`` > 1 a start from fixes waits for a fix whose R_k is in covariance form
+with a small enough largest std, and for M fixes consistent with constant velocity (a
+tentative Kalman filter, chi-square at ``gate_probability``); the start state is that filter's
+posterior. Re-initialisation (``reinit_after_misses`` = N > 0): after N consecutive exchanges
+without an update because no pair was in the gate or the EECLB was ill-posed, the track is
+dropped (``TrackStep.reinitialised``) and initiation starts again with the next exchange.
+
 Update form: the Joseph update with R_k (:func:`.kalman.update`), or, when the EECLB flags R_k
 as ill-conditioned (``EeclbResult.information_form``, criterion in :func:`.eeclb.eeclb_detail`:
 cond(R_k) > 1e8 or a variance > 1e6 m^2, typically the CRU near the array's endfire), the

@@ -77,7 +77,13 @@ def test_sigint_leaves_a_readable_bag(tmp_path: Path) -> None:
     tracks = _read(bag, topics.TRACK)
     truths = _read(bag, topics.TRUTH)
     assert 3 <= len(truths) < 101
-    assert len(tracks) >= len(truths) - 2
+    # the tracker processed (nearly) every exchange; a first-fix start (the parameter file)
+    # publishes tracks only from its start on, each at an exchange stamp
+    reports = [r for m in _read(bag, topics.DIAGNOSTICS) for r in cv.diagnostics_from_ros(m)[1]
+               if r.name == "tracker" and r.value("updated") is not None]
+    assert len(reports) >= len(truths) - 2
+    truth_stamps = {cv.truth_from_ros(m).stamp_ns for m in truths}
+    assert 0 < len(tracks) and {cv.track_from_ros(m).stamp_ns for m in tracks} <= truth_stamps
 
 
 def test_batch_and_graph_give_identical_fixes_and_tracks(tmp_path: Path) -> None:

@@ -23,7 +23,7 @@ from v2x_msgs_py import topics
 
 ROOT = Path(__file__).resolve().parents[2]
 PARAMS = ROOT / "config" / "intersection.yaml"
-N = 6
+N = 12  # the parameter file's first-fix start needs a few exchanges (seed 5: the track starts at 8)
 
 
 def _decoded(bag: Path, topic: str) -> list[object]:
@@ -87,8 +87,10 @@ def test_replayed_observations_give_identical_paths_and_tracks(tmp_path: Path) -
             for _ in range(20):
                 executor.spin_once(timeout_sec=0.01)
         t_end = time.monotonic() + 20
-        while time.monotonic() < t_end and rec.counts.get(topics.TRACK, 0) < N:
+        while time.monotonic() < t_end and trk.n_processed < N:
             executor.spin_once(timeout_sec=0.02)
+        for _ in range(20):  # the last fix and track reach the recorder
+            executor.spin_once(timeout_sec=0.01)
         rec.close()
     finally:
         for node in nodes:
@@ -103,7 +105,7 @@ def test_replayed_observations_give_identical_paths_and_tracks(tmp_path: Path) -
         assert len(a) == N and a == b, topic
     ta = [cv.track_from_ros(m) for m in _decoded(original, topics.TRACK)]
     tb = [cv.track_from_ros(m) for m in _decoded(replay, topics.TRACK)]
-    assert len(ta) == N and ta == tb
+    assert trk.n_processed == N and 0 < len(ta) < N and ta == tb
     fa = [cv.fix_from_ros(m) for m in _decoded(original, topics.FIX)]
     fb = [cv.fix_from_ros(m) for m in _decoded(replay, topics.FIX)]
     assert fa == fb and len(fa) >= 1

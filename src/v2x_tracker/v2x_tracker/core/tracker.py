@@ -501,10 +501,8 @@ class Tracker:
                         reason = f"initialising: {n_ok} of {need} consistent fixes" + (
                             f" (NIS {res.nis:.3g} <= {res.threshold:.3g})" if res.nis is not None else "")
 
-        if started_confirmed:
-            pass
-        elif reason:
-            pass  # initialising, no start yet
+        if started_confirmed or reason:
+            pass  # initiation decided this exchange (started, or still initialising)
         elif mode == "dead-reckoning" and predicted is not None:
             reason = "dead reckoning (measurements not used)"
         elif not usable:

@@ -77,7 +77,13 @@ def test_sigint_leaves_a_readable_bag(tmp_path: Path) -> None:
     tracks = _read(bag, topics.TRACK)
     truths = _read(bag, topics.TRUTH)
     assert 3 <= len(truths) < 101
-    assert len(tracks) >= len(truths) - 2
+    # the tracker processed (nearly) every exchange; a first-fix start (the parameter file)
+    # publishes tracks only from its start on, each at an exchange stamp
+    reports = [r for m in _read(bag, topics.DIAGNOSTICS) for r in cv.diagnostics_from_ros(m)[1]
+               if r.name == "tracker" and r.value("updated") is not None]
+    assert len(reports) >= len(truths) - 2
+    truth_stamps = {cv.truth_from_ros(m).stamp_ns for m in truths}
+    assert 0 < len(tracks) and {cv.track_from_ros(m).stamp_ns for m in tracks} <= truth_stamps
 
 
 def test_batch_and_graph_give_identical_fixes_and_tracks(tmp_path: Path) -> None:
@@ -99,3 +105,30 @@ def test_batch_and_graph_give_identical_fixes_and_tracks(tmp_path: Path) -> None
     assert len(fixes) == int(have.sum())
     np.testing.assert_array_equal(np.array([f.position_m[:2] for f in fixes]), ref.fix_xy[have])
     np.testing.assert_array_equal(np.array([f.covariance_m2 for f in fixes]), ref.fix_cov[have])
+
+
+def test_first_fix_start_of_the_parameter_file_equals_the_core_and_stops_promptly(tmp_path: Path) -> None:
+    # No --study-prior: the tracker initiates from fixes (config: first-fix, init_max_std_m,
+    # init_confirm_fixes), so the first exchanges have no track; the run must still end when
+    # the tracker has processed the last exchange (not after the drain timeout), and the graph's
+    # tracks equal the core tracker's on the same estimates.
+    from v2x_tracker.core.tracker import Tracker, TrackerParams
+
+    seed, n = 2, 12
+    scene = default_scene()
+    bag = tmp_path / "ff"
+    opts = RunOptions(PARAMS, bag, rate_factor=5.0, seed=seed, max_exchanges=n, drain_timeout_s=30.0)
+    opts.extra["tracker"] = {"pairing_timeout_s": 20.0}
+    t0 = time.monotonic()
+    run_in_process(opts)
+    assert time.monotonic() - t0 < 25.0  # well before the 30 s drain timeout
+    est = pass1(scene, StudyConfig(runs=1, seed=seed, max_exchanges=n), 0, trace_trajectory(scene))["run"]
+    sec = yaml.safe_load(PARAMS.read_text())["tracker"]["ros__parameters"]
+    assert sec["prior"] == "first-fix" and sec["init_confirm_fixes"] > 1
+    keys = ("identification", "covariance_mode", "sigma_a_mps2", "predict_step_s", "gate_probability",
+            "antenna_height_m", "prior", "init_max_std_m", "init_confirm_fixes", "reinit_after_misses")
+    core = Tracker(scene.system, TrackerParams(**{k: sec[k] for k in keys}))
+    want = [s.track for k in range(n) if (s := core.step(int(est.stamps_ns[k]), est.dl[k], est.ul[k])).track]
+    tracks = [cv.track_from_ros(m) for m in _read(bag, topics.TRACK)]
+    assert 0 < len(tracks) < n and len(tracks) == len(want)
+    np.testing.assert_array_equal(np.array([t.state for t in tracks]), np.array([w.state for w in want]))

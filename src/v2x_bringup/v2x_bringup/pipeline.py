@@ -275,7 +275,7 @@ def run_processes(opts: RunOptions, *, stop_after_s: float | None = None) -> dic
                 cmd += ["--params-file", str(opts.params_file)]
             for k, v in overrides.get(name, {}).items():
                 cmd += ["-p", f"{k}:={_param_text(v)}"]
-            procs[name] = subprocess.Popen(cmd, env=env)
+            procs[name] = subprocess.Popen(cmd, env=env, preexec_fn=_sigint_default)
         t_start = time.monotonic()
         t_last_change = time.monotonic()
         last: tuple[int, ...] = ()
@@ -367,6 +367,12 @@ def _wait_for_subscribers(
     raise PipelineError(f"subscriptions not matched within {timeout_s:.0f} s: {missing}")
 
 
+def _sigint_default() -> None:
+    """SIGINT back to its default in a node process (it is started with SIGINT ignored when
+    v2x-pipeline itself runs as a background job), so that :func:`_stop` reaches it."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _stop(proc: subprocess.Popen[bytes] | None, name: str, timeout_s: float = 10.0) -> None:
     if proc is None or proc.poll() is not None:
         return
@@ -410,6 +416,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-score", action="store_true", help="do not score the bag at the end")
     parser.add_argument("--force", action="store_true", help="overwrite an existing bag of that name")
     args = parser.parse_args(argv)
+    # Ctrl-C / SIGINT finishes the bag even when the harness was started as a background job
+    # (which inherits SIGINT ignored, and Python then installs no KeyboardInterrupt handler).
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     params = args.params if args.params is not None else (DEFAULT_PARAMS if DEFAULT_PARAMS.exists() else None)
     bag = default_bag_path(args.bag)
     if args.rate_factor <= 0:

@@ -38,6 +38,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 import numpy as np
+from machine_speed import reference_ms  # bench/ is on sys.path when run as a script
 from v2x_estimator.core import separable as sp
 from v2x_estimator.core.estimator import ChannelEstimator, EstimationResult, EstimatorParams
 from v2x_estimator.core.glrt import cell_distance
@@ -300,12 +301,14 @@ def main() -> None:
     args = parser.parse_args()
     cfg = SystemConfig()
     t_start = time.perf_counter()
+    ref_start = reference_ms()
     if args.latency_only:
         previous = json.loads(RESULTS.read_text())
         drive, lane = _drive(cfg), _lane()
         _print_latency(drive, lane)
         previous["drive"], previous["lane"] = drive, lane
         previous["latency_wall_time_s"] = time.perf_counter() - t_start
+        previous["latency_reference_workload_ms"] = {"start": ref_start, "end": reference_ms()}
         RESULTS.write_text(json.dumps(previous, indent=1))
         print(f"updated {RESULTS}")
         return
@@ -335,7 +338,13 @@ def main() -> None:
                 "benchmark": "estimator",
                 "config": cfg.to_dict(),
                 "params": {k: v for k, v in EstimatorParams().__dict__.items()},
-                "machine": {"python": platform.python_version(), "processor": platform.processor(), "blas_threads": 1},
+                "machine": {
+                    "python": platform.python_version(),
+                    "processor": platform.processor(),
+                    "blas_threads": 1,
+                    # bench/machine_speed.py: this VM's speed varies 2-3x; compare runs with it
+                    "reference_workload_ms": {"start": ref_start, "end": reference_ms()},
+                },
                 "wall_time_s": time.perf_counter() - t_start,
                 "cases": records,
                 "drive": drive,

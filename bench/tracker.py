@@ -48,6 +48,7 @@ from typing import Any  # noqa: E402
 import numpy as np  # noqa: E402
 from filterpy.common import Q_discrete_white_noise  # noqa: E402
 from filterpy.kalman import KalmanFilter  # noqa: E402
+from machine_speed import reference_ms  # noqa: E402  (bench/ is on sys.path)
 from v2x_msgs_py.types import Link, PathSet, SystemConfig  # noqa: E402
 from v2x_tracker.core import eeclb as E  # noqa: E402
 from v2x_tracker.core import kalman, synthetic  # noqa: E402
@@ -291,6 +292,7 @@ def main() -> None:
     quality = _endfire_quality()
 
     meta = {
+        "reference_workload_ms": reference_ms(),  # bench/machine_speed.py: this VM varies 2-3x
         "python": platform.python_version(),
         "numpy": np.__version__,
         "machine": platform.machine(),

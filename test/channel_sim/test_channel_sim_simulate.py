@@ -66,6 +66,7 @@ def test_los_gain_and_snr_match_the_link_budget(k: int) -> None:
     assert ul.azimuth_rad[los] == pytest.approx(az, abs=1e-12) and ul.elevation_rad[los] == pytest.approx(el, abs=1e-12)
     # empirical SNR of the observations (E|Y|^2 = |mu|^2 + sigma^2), per link, vs the noise-free figure
     snr_dl, snr_ul = sim.snr_db(k)
+    assert sim.exchange(k).snr_db == (snr_dl, snr_ul)  # the exchange carries the same numbers
     for link, snr in ((0, snr_dl), (1, snr_ul)):
         pw = []
         for seed in range(30):

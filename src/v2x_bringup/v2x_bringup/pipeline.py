@@ -43,6 +43,11 @@ GRAPH: dict[str, tuple[str, str, tuple[str, ...]]] = {
 DEFAULT_PARAMS = Path("config/intersection.yaml")
 #: A run is complete when every exchange has both links' paths, the truth and a track.
 DONE_TOPICS = (topics.RSU_PATHS, topics.CRU_PATHS, topics.TRUTH, topics.TRACK)
+#: One process: the order in which the executor serves the ready callbacks of a wait. The
+#: chain first (observation -> paths -> track: the latency), then the recorder, whose messages
+#: wait in its reader queue for a few milliseconds (their log time is the take time), then
+#: the simulator's timer.
+SERVING_ORDER = ("estimator_ul", "estimator_dl", "tracker", "recorder", "channel_sim")
 
 
 @dataclass
@@ -110,16 +115,18 @@ def run_in_process(
     stop_after_s: float | None = None,
     on_nodes: Callable[[dict[str, Any]], None] | None = None,
 ) -> dict[str, int]:
-    """All nodes on one SingleThreadedExecutor; returns the recorder's per-topic counts.
+    """All nodes on one SingleThreadedExecutor (:class:`~v2x_bringup.executor.OrderedExecutor`,
+    serving the nodes in :data:`SERVING_ORDER`); returns the recorder's per-topic counts.
     ``on_nodes`` is called with the nodes once they exist (benchmarks instrument them)."""
     import rclpy
     from rclpy.context import Context
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.executors import ExternalShutdownException
     from rclpy.parameter import Parameter
     from v2x_channel_sim.node import ChannelSimNode
     from v2x_estimator.node import EstimatorNode
     from v2x_tracker.node import TrackerNode
 
+    from .executor import OrderedExecutor
     from .recorder import RecorderNode
 
     classes = {
@@ -133,7 +140,7 @@ def run_in_process(
     overrides = opts.overrides()
     context = Context()
     rclpy.init(context=context)
-    executor = SingleThreadedExecutor(context=context)
+    executor = OrderedExecutor(SERVING_ORDER, context=context)
     nodes: dict[str, Any] = {}
     counts: dict[str, int] = {}
     try:

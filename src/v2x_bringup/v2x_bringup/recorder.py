@@ -39,6 +39,7 @@ from rcl_interfaces.msg import (
     ParameterType,
 )
 from rclpy._rclpy_pybind11 import RCLError
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
@@ -289,7 +290,10 @@ class RecorderNode(Node):
                 cls, st.topic, self._make_callback(st), subscription_qos(st.qos_key, queue_depth), raw=True
             )
         self._diag_pub = self.create_publisher(
-            message_class(topics.TOPIC_TYPES[topics.DIAGNOSTICS]), "diagnostics", qos.DATA
+            message_class(topics.TOPIC_TYPES[topics.DIAGNOSTICS]),
+            "diagnostics",
+            qos.DATA,
+            event_callbacks=PublisherEventCallbacks(use_default_callbacks=False),  # as the graph's nodes
         )
         self._flush_timer = self.create_timer(flush_s, self._flush)
         self._diag_timer = self.create_timer(diag_s, self.publish_diagnostics)

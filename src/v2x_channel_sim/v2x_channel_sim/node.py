@@ -26,6 +26,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
@@ -49,6 +50,10 @@ from .core.simulate import (
 )
 from .errors import ChannelSimError, ParameterError, SceneError
 
+#: QoS incompatibilities are reported on the subscription side (rclpy's default event callbacks
+#: warn there); publisher-side handlers would only repeat that warning, and each one is an
+#: entity the executor adds to its wait set on every wait (docs/pipeline.md, "Performance").
+PUBLISHER_EVENTS = PublisherEventCallbacks(use_default_callbacks=False)
 TOPIC_RSU_CSI = "v2x/rsu/csi"
 TOPIC_CRU_CSI = "v2x/cru/csi"
 TOPIC_TRUTH = "v2x/truth"
@@ -182,13 +187,16 @@ class ChannelSimNode(Node):
             self.get_logger().error(f"refusing to start: {exc}")
             self.destroy_node()
             raise
-        self._pub_ul = self.create_publisher(Image, TOPIC_RSU_CSI, qos.DATA)
-        self._pub_dl = self.create_publisher(Image, TOPIC_CRU_CSI, qos.DATA)
-        self._pub_truth = self.create_publisher(Odometry, TOPIC_TRUTH, qos.DATA)
-        self._pub_scene = self.create_publisher(MarkerArray, TOPIC_SCENE, qos.LATCHED)
-        self._pub_diag = self.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, qos.DATA)
+        ev = PUBLISHER_EVENTS
+        self._pub_ul = self.create_publisher(Image, TOPIC_RSU_CSI, qos.DATA, event_callbacks=ev)
+        self._pub_dl = self.create_publisher(Image, TOPIC_CRU_CSI, qos.DATA, event_callbacks=ev)
+        self._pub_truth = self.create_publisher(Odometry, TOPIC_TRUTH, qos.DATA, event_callbacks=ev)
+        self._pub_scene = self.create_publisher(MarkerArray, TOPIC_SCENE, qos.LATCHED, event_callbacks=ev)
+        self._pub_diag = self.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, qos.DATA, event_callbacks=ev)
         self._use_sim_clock = bool(self._p["use_sim_clock"])
-        self._pub_clock = self.create_publisher(ClockMsg, TOPIC_CLOCK, qos.CLOCK) if self._use_sim_clock else None
+        self._pub_clock = (
+            self.create_publisher(ClockMsg, TOPIC_CLOCK, qos.CLOCK, event_callbacks=ev) if self._use_sim_clock else None
+        )
         self._pub_scene.publish(conversions.scene_to_ros(scene_markers(self._scene), self._start_stamp_ns))
         if self._pub_clock is not None:
             self._pub_clock.publish(ClockMsg(clock=conversions.stamp_to_ros(self._start_stamp_ns)))
@@ -284,7 +292,7 @@ class ChannelSimNode(Node):
             self._pub_dl.publish(conversions.observation_to_ros(ex.dl))
             self._pub_ul.publish(conversions.observation_to_ros(ex.ul))
             self._pub_truth.publish(conversions.truth_to_ros(ex.truth))
-            snr_dl, snr_ul = self._sim.snr_db(k)
+            snr_dl, snr_ul = ex.snr_db  # computed with the observations (not a second mu)
             report = DiagnosticReport(
                 name=DIAG_NAME,
                 level=DiagnosticLevel.OK,

@@ -63,6 +63,8 @@ class Exchange:
     ul: ChannelObservation
     dl_paths: PathSet
     ul_paths: PathSet
+    #: Noise-free (DL, UL) SNR per entry [dB], as :meth:`RunSimulator.snr_db` (from the same mu).
+    snr_db: tuple[float, float] = (math.nan, math.nan)
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Exchange):
@@ -187,10 +189,12 @@ class RunSimulator:
         dl, ul = self.true_paths(k)
         out = []
         for ps, link in ((dl, Link.DL), (ul, Link.UL)):
-            m = mu(ps.delay_s, ps.azimuth_rad, ps.elevation_rad, ps.gain, self.cfg, link)
-            p = float(np.mean(np.abs(m) ** 2)) / self.cfg.noise_variance_w
-            out.append(10.0 * math.log10(p) if p > 0 else -math.inf)
+            out.append(self._snr_db(mu(ps.delay_s, ps.azimuth_rad, ps.elevation_rad, ps.gain, self.cfg, link)))
         return out[0], out[1]
+
+    def _snr_db(self, m: npt.NDArray[np.complex128]) -> float:
+        p = float(np.mean(np.abs(m) ** 2)) / self.cfg.noise_variance_w
+        return 10.0 * math.log10(p) if p > 0 else -math.inf
 
     def exchange(self, k: int) -> Exchange:
         """Truth, both noisy observations and the true paths of exchange k."""
@@ -200,8 +204,10 @@ class RunSimulator:
         rng = np.random.default_rng([self.seed, STREAM_NOISE, k])
         sigma = math.sqrt(self.cfg.noise_variance_w / 2.0)
         obs = []
+        snr = []
         for ps, link in ((dl_paths, Link.DL), (ul_paths, Link.UL)):
             m = mu(ps.delay_s, ps.azimuth_rad, ps.elevation_rad, ps.gain, self.cfg, link)
+            snr.append(self._snr_db(m))
             noise = rng.standard_normal(m.shape) + 1j * rng.standard_normal(m.shape)
             obs.append(ChannelObservation(link, stamp, m + sigma * noise, k))
-        return Exchange(self.truth(k), obs[0], obs[1], dl_paths, ul_paths)
+        return Exchange(self.truth(k), obs[0], obs[1], dl_paths, ul_paths, (snr[0], snr[1]))

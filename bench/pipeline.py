@@ -24,6 +24,7 @@ for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 import argparse  # noqa: E402
 import json  # noqa: E402
 import platform  # noqa: E402
+import struct  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
@@ -79,6 +80,15 @@ class _Clock:
         return ts[-1] - ts[0] if len(ts) > 1 else float("nan")
 
 
+def _cdr_stamp_ns(raw: bytes) -> int:
+    """header.stamp of a serialized message that starts with a std_msgs/Header (Image,
+    Odometry), read from the CDR bytes: the probe never deserializes a 37 kB observation."""
+    if raw[1] != 1:  # encapsulation CDR_LE (every Fast DDS publisher on x86)
+        raise ValueError(f"unexpected CDR encapsulation {raw[:4].hex()}")
+    sec, nanosec = struct.unpack_from("<iI", raw, 4)
+    return int(sec) * 1_000_000_000 + int(nanosec)
+
+
 def _instrument(clock: _Clock) -> Any:
     def hook(nodes: dict[str, Any]) -> None:
         for node in nodes.values():
@@ -129,7 +139,9 @@ def processes(rate_factor: float, n: int, work: Path) -> dict[str, Any]:
     rclpy.init(context=context)
     node = rclpy.create_node("bench_probe", context=context)
     for topic, cls in ((topics.RSU_CSI, Image), (topics.CRU_CSI, Image), (topics.TRACK, Odometry)):
-        node.create_subscription(cls, topic, lambda m, t=topic: clock.mark(t, stamp_from_ros(m.header.stamp)), qos.DATA)
+        # raw: this process shares the two cores with the graph; deserializing every CSI
+        # image here would cost the graph time
+        node.create_subscription(cls, topic, lambda b, t=topic: clock.mark(t, _cdr_stamp_ns(b)), qos.DATA, raw=True)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     stop = threading.Event()
@@ -145,6 +157,10 @@ def processes(rate_factor: float, n: int, work: Path) -> dict[str, Any]:
         t0 = time.perf_counter()
         opts = RunOptions(PARAMS, bag, rate_factor, seed=1, max_exchanges=n, processes=True, drain_timeout_s=5.0)
         opts.extra["tracker"] = study_prior_params(opts)
+        # The probe is a third subscriber of each CSI topic: the simulator waits until it has
+        # matched it too (discovery between two processes can take seconds on a loaded
+        # machine; without this the probe once saw no observation at all).
+        opts.extra["channel_sim"] = {"wait_for_subscribers": 3}
         counts = run_processes(opts)
         wall = time.perf_counter() - t0
     finally:

@@ -276,3 +276,71 @@ def test_iter_raw_and_iter_decoded(recorded: Any) -> None:
     assert len(truths) == N_EXCHANGES and truths[3].position_m[1] == -70.0 + 1.4 * 3
     with pytest.raises(BagError, match="missing topics"):
         list(iter_raw(bag, ["/nope"]))
+
+
+def test_recorder_reports_publishers_it_cannot_receive(ros_context: Any, tmp_path: Path) -> None:
+    """The recorder's subscriptions have no QoS event handlers; instead every report looks up
+    the publishers in the graph: a best-effort publisher (the recorder asks reliable) and one
+    of another type on a recorded topic are reported (WARN, logged once), a matching one is
+    recorded and not reported."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+    from v2x_bringup.recorder import RecorderNode, message_class
+
+    from v2x_msgs_py import DiagnosticLevel, qos, topics
+
+    ns = bag_helpers.unique_namespace("incompat")
+    rec = RecorderNode(
+        context=ros_context,
+        namespace=ns,
+        parameter_overrides=[
+            Parameter("bag_path", value=str(tmp_path / "incompat")),
+            Parameter("topics", value=["v2x/truth", "v2x/track"]),
+            Parameter("diagnostics_period_s", value=3600.0),
+        ],
+    )
+    assert all(not st.sub.event_handlers for st in rec._topics.values() if st.sub is not None)
+    node = Node("incompat_pub", namespace=ns, context=ros_context)
+    odom = message_class(topics.TOPIC_TYPES[topics.TRUTH])
+    best_effort = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
+    node.create_publisher(odom, "v2x/truth", best_effort)
+    good = node.create_publisher(odom, "v2x/track", qos.DATA)
+    # Fast DDS refuses a second type on a topic within one participant: another context.
+    other = Context()
+    rclpy.init(context=other)
+    stranger = Node("incompat_pub", namespace=ns + "_x", context=other)
+    stranger.create_publisher(String, ns + "/v2x/track", qos.DATA)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(rec)
+    ex.add_node(node)
+    try:
+        # (a remote node's name reaches the graph a little after its publisher)
+        found = lambda: [x for x in rec.check_publishers() if "incompat_pub is not recorded" in x]  # noqa: E731
+        assert bag_helpers.spin_until(ex, lambda: len(found()) == 2), rec.check_publishers()
+        lines = sorted(rec.check_publishers())
+        assert lines[0] == (
+            f"{ns}/v2x/track: publisher {ns}_x/incompat_pub is not recorded "
+            "(type std_msgs/msg/String, recorded as nav_msgs/msg/Odometry)"
+        )
+        assert lines[1].startswith(f"{ns}/v2x/truth: publisher {ns}/incompat_pub is not recorded (incompatible QoS")
+        assert lines[1].endswith("(incompatible QoS: ERROR: Best effort publisher and reliable subscription;)")
+        report = rec.report()
+        assert report.level == DiagnosticLevel.WARN and dict(report.values)["unrecorded_publishers"] == "2"
+        assert lines[0] in report.message and lines[1] in report.message
+        assert bag_helpers.spin_until(ex, lambda: good.get_subscription_count() >= 1)
+        good.publish(odom())
+        assert bag_helpers.spin_until(ex, lambda: rec.counts[f"{ns}/v2x/track"] == 1)
+        assert rec.close() == {f"{ns}/v2x/truth": 0, f"{ns}/v2x/track": 1}
+    finally:
+        ex.remove_node(rec)
+        ex.remove_node(node)
+        rec.destroy_node()
+        node.destroy_node()
+        ex.shutdown()
+        stranger.destroy_node()
+        rclpy.shutdown(context=other)

@@ -43,7 +43,9 @@ class OrderedExecutor(SingleThreadedExecutor):
 
     def get_nodes(self) -> list[Node]:
         """The nodes in serving order (rclpy calls this before every wait)."""
-        last = len(self._rank)
-        return sorted(
-            super().get_nodes(), key=lambda n: (self._rank.get(n.get_name(), last), self._added.get(n, len(self._added)))
-        )
+        unranked, unknown = len(self._rank), len(self._added)
+
+        def key(node: Node) -> tuple[int, int]:
+            return self._rank.get(node.get_name(), unranked), self._added.get(node, unknown)
+
+        return sorted(super().get_nodes(), key=key)

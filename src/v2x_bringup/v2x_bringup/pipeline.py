@@ -235,14 +235,15 @@ def run_processes(opts: RunOptions, *, stop_after_s: float | None = None) -> dic
 
         return callback
 
+    # The watcher only counts: raw subscriptions, nothing deserialized in this process.
     for topic in (topics.RSU_PATHS, topics.CRU_PATHS):
-        watcher.create_subscription(PointCloud2, topic, on_paths(topic), qos.DATA)
+        watcher.create_subscription(PointCloud2, topic, on_paths(topic), qos.DATA, raw=True)
 
     watcher.create_subscription(
-        Odometry, topics.TRACK, lambda _m: seen.__setitem__("track", seen["track"] + 1), qos.DATA
+        Odometry, topics.TRACK, lambda _m: seen.__setitem__("track", seen["track"] + 1), qos.DATA, raw=True
     )
     watcher.create_subscription(
-        Odometry, topics.TRUTH, lambda _m: seen.__setitem__("truth", seen["truth"] + 1), qos.DATA
+        Odometry, topics.TRUTH, lambda _m: seen.__setitem__("truth", seen["truth"] + 1), qos.DATA, raw=True
     )
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(watcher)

@@ -12,7 +12,10 @@ Chunks of at most ``chunk_size_bytes`` are flushed to the operating system when 
 and the pending chunk is closed every ``flush_period_s``: a recorder killed with SIGKILL leaves
 a bag readable up to its last chunk after ``v2x-bag repair``. SIGINT and SIGTERM finish the bag
 (summary, metadata.yaml). /diagnostics reports per topic how many messages were received and
-how many are on disk (in closed chunks); the counts are printed at exit.
+how many are on disk (in closed chunks); the counts are printed at exit. A publisher the
+recorder cannot receive from (incompatible QoS or another type on a recorded topic) is found
+in the ROS graph at every report, logged once and listed in the report (WARN); the recorder's
+subscriptions carry no QoS event handlers of their own (docs/pipeline.md, "Performance").
 
 Parameters (validated at start; a bad one stops the node with a message naming it):
 ``bag_path`` (""), ``run_name`` (""), ``topics`` (every topic of the contract),
@@ -39,10 +42,10 @@ from rcl_interfaces.msg import (
     ParameterType,
 )
 from rclpy._rclpy_pybind11 import RCLError
-from rclpy.event_handler import PublisherEventCallbacks
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import QoSProfile
+from rclpy.qos import QoSCompatibility, QoSProfile, qos_check_compatible
 from rclpy.subscription import Subscription
 from rosbags.interfaces import Connection, Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 
@@ -53,6 +56,11 @@ from .errors import BagError, ParameterError
 
 _TYPE_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]*/msg/[A-Z][A-Za-z0-9]*$")
 _INFINITE_NS = 2**63 - 1
+#: Ten subscriptions with rclpy's two default QoS event handlers each are twenty more entities
+#: in every wait set; :meth:`RecorderNode.check_publishers` finds the same incompatibilities
+#: in the ROS graph once per report instead.
+_NO_EVENTS_SUB = SubscriptionEventCallbacks(use_default_callbacks=False)
+_NO_EVENTS_PUB = PublisherEventCallbacks(use_default_callbacks=False)
 
 
 def default_bag_path(run_name: str, now: _dt.datetime | None = None) -> Path:
@@ -141,7 +149,19 @@ def subscription_qos(topic: str, queue_depth: int) -> QoSProfile:
 
 
 class _TopicState:
-    __slots__ = ("connection", "gaps", "last_seq", "msgtype", "multi_publisher", "qos_key", "received", "sub", "topic")
+    __slots__ = (
+        "connection",
+        "gaps",
+        "last_seq",
+        "msgtype",
+        "multi_publisher",
+        "qos",
+        "qos_key",
+        "received",
+        "sub",
+        "topic",
+        "unmatched",
+    )
 
     def __init__(self, topic: str, msgtype: str, qos_key: str) -> None:
         self.topic = topic
@@ -153,6 +173,8 @@ class _TopicState:
         self.gaps = 0
         self.multi_publisher = False
         self.sub: Subscription | None = None
+        self.qos: QoSProfile | None = None
+        self.unmatched: dict[tuple[int, ...], str] = {}  # publisher endpoint gid -> why it is not recorded
 
 
 class RecorderNode(Node):
@@ -286,14 +308,15 @@ class RecorderNode(Node):
         self._topics = states
         for st in states.values():
             cls = message_class(st.msgtype)
+            st.qos = subscription_qos(st.qos_key, queue_depth)
             st.sub = self.create_subscription(
-                cls, st.topic, self._make_callback(st), subscription_qos(st.qos_key, queue_depth), raw=True
+                cls, st.topic, self._make_callback(st), st.qos, raw=True, event_callbacks=_NO_EVENTS_SUB
             )
         self._diag_pub = self.create_publisher(
             message_class(topics.TOPIC_TYPES[topics.DIAGNOSTICS]),
             "diagnostics",
             qos.DATA,
-            event_callbacks=PublisherEventCallbacks(use_default_callbacks=False),  # as the graph's nodes
+            event_callbacks=_NO_EVENTS_PUB,  # QoS events are watched on the subscription side
         )
         self._flush_timer = self.create_timer(flush_s, self._flush)
         self._diag_timer = self.create_timer(diag_s, self.publish_diagnostics)
@@ -355,6 +378,31 @@ class RecorderNode(Node):
                 self.get_logger().error(f"cannot flush the bag: {exc}", throttle_duration_sec=5.0)
 
     # ------------------------------------------------------------------ reporting
+    def check_publishers(self) -> list[str]:
+        """Publishers in the ROS graph that the recorder cannot receive from, one line each
+        (another message type on a recorded topic, or a QoS incompatible with its subscription,
+        e.g. best effort while the recorder asks reliable); each new one is logged once."""
+        found: list[str] = []
+        for st in self._topics.values():
+            if st.qos is None:
+                continue
+            for ep in self.get_publishers_info_by_topic(st.topic):
+                if ep.topic_type != st.msgtype:
+                    why = f"type {ep.topic_type}, recorded as {st.msgtype}"
+                else:
+                    compatible, reason = qos_check_compatible(ep.qos_profile, st.qos)
+                    if compatible != QoSCompatibility.ERROR:
+                        continue
+                    why = f"incompatible QoS: {reason.strip()}"
+                node = "/".join(p for p in (ep.node_namespace.strip("/"), ep.node_name) if p)
+                key = tuple(ep.endpoint_gid)  # (the node name may reach the graph later)
+                line = f"{st.topic}: publisher /{node} is not recorded ({why})"
+                found.append(line)
+                if key not in st.unmatched:
+                    st.unmatched[key] = why
+                    self.get_logger().warning(line)
+        return found
+
     @property
     def counts(self) -> dict[str, int]:
         """Messages written per topic (every configured topic, 0 if none arrived)."""
@@ -385,14 +433,19 @@ class RecorderNode(Node):
                 values.append((f"sequence_gaps:{t}", str(st.gaps)))
             gaps += st.gaps
         values.append(("write_errors", str(self._write_errors)))
+        unrecorded = self.check_publishers() if self._closed is None else []
+        values.append(("unrecorded_publishers", str(len(unrecorded))))
         level = DiagnosticLevel.OK
         message = f"{sum(st.received for st in self._topics.values())} messages recorded"
+        warnings = self._warnings[-3:] + unrecorded
         if self._write_errors or gaps:
             level = DiagnosticLevel.ERROR
             message += f"; {self._write_errors} write errors, {gaps} messages missed by the middleware"
-        elif self._warnings:
+            if warnings:
+                message += "; " + "; ".join(warnings)
+        elif warnings:
             level = DiagnosticLevel.WARN
-            message += "; " + "; ".join(self._warnings[-3:])
+            message += "; " + "; ".join(warnings)
         return DiagnosticReport(
             name=f"{self.get_name()}: bag", level=level, message=message, values=tuple(values), hardware_id="recorder"
         )

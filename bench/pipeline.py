@@ -5,8 +5,12 @@
    and one process per node (a probe subscriber in this process; DDS on the loopback).
 2. Accelerated mode on simulated time: the whole 101-exchange pass at increasing rate
    factors; the achieved factor is (simulated span) / (wall time from the first to the last
-   track), "sustained" when every track arrives and the achieved factor is >= 90 % of the
-   requested one.
+   track), "sustained" when every track arrives, the tracker made as many updates (fixes) as
+   in the slowest in-process run (the graph is deterministic; a graph that falls behind
+   loses pairs: with one process per node the DL paths run ahead of the UL ones and the
+   tracker's pairing buffer overflows), and the achieved factor is >= 90 % of the requested
+   one. The ladder stops at the first factor not sustained; in one process the CPU time per
+   exchange (first observation to last track) is recorded too.
 3. The wall time of ``v2x-study --runs 100`` (all methods, both identifications, 2 workers).
 
 Run: ``python bench/pipeline.py [--quick]`` (about 4 minutes; --quick skips the study).
@@ -63,14 +67,25 @@ class _Clock:
         self.csi: dict[int, float] = {}
         self.track: dict[int, float] = {}
         self.lock = threading.Lock()
+        self.cpu_first_csi_s = float("nan")  # process CPU time at the first CSI, the last track
+        self.cpu_last_track_s = float("nan")
 
     def mark(self, topic: str, stamp_ns: int) -> None:
         t = time.perf_counter()
         with self.lock:
             if topic == topics.TRACK:
                 self.track.setdefault(stamp_ns, t)
+                self.cpu_last_track_s = time.process_time()
             else:
+                if not self.csi:
+                    self.cpu_first_csi_s = time.process_time()
                 self.csi.setdefault(stamp_ns, t)
+
+    def cpu_ms_per_exchange(self) -> float:
+        """CPU time of this process per exchange from the first observation to the last
+        track (one process: the whole graph, less noisy than wall time on a shared machine)."""
+        n = len(self.track)
+        return 1e3 * (self.cpu_last_track_s - self.cpu_first_csi_s) / n if n else float("nan")
 
     def latencies_ms(self) -> list[float]:
         return [1e3 * (self.track[s] - self.csi[s]) for s in sorted(self.track) if s in self.csi]
@@ -118,7 +133,9 @@ def in_process(rate_factor: float, n: int, work: Path) -> dict[str, Any]:
         "rate_factor": rate_factor,
         "exchanges": n,
         "tracks": counts.get(topics.TRACK, 0),
+        "fixes": counts.get(topics.FIX, 0),
         "wall_s": wall,
+        "cpu_ms_per_exchange": clock.cpu_ms_per_exchange(),
         "latency": _percentiles(clock.latencies_ms()),
         "track_span_s": clock.span_s(),
     }
@@ -173,23 +190,30 @@ def processes(rate_factor: float, n: int, work: Path) -> dict[str, Any]:
         "rate_factor": rate_factor,
         "exchanges": n,
         "tracks": counts.get(topics.TRACK, 0),
+        "fixes": counts.get(topics.FIX, 0),
         "wall_s": wall,
         "latency": _percentiles(clock.latencies_ms()),
         "track_span_s": clock.span_s(),
     }
 
 
-def accelerated(kind: str, factors: list[float], work: Path) -> list[dict[str, Any]]:
+def accelerated(kind: str, factors: list[float], work: Path, fixes_ref: list[int]) -> list[dict[str, Any]]:
+    """``fixes_ref``: the fixes of the first in-process run (set by it when empty)."""
     out = []
     for f in factors:
         r = in_process(f, 101, work) if kind == "in-process" else processes(f, 101, work)
+        if not fixes_ref:
+            fixes_ref.append(r["fixes"])
         sim_span_s = 10.0  # 101 exchanges, 100 ms apart
         achieved = sim_span_s / r["track_span_s"] if r["track_span_s"] > 0 else float("nan")
-        r.update(achieved_factor=achieved, sustained=bool(r["tracks"] >= 100 and achieved >= 0.9 * f))
+        keeps_up = r["tracks"] >= 100 and r["fixes"] >= fixes_ref[0]
+        sustained = bool(keeps_up and achieved >= 0.9 * f)
+        r.update(achieved_factor=achieved, fixes_expected=fixes_ref[0], sustained=sustained)
         out.append(r)
+        extra = f"  cpu {r['cpu_ms_per_exchange']:.2f} ms/exchange" if "cpu_ms_per_exchange" in r else ""
         print(
-            f"  {kind:10s} x{f:<6g} achieved x{achieved:6.1f}  tracks {r['tracks']}/101  "
-            f"latency median {r['latency'].get('median_ms', float('nan')):.2f} ms",
+            f"  {kind:10s} x{f:<6g} achieved x{achieved:6.1f}  tracks {r['tracks']}/101  fixes {r['fixes']}/"
+            f"{fixes_ref[0]}  latency median {r['latency'].get('median_ms', float('nan')):.2f} ms{extra}",
             flush=True,
         )
         if not r["sustained"]:
@@ -307,8 +331,10 @@ def main() -> int:
         result["latency_10hz_processes"] = processes(1.0, 40, work)
         print("  processes: ", result["latency_10hz_processes"]["latency"], flush=True)
         print("accelerated, whole pass", flush=True)
-        result["accelerated_in_process"] = accelerated("in-process", [10.0, 25.0, 50.0, 100.0, 200.0], work)
-        result["accelerated_processes"] = accelerated("processes", [10.0, 25.0, 50.0, 100.0], work)
+        ladder = [5.0, 10.0, 12.5, 15.0, 20.0, 25.0, 50.0, 100.0]
+        fixes_ref: list[int] = []
+        result["accelerated_in_process"] = accelerated("in-process", ladder, work, fixes_ref)
+        result["accelerated_processes"] = accelerated("processes", ladder, work, fixes_ref)
         result.update(_replays(work))
         for key in ("accelerated_in_process", "accelerated_processes"):
             ok = [r["achieved_factor"] for r in result[key] if r["sustained"]]

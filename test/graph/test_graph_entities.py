@@ -1,0 +1,58 @@
+"""What the one-process graph puts in its executor's wait set (docs/pipeline.md, Performance).
+
+rclpy rebuilds the wait set from every entity before each wait, so each entity costs time per
+wait; the graph keeps what a user relies on: parameter services on every node, QoS event
+handlers on the subscriptions of the chain (rclpy warns there about an incompatible
+publisher), the recorder's graph check instead of twenty handlers of its own.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from v2x_bringup.pipeline import SERVING_ORDER, RunOptions, run_in_process
+
+ROOT = Path(__file__).resolve().parents[2]
+PARAMS = ROOT / "config" / "intersection.yaml"
+
+
+def test_graph_entities_and_serving_order(tmp_path: Path) -> None:
+    from rclpy.event_handler import EventHandler
+    from v2x_bringup.executor import OrderedExecutor
+
+    opts = RunOptions(PARAMS, tmp_path / "bag", rate_factor=1.0, seed=1, max_exchanges=1)
+    opts.extra["channel_sim"] = {"start_delay_s": 3600.0}  # the graph is built, no exchange runs
+    seen: dict[str, Any] = {}
+
+    def inspect(nodes: dict[str, Any]) -> None:
+        executor = nodes["recorder"].executor
+        seen["executor"] = executor
+        seen["order"] = [n.get_name() for n in executor.get_nodes()]
+        for name, node in nodes.items():
+            subs = list(node.subscriptions)
+            own_pubs = [p for p in node.publishers if p.topic_name != "/parameter_events"]
+            seen[name] = {
+                "services": sorted(s.srv_name.rsplit("/", 1)[1] for s in node.services),
+                "pub_handlers": sum(len(p.event_handlers) for p in own_pubs),
+                "sub_handlers": [len(s.event_handlers) for s in subs],
+                "waitables": sum(isinstance(w, EventHandler) for w in node.waitables),
+                "n_pubs": len(own_pubs),
+            }
+        raise KeyboardInterrupt  # run_in_process finishes the bag and tears the graph down
+
+    run_in_process(opts, on_nodes=inspect)
+    assert isinstance(seen["executor"], OrderedExecutor)
+    assert seen["order"] == list(SERVING_ORDER)
+    params = ["describe_parameters", "get_parameter_types", "get_parameters", "list_parameters", "set_parameters",
+              "set_parameters_atomically"]  # fmt: skip
+    for name in SERVING_ORDER:
+        info = seen[name]
+        assert set(params) <= set(info["services"]), (name, info["services"])
+        assert info["n_pubs"] >= 1 and info["pub_handlers"] == 0, (name, info)
+    # incompatible QoS and incompatible type, on every subscription of the chain
+    assert seen["estimator_ul"]["sub_handlers"] == [2] and seen["estimator_dl"]["sub_handlers"] == [2]
+    assert seen["tracker"]["sub_handlers"] == [2, 2]
+    assert seen["recorder"]["sub_handlers"] == [0] * 10
+    # what is left of the event handlers: the chain's and rclpy's /parameter_events publishers'
+    assert sum(seen[n]["waitables"] for n in SERVING_ORDER) == 2 + 2 + 4 + 5 * 2

@@ -17,6 +17,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import datetime as _dt  # noqa: E402
+import math  # noqa: E402
 import signal  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
@@ -76,10 +77,25 @@ class RunOptions:
             sim["seed"] = int(self.seed)
         if self.max_exchanges:
             sim["max_exchanges"] = int(self.max_exchanges)
-        out = {"channel_sim": sim, "recorder": {"bag_path": str(self.bag_path)}}
+        out: dict[str, dict[str, Any]] = {"channel_sim": sim, "recorder": {"bag_path": str(self.bag_path)}}
+        if self.rate_factor > 1.0:
+            out["tracker"] = {"buffer_size": self.pairing_buffer_size()}
         for node, params in self.extra.items():
             out.setdefault(node, {}).update(params)
         return out
+
+
+    def pairing_buffer_size(self) -> int:
+        """The tracker's pairing buffer at this rate factor: the parameter file's (16 by
+        default) times the factor, so that it spans the same wall time as at 10 Hz (1.6 s).
+        With one process per node the DL paths (about 1 ms of estimation) run ahead of the
+        UL paths (about 4.5 ms) whenever the chain is near its capacity; once 16 exchanges
+        wait for their UL half, the tracker would give up every pair from then on. (The
+        pairing timeout is on the node clock, the wall clock, and needs no scaling.)"""
+        from v2x_tracker.node import PARAMETERS
+
+        base = int(paramfile.section(self.params_file, "tracker").get("buffer_size", PARAMETERS["buffer_size"][0]))
+        return min(10_000, math.ceil(base * max(1.0, self.rate_factor)))
 
 
 def expected_exchanges(opts: RunOptions) -> int:

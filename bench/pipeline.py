@@ -69,17 +69,21 @@ class _Clock:
         self.lock = threading.Lock()
         self.cpu_first_csi_s = float("nan")  # process CPU time at the first CSI, the last track
         self.cpu_last_track_s = float("nan")
+        self.thread_csi: dict[int, float] = {}  # CPU time of the marking thread
+        self.thread_track: dict[int, float] = {}
 
     def mark(self, topic: str, stamp_ns: int) -> None:
         t = time.perf_counter()
         with self.lock:
             if topic == topics.TRACK:
                 self.track.setdefault(stamp_ns, t)
+                self.thread_track.setdefault(stamp_ns, time.thread_time())
                 self.cpu_last_track_s = time.process_time()
             else:
                 if not self.csi:
                     self.cpu_first_csi_s = time.process_time()
                 self.csi.setdefault(stamp_ns, t)
+                self.thread_csi.setdefault(stamp_ns, time.thread_time())
 
     def cpu_ms_per_exchange(self) -> float:
         """CPU time of this process per exchange from the first observation to the last
@@ -89,6 +93,12 @@ class _Clock:
 
     def latencies_ms(self) -> list[float]:
         return [1e3 * (self.track[s] - self.csi[s]) for s in sorted(self.track) if s in self.csi]
+
+    def cpu_latencies_ms(self) -> list[float]:
+        """One process: the executor thread's CPU time from observation to track (the work on
+        the critical path, without the time other jobs of the machine took the core)."""
+        common = sorted(set(self.thread_track) & set(self.thread_csi))
+        return [1e3 * (self.thread_track[s] - self.thread_csi[s]) for s in common]
 
     def span_s(self) -> float:
         ts = sorted(self.track.values())
@@ -137,6 +147,7 @@ def in_process(rate_factor: float, n: int, work: Path) -> dict[str, Any]:
         "wall_s": wall,
         "cpu_ms_per_exchange": clock.cpu_ms_per_exchange(),
         "latency": _percentiles(clock.latencies_ms()),
+        "latency_cpu": _percentiles(clock.cpu_latencies_ms()),
         "track_span_s": clock.span_s(),
     }
 
@@ -328,6 +339,7 @@ def main() -> int:
         print("latency at 10 Hz (real time), 40 exchanges", flush=True)
         result["latency_10hz_in_process"] = in_process(1.0, 40, work)
         print("  in-process:", result["latency_10hz_in_process"]["latency"], flush=True)
+        print("  in-process, CPU time on the path:", result["latency_10hz_in_process"]["latency_cpu"], flush=True)
         result["latency_10hz_processes"] = processes(1.0, 40, work)
         print("  processes: ", result["latency_10hz_processes"]["latency"], flush=True)
         print("accelerated, whole pass", flush=True)

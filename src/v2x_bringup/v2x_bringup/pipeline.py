@@ -306,6 +306,13 @@ def run_processes(opts: RunOptions, *, stop_after_s: float | None = None) -> dic
                 raise PipelineError("no exchange for 60 s after the simulator started: the graph is stalled")
             if stop_after_s is not None and time.monotonic() - t_start > stop_after_s:
                 raise KeyboardInterrupt
+        published = {
+            topics.TRACK: seen["track"],
+            topics.TRUTH: seen["truth"],
+            topics.RSU_PATHS: seen[topics.RSU_PATHS],
+            topics.CRU_PATHS: seen[topics.CRU_PATHS],
+        }
+        _wait_for_recorder(executor, watcher, published, opts.drain_timeout_s, procs.get("recorder"))
     except KeyboardInterrupt:
         interrupted = True
         print("v2x-pipeline: interrupted, finishing the bag", file=sys.stderr)
@@ -365,6 +372,41 @@ def _wait_for_subscribers(
             raise PipelineError(f"node process(es) {dead} exited during start-up")
         executor.spin_once(timeout_sec=0.05)
     raise PipelineError(f"subscriptions not matched within {timeout_s:.0f} s: {missing}")
+
+
+def _wait_for_recorder(
+    executor: Any, watcher: Any, wanted: dict[str, int], timeout_s: float, proc: subprocess.Popen[bytes] | None
+) -> None:
+    """``--processes``: before the recorder is stopped, wait until its /diagnostics report
+    (every ``diagnostics_period_s``, ``received:<topic>``) counts what the watcher saw. On a
+    loaded machine the recorder lags behind the chain, and SIGINT would cut the end of the bag
+    off (a run on a loaded machine kept 74 of 101 tracks). Subscribed only now, so the reports
+    cost the harness nothing during the run."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from v2x_msgs_py import conversions, qos
+
+    got: dict[str, int] = {}
+
+    def on_diagnostics(msg: Any) -> None:
+        for report in conversions.diagnostics_from_ros(msg)[1]:
+            if report.hardware_id == "recorder" and report.name.endswith(": bag"):
+                for key, value in report.values:
+                    if key.startswith("received:"):
+                        got[key.removeprefix("received:")] = int(value)
+
+    sub = watcher.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diagnostics, qos.DATA)
+    t_end = time.monotonic() + timeout_s
+    try:
+        while time.monotonic() < t_end and (proc is None or proc.poll() is None):
+            if proc is None or (got and all(got.get(t, 0) >= n for t, n in wanted.items())):
+                return
+            executor.spin_once(timeout_sec=0.05)
+        if proc is not None and proc.poll() is None:
+            behind = {t: f"{got.get(t, 0)}/{n}" for t, n in wanted.items() if got.get(t, 0) < n}
+            print(f"v2x-pipeline: recorder behind after {timeout_s:.0f} s ({behind}); stopping it", file=sys.stderr)
+    finally:
+        watcher.destroy_subscription(sub)
 
 
 def _stop(proc: subprocess.Popen[bytes] | None, name: str, timeout_s: float = 10.0) -> None:

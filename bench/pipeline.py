@@ -131,6 +131,37 @@ def _instrument(clock: _Clock) -> Any:
     return hook
 
 
+def core_floor(n: int = 101) -> dict[str, float]:
+    """CPU time per exchange of the work without ROS (simulate, estimate UL and DL with the
+    warm start, as the nodes do): the floor under the graph's CPU per exchange on this
+    machine at this moment (the shared machine's speed varied by 2-3x within an hour)."""
+    import dataclasses
+
+    from v2x_channel_sim.core.simulate import RunSimulator
+    from v2x_estimator.core.estimator import ChannelEstimator, EstimatorParams
+    from v2x_estimator.core.warm import SequentialEstimator
+    from v2x_msgs_py.types import SystemConfig
+
+    from v2x_bringup import paramfile
+
+    sim = RunSimulator(paramfile.scene(PARAMS), seed=1)
+    t0 = time.process_time()
+    exchanges = [sim.exchange(k) for k in range(min(n, sim.n_exchanges))]
+    out = {"simulate_ms": 1e3 * (time.process_time() - t0) / len(exchanges)}
+    names = {f.name for f in dataclasses.fields(EstimatorParams)}
+    for link, node in (("ul", "estimator_ul"), ("dl", "estimator_dl")):
+        section = paramfile.section(PARAMS, node)
+        params = EstimatorParams(**{k: v for k, v in section.items() if k in names})
+        seq = SequentialEstimator(
+            ChannelEstimator(SystemConfig(), params), warm_start=bool(section.get("warm_start", True))
+        )
+        t0 = time.process_time()
+        for ex in exchanges:
+            seq.process(ex.ul if link == "ul" else ex.dl)
+        out[f"estimate_{link}_ms"] = 1e3 * (time.process_time() - t0) / len(exchanges)
+    return out
+
+
 def in_process(rate_factor: float, n: int, work: Path) -> dict[str, Any]:
     clock = _Clock()
     bag = work / f"inproc_{rate_factor:g}"
@@ -336,6 +367,8 @@ def main() -> int:
     }
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
+        result["core_floor_cpu_per_exchange"] = core_floor()
+        print("without ROS, CPU ms per exchange:", result["core_floor_cpu_per_exchange"], flush=True)
         print("latency at 10 Hz (real time), 40 exchanges", flush=True)
         result["latency_10hz_in_process"] = in_process(1.0, 40, work)
         print("  in-process:", result["latency_10hz_in_process"]["latency"], flush=True)

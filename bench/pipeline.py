@@ -5,8 +5,12 @@
    and one process per node (a probe subscriber in this process; DDS on the loopback).
 2. Accelerated mode on simulated time: the whole 101-exchange pass at increasing rate
    factors; the achieved factor is (simulated span) / (wall time from the first to the last
-   track), "sustained" when every track arrives and the achieved factor is >= 90 % of the
-   requested one.
+   track), "sustained" when every track arrives, the tracker made as many updates (fixes) as
+   in the slowest in-process run (the graph is deterministic; a graph that falls behind
+   loses pairs: with one process per node the DL paths run ahead of the UL ones and the
+   tracker's pairing buffer overflows), and the achieved factor is >= 90 % of the requested
+   one. The ladder stops at the first factor not sustained; in one process the CPU time per
+   exchange (first observation to last track) is recorded too.
 3. The wall time of ``v2x-study --runs 100`` (all methods, both identifications, 2 workers).
 
 Run: ``python bench/pipeline.py [--quick]`` (about 4 minutes; --quick skips the study).
@@ -24,6 +28,7 @@ for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 import argparse  # noqa: E402
 import json  # noqa: E402
 import platform  # noqa: E402
+import struct  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
@@ -62,21 +67,51 @@ class _Clock:
         self.csi: dict[int, float] = {}
         self.track: dict[int, float] = {}
         self.lock = threading.Lock()
+        self.cpu_first_csi_s = float("nan")  # process CPU time at the first CSI, the last track
+        self.cpu_last_track_s = float("nan")
+        self.thread_csi: dict[int, float] = {}  # CPU time of the marking thread
+        self.thread_track: dict[int, float] = {}
 
     def mark(self, topic: str, stamp_ns: int) -> None:
         t = time.perf_counter()
         with self.lock:
             if topic == topics.TRACK:
                 self.track.setdefault(stamp_ns, t)
+                self.thread_track.setdefault(stamp_ns, time.thread_time())
+                self.cpu_last_track_s = time.process_time()
             else:
+                if not self.csi:
+                    self.cpu_first_csi_s = time.process_time()
                 self.csi.setdefault(stamp_ns, t)
+                self.thread_csi.setdefault(stamp_ns, time.thread_time())
+
+    def cpu_ms_per_exchange(self) -> float:
+        """CPU time of this process per exchange from the first observation to the last
+        track (one process: the whole graph, less noisy than wall time on a shared machine)."""
+        n = len(self.track)
+        return 1e3 * (self.cpu_last_track_s - self.cpu_first_csi_s) / n if n else float("nan")
 
     def latencies_ms(self) -> list[float]:
         return [1e3 * (self.track[s] - self.csi[s]) for s in sorted(self.track) if s in self.csi]
 
+    def cpu_latencies_ms(self) -> list[float]:
+        """One process: the executor thread's CPU time from observation to track (the work on
+        the critical path, without the time other jobs of the machine took the core)."""
+        common = sorted(set(self.thread_track) & set(self.thread_csi))
+        return [1e3 * (self.thread_track[s] - self.thread_csi[s]) for s in common]
+
     def span_s(self) -> float:
         ts = sorted(self.track.values())
         return ts[-1] - ts[0] if len(ts) > 1 else float("nan")
+
+
+def _cdr_stamp_ns(raw: bytes) -> int:
+    """header.stamp of a serialized message that starts with a std_msgs/Header (Image,
+    Odometry), read from the CDR bytes: the probe never deserializes a 37 kB observation."""
+    if raw[1] != 1:  # encapsulation CDR_LE (every Fast DDS publisher on x86)
+        raise ValueError(f"unexpected CDR encapsulation {raw[:4].hex()}")
+    sec, nanosec = struct.unpack_from("<iI", raw, 4)
+    return int(sec) * 1_000_000_000 + int(nanosec)
 
 
 def _instrument(clock: _Clock) -> Any:
@@ -96,6 +131,37 @@ def _instrument(clock: _Clock) -> Any:
     return hook
 
 
+def core_floor(n: int = 101) -> dict[str, float]:
+    """CPU time per exchange of the work without ROS (simulate, estimate UL and DL with the
+    warm start, as the nodes do): the floor under the graph's CPU per exchange on this
+    machine at this moment (the shared machine's speed varied by 2-3x within an hour)."""
+    import dataclasses
+
+    from v2x_channel_sim.core.simulate import RunSimulator
+    from v2x_estimator.core.estimator import ChannelEstimator, EstimatorParams
+    from v2x_estimator.core.warm import SequentialEstimator
+    from v2x_msgs_py.types import SystemConfig
+
+    from v2x_bringup import paramfile
+
+    sim = RunSimulator(paramfile.scene(PARAMS), seed=1)
+    t0 = time.process_time()
+    exchanges = [sim.exchange(k) for k in range(min(n, sim.n_exchanges))]
+    out = {"simulate_ms": 1e3 * (time.process_time() - t0) / len(exchanges)}
+    names = {f.name for f in dataclasses.fields(EstimatorParams)}
+    for link, node in (("ul", "estimator_ul"), ("dl", "estimator_dl")):
+        section = paramfile.section(PARAMS, node)
+        params = EstimatorParams(**{k: v for k, v in section.items() if k in names})
+        seq = SequentialEstimator(
+            ChannelEstimator(SystemConfig(), params), warm_start=bool(section.get("warm_start", True))
+        )
+        t0 = time.process_time()
+        for ex in exchanges:
+            seq.process(ex.ul if link == "ul" else ex.dl)
+        out[f"estimate_{link}_ms"] = 1e3 * (time.process_time() - t0) / len(exchanges)
+    return out
+
+
 def in_process(rate_factor: float, n: int, work: Path) -> dict[str, Any]:
     clock = _Clock()
     bag = work / f"inproc_{rate_factor:g}"
@@ -108,8 +174,11 @@ def in_process(rate_factor: float, n: int, work: Path) -> dict[str, Any]:
         "rate_factor": rate_factor,
         "exchanges": n,
         "tracks": counts.get(topics.TRACK, 0),
+        "fixes": counts.get(topics.FIX, 0),
         "wall_s": wall,
+        "cpu_ms_per_exchange": clock.cpu_ms_per_exchange(),
         "latency": _percentiles(clock.latencies_ms()),
+        "latency_cpu": _percentiles(clock.cpu_latencies_ms()),
         "track_span_s": clock.span_s(),
     }
 
@@ -129,7 +198,9 @@ def processes(rate_factor: float, n: int, work: Path) -> dict[str, Any]:
     rclpy.init(context=context)
     node = rclpy.create_node("bench_probe", context=context)
     for topic, cls in ((topics.RSU_CSI, Image), (topics.CRU_CSI, Image), (topics.TRACK, Odometry)):
-        node.create_subscription(cls, topic, lambda m, t=topic: clock.mark(t, stamp_from_ros(m.header.stamp)), qos.DATA)
+        # raw: this process shares the two cores with the graph; deserializing every CSI
+        # image here would cost the graph time
+        node.create_subscription(cls, topic, lambda b, t=topic: clock.mark(t, _cdr_stamp_ns(b)), qos.DATA, raw=True)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     stop = threading.Event()
@@ -145,6 +216,10 @@ def processes(rate_factor: float, n: int, work: Path) -> dict[str, Any]:
         t0 = time.perf_counter()
         opts = RunOptions(PARAMS, bag, rate_factor, seed=1, max_exchanges=n, processes=True, drain_timeout_s=5.0)
         opts.extra["tracker"] = study_prior_params(opts)
+        # The probe is a third subscriber of each CSI topic: the simulator waits until it has
+        # matched it too (discovery between two processes can take seconds on a loaded
+        # machine; without this the probe once saw no observation at all).
+        opts.extra["channel_sim"] = {"wait_for_subscribers": 3}
         counts = run_processes(opts)
         wall = time.perf_counter() - t0
     finally:
@@ -157,23 +232,30 @@ def processes(rate_factor: float, n: int, work: Path) -> dict[str, Any]:
         "rate_factor": rate_factor,
         "exchanges": n,
         "tracks": counts.get(topics.TRACK, 0),
+        "fixes": counts.get(topics.FIX, 0),
         "wall_s": wall,
         "latency": _percentiles(clock.latencies_ms()),
         "track_span_s": clock.span_s(),
     }
 
 
-def accelerated(kind: str, factors: list[float], work: Path) -> list[dict[str, Any]]:
+def accelerated(kind: str, factors: list[float], work: Path, fixes_ref: list[int]) -> list[dict[str, Any]]:
+    """``fixes_ref``: the fixes of the first in-process run (set by it when empty)."""
     out = []
     for f in factors:
         r = in_process(f, 101, work) if kind == "in-process" else processes(f, 101, work)
+        if not fixes_ref:
+            fixes_ref.append(r["fixes"])
         sim_span_s = 10.0  # 101 exchanges, 100 ms apart
         achieved = sim_span_s / r["track_span_s"] if r["track_span_s"] > 0 else float("nan")
-        r.update(achieved_factor=achieved, sustained=bool(r["tracks"] >= 100 and achieved >= 0.9 * f))
+        keeps_up = r["tracks"] >= 100 and r["fixes"] >= fixes_ref[0]
+        sustained = bool(keeps_up and achieved >= 0.9 * f)
+        r.update(achieved_factor=achieved, fixes_expected=fixes_ref[0], sustained=sustained)
         out.append(r)
+        extra = f"  cpu {r['cpu_ms_per_exchange']:.2f} ms/exchange" if "cpu_ms_per_exchange" in r else ""
         print(
-            f"  {kind:10s} x{f:<6g} achieved x{achieved:6.1f}  tracks {r['tracks']}/101  "
-            f"latency median {r['latency'].get('median_ms', float('nan')):.2f} ms",
+            f"  {kind:10s} x{f:<6g} achieved x{achieved:6.1f}  tracks {r['tracks']}/101  fixes {r['fixes']}/"
+            f"{fixes_ref[0]}  latency median {r['latency'].get('median_ms', float('nan')):.2f} ms{extra}",
             flush=True,
         )
         if not r["sustained"]:
@@ -285,14 +367,19 @@ def main() -> int:
     }
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
+        result["core_floor_cpu_per_exchange"] = core_floor()
+        print("without ROS, CPU ms per exchange:", result["core_floor_cpu_per_exchange"], flush=True)
         print("latency at 10 Hz (real time), 40 exchanges", flush=True)
         result["latency_10hz_in_process"] = in_process(1.0, 40, work)
         print("  in-process:", result["latency_10hz_in_process"]["latency"], flush=True)
+        print("  in-process, CPU time on the path:", result["latency_10hz_in_process"]["latency_cpu"], flush=True)
         result["latency_10hz_processes"] = processes(1.0, 40, work)
         print("  processes: ", result["latency_10hz_processes"]["latency"], flush=True)
         print("accelerated, whole pass", flush=True)
-        result["accelerated_in_process"] = accelerated("in-process", [10.0, 25.0, 50.0, 100.0, 200.0], work)
-        result["accelerated_processes"] = accelerated("processes", [10.0, 25.0, 50.0, 100.0], work)
+        ladder = [5.0, 10.0, 12.5, 15.0, 20.0, 25.0, 50.0, 100.0]
+        fixes_ref: list[int] = []
+        result["accelerated_in_process"] = accelerated("in-process", ladder, work, fixes_ref)
+        result["accelerated_processes"] = accelerated("processes", ladder, work, fixes_ref)
         result.update(_replays(work))
         for key in ("accelerated_in_process", "accelerated_processes"):
             ok = [r["achieved_factor"] for r in result[key] if r["sustained"]]

@@ -17,6 +17,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import datetime as _dt  # noqa: E402
+import math  # noqa: E402
 import signal  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
@@ -56,6 +57,13 @@ def _tracker_exchange_reports(msg: Any) -> int:
     return sum(1 for st in msg.status if st.name == name and any(kv.key == key for kv in st.values))
 
 
+#: One process: the order in which the executor serves the ready callbacks of a wait. The
+#: chain first (observation -> paths -> track: the latency), then the recorder, whose messages
+#: wait in its reader queue for a few milliseconds (their log time is the take time), then
+#: the simulator's timer.
+SERVING_ORDER = ("estimator_ul", "estimator_dl", "tracker", "recorder", "channel_sim")
+
+
 @dataclass
 class RunOptions:
     params_file: Path | None
@@ -82,10 +90,25 @@ class RunOptions:
             sim["seed"] = int(self.seed)
         if self.max_exchanges:
             sim["max_exchanges"] = int(self.max_exchanges)
-        out = {"channel_sim": sim, "recorder": {"bag_path": str(self.bag_path)}}
+        out: dict[str, dict[str, Any]] = {"channel_sim": sim, "recorder": {"bag_path": str(self.bag_path)}}
+        if self.rate_factor > 1.0:
+            out["tracker"] = {"buffer_size": self.pairing_buffer_size()}
         for node, params in self.extra.items():
             out.setdefault(node, {}).update(params)
         return out
+
+
+    def pairing_buffer_size(self) -> int:
+        """The tracker's pairing buffer at this rate factor: the parameter file's (16 by
+        default) times the factor, so that it spans the same wall time as at 10 Hz (1.6 s).
+        With one process per node the DL paths (about 1 ms of estimation) run ahead of the
+        UL paths (about 4.5 ms) whenever the chain is near its capacity; once 16 exchanges
+        wait for their UL half, the tracker would give up every pair from then on. (The
+        pairing timeout is on the node clock, the wall clock, and needs no scaling.)"""
+        from v2x_tracker.node import PARAMETERS
+
+        base = int(paramfile.section(self.params_file, "tracker").get("buffer_size", PARAMETERS["buffer_size"][0]))
+        return min(10_000, math.ceil(base * max(1.0, self.rate_factor)))
 
 
 def expected_exchanges(opts: RunOptions) -> int:
@@ -123,16 +146,18 @@ def run_in_process(
     stop_after_s: float | None = None,
     on_nodes: Callable[[dict[str, Any]], None] | None = None,
 ) -> dict[str, int]:
-    """All nodes on one SingleThreadedExecutor; returns the recorder's per-topic counts.
+    """All nodes on one SingleThreadedExecutor (:class:`~v2x_bringup.executor.OrderedExecutor`,
+    serving the nodes in :data:`SERVING_ORDER`); returns the recorder's per-topic counts.
     ``on_nodes`` is called with the nodes once they exist (benchmarks instrument them)."""
     import rclpy
     from rclpy.context import Context
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.executors import ExternalShutdownException
     from rclpy.parameter import Parameter
     from v2x_channel_sim.node import ChannelSimNode
     from v2x_estimator.node import EstimatorNode
     from v2x_tracker.node import TrackerNode
 
+    from .executor import OrderedExecutor
     from .recorder import RecorderNode
 
     classes = {
@@ -146,7 +171,7 @@ def run_in_process(
     overrides = opts.overrides()
     context = Context()
     rclpy.init(context=context)
-    executor = SingleThreadedExecutor(context=context)
+    executor = OrderedExecutor(SERVING_ORDER, context=context)
     nodes: dict[str, Any] = {}
     counts: dict[str, int] = {}
     try:
@@ -244,11 +269,12 @@ def run_processes(opts: RunOptions, *, stop_after_s: float | None = None) -> dic
 
         return callback
 
+    # The watcher only counts: raw subscriptions, nothing deserialized in this process.
     for topic in (topics.RSU_PATHS, topics.CRU_PATHS):
-        watcher.create_subscription(PointCloud2, topic, on_paths(topic), qos.DATA)
+        watcher.create_subscription(PointCloud2, topic, on_paths(topic), qos.DATA, raw=True)
 
     watcher.create_subscription(
-        Odometry, topics.TRACK, lambda _m: seen.__setitem__("track", seen["track"] + 1), qos.DATA
+        Odometry, topics.TRACK, lambda _m: seen.__setitem__("track", seen["track"] + 1), qos.DATA, raw=True
     )
     watcher.create_subscription(
         DiagnosticArray,
@@ -257,7 +283,7 @@ def run_processes(opts: RunOptions, *, stop_after_s: float | None = None) -> dic
         qos.DATA,
     )
     watcher.create_subscription(
-        Odometry, topics.TRUTH, lambda _m: seen.__setitem__("truth", seen["truth"] + 1), qos.DATA
+        Odometry, topics.TRUTH, lambda _m: seen.__setitem__("truth", seen["truth"] + 1), qos.DATA, raw=True
     )
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(watcher)
@@ -306,6 +332,13 @@ def run_processes(opts: RunOptions, *, stop_after_s: float | None = None) -> dic
                 raise PipelineError("no exchange for 60 s after the simulator started: the graph is stalled")
             if stop_after_s is not None and time.monotonic() - t_start > stop_after_s:
                 raise KeyboardInterrupt
+        published = {
+            topics.TRACK: seen["track"],
+            topics.TRUTH: seen["truth"],
+            topics.RSU_PATHS: seen[topics.RSU_PATHS],
+            topics.CRU_PATHS: seen[topics.CRU_PATHS],
+        }
+        _wait_for_recorder(executor, watcher, published, opts.drain_timeout_s, procs.get("recorder"))
     except KeyboardInterrupt:
         interrupted = True
         print("v2x-pipeline: interrupted, finishing the bag", file=sys.stderr)
@@ -371,6 +404,41 @@ def _sigint_default() -> None:
     """SIGINT back to its default in a node process (it is started with SIGINT ignored when
     v2x-pipeline itself runs as a background job), so that :func:`_stop` reaches it."""
     signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def _wait_for_recorder(
+    executor: Any, watcher: Any, wanted: dict[str, int], timeout_s: float, proc: subprocess.Popen[bytes] | None
+) -> None:
+    """``--processes``: before the recorder is stopped, wait until its /diagnostics report
+    (every ``diagnostics_period_s``, ``received:<topic>``) counts what the watcher saw. On a
+    loaded machine the recorder lags behind the chain, and SIGINT would cut the end of the bag
+    off (a run on a loaded machine kept 74 of 101 tracks). Subscribed only now, so the reports
+    cost the harness nothing during the run."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from v2x_msgs_py import conversions, qos
+
+    got: dict[str, int] = {}
+
+    def on_diagnostics(msg: Any) -> None:
+        for report in conversions.diagnostics_from_ros(msg)[1]:
+            if report.hardware_id == "recorder" and report.name.endswith(": bag"):
+                for key, value in report.values:
+                    if key.startswith("received:"):
+                        got[key.removeprefix("received:")] = int(value)
+
+    sub = watcher.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diagnostics, qos.DATA)
+    t_end = time.monotonic() + timeout_s
+    try:
+        while time.monotonic() < t_end and (proc is None or proc.poll() is None):
+            if proc is None or (got and all(got.get(t, 0) >= n for t, n in wanted.items())):
+                return
+            executor.spin_once(timeout_sec=0.05)
+        if proc is not None and proc.poll() is None:
+            behind = {t: f"{got.get(t, 0)}/{n}" for t, n in wanted.items() if got.get(t, 0) < n}
+            print(f"v2x-pipeline: recorder behind after {timeout_s:.0f} s ({behind}); stopping it", file=sys.stderr)
+    finally:
+        watcher.destroy_subscription(sub)
 
 
 def _stop(proc: subprocess.Popen[bytes] | None, name: str, timeout_s: float = 10.0) -> None:

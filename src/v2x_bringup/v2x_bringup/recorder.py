@@ -42,7 +42,6 @@ from rcl_interfaces.msg import (
     ParameterType,
 )
 from rclpy._rclpy_pybind11 import RCLError
-from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSCompatibility, QoSProfile, qos_check_compatible
@@ -56,11 +55,6 @@ from .errors import BagError, ParameterError
 
 _TYPE_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]*/msg/[A-Z][A-Za-z0-9]*$")
 _INFINITE_NS = 2**63 - 1
-#: Ten subscriptions with rclpy's two default QoS event handlers each are twenty more entities
-#: in every wait set; :meth:`RecorderNode.check_publishers` finds the same incompatibilities
-#: in the ROS graph once per report instead.
-_NO_EVENTS_SUB = SubscriptionEventCallbacks(use_default_callbacks=False)
-_NO_EVENTS_PUB = PublisherEventCallbacks(use_default_callbacks=False)
 
 
 def default_bag_path(run_name: str, now: _dt.datetime | None = None) -> Path:
@@ -309,14 +303,17 @@ class RecorderNode(Node):
         for st in states.values():
             cls = message_class(st.msgtype)
             st.qos = subscription_qos(st.qos_key, queue_depth)
+            # No QoS event handlers: ten subscriptions with rclpy's two default handlers each are
+            # twenty more entities in every wait set; :meth:`check_publishers` finds the same
+            # incompatibilities in the ROS graph once per report instead.
             st.sub = self.create_subscription(
-                cls, st.topic, self._make_callback(st), st.qos, raw=True, event_callbacks=_NO_EVENTS_SUB
+                cls, st.topic, self._make_callback(st), st.qos, raw=True, event_callbacks=qos.NO_SUBSCRIPTION_EVENTS
             )
         self._diag_pub = self.create_publisher(
             message_class(topics.TOPIC_TYPES[topics.DIAGNOSTICS]),
             "diagnostics",
             qos.DATA,
-            event_callbacks=_NO_EVENTS_PUB,  # QoS events are watched on the subscription side
+            event_callbacks=qos.NO_PUBLISHER_EVENTS,  # QoS events are watched on the subscription side
         )
         self._flush_timer = self.create_timer(flush_s, self._flush)
         self._diag_timer = self.create_timer(diag_s, self.publish_diagnostics)

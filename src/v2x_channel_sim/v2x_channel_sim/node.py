@@ -26,7 +26,6 @@ from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 from rclpy.clock import Clock, ClockType
-from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
@@ -50,10 +49,6 @@ from .core.simulate import (
 )
 from .errors import ChannelSimError, ParameterError, SceneError
 
-#: QoS incompatibilities are reported on the subscription side (rclpy's default event callbacks
-#: warn there); publisher-side handlers would only repeat that warning, and each one is an
-#: entity the executor adds to its wait set on every wait (docs/pipeline.md, "Performance").
-PUBLISHER_EVENTS = PublisherEventCallbacks(use_default_callbacks=False)
 TOPIC_RSU_CSI = "v2x/rsu/csi"
 TOPIC_CRU_CSI = "v2x/cru/csi"
 TOPIC_TRUTH = "v2x/truth"
@@ -187,7 +182,7 @@ class ChannelSimNode(Node):
             self.get_logger().error(f"refusing to start: {exc}")
             self.destroy_node()
             raise
-        ev = PUBLISHER_EVENTS
+        ev = qos.NO_PUBLISHER_EVENTS
         self._pub_ul = self.create_publisher(Image, TOPIC_RSU_CSI, qos.DATA, event_callbacks=ev)
         self._pub_dl = self.create_publisher(Image, TOPIC_CRU_CSI, qos.DATA, event_callbacks=ev)
         self._pub_truth = self.create_publisher(Odometry, TOPIC_TRUTH, qos.DATA, event_callbacks=ev)

@@ -21,7 +21,6 @@ from typing import Any
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
-from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
@@ -36,10 +35,6 @@ from .core.estimator import MODES, ChannelEstimator, EstimationResult, Estimator
 from .core.warm import SequentialEstimator
 from .errors import EstimatorError
 
-#: QoS incompatibilities are reported on the subscription side (rclpy's default event callbacks
-#: warn there); publisher-side handlers would only repeat that warning, and each one is an
-#: entity the executor adds to its wait set on every wait (docs/pipeline.md, "Performance").
-PUBLISHER_EVENTS = PublisherEventCallbacks(use_default_callbacks=False)
 NODE_NAME = "estimator"
 
 _D = ParameterType.PARAMETER_DOUBLE
@@ -179,7 +174,7 @@ class EstimatorNode(Node):
             self.estimator, warm_start=self.warm_start, warm_extrapolate=self.warm_extrapolate
         )
 
-        ev = PUBLISHER_EVENTS
+        ev = qos.NO_PUBLISHER_EVENTS
         self._pub_paths = self.create_publisher(PointCloud2, topics.PATHS, qos.DATA, event_callbacks=ev)
         self._pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.DATA, event_callbacks=ev)
         self._sub = self.create_subscription(Image, topics.CSI, self._on_csi, qos.DATA)

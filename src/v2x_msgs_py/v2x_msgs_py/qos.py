@@ -2,9 +2,17 @@
 
 from __future__ import annotations
 
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from . import topics
+
+#: Publisher event callbacks for the graph's publishers: none (no default handlers). Each QoS
+#: event handler is one more entity in every wait of the executor (docs/pipeline.md,
+#: Performance); the subscribing side still reports incompatible QoS and types by default.
+NO_PUBLISHER_EVENTS = PublisherEventCallbacks(use_default_callbacks=False)
+#: The same for subscriptions that check their publishers themselves (the recorder).
+NO_SUBSCRIPTION_EVENTS = SubscriptionEventCallbacks(use_default_callbacks=False)
 
 #: Data topics: reliable, deep enough that a burst at 10x the nominal rate is not dropped.
 DATA = QoSProfile(

@@ -36,7 +36,6 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
-from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
@@ -50,10 +49,6 @@ from v2x_msgs_py import qos, topics
 from .core.tracker import IDENTIFICATIONS, PRIORS, Tracker, TrackerParams, TrackStep
 from .errors import StampError, TrackerError
 
-#: QoS incompatibilities are reported on the subscription side (rclpy's default event callbacks
-#: warn there); publisher-side handlers would only repeat that warning, and each one is an
-#: entity the executor adds to its wait set on every wait (docs/pipeline.md, "Performance").
-PUBLISHER_EVENTS = PublisherEventCallbacks(use_default_callbacks=False)
 NODE_NAME = "tracker"
 DL_TOPIC = "v2x/cru/paths"
 UL_TOPIC = "v2x/rsu/paths"
@@ -178,7 +173,7 @@ class TrackerNode(Node):
         self._warned_horizon = False
         self.n_processed = 0
 
-        ev = PUBLISHER_EVENTS
+        ev = qos.NO_PUBLISHER_EVENTS
         self._fix_pub = self.create_publisher(PoseWithCovarianceStamped, FIX_TOPIC, qos.DATA, event_callbacks=ev)
         self._track_pub = self.create_publisher(Odometry, TRACK_TOPIC, qos.DATA, event_callbacks=ev)
         self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.DATA, event_callbacks=ev)

@@ -38,6 +38,7 @@ from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
+from machine_speed import reference_ms  # noqa: E402  (bench/ is on sys.path)
 from v2x_bringup.pipeline import RunOptions, run_in_process, run_processes, study_prior_params  # noqa: E402
 from v2x_msgs_py.conversions import stamp_from_ros  # noqa: E402
 
@@ -364,6 +365,8 @@ def main() -> int:
         "python": platform.python_version(),
         "machine": platform.machine(),
         "cpus": os.cpu_count(),
+        # bench/machine_speed.py: this VM's speed varies 2-3x; compare runs with it
+        "reference_workload_ms": {"start": reference_ms()},
     }
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
@@ -405,6 +408,7 @@ def main() -> int:
             )
             result["study_100_runs"] = {"wall_s": time.perf_counter() - t0, "returncode": proc.returncode}
             print(f"  {result['study_100_runs']['wall_s']:.1f} s", flush=True)
+    result["reference_workload_ms"]["end"] = reference_ms()
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps(result, indent=2))
     print(f"written {OUT}")

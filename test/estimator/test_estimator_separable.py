@@ -142,13 +142,14 @@ def test_normalise_theta_keeps_the_model_and_angles_round_trip() -> None:
     assert sp.to_azel(np.array([[0.0, 0.99, -0.3]]), geom)[1][0] == pytest.approx(math.pi / 2)
 
 
-def test_default_stopping_rules_stay_within_a_fraction_of_a_crb_sd_of_the_converged_ml() -> None:
-    """The default polish stops on ``lm_tolerance`` (predicted decrease) or on a stall (three
-    accepted steps lowering the cost by < ``lm_stall_tolerance`` sigma^2). At the endfire lane
-    end (70 m, LoS + ground bounce in one resolution cell, the slowest case) its LoS delay and
-    angles must stay within 0.5 CRB sd of the fully converged ML fit in every draw and within
-    0.15 sd rms (an MSE inflation below 2.3 %), in no more iterations. Noise-free data are still
-    fitted to rounding (both rules scale with cost / N below the noise floor)."""
+def test_stall_rule_stays_within_a_fraction_of_a_crb_sd_of_the_converged_ml() -> None:
+    """The optional stall rule (``lm_stall_tolerance`` = 0.2 sigma^2: stop when three accepted
+    steps together lower the cost by less than that) on top of the default ``lm_tolerance``. At
+    the endfire lane end (70 m, LoS + ground bounce in one resolution cell, the slowest case)
+    the LoS delay and angles must stay within 0.5 CRB sd of the fully converged ML fit in every
+    draw and within 0.15 sd rms (an MSE inflation below 2.3 %), in no more iterations.
+    Noise-free data are still fitted to rounding (both rules scale with cost / N below the noise
+    floor)."""
     from v2x_estimator.core.estimator import EstimatorParams
 
     defaults = EstimatorParams()
@@ -159,7 +160,8 @@ def test_default_stopping_rules_stay_within_a_fraction_of_a_crb_sd_of_the_conver
     crb = model.crb(truth.delay_s, truth.azimuth_rad, truth.elevation_rad, truth.gain, CFG, link, SIGMA2)
     crb_sd = np.sqrt(np.diag(crb))[:3]
     start = th + np.array([[2e-10, 3e-3, -2e-3], [-2e-10, -3e-3, 2e-3]])
-    rules = {"tolerance": defaults.lm_tolerance, "stall_tolerance": defaults.lm_stall_tolerance}
+    assert defaults.lm_stall_tolerance == 0.0  # off by default (docs/estimator.md)
+    rules = {"tolerance": defaults.lm_tolerance, "stall_tolerance": 0.2}
     rng = np.random.default_rng(5)
     diffs = []
     for _ in range(20):

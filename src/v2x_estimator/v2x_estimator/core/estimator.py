@@ -74,7 +74,7 @@ class EstimatorParams:
     als_tolerance: float = 1e-8
     lm_max_iterations: int = 50
     lm_tolerance: float = 1e-3
-    lm_stall_tolerance: float = 0.2
+    lm_stall_tolerance: float = 0.0
     seed_ground_bounce: bool = True
     rsu_height_m: float = 10.0
     cru_height_m: float = 1.5

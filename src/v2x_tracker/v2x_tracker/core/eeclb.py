@@ -343,17 +343,33 @@ def _schur_from_jacobian(
     Schur complement taken from Xi loses about log10 cond(D) digits: with two in-cell paths
     that nearly coincide (a ground bounce at the endfire lane end, cond(D) > 1e12) it came out
     wrong by up to 50 % or indefinite, against 1e-6 for this route (both checked against a
-    60-digit evaluation of the same Jacobian). Columns as :func:`fisher_information` (atom (x)
-    (C . [1, n_z, n_x, k])); the columns are scaled to unit norm before the factorisation.
+    60-digit evaluation of the same Jacobian).
+
+    Columns as :func:`fisher_information`: atom (x) (C . [1, n_z, n_x, k]), atom =
+    a_z (x) a_x (x) d. Every column's subcarrier factor is d_i or d_i * k for some path i, so
+    with Q_k an orthonormal basis of those 2P vectors (Householder QR of [d, d * k], exact to
+    rounding however close the delays are) J = (I (x) Q_k) J~ with J~ = (I (x) Q_k^H) J of only
+    N_z N_x 2P rows: the factorisation runs on J~ (same R up to signs), a few microseconds
+    instead of a 2 N_z N_x S-row QR. Columns are scaled to unit norm before the factorisation.
     """
     n_paths = delay_s.shape[0]
-    atoms = model.path_atoms(delay_s, azimuth_rad, elevation_rad, cfg, link).reshape(n_paths, -1)
-    n_z, n_x = (cfg.n_z, cfg.n_x) if link is Link.UL else (1, 1)
-    grid = np.meshgrid(np.arange(n_z), np.arange(n_x), np.arange(cfg.n_subcarriers), indexing="ij")
-    basis = np.stack([np.ones(atoms.shape[1])] + [g.reshape(-1).astype(np.float64) for g in grid])  # [4, N]
+    a_z, a_x, d = model._factors(delay_s, azimuth_rad, elevation_rad, cfg, link)  # [P, Z], [P, X], [P, S]
+    n_z, n_x = a_z.shape[1], a_x.shape[1]
+    k = np.arange(cfg.n_subcarriers, dtype=np.float64)
+    q_k = np.linalg.qr(np.concatenate([d, d * k], axis=0).T, mode="reduced")[0]  # [S, m], m <= 2P
+    dq = d @ q_k.conj()  # [P, m]: Q_k^H d_i
+    dkq = (d * k) @ q_k.conj()  # [P, m]: Q_k^H (d_i * k)
+    zz = a_z * np.arange(n_z)
+    xx = a_x * np.arange(n_x)
+
+    def kron3(az: ComplexArray, ax: ComplexArray, dd: ComplexArray) -> ComplexArray:
+        return (az[:, :, None, None] * ax[:, None, :, None] * dd[:, None, None, :]).reshape(n_paths, -1)
+
+    # Compressed atoms of the four terms [1, n_z, n_x, k] per path: [P, 4, N_z N_x m].
+    basis = np.stack([kron3(a_z, a_x, dq), kron3(zz, a_x, dq), kron3(a_z, xx, dq), kron3(a_z, a_x, dkq)], axis=1)
     c = _coefficients(delay_s, azimuth_rad, elevation_rad, gain, cfg, link, angle_jacobian)  # [P, n, 4]
     n_par = c.shape[1]
-    cols = (atoms[:, None, :] * (c @ basis)).reshape(n_paths * n_par, -1)  # [P n, N]
+    cols = np.einsum("iap,ipr->iar", c, basis).reshape(n_paths * n_par, -1)  # [P n, rows]
     order = np.concatenate([np.arange(n_keep, n_paths * n_par), np.arange(n_keep)])
     a = math.sqrt(2.0 / noise_variance_w) * np.concatenate([cols[order].real, cols[order].imag], axis=1).T
     norms = np.linalg.norm(a, axis=0)

@@ -288,7 +288,14 @@ def replay(bag: Path, factor: float, work: Path, n: int) -> dict[str, Any]:
             Parameter("topics", value=[topics.TRACK, topics.FIX]),
         ],
     )
-    trk = TrackerNode(context=context, cli_args=["--ros-args", "--params-file", str(PARAMS)])
+    # The study prior, as in the recorded run: a track at every exchange (a first-fix start
+    # publishes none before its start, and the count of tracks would never be reached).
+    prior = study_prior_params(RunOptions(PARAMS, out_bag, 1.0, seed=1, max_exchanges=n))
+    trk = TrackerNode(
+        context=context,
+        cli_args=["--ros-args", "--params-file", str(PARAMS)],
+        parameter_overrides=[Parameter(k, value=v) for k, v in prior.items()],
+    )
     player = PlayerNode(
         context=context,
         parameter_overrides=[

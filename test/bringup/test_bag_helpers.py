@@ -79,6 +79,15 @@ def spin_until(executor: Any, done: Callable[[], bool], timeout_s: float = 10.0,
     return done()
 
 
+def teardown(executor: Any, *nodes: Any) -> None:
+    """Remove and destroy the nodes, then shut the executor down (test clean-up)."""
+    for node in nodes:
+        executor.remove_node(node)
+    for node in nodes:
+        node.destroy_node()
+    executor.shutdown()
+
+
 def shm_mapped_by(pid: int) -> set[str]:
     """The Fast DDS /dev/shm files process ``pid`` maps or holds open."""
     return {p for p in _held_by(str(pid)) if "fastrtps" in p}

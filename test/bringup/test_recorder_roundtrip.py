@@ -252,11 +252,7 @@ def test_recorder_diagnostics_and_typed_topics(ros_context: Any, tmp_path: Path)
         assert last["write_errors"] == "0" and last["bag_path"] == str(bag)
         assert rec.close() == {"/extra/text": 7}
     finally:
-        ex.remove_node(rec)
-        ex.remove_node(node)
-        rec.destroy_node()
-        node.destroy_node()
-        ex.shutdown()
+        bag_helpers.teardown(ex, rec, node)
     out = subprocess.run(
         [sys.executable, "-m", "v2x_bringup.bagtool", "info", str(bag)], capture_output=True, text=True
     )
@@ -337,10 +333,6 @@ def test_recorder_reports_publishers_it_cannot_receive(ros_context: Any, tmp_pat
         assert bag_helpers.spin_until(ex, lambda: rec.counts[f"{ns}/v2x/track"] == 1)
         assert rec.close() == {f"{ns}/v2x/truth": 0, f"{ns}/v2x/track": 1}
     finally:
-        ex.remove_node(rec)
-        ex.remove_node(node)
-        rec.destroy_node()
-        node.destroy_node()
-        ex.shutdown()
+        bag_helpers.teardown(ex, rec, node)
         stranger.destroy_node()
         rclpy.shutdown(context=other)

@@ -15,6 +15,8 @@ along w_k has no influence at all; a filter fed 2 Y_k must fail.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from scipy.stats import chi2
 from v2x_tracker.core import kalman
@@ -41,13 +43,12 @@ def _band(n: int, dof: int) -> tuple[float, float]:
     return float(chi2.ppf(0.025, n * dof) / n), float(chi2.ppf(0.975, n * dof) / n)
 
 
-def _simulate(seed: int, r_scale_in_filter: float) -> tuple[np.ndarray, np.ndarray]:
-    rng = np.random.default_rng(seed)
-    stamps_ns = np.cumsum(rng.integers(20_000_000, 250_000_000, size=N_STEPS))
-    r_seq = []
-    for _ in range(N_STEPS):
-        a = rng.normal(size=(2, 2))
-        r_seq.append(a @ a.T * rng.uniform(0.01, 2.0) + 0.01 * np.eye(2))
+def _run_filter(
+    rng: np.random.Generator, stamps_ns: np.ndarray, measure_update: Callable[..., tuple[np.ndarray, np.ndarray, float]]
+) -> tuple[np.ndarray, np.ndarray]:
+    """N_RUNS runs: the truth from the prior, propagated by :func:`_propagate_truth`; at each
+    stamp the filter predicts, then ``measure_update(k, x, m, p)`` draws the measurement and
+    returns (m, p, NIS). Returns the NEES and NIS per run and step."""
     m0 = np.array([1.6, -70.0, 0.0, 14.0])
     p0 = np.diag([1.0, 1.0, 1.0, 1.0])
     nees = np.zeros((N_RUNS, N_STEPS))
@@ -61,12 +62,27 @@ def _simulate(seed: int, r_scale_in_filter: float) -> tuple[np.ndarray, np.ndarr
             dt = (int(t) - t_prev) / 1e9
             t_prev = int(t)
             x = _propagate_truth(x, dt, rng)
-            z = x[:2] + np.linalg.cholesky(r_seq[k]) @ rng.normal(size=2)
             m, p = kalman.predict(m, p, dt, SIGMA_A, STEP_S)
-            m, p, _, _, nis[run, k] = kalman.update(m, p, z, r_scale_in_filter * r_seq[k])
+            m, p, nis[run, k] = measure_update(k, x, m, p)
             e = x - m
             nees[run, k] = e @ np.linalg.solve(p, e)
     return nees, nis
+
+
+def _simulate(seed: int, r_scale_in_filter: float) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    stamps_ns = np.cumsum(rng.integers(20_000_000, 250_000_000, size=N_STEPS))
+    r_seq = []
+    for _ in range(N_STEPS):
+        a = rng.normal(size=(2, 2))
+        r_seq.append(a @ a.T * rng.uniform(0.01, 2.0) + 0.01 * np.eye(2))
+
+    def measure_update(k: int, x: np.ndarray, m: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        z = x[:2] + np.linalg.cholesky(r_seq[k]) @ rng.normal(size=2)
+        m, p, _, _, nis_k = kalman.update(m, p, z, r_scale_in_filter * r_seq[k])
+        return m, p, nis_k
+
+    return _run_filter(rng, stamps_ns, measure_update)
 
 
 def _consistent(nees: np.ndarray, nis: np.ndarray, nis_dof: int = 2) -> bool:
@@ -103,29 +119,16 @@ def _simulate_rank_one(seed: int, y_scale_in_filter: float) -> tuple[np.ndarray,
     stamps_ns = np.cumsum(rng.integers(20_000_000, 250_000_000, size=N_STEPS))
     angles = rng.uniform(0.0, np.pi, size=N_STEPS)
     lams = 1.0 / rng.uniform(0.01, 2.0, size=N_STEPS)  # 1 / variance along v [m^-2]
-    m0 = np.array([1.6, -70.0, 0.0, 14.0])
-    p0 = np.diag([1.0, 1.0, 1.0, 1.0])
-    nees = np.zeros((N_RUNS, N_STEPS))
-    nis = np.zeros((N_RUNS, N_STEPS))
-    l0 = np.linalg.cholesky(p0)
-    for run in range(N_RUNS):
-        x = m0 + l0 @ rng.normal(size=4)
-        m, p = m0.copy(), p0.copy()
-        t_prev = 0
-        for k, t in enumerate(stamps_ns):
-            dt = (int(t) - t_prev) / 1e9
-            t_prev = int(t)
-            x = _propagate_truth(x, dt, rng)
-            v = np.array([np.cos(angles[k]), np.sin(angles[k])])
-            w = np.array([-v[1], v[0]])
-            z = x[:2] + v * rng.normal() / np.sqrt(lams[k]) + w * rng.normal() * 1e3
-            m, p = kalman.predict(m, p, dt, SIGMA_A, STEP_S)
-            m, p, _, nis_k, dof = kalman.update_information(m, p, z, y_scale_in_filter * lams[k] * np.outer(v, v))
-            assert dof == 1 and nis_k is not None
-            nis[run, k] = nis_k
-            e = x - m
-            nees[run, k] = e @ np.linalg.solve(p, e)
-    return nees, nis
+
+    def measure_update(k: int, x: np.ndarray, m: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        v = np.array([np.cos(angles[k]), np.sin(angles[k])])
+        w = np.array([-v[1], v[0]])
+        z = x[:2] + v * rng.normal() / np.sqrt(lams[k]) + w * rng.normal() * 1e3
+        m, p, _, nis_k, dof = kalman.update_information(m, p, z, y_scale_in_filter * lams[k] * np.outer(v, v))
+        assert dof == 1 and nis_k is not None
+        return m, p, nis_k
+
+    return _run_filter(rng, stamps_ns, measure_update)
 
 
 def test_information_form_with_rank_one_measurements_is_consistent() -> None:

@@ -210,9 +210,10 @@ def open_reader(bag: Path) -> Reader:
     return reader
 
 
-def iter_raw(bag: Path | str, topics: Sequence[str] | None = None) -> Iterator[tuple[str, int, bytes]]:
-    """(topic, log time [ns], serialized bytes) of every message of ``topics`` (all if None),
-    in log-time order."""
+def _iter_messages(bag: Path | str, topics: Sequence[str] | None) -> Iterator[tuple[Any, int, Any]]:
+    """(connection, log time [ns], serialized data) of every message of ``topics`` (all if
+    None; a missing topic is a :class:`BagError`), in log-time order; the reader is closed at
+    the end."""
     reader = open_reader(Path(bag))
     try:
         conns = [c for c in reader.connections if topics is None or c.topic in topics]
@@ -221,26 +222,24 @@ def iter_raw(bag: Path | str, topics: Sequence[str] | None = None) -> Iterator[t
             if missing:
                 raise BagError(f"{bag}: missing topics {missing}")
         for conn, t_ns, data in reader.messages(connections=conns):
-            yield conn.topic, int(t_ns), bytes(data)
+            yield conn, int(t_ns), data
     finally:
         reader.close()
+
+
+def iter_raw(bag: Path | str, topics: Sequence[str] | None = None) -> Iterator[tuple[str, int, bytes]]:
+    """(topic, log time [ns], serialized bytes) of every message of ``topics`` (all if None),
+    in log-time order."""
+    for conn, t_ns, data in _iter_messages(bag, topics):
+        yield conn.topic, t_ns, bytes(data)
 
 
 def iter_decoded(bag: Path | str, topics: Sequence[str] | None = None) -> Iterator[tuple[str, int, Any]]:
     """Like :func:`iter_raw` with each message deserialised by the Jazzy typestore (duck-typed
     like an rclpy message: feed it to ``v2x_msgs_py.conversions.*_from_ros``)."""
-    reader = open_reader(Path(bag))
     ts = typestore()
-    try:
-        conns = [c for c in reader.connections if topics is None or c.topic in topics]
-        if topics is not None:
-            missing = sorted(set(topics) - {c.topic for c in conns})
-            if missing:
-                raise BagError(f"{bag}: missing topics {missing}")
-        for conn, t_ns, data in reader.messages(connections=conns):
-            yield conn.topic, int(t_ns), ts.deserialize_cdr(data, conn.msgtype)
-    finally:
-        reader.close()
+    for conn, t_ns, data in _iter_messages(bag, topics):
+        yield conn.topic, t_ns, ts.deserialize_cdr(data, conn.msgtype)
 
 
 def _scan_file(path: Path) -> McapScan:

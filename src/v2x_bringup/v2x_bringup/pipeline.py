@@ -57,6 +57,15 @@ def _tracker_exchange_reports(msg: Any) -> int:
     return sum(1 for st in msg.status if st.name == name and any(kv.key == key for kv in st.values))
 
 
+def _recorder_received(msg: Any, into: dict[str, int]) -> None:
+    """The recorder's per-topic ``received:<topic>`` counts of a DiagnosticArray, into ``into``."""
+    for st in msg.status:
+        if st.hardware_id == "recorder" and st.name.endswith(": bag"):
+            for kv in st.values:
+                if kv.key.startswith("received:"):
+                    into[kv.key.removeprefix("received:")] = int(kv.value)
+
+
 #: One process: the order in which the executor serves the ready callbacks of a wait. The
 #: chain first (observation -> paths -> track: the latency), then the recorder, whose messages
 #: wait in its reader queue for a few milliseconds (their log time is the take time), then
@@ -276,12 +285,13 @@ def run_processes(opts: RunOptions, *, stop_after_s: float | None = None) -> dic
     watcher.create_subscription(
         Odometry, topics.TRACK, lambda _m: seen.__setitem__("track", seen["track"] + 1), qos.DATA, raw=True
     )
-    watcher.create_subscription(
-        DiagnosticArray,
-        topics.DIAGNOSTICS,
-        lambda m: seen.__setitem__("tracker_reports", seen["tracker_reports"] + _tracker_exchange_reports(m)),
-        qos.DATA,
-    )
+    recorded: dict[str, int] = {}  # the recorder's received counts, from its /diagnostics
+
+    def on_diagnostics(msg: Any) -> None:
+        seen["tracker_reports"] += _tracker_exchange_reports(msg)
+        _recorder_received(msg, recorded)
+
+    watcher.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diagnostics, qos.DATA)
     watcher.create_subscription(
         Odometry, topics.TRUTH, lambda _m: seen.__setitem__("truth", seen["truth"] + 1), qos.DATA, raw=True
     )
@@ -338,7 +348,7 @@ def run_processes(opts: RunOptions, *, stop_after_s: float | None = None) -> dic
             topics.RSU_PATHS: seen[topics.RSU_PATHS],
             topics.CRU_PATHS: seen[topics.CRU_PATHS],
         }
-        _wait_for_recorder(executor, watcher, published, opts.drain_timeout_s, procs.get("recorder"))
+        _wait_for_recorder(executor, recorded, published, opts.drain_timeout_s, procs.get("recorder"))
     except KeyboardInterrupt:
         interrupted = True
         print("v2x-pipeline: interrupted, finishing the bag", file=sys.stderr)
@@ -407,38 +417,21 @@ def _sigint_default() -> None:
 
 
 def _wait_for_recorder(
-    executor: Any, watcher: Any, wanted: dict[str, int], timeout_s: float, proc: subprocess.Popen[bytes] | None
+    executor: Any, got: dict[str, int], wanted: dict[str, int], timeout_s: float, proc: subprocess.Popen[bytes] | None
 ) -> None:
     """``--processes``: before the recorder is stopped, wait until its /diagnostics report
-    (every ``diagnostics_period_s``, ``received:<topic>``) counts what the watcher saw. On a
-    loaded machine the recorder lags behind the chain, and SIGINT would cut the end of the bag
-    off (a run on a loaded machine kept 74 of 101 tracks). Subscribed only now, so the reports
-    cost the harness nothing during the run."""
-    from diagnostic_msgs.msg import DiagnosticArray
-
-    from v2x_msgs_py import conversions, qos
-
-    got: dict[str, int] = {}
-
-    def on_diagnostics(msg: Any) -> None:
-        for report in conversions.diagnostics_from_ros(msg)[1]:
-            if report.hardware_id == "recorder" and report.name.endswith(": bag"):
-                for key, value in report.values:
-                    if key.startswith("received:"):
-                        got[key.removeprefix("received:")] = int(value)
-
-    sub = watcher.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diagnostics, qos.DATA)
+    (every ``diagnostics_period_s``, ``received:<topic>``; ``got`` is filled by the watcher's
+    diagnostics subscription) counts what the watcher saw. On a loaded machine the recorder lags
+    behind the chain, and SIGINT would cut the end of the bag off (a run on a loaded machine
+    kept 74 of 101 tracks)."""
     t_end = time.monotonic() + timeout_s
-    try:
-        while time.monotonic() < t_end and (proc is None or proc.poll() is None):
-            if proc is None or (got and all(got.get(t, 0) >= n for t, n in wanted.items())):
-                return
-            executor.spin_once(timeout_sec=0.05)
-        if proc is not None and proc.poll() is None:
-            behind = {t: f"{got.get(t, 0)}/{n}" for t, n in wanted.items() if got.get(t, 0) < n}
-            print(f"v2x-pipeline: recorder behind after {timeout_s:.0f} s ({behind}); stopping it", file=sys.stderr)
-    finally:
-        watcher.destroy_subscription(sub)
+    while time.monotonic() < t_end and (proc is None or proc.poll() is None):
+        if proc is None or (got and all(got.get(t, 0) >= n for t, n in wanted.items())):
+            return
+        executor.spin_once(timeout_sec=0.05)
+    if proc is not None and proc.poll() is None:
+        behind = {t: f"{got.get(t, 0)}/{n}" for t, n in wanted.items() if got.get(t, 0) < n}
+        print(f"v2x-pipeline: recorder behind after {timeout_s:.0f} s ({behind}); stopping it", file=sys.stderr)
 
 
 def _stop(proc: subprocess.Popen[bytes] | None, name: str, timeout_s: float = 10.0) -> None:

@@ -85,9 +85,11 @@ def delay_response(delay_s: npt.ArrayLike, cfg: SystemConfig) -> ComplexArray:
     return np.exp(-2j * np.pi * cfg.subcarrier_spacing_hz * tau[:, None] * k[None, :])
 
 
-def _factors(
+def path_factors(
     delay_s: npt.ArrayLike, azimuth_rad: npt.ArrayLike, elevation_rad: npt.ArrayLike, cfg: SystemConfig, link: Link
 ) -> tuple[ComplexArray, ComplexArray, ComplexArray]:
+    """The separable factors of each path's atom: a_z [P, N_z], a_x [P, N_x], d [P, S] (DL: ones
+    [P, 1] for both array factors); path_atoms = a_z (x) a_x (x) d."""
     tau = np.atleast_1d(np.asarray(delay_s, dtype=np.float64))
     d = delay_response(tau, cfg)
     if Link(link) is Link.DL:
@@ -100,7 +102,7 @@ def path_atoms(
     delay_s: npt.ArrayLike, azimuth_rad: npt.ArrayLike, elevation_rad: npt.ArrayLike, cfg: SystemConfig, link: Link
 ) -> ComplexArray:
     """Unit-gain responses of each path [P, N_z, N_x, S]."""
-    a_z, a_x, d = _factors(delay_s, azimuth_rad, elevation_rad, cfg, link)
+    a_z, a_x, d = path_factors(delay_s, azimuth_rad, elevation_rad, cfg, link)
     return a_z[:, :, None, None] * a_x[:, None, :, None] * d[:, None, None, :]
 
 
@@ -114,7 +116,7 @@ def mu(
 ) -> ComplexArray:
     """Noise-free observation mu(xi) [N_z, N_x, S] (or [1, 1, S] on the DL)."""
     g = np.atleast_1d(np.asarray(gain, dtype=np.complex128))
-    a_z, a_x, d = _factors(delay_s, azimuth_rad, elevation_rad, cfg, link)
+    a_z, a_x, d = path_factors(delay_s, azimuth_rad, elevation_rad, cfg, link)
     return np.einsum("p,pz,px,pk->zxk", g, a_z, a_x, d, optimize=True)
 
 

@@ -353,7 +353,7 @@ def _schur_from_jacobian(
     instead of a 2 N_z N_x S-row QR. Columns are scaled to unit norm before the factorisation.
     """
     n_paths = delay_s.shape[0]
-    a_z, a_x, d = model._factors(delay_s, azimuth_rad, elevation_rad, cfg, link)  # [P, Z], [P, X], [P, S]
+    a_z, a_x, d = model.path_factors(delay_s, azimuth_rad, elevation_rad, cfg, link)  # [P, Z], [P, X], [P, S]
     n_z, n_x = a_z.shape[1], a_x.shape[1]
     k = np.arange(cfg.n_subcarriers, dtype=np.float64)
     q_k = np.linalg.qr(np.concatenate([d, d * k], axis=0).T, mode="reduced")[0]  # [S, m], m <= 2P

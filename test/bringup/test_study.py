@@ -41,7 +41,7 @@ def test_three_run_study_writes_every_output_and_resumes(tmp_path: Path, capsys:
     assert header == ["y_m", *METHODS]
     report = (out / "report.md").read_text()
     assert "| EECLB-LOS | gated |" in report
-    cached = sorted((out / "cache").glob("*.npz"))
+    cached = sorted((out / "cache").glob("run_*.npz"))
     assert len(cached) == 3
     capsys.readouterr()
     assert main([*args, "--workers", "1"]) == 0  # from the cache: same numbers

@@ -3,9 +3,11 @@
 Writes into ``--out`` (default ``study/``): ``fig_rmse_methods.png`` (RMSE along the lane,
 six methods, no gating), ``fig_range_rmse_gating.png`` (LoS-range RMSE with and without
 gating), ``fig_cdf_gating.png`` (error CDFs with and without gating), the numbers behind
-each as CSV, ``summary.json`` and ``report.md``. Runs go in parallel over processes with
-BLAS pinned to one thread each; per-run results are cached in ``<out>/cache`` so an
-interrupted study resumes where it stopped.
+each as CSV, ``summary.json`` and ``report.md``. The runs are tasks of one graph
+(``v2x_bringup.core.engine``) on Dask distributed: a local cluster of ``--workers`` processes
+(one BLAS thread each) by default, ``--scheduler tcp://HOST:8786`` for an existing cluster,
+``--workers 0`` in this process (docs/sweeps.md, "Engine"). Per-run results are cached in
+``<out>/cache`` (or ``--cache``) so an interrupted study resumes where it stopped.
 """
 
 from __future__ import annotations
@@ -19,20 +21,17 @@ import argparse  # noqa: E402
 import csv  # noqa: E402
 import dataclasses  # noqa: E402
 import json  # noqa: E402
-import multiprocessing  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
-from collections.abc import Callable, Iterable, Iterator  # noqa: E402
-from concurrent.futures import ProcessPoolExecutor  # noqa: E402
 from pathlib import Path  # noqa: E402
-from typing import Any, TextIO  # noqa: E402
+from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
 from v2x_channel_sim.core.scene import Scene, default_scene, load_scene  # noqa: E402
-from v2x_channel_sim.core.simulate import trace_trajectory  # noqa: E402
 from v2x_estimator.core.estimator import EstimatorParams  # noqa: E402
 
 from . import paramfile  # noqa: E402
+from .cluster import Progress, add_engine_arguments, engine_from_args  # noqa: E402
 from .core import metrics  # noqa: E402
 from .core.study import IDENTIFICATIONS, METHODS, SNAPSHOT_SOURCE, StudyConfig, run_study  # noqa: E402
 from .errors import StudyError  # noqa: E402
@@ -46,48 +45,6 @@ LABELS = {
     "bm3-snapshot": "BM3 snapshot",
     "bm4-dead-reckoning": "BM4 dead reckoning",
 }
-
-
-class Progress:
-    """A one-line progress bar on stderr (no dependency)."""
-
-    def __init__(self, total: int, label: str, stream: TextIO = sys.stderr) -> None:
-        self.total, self.label, self.stream, self.done, self.t0 = total, label, stream, 0, time.monotonic()
-
-    def tick(self) -> None:
-        self.done += 1
-        width = 30
-        filled = int(width * self.done / max(self.total, 1))
-        elapsed = time.monotonic() - self.t0
-        eta = elapsed / self.done * (self.total - self.done) if self.done else 0.0
-        self.stream.write(
-            f"\r{self.label} [{'#' * filled}{'.' * (width - filled)}] {self.done}/{self.total} "
-            f"{elapsed:6.1f} s (eta {eta:5.1f} s)"
-        )
-        if self.done == self.total:
-            self.stream.write("\n")
-        self.stream.flush()
-
-
-def _ordered_map(
-    pool: ProcessPoolExecutor | None, label: str
-) -> Callable[[Callable[[Any], Any], Iterable[Any]], Iterator[Any]]:
-    def mapper(fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Any]:
-        items = list(items)
-        bar = Progress(len(items), label)
-        if pool is None:
-            for item in items:
-                result = fn(item)
-                bar.tick()
-                yield result
-            return
-        futures = [pool.submit(fn, item) for item in items]
-        for fut in futures:
-            fut.add_done_callback(lambda _f: bar.tick())
-        for fut in futures:
-            yield fut.result()
-
-    return mapper
 
 
 def _load_params(path: Path | None) -> dict[str, Any]:
@@ -252,17 +209,14 @@ def _csv(path: Path, cols: dict[str, Any]) -> Path:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="v2x-study", description=__doc__.split("\n\n")[0])
     parser.add_argument("--runs", type=int, default=100, help="Monte Carlo runs (default 100)")
-    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="worker processes")
     parser.add_argument("--out", type=Path, default=Path("study"), help="output directory (default study/)")
     parser.add_argument("--seed", type=int, default=1, help="seed of run 0; run i uses seed + i")
     parser.add_argument("--scene", type=Path, default=None, help="scene YAML (default: built-in intersection)")
     parser.add_argument("--params", type=Path, default=None, help="ROS parameter file (estimator/tracker settings)")
     parser.add_argument("--max-exchanges", type=int, default=None, help="truncate each run (for quick looks)")
-    parser.add_argument("--no-cache", action="store_true", help="recompute every run")
+    add_engine_arguments(parser)
     args = parser.parse_args(argv)
     try:
-        if args.workers < 1:
-            raise StudyError(f"--workers={args.workers} must be >= 1")
         scene: Scene = load_scene(args.scene) if args.scene else default_scene()
         params = _load_params(args.params)
         cfg = StudyConfig(runs=args.runs, seed=args.seed, max_exchanges=args.max_exchanges, **params)
@@ -270,25 +224,22 @@ def main(argv: list[str] | None = None) -> int:
         print(f"v2x-study: {exc}", file=sys.stderr)
         return 2
     t0 = time.monotonic()
-    traced = trace_trajectory(scene)
-    cache = None if args.no_cache else args.out / "cache"
-    pool = None
-    if args.workers > 1:
-        pool = ProcessPoolExecutor(max_workers=args.workers, mp_context=multiprocessing.get_context("fork"))
+    cache = None if args.no_cache else (args.cache or args.out / "cache")
     try:
-        _, _, summary = run_study(scene, cfg, traced=traced, map_runs=_ordered_map(pool, "v2x-study"), cache_dir=cache)
+        with engine_from_args(args) as engine:
+            _, _, summary = run_study(scene, cfg, engine=engine, cache_dir=cache, progress=Progress("v2x-study"))
+    except StudyError as exc:
+        print(f"v2x-study: {exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(f"\nv2x-study: interrupted; finished runs are cached in {cache} and resume next time", file=sys.stderr)
         return 130
-    finally:
-        if pool is not None:
-            pool.shutdown(cancel_futures=True)
     wall_s = time.monotonic() - t0
     summary["wall_time_s"] = wall_s
-    summary["workers"] = args.workers
+    summary["engine"] = args.scheduler or ("serial" if args.workers == 0 else f"LocalCluster x {args.workers}")
     files = write_outputs(summary, args.out)
     print(report_markdown(summary))
-    print(f"wall time {wall_s:.1f} s with {args.workers} worker(s); outputs in {args.out}/:")
+    print(f"wall time {wall_s:.1f} s on {summary['engine']}; outputs in {args.out}/:")
     for name, path in files.items():
         print(f"  {name}: {path}")
     return 0

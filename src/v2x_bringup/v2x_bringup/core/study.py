@@ -25,7 +25,7 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -43,6 +43,7 @@ from v2x_tracker.core.tracker import Tracker, TrackerParams
 
 from ..errors import StudyError
 from . import metrics
+from .codeversion import code_version
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -194,19 +195,26 @@ class StudyConfig:
             raise StudyError(f"max_exchanges={self.max_exchanges!r} must be >= 2 or None")
 
     def key(self, scene: Scene) -> str:
-        """Cache key of a run's pass-1 result: everything that changes it but the seed."""
+        """Cache key of a run's results: a hash of everything that changes them but the seed
+        and the number of runs (the scene, the resolved estimator settings, the tracker
+        settings, the truncation) and of the code (:func:`.codeversion.code_version`)."""
         blob = json.dumps(
             {
                 "scene": repr(scene),
                 "max_exchanges": self.max_exchanges,
-                "estimator": self.estimator,
+                "estimator": asdict(estimator_params(scene, self.estimator)),
                 "tracker": self.tracker,
-                "version": 1,
+                "code": code_version(),
             },
             sort_keys=True,
-            default=str,
+            default=repr,
         )
-        return hashlib.sha256(blob.encode()).hexdigest()[:16]
+        return hashlib.sha256(blob.encode()).hexdigest()[:20]
+
+    @property
+    def seeds(self) -> range:
+        """Simulator seed of every run: ``seed + i``, i = 0..runs-1."""
+        return range(self.seed, self.seed + self.runs)
 
 
 def estimator_params(scene: Scene, overrides: dict[str, Any]) -> EstimatorParams:
@@ -367,26 +375,25 @@ def aggregate(
     return result
 
 
-def run_study(
-    scene: Scene,
-    cfg: StudyConfig,
-    *,
-    traced: Any,
-    map_runs: Callable[[Callable[[Any], Any], Iterable[Any]], Iterable[Any]] = map,
-    cache_dir: Path | None = None,
-) -> tuple[list[RunEstimates], list[dict[str, TrackOutcome]], dict[str, Any]]:
-    """Both passes and the aggregation. ``map_runs(fn, indices)`` may be a process pool's map
-    (the functions are module-level so they pickle); ``cache_dir`` holds pass-1 results."""
-    pass1_results = list(map_runs(_Pass1Task(scene, cfg, traced, cache_dir), range(cfg.runs)))
-    runs = [p["run"] for p in pass1_results]
-    truth_xy = np.stack([r.truth_state[:, :2] for r in runs])
+def mse_from_pass1(pass1_results: list[dict[str, Any]]) -> tuple[dict[str, FloatArray], dict[str, FloatArray]]:
+    """BM1's R_k and BM2's R per identification from every run's pass-1 result (the fixes of
+    :data:`SNAPSHOT_SOURCE`; :func:`mse_covariances`)."""
+    truth_xy = np.stack([p["run"].truth_state[:, :2] for p in pass1_results])
     r_k: dict[str, FloatArray] = {}
     r_fixed: dict[str, FloatArray] = {}
-    snapshot_source = SNAPSHOT_SOURCE
-    for ident, src in snapshot_source.items():
+    for ident, src in SNAPSHOT_SOURCE.items():
         fix_xy = np.stack([p[src].fix_xy for p in pass1_results])
         r_k[ident], r_fixed[ident] = mse_covariances(fix_xy, truth_xy)
-    pass2_results = list(map_runs(_Pass2Task(scene, cfg, r_k, r_fixed), runs))
+    return r_k, r_fixed
+
+
+def combine(
+    scene: Scene, pass1_results: list[dict[str, Any]], pass2_results: list[dict[str, TrackOutcome]]
+) -> tuple[list[RunEstimates], list[dict[str, TrackOutcome]], dict[str, Any]]:
+    """Every run's outcomes of both passes and the aggregation (:func:`aggregate`)."""
+    runs = [p["run"] for p in pass1_results]
+    _, r_fixed = mse_from_pass1(pass1_results)
+    snapshot_source = SNAPSHOT_SOURCE
     outcomes: list[dict[str, TrackOutcome]] = []
     for p1, p2 in zip(pass1_results, pass2_results, strict=True):
         merged = {k: v for k, v in p1.items() if k != "run"}
@@ -404,43 +411,28 @@ def run_study(
     return runs, outcomes, summary
 
 
+def run_study(
+    scene: Scene,
+    cfg: StudyConfig,
+    *,
+    engine: Any = None,
+    cache_dir: Path | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> tuple[list[RunEstimates], list[dict[str, TrackOutcome]], dict[str, Any]]:
+    """Both passes and the aggregation on ``engine`` (default: this process; the task graph
+    of :mod:`.engine`), with pass-1 and pass-2 results cached in ``cache_dir``."""
+    from .engine import SerialEngine, StudyJob, run_studies
+
+    done = run_studies(
+        engine if engine is not None else SerialEngine(), [StudyJob(scene, cfg)], cache_dir=cache_dir, progress=progress
+    )
+    return done[0].runs, done[0].outcomes, done[0].summary
+
+
 def _snapshot_from_fixes(o: TrackOutcome) -> TrackOutcome:
     state = np.full_like(o.track_state, np.nan)
     state[:, :2] = o.fix_xy
     return replace(o, track_state=state, track_cov_xy=o.fix_cov, updated=np.all(np.isfinite(o.fix_xy), axis=1))
-
-
-@dataclass
-class _Pass1Task:
-    scene: Scene
-    cfg: StudyConfig
-    traced: Any
-    cache_dir: Path | None
-
-    def __call__(self, run_index: int) -> dict[str, Any]:
-        path = None
-        if self.cache_dir is not None:
-            path = self.cache_dir / f"run_{self.cfg.key(self.scene)}_{self.cfg.seed + run_index:06d}.npz"
-            if path.exists():
-                try:
-                    return load_pass1(path)
-                except (OSError, ValueError, KeyError):
-                    path.unlink(missing_ok=True)  # a partial file from an interrupted write
-        result = pass1(self.scene, self.cfg, run_index, self.traced)
-        if path is not None:
-            save_pass1(path, result)
-        return result
-
-
-@dataclass
-class _Pass2Task:
-    scene: Scene
-    cfg: StudyConfig
-    r_k: dict[str, FloatArray]
-    r_fixed: dict[str, FloatArray]
-
-    def __call__(self, run: RunEstimates) -> dict[str, TrackOutcome]:
-        return pass2(self.scene, self.cfg, run, self.r_k, self.r_fixed)
 
 
 # --------------------------------------------------------------------------- cache
@@ -471,30 +463,43 @@ def _unpack_paths(link: Link, data: Any, prefix: str) -> tuple[PathSet, ...]:
     )
 
 
-def save_pass1(path: Path, result: dict[str, Any]) -> None:
+def _save_npz(path: Path, arrays: dict[str, npt.NDArray[Any]]) -> None:
     """Write atomically (temporary file + rename) so an interrupted study never leaves a
     truncated cache entry behind."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez(tmp, **arrays)  # type: ignore[arg-type]
+    tmp.replace(path)
+
+
+def _pack_outcomes(outcomes: dict[str, Any]) -> dict[str, npt.NDArray[Any]]:
+    return {f"{key}:{name}": value for key, oc in outcomes.items() for name, value in asdict(oc).items()}
+
+
+def _unpack_outcomes(data: Any) -> dict[str, TrackOutcome]:
+    keys = sorted({name.rsplit(":", 1)[0] for name in data.files if ":" in name})
+    return {key: TrackOutcome(**{n: data[f"{key}:{n}"] for n in TrackOutcome.__dataclass_fields__}) for key in keys}
+
+
+def save_pass1(path: Path, result: dict[str, Any], *, compute_s: float = float("nan")) -> None:
+    """One run's pass-1 result (estimates and the data-driven trackers) and the seconds it
+    took, as ``.npz`` (:func:`load_pass1` reads it back bit-identical)."""
     run: RunEstimates = result["run"]
     arrays: dict[str, npt.NDArray[Any]] = {
         "seed": np.array(run.seed),
         "stamps": run.stamps_ns,
         "truth": run.truth_state,
         "range": run.true_range_m,
+        "compute_s": np.array(compute_s),
     }
     for prefix, paths in (("dl_", run.dl), ("ul_", run.ul)):
         arrays.update({prefix + k: v for k, v in _pack_paths(paths).items()})
-    for key, oc in result.items():
-        if key == "run":
-            continue
-        for name, value in asdict(oc).items():
-            arrays[f"{key}:{name}"] = value
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, **arrays)  # type: ignore[arg-type]
-    tmp.replace(path)
+    arrays.update(_pack_outcomes({k: v for k, v in result.items() if k != "run"}))
+    _save_npz(path, arrays)
 
 
-def load_pass1(path: Path) -> dict[str, Any]:
+def load_pass1(path: Path) -> tuple[dict[str, Any], float]:
+    """(pass-1 result, seconds it took) from :func:`save_pass1`'s file."""
     with np.load(path) as data:
         run = RunEstimates(
             int(data["seed"]),
@@ -504,8 +509,15 @@ def load_pass1(path: Path) -> dict[str, Any]:
             _unpack_paths(Link.DL, data, "dl_"),
             _unpack_paths(Link.UL, data, "ul_"),
         )
-        out: dict[str, Any] = {"run": run}
-        for method, ident in PASS1:
-            key = f"{method}/{ident}"
-            out[key] = TrackOutcome(**{n: data[f"{key}:{n}"] for n in TrackOutcome.__dataclass_fields__})
-    return out
+        out: dict[str, Any] = {"run": run, **_unpack_outcomes(data)}
+        return out, float(data["compute_s"])
+
+
+def save_pass2(path: Path, outcomes: dict[str, TrackOutcome], *, compute_s: float = float("nan")) -> None:
+    """One run's pass-2 outcomes (BM1, BM2) and the seconds they took, as ``.npz``."""
+    _save_npz(path, {"compute_s": np.array(compute_s), **_pack_outcomes(outcomes)})
+
+
+def load_pass2(path: Path) -> tuple[dict[str, TrackOutcome], float]:
+    with np.load(path) as data:
+        return _unpack_outcomes(data), float(data["compute_s"])

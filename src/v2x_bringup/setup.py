@@ -15,7 +15,7 @@ setup(
     zip_safe=True,
     maintainer="v2x sidelink maintainers",
     maintainer_email="maintainers@v2x-sidelink.invalid",
-    description="Pipeline harness, MCAP recorder and player, scoring and Monte Carlo study",
+    description="Pipeline harness, MCAP recorder and player, scoring, Monte Carlo study, sweeps and bound maps",
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
@@ -25,6 +25,8 @@ setup(
             "v2x-score = v2x_bringup.score:main",
             "v2x-pipeline = v2x_bringup.pipeline:main",
             "v2x-study = v2x_bringup.study:main",
+            "v2x-sweep = v2x_bringup.sweep:main",
+            "v2x-map = v2x_bringup.boundmap:main",
         ],
     },
 )

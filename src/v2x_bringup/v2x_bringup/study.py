@@ -33,7 +33,14 @@ from v2x_estimator.core.estimator import EstimatorParams  # noqa: E402
 from . import paramfile  # noqa: E402
 from .cluster import Progress, add_engine_arguments, engine_from_args  # noqa: E402
 from .core import metrics  # noqa: E402
-from .core.study import IDENTIFICATIONS, METHODS, SNAPSHOT_SOURCE, StudyConfig, run_study  # noqa: E402
+from .core.study import (  # noqa: E402
+    IDENTIFICATIONS,
+    METHODS,
+    SNAPSHOT_SOURCE,
+    StudyConfig,
+    run_study,
+    without_errors,
+)
 from .errors import StudyError  # noqa: E402
 from .score import jsonable  # noqa: E402
 
@@ -126,9 +133,7 @@ def write_outputs(summary: dict[str, Any], out: Path) -> dict[str, Path]:
     files["cdf_gating_csv"] = path
 
     files["summary_json"] = out / "summary.json"
-    without_errors = {**summary, "methods": {k: {n: v for n, v in e.items() if n != "errors_m"}
-                                             for k, e in summary["methods"].items()}}
-    files["summary_json"].write_text(json.dumps(jsonable(without_errors), indent=2, allow_nan=True))
+    files["summary_json"].write_text(json.dumps(jsonable(without_errors(summary)), indent=2, allow_nan=True))
     files["report_md"] = out / "report.md"
     files["report_md"].write_text(report_markdown(summary))
     return files

@@ -411,6 +411,12 @@ def combine(
     return runs, outcomes, summary
 
 
+def without_errors(summary: dict[str, Any]) -> dict[str, Any]:
+    """The summary without the per-error arrays (``errors_m``), as summary.json holds it."""
+    methods = {k: {n: v for n, v in e.items() if n != "errors_m"} for k, e in summary["methods"].items()}
+    return {**summary, "methods": methods}
+
+
 def run_study(
     scene: Scene,
     cfg: StudyConfig,

@@ -1,0 +1,104 @@
+"""The tidy table of a sweep and the slices its figures draw (docs/sweeps.md, "Outputs").
+
+One row per cell x method x LoS identification, with the cell's settings as columns (a
+mapping or list value as compact JSON text), the study's statistics of that method
+(docs/pipeline.md, "v2x-study") and the seconds the cell's tasks took.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+from .engine import StudyDone
+from .grid import Cell, swept_keys, value_label
+
+#: Statistics per row, from the study summary (``summary`` entry or the method entry).
+SUMMARY_STATS: tuple[str, ...] = ("rmse_m", "median_m", "p68_m", "p90_m", "p95_m", "max_m")
+METHOD_STATS: tuple[str, ...] = (
+    "average_nees",
+    "average_nis",
+    "los_identification_rate",
+    "fraction_without_update",
+    "range_rmse_m",
+)
+FIXED_COLUMNS: tuple[str, ...] = ("cell", "method", "identification", "runs", "exchanges")
+#: Columns that measure the machine, not the result (left out when tables are compared).
+TIMING_COLUMNS: tuple[str, ...] = ("wall_time_s",)
+
+
+def table_columns(keys: Sequence[str]) -> list[str]:
+    return ["cell", *keys, *FIXED_COLUMNS[1:], *SUMMARY_STATS, *METHOD_STATS, *TIMING_COLUMNS]
+
+
+def _cell_value(v: Any) -> Any:
+    return value_label(v) if isinstance(v, (dict, list, tuple)) else v
+
+
+def table_rows(cells: Sequence[Cell], done: Sequence[StudyDone]) -> list[dict[str, Any]]:
+    """The tidy table (module doc), cells in grid order, methods in the summary's order."""
+    keys = swept_keys(list(cells))
+    rows: list[dict[str, Any]] = []
+    for cell, d in zip(cells, done, strict=True):
+        s = d.summary
+        for method_key, entry in s["methods"].items():
+            method, _, ident = method_key.partition("/")
+            row: dict[str, Any] = {"cell": cell.index}
+            row.update({k: _cell_value(cell.settings[k]) if k in cell.settings else None for k in keys})
+            row.update(method=method, identification=ident, runs=int(s["runs"]), exchanges=int(s["exchanges"]))
+            row.update({k: float(entry["summary"][k]) for k in SUMMARY_STATS})
+            row.update({k: float(entry[k]) for k in METHOD_STATS})
+            row["wall_time_s"] = float(d.compute_s)
+            rows.append(row)
+    return rows
+
+
+def columns_of(rows: Sequence[dict[str, Any]], columns: Sequence[str]) -> dict[str, list[Any]]:
+    """Column-major form of the rows (the Parquet writer's input)."""
+    return {c: [r.get(c) for r in rows] for c in columns}
+
+
+def is_numeric(values: Sequence[Any]) -> bool:
+    return all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
+
+
+def slices(rows: Sequence[dict[str, Any]], key: str, keys: Sequence[str]) -> list[tuple[dict[str, Any], list[Any]]]:
+    """The panels of the figure of setting ``key``: one per combination of the other swept
+    settings under which ``key`` takes at least two values; each with its ``key`` values in
+    grid order. Returns [(the other settings, values)]."""
+    others = [k for k in keys if k != key]
+    groups: dict[tuple[Any, ...], list[Any]] = {}
+    fixed: dict[tuple[Any, ...], dict[str, Any]] = {}
+    for r in rows:
+        if r.get(key) is None:
+            continue
+        g = tuple(_hashable(r.get(k)) for k in others)
+        fixed.setdefault(g, {k: r.get(k) for k in others})
+        vals = groups.setdefault(g, [])
+        if not any(_same(r[key], v) for v in vals):
+            vals.append(r[key])
+    return [(fixed[g], vals) for g, vals in groups.items() if len(vals) >= 2]
+
+
+def _hashable(v: Any) -> Any:
+    return v if not isinstance(v, float) or not math.isnan(v) else "nan"
+
+
+def _same(a: Any, b: Any) -> bool:
+    return bool(a == b)
+
+
+def select(
+    rows: Sequence[dict[str, Any]], where: dict[str, Any], method: str, identification: str, key: str, value: Any
+) -> dict[str, Any] | None:
+    """The row of ``method``/``identification`` with ``key == value`` and the ``where`` settings."""
+    for r in rows:
+        if (
+            r["method"] == method
+            and r["identification"] == identification
+            and _same(r.get(key), value)
+            and all(_same(r.get(k), v) for k, v in where.items())
+        ):
+            return r
+    return None

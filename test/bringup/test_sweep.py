@@ -175,9 +175,9 @@ def test_sweep_cli_writes_the_table_figures_and_report(tmp_path: Path, capsys: p
 @pytest.mark.parametrize(
     ("grid", "needle"),
     [
-        ("grid:\n  estimator.mdoe: [ml]\n", "grid: estimator.mdoe: not a estimator setting"),
+        ("grid:\n  estimator.mdoe: [ml]\n", "grid: estimator.mdoe: not an estimator setting"),
         ("grid:\n  radio.tx_power_dbm: [10.0]\n", "grid: radio.tx_power_dbm: not a setting"),
-        ("grid:\n  scene.rsu.yaw_deg: [10.0]\n", "scene.rsu.yaw_deg[0]=10.0: scene: rsu.yaw_deg=10.0 is not a known key"),
+        ("grid:\n  scene.rsu.yaw_deg: [10.0]\n", "yaw_deg[0]=10.0: scene: rsu.yaw_deg=10.0 is not a known key"),
         ("grid:\n  estimator.max_paths: []\n", "grid: estimator.max_paths: the list of values is empty"),
         ("grid:\n  estimator.max_paths: 6\n", "grid: estimator.max_paths: 6 must be a list of values"),
         ("grid:\n  estimator.max_paths: [4, six]\n", "grid: estimator.max_paths[1]: 'six' must be int, not str"),

@@ -102,7 +102,7 @@ def setting_type(key: str) -> Any:
     else:
         raise error(key, "not a setting: settings start with scene., estimator. or tracker. (the radio: scene.radio.)")
     if name not in allowed:
-        raise error(key, f"not a {block} setting (known: {', '.join(allowed)})")
+        raise error(key, f"not {'an' if block == 'estimator' else 'a'} {block} setting (known: {', '.join(allowed)})")
     return hints[name]
 
 

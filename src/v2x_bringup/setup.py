@@ -26,7 +26,7 @@ setup(
             "v2x-pipeline = v2x_bringup.pipeline:main",
             "v2x-study = v2x_bringup.study:main",
             "v2x-sweep = v2x_bringup.sweep:main",
-            "v2x-map = v2x_bringup.boundmap:main",
+            "v2x-map = v2x_bringup.maps:main",
         ],
     },
 )

@@ -20,6 +20,7 @@ is checked at connection, since it is part of every cache key.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 import time
@@ -43,13 +44,18 @@ DEFAULT_DASHBOARD = f"{LOOPBACK}:8787"
 class Progress:
     """A one-line progress bar on stderr (done/total, elapsed, estimated time left)."""
 
-    def __init__(self, label: str, stream: TextIO = sys.stderr) -> None:
-        self.label, self.stream, self.t0 = label, stream, time.monotonic()
+    def __init__(self, label: str, stream: TextIO = sys.stderr, *, interval_s: float = 0.25) -> None:
+        self.label, self.stream, self.t0, self.interval_s = label, stream, time.monotonic(), interval_s
+        self._last = -math.inf
 
     def __call__(self, done: int, total: int) -> None:
+        now = time.monotonic()
+        if done < total and now - self._last < self.interval_s:
+            return
+        self._last = now
         width = 30
         filled = int(width * done / max(total, 1))
-        elapsed = time.monotonic() - self.t0
+        elapsed = now - self.t0
         eta = elapsed / done * (total - done) if done else 0.0
         self.stream.write(
             f"\r{self.label} [{'#' * filled}{'.' * (width - filled)}] {done}/{total} "
@@ -191,8 +197,8 @@ def open_engine(
         yield DaskEngine(client)
 
 
-def add_engine_arguments(parser: argparse.ArgumentParser) -> None:
-    """The engine and cache options shared by v2x-study, v2x-sweep and v2x-map."""
+def add_engine_arguments(parser: argparse.ArgumentParser, *, cache: bool = True) -> None:
+    """The engine (and cache) options shared by v2x-study, v2x-sweep and v2x-map."""
     g = parser.add_argument_group("engine (docs/sweeps.md)")
     g.add_argument(
         "--workers", type=int, default=os.cpu_count() or 1,
@@ -204,8 +210,9 @@ def add_engine_arguments(parser: argparse.ArgumentParser) -> None:
         "--dashboard-address", default=DEFAULT_DASHBOARD,
         help=f"local cluster's dashboard (default {DEFAULT_DASHBOARD}; port 0: any free port)",
     )
-    g.add_argument("--cache", type=Path, default=None, help="cache directory (default OUT/cache)")
-    g.add_argument("--no-cache", action="store_true", help="recompute every task")
+    if cache:
+        g.add_argument("--cache", type=Path, default=None, help="cache directory (default OUT/cache)")
+        g.add_argument("--no-cache", action="store_true", help="recompute every task")
 
 
 def engine_from_args(args: argparse.Namespace) -> AbstractContextManager[Engine]:

@@ -84,6 +84,37 @@ def trace_trajectory(scene: Scene, *, max_order: int = 2) -> list[list[RayPath]]
     return [trace(scene, tx, traj.positions_m[k], max_order=max_order) for k in range(traj.n_exchanges)]
 
 
+def path_sets(
+    scene: Scene,
+    paths: list[RayPath],
+    stamp_ns: int,
+    *,
+    clock_bias_s: float = 0.0,
+    drift_s: float = 0.0,
+    cru_rotation: npt.NDArray[np.float64] | None = None,
+) -> tuple[PathSet, PathSet]:
+    """(DL, UL) channel parameters of traced paths in the estimator's convention (module doc):
+    tau_DL = L / c + b, tau_UL = L / c - b - delta, the UL (= DL departure) direction in the
+    array frame, rho with both antenna gains; ``cru_rotation`` is the CRU's frame (default:
+    heading +y, the identity)."""
+    if not paths:
+        return PathSet.empty(Link.DL, stamp_ns), PathSet.empty(Link.UL, stamp_ns)
+    length = np.array([p.length_m for p in paths])
+    g = np.array([p.gain for p in paths], dtype=np.complex128)
+    dep = np.array([p.departure_dir for p in paths])
+    arr = np.array([p.arrival_dir for p in paths])
+    az, el = azel_from_local(dep @ scene.rotation)  # rows: R^T d
+    g_rsu = gain_lin(scene.rsu_pattern, az, el)
+    az_c, el_c = azel_from_local(arr @ (np.eye(3) if cru_rotation is None else cru_rotation))
+    g_cru = gain_lin(scene.cru_pattern, az_c, el_c)
+    rho = math.sqrt(scene.system.tx_power_per_subcarrier_w) * g * np.sqrt(g_rsu * g_cru)
+    tof = length / SPEED_OF_LIGHT_MPS
+    zeros = np.zeros_like(tof)
+    dl = PathSet(Link.DL, stamp_ns, tof + clock_bias_s, zeros, zeros, rho)
+    ul = PathSet(Link.UL, stamp_ns, tof - clock_bias_s - drift_s, az, el, rho)
+    return dl, ul
+
+
 def _check_nonneg(name: str, value: float) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
         raise ChannelSimError(f"{name}={value!r} must be a finite number >= 0")
@@ -129,8 +160,6 @@ class RunSimulator:
         b0 = clock_rng.normal(0.0, self.clock_bias_std_s)
         steps = clock_rng.normal(0.0, self.clock_bias_walk_std_s, size=n - 1)
         self._bias_s = np.concatenate([[b0], b0 + np.cumsum(steps)])
-        self._rot = scene.rotation
-        self._tx_power_w = self.cfg.tx_power_per_subcarrier_w
 
     @property
     def n_exchanges(self) -> int:
@@ -163,26 +192,11 @@ class RunSimulator:
     def true_paths(self, k: int) -> tuple[PathSet, PathSet]:
         """(DL, UL) true channel parameters in the estimator's convention (module doc)."""
         k = self._check_k(k)
-        paths = self.traced[k]
-        stamp = self.stamp_ns(k)
-        if not paths:
-            return PathSet.empty(Link.DL, stamp), PathSet.empty(Link.UL, stamp)
-        length = np.array([p.length_m for p in paths])
-        g = np.array([p.gain for p in paths], dtype=np.complex128)
-        dep = np.array([p.departure_dir for p in paths])
-        arr = np.array([p.arrival_dir for p in paths])
-        az, el = azel_from_local(dep @ self._rot)  # rows: R^T d
-        g_rsu = gain_lin(self.scene.rsu_pattern, az, el)
-        az_c, el_c = azel_from_local(arr @ self._cru_rotation(k))
-        g_cru = gain_lin(self.scene.cru_pattern, az_c, el_c)
-        rho = math.sqrt(self._tx_power_w) * g * np.sqrt(g_rsu * g_cru)
-        b = self.clock_bias_s(k)
         drift_s = self.clock_drift_ppm * 1e-6 * self.reply_time_s
-        tof = length / SPEED_OF_LIGHT_MPS
-        zeros = np.zeros_like(tof)
-        dl = PathSet(Link.DL, stamp, tof + b, zeros, zeros, rho)
-        ul = PathSet(Link.UL, stamp, tof - b - drift_s, az, el, rho)
-        return dl, ul
+        return path_sets(
+            self.scene, self.traced[k], self.stamp_ns(k), clock_bias_s=self.clock_bias_s(k), drift_s=drift_s,
+            cru_rotation=self._cru_rotation(k),
+        )  # fmt: skip
 
     def snr_db(self, k: int) -> tuple[float, float]:
         """Noise-free (DL, UL) SNR per entry [dB]: mean |mu|^2 / sigma^2 over the entries."""

@@ -217,3 +217,20 @@ def test_local_cluster_listens_on_the_loopback_only(engine: DaskEngine) -> None:
     assert all(addr.ip == "127.0.0.1" for _, addr in listening), listening
     envs = client.run(lambda: {k: os.environ.get(k) for k in WORKER_ENV})
     assert all(e == WORKER_ENV for e in envs.values())
+
+
+def test_bound_map_on_the_cluster_equals_serial(engine: DaskEngine) -> None:
+    """v2x-map runs its rows on the same engine: the one-wall map is the same number for number."""
+    import numpy as np
+    from v2x_bringup.core.boundmap import map_grid
+    from v2x_bringup.maps import compute_map
+    from v2x_channel_sim.core.scene import load_scene
+
+    scene = load_scene(Path(__file__).resolve().parents[2] / "config" / "scenes" / "one_wall.yaml")
+    grid = map_grid(scene, resolution_m=5.0, extent_m=(-10.0, 60.0, -30.0, 40.0))
+    got, lane = compute_map(engine, scene, grid)
+    want, lane_want = compute_map(SerialEngine(), scene, grid)
+    for k in want:
+        np.testing.assert_array_equal(got[k], want[k], err_msg=k)
+    np.testing.assert_array_equal(lane["bound_m"], lane_want["bound_m"])
+    assert got["bound_m"].shape == (15, 15, 1) and 0 < np.sum(~got["los"]) < np.sum(~got["inside"])

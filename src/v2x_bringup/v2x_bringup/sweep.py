@@ -18,6 +18,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import csv  # noqa: E402
+import hashlib  # noqa: E402
 import json  # noqa: E402
 import re  # noqa: E402
 import sys  # noqa: E402
@@ -30,8 +31,10 @@ import yaml  # noqa: E402
 from v2x_channel_sim.core.scene import default_scene  # noqa: E402
 
 from .cluster import Progress, add_engine_arguments, engine_from_args  # noqa: E402
+from .core import boundmap as bm  # noqa: E402
 from .core import sweep as table  # noqa: E402
-from .core.engine import StudyDone, StudyJob, TaskCounts, run_studies  # noqa: E402
+from .core.codeversion import code_version  # noqa: E402
+from .core.engine import Engine, StudyDone, StudyJob, TaskCounts, run_studies  # noqa: E402
 from .core.grid import Base, Cell, GridError, expand, scene_to_dict, swept_keys, value_label  # noqa: E402
 from .core.study import without_errors  # noqa: E402
 from .errors import StudyError  # noqa: E402
@@ -91,6 +94,18 @@ def load_grid(
     return data, expand(data, base)
 
 
+def lane_bounds(engine: Engine, cells: Sequence[Cell]) -> list[dict[str, dict[str, float]]]:
+    """Per cell, the position error bound along its lane (core.boundmap: the trajectory's
+    positions, one task per distinct scene) and its statistics per bound."""
+    keys = [hashlib.sha256(f"{c.scene!r}{code_version()}".encode()).hexdigest()[:16] for c in cells]
+    handles = {k: engine.submit(f"lane-bound-{k}", bm.map_chunk, c.scene, c.scene.build_trajectory().positions_m)
+               for k, c in zip(keys, cells, strict=True)}
+    got = {h: v for h, v in engine.as_completed(list(handles.values()))}
+    return [
+        {b: bm.lane_statistics(got[handles[k]]["bound_m"][:, i]) for i, b in enumerate(bm.BOUNDS)} for k in keys
+    ]
+
+
 def write_table(rows: list[dict[str, Any]], columns: list[str], out: Path) -> dict[str, Path]:
     """table.csv and table.parquet (same columns; a setting column is numeric where every
     cell gives a number, else text)."""
@@ -124,8 +139,9 @@ def _slug(key: str) -> str:
 
 
 def write_figures(rows: list[dict[str, Any]], keys: list[str], out: Path) -> dict[str, Path]:
-    """One figure per swept setting: RMSE against its value, one line per method; a row of
-    panels per combination of the other settings, without gating (left) and gated (right)."""
+    """One figure per swept setting: RMSE against its value, one line per method, without
+    gating (left) and gated (middle), and the fraction of the lane whose position error bound
+    is <= 0.5 m (right); a row of panels per combination of the other settings."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -137,27 +153,37 @@ def write_figures(rows: list[dict[str, Any]], keys: list[str], out: Path) -> dic
         panels = table.slices(rows, key, keys)
         if not panels:
             continue
-        fig, axes = plt.subplots(len(panels), 2, figsize=(10, 3.2 * len(panels)), squeeze=False, sharey=True)
+        fig, axes = plt.subplots(len(panels), 3, figsize=(14, 3.4 * len(panels)), squeeze=False,
+                                 gridspec_kw={"width_ratios": [1, 1, 0.7]}, layout="constrained")
         for (where, values), ax_row in zip(panels, axes, strict=True):
             numeric = table.is_numeric(values)
             x = list(values) if numeric else list(range(len(values)))
-            for ax, ident in zip(ax_row, ("earliest", "gated"), strict=True):
+            context = ", ".join(f"{k}={value_label(v)}" for k, v in where.items() if v is not None)
+            for ax, ident in zip(ax_row[:2], ("earliest", "gated"), strict=True):
                 for m in methods:
                     got = [table.select(rows, where, m, ident, key, v) for v in values]
                     y = [r["rmse_m"] if r is not None else float("nan") for r in got]
                     ax.semilogy(x, y, "o-", ms=3, label=LABELS.get(m, m))
-                if not numeric:
-                    ax.set_xticks(x, [value_label(v) for v in values], rotation=20, fontsize=7)
-                elif len(values) <= 12:
-                    ax.set_xticks(x)
-                ax.set_xlabel(key)
-                ax.grid(True, which="both", alpha=0.3)
-                context = ", ".join(f"{k}={value_label(v)}" for k, v in where.items() if v is not None)
-                ax.set_title(f"{'gated' if ident == 'gated' else 'no gating'}" + (f"; {context}" if context else ""),
+                ax.set_ylabel("position RMSE [m]")
+                ax.set_title(("gated" if ident == "gated" else "no gating") + (f"; {context}" if context else ""),
                              fontsize=8)
-            ax_row[0].set_ylabel("position RMSE [m]")
+            ax = ax_row[2]
+            first = [table.select(rows, where, methods[0], "earliest", key, v) for v in values]
+            for b in bm.BOUNDS:
+                y = [r[f"lane_bound_{b}_fraction"] if r is not None else float("nan") for r in first]
+                ax.plot(x, y, "s-", ms=3, color="k", label=f"bound: {b}")
+            ax.set_ylim(-0.02, 1.02)
+            ax.set_ylabel(f"lane fraction with bound <= {bm.LANE_THRESHOLD_M:g} m")
+            ax.set_title("position error bound along the lane", fontsize=8)
+            for a in ax_row:
+                if not numeric:
+                    a.set_xticks(x, [value_label(v) for v in values], rotation=20, fontsize=7)
+                elif len(values) <= 12:
+                    a.set_xticks(x)
+                a.set_xlabel(key)
+                a.grid(True, which="both", alpha=0.3)
         axes[0][1].legend(fontsize=7)
-        fig.tight_layout()
+        axes[0][2].legend(fontsize=7)
         path = out / f"fig_{_slug(key)}.png"
         fig.savefig(path, dpi=110)
         plt.close(fig)
@@ -229,6 +255,7 @@ def main(argv: list[str] | None = None) -> int:
     counts: list[TaskCounts] = []
     try:
         with engine_from_args(args) as engine:
+            bounds = lane_bounds(engine, cells)
             done = run_studies(
                 engine, [StudyJob(c.scene, c.cfg) for c in cells], cache_dir=cache, progress=Progress("v2x-sweep"),
                 on_counts=counts.append,
@@ -244,7 +271,7 @@ def main(argv: list[str] | None = None) -> int:
         "wall_time_s": time.monotonic() - t0,
         "tasks": {"submitted": counts[0].submitted, "cached": counts[0].cached} if counts else None,
     }
-    rows = table.table_rows(cells, done)
+    rows = table.table_rows(cells, done, bounds)
     files = write_table(rows, table.table_columns(keys), args.out)
     figures = write_figures(rows, keys, args.out)
     files.update(figures)

@@ -288,6 +288,9 @@ def pass2(
     prior = prior_for_run(run.truth_state[0], run.seed)
     out: dict[str, TrackOutcome] = {}
     for ident in IDENTIFICATIONS:
+        if r_per_exchange[ident] is None:  # no run had a fix: the MSE benchmarks are undefined (NaN)
+            out[f"bm1-nonstationary-mse/{ident}"] = out[f"bm2-stationary-mse/{ident}"] = undefined_outcome(run)
+            continue
         p1 = tracker_params(
             cfg.tracker, scene, "per-exchange", ident, prior, per_exchange_covariance_m2=r_per_exchange[ident]
         )
@@ -302,6 +305,20 @@ def pass2(
         )
         out[f"bm2-stationary-mse/{ident}"] = track_run(scene.system, p2, run)
     return out
+
+
+def undefined_outcome(run: RunEstimates) -> TrackOutcome:
+    """A method that cannot run on this data: NaN everywhere, never updated."""
+    k_n = run.n_exchanges
+    return TrackOutcome(
+        track_state=np.full((k_n, 4), np.nan),
+        track_cov_xy=np.full((k_n, 2, 2), np.nan),
+        fix_xy=np.full((k_n, 2), np.nan),
+        fix_cov=np.full((k_n, 2, 2), np.nan),
+        fix_range_m=np.full(k_n, np.nan),
+        updated=np.zeros(k_n, dtype=bool),
+        nis=np.full(k_n, np.nan),
+    )
 
 
 def mse_covariances(fix_xy: FloatArray, truth_xy: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -377,12 +394,16 @@ def aggregate(
 
 def mse_from_pass1(pass1_results: list[dict[str, Any]]) -> tuple[dict[str, FloatArray], dict[str, FloatArray]]:
     """BM1's R_k and BM2's R per identification from every run's pass-1 result (the fixes of
-    :data:`SNAPSHOT_SOURCE`; :func:`mse_covariances`)."""
+    :data:`SNAPSHOT_SOURCE`; :func:`mse_covariances`); None for an identification under which
+    no run produced a fix (a sweep cell can be that degenerate: BM1/BM2 are then NaN)."""
     truth_xy = np.stack([p["run"].truth_state[:, :2] for p in pass1_results])
-    r_k: dict[str, FloatArray] = {}
-    r_fixed: dict[str, FloatArray] = {}
+    r_k: dict[str, Any] = {}
+    r_fixed: dict[str, Any] = {}
     for ident, src in SNAPSHOT_SOURCE.items():
         fix_xy = np.stack([p[src].fix_xy for p in pass1_results])
+        if not np.any(np.all(np.isfinite(fix_xy), axis=2)):
+            r_k[ident] = r_fixed[ident] = None
+            continue
         r_k[ident], r_fixed[ident] = mse_covariances(fix_xy, truth_xy)
     return r_k, r_fixed
 
@@ -407,7 +428,7 @@ def combine(
     summary = aggregate(
         runs, outcomes, snapshot_keys=snapshot_source, los_tolerance_m=los_range_tolerance_m(scene.system)
     )
-    summary["r_stationary_m2"] = {k: v.tolist() for k, v in r_fixed.items()}
+    summary["r_stationary_m2"] = {k: None if v is None else v.tolist() for k, v in r_fixed.items()}
     return runs, outcomes, summary
 
 

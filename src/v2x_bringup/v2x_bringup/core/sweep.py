@@ -2,7 +2,8 @@
 
 One row per cell x method x LoS identification, with the cell's settings as columns (a
 mapping or list value as compact JSON text), the study's statistics of that method
-(docs/pipeline.md, "v2x-study") and the seconds the cell's tasks took.
+(docs/pipeline.md, "v2x-study"), the cell's position error bound along the lane
+(:mod:`.boundmap`) and the seconds the cell's tasks took.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
+from .boundmap import BOUNDS
 from .engine import StudyDone
 from .grid import Cell, swept_keys, value_label
 
@@ -28,19 +30,29 @@ FIXED_COLUMNS: tuple[str, ...] = ("cell", "method", "identification", "runs", "e
 TIMING_COLUMNS: tuple[str, ...] = ("wall_time_s",)
 
 
+#: Per cell, the position error bound along the lane (core.boundmap), per bound b:
+#: ``lane_bound_<b>_fraction`` (of the lane with a bound <= 0.5 m) and ``lane_bound_<b>_median_m``.
+def bound_columns() -> list[str]:
+    return [f"lane_bound_{b}_{s}" for b in BOUNDS for s in ("fraction", "median_m")]
+
+
 def table_columns(keys: Sequence[str]) -> list[str]:
-    return ["cell", *keys, *FIXED_COLUMNS[1:], *SUMMARY_STATS, *METHOD_STATS, *TIMING_COLUMNS]
+    return ["cell", *keys, *FIXED_COLUMNS[1:], *SUMMARY_STATS, *METHOD_STATS, *bound_columns(), *TIMING_COLUMNS]
 
 
 def _cell_value(v: Any) -> Any:
     return value_label(v) if isinstance(v, (dict, list, tuple)) else v
 
 
-def table_rows(cells: Sequence[Cell], done: Sequence[StudyDone]) -> list[dict[str, Any]]:
-    """The tidy table (module doc), cells in grid order, methods in the summary's order."""
+def table_rows(
+    cells: Sequence[Cell], done: Sequence[StudyDone], bounds: Sequence[dict[str, dict[str, float]]] | None = None
+) -> list[dict[str, Any]]:
+    """The tidy table (module doc), cells in grid order, methods in the summary's order;
+    ``bounds``: per cell, :func:`.boundmap.lane_statistics` per bound (NaN columns without)."""
     keys = swept_keys(list(cells))
     rows: list[dict[str, Any]] = []
-    for cell, d in zip(cells, done, strict=True):
+    for n, (cell, d) in enumerate(zip(cells, done, strict=True)):
+        lane = bounds[n] if bounds is not None else {}
         s = d.summary
         for method_key, entry in s["methods"].items():
             method, _, ident = method_key.partition("/")
@@ -49,6 +61,10 @@ def table_rows(cells: Sequence[Cell], done: Sequence[StudyDone]) -> list[dict[st
             row.update(method=method, identification=ident, runs=int(s["runs"]), exchanges=int(s["exchanges"]))
             row.update({k: float(entry["summary"][k]) for k in SUMMARY_STATS})
             row.update({k: float(entry[k]) for k in METHOD_STATS})
+            for b in BOUNDS:
+                stats = lane.get(b, {})
+                row[f"lane_bound_{b}_fraction"] = float(stats.get("fraction_at_most_threshold", math.nan))
+                row[f"lane_bound_{b}_median_m"] = float(stats.get("median_m", math.nan))
             row["wall_time_s"] = float(d.compute_s)
             rows.append(row)
     return rows

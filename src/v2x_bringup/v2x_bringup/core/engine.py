@@ -217,7 +217,16 @@ def run_studies(
         p2_file.append(f2)
         p2_val.append([_try_load(p, load_pass2) for p in f2])
         p1_val.append([_try_load(p, load_pass1) for p in f1])
-    # submit what the cache does not hold; pass 1 is also needed wherever a pass 2 is missing
+    # submit what the cache does not hold; pass 1 is also needed wherever a pass 2 is missing.
+    # Cells with equal settings have equal keys and share their tasks.
+    handles: dict[str, Any] = {}
+
+    def submit(key: str, fn: Callable[..., Any], *args: Any) -> tuple[Any, bool]:
+        new = key not in handles
+        if new:
+            handles[key] = engine.submit(key, fn, *args)
+        return handles[key], new
+
     pending: dict[Any, list[tuple[str, int, int]]] = {}
     submitted = {"trace": 0, "pass1": 0, "mse": 0, "pass2": 0}
     cached = 0
@@ -231,31 +240,33 @@ def run_studies(
             continue
         traced = None
         if need_p1:
-            traced = engine.submit(f"trace-{key}", trace_task, job.scene)
-            submitted["trace"] += 1
+            traced, new = submit(f"trace-{key}", trace_task, job.scene)
+            submitted["trace"] += new
         h1: list[Any] = []
         for i, seed in enumerate(job.cfg.seeds):
             v = p1_val[c][i]
             if v is None:
-                h = engine.submit(f"pass1-{key}-{seed}", pass1_task, job.scene, job.cfg, i, traced)
+                h, new = submit(f"pass1-{key}-{seed}", pass1_task, job.scene, job.cfg, i, traced)
                 pending.setdefault(h, []).append(("pass1", c, i))
-                submitted["pass1"] += 1
-                computed[c]["pass1"] += 1
+                submitted["pass1"] += new
+                computed[c]["pass1"] += new
             elif need_p2:
-                h = engine.put(f"pass1-{key}-{seed}", v)
+                h = handles.get(f"pass1-{key}-{seed}")
+                if h is None:
+                    h = handles[f"pass1-{key}-{seed}"] = engine.put(f"pass1-{key}-{seed}", v)
             else:
                 continue
             h1.append(h)
         if not need_p2:
             continue
         runs_key = f"{key}-{job.cfg.seed}x{job.cfg.runs}"
-        r = engine.submit(f"mse-{runs_key}", mse_task, *h1)
-        submitted["mse"] += 1
+        r, new = submit(f"mse-{runs_key}", mse_task, *h1)
+        submitted["mse"] += new
         for i in need_p2:
-            h = engine.submit(f"pass2-{runs_key}-{job.cfg.seed + i}", pass2_task, job.scene, job.cfg, h1[i], r)
+            h, new = submit(f"pass2-{runs_key}-{job.cfg.seed + i}", pass2_task, job.scene, job.cfg, h1[i], r)
             pending.setdefault(h, []).append(("pass2", c, i))
-            submitted["pass2"] += 1
-            computed[c]["pass2"] += 1
+            submitted["pass2"] += new
+            computed[c]["pass2"] += new
     counts = TaskCounts(submitted, cached)
     if on_counts is not None:
         on_counts(counts)

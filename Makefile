@@ -40,8 +40,12 @@ colcon: $(STAMP)
 	rm -rf build install log
 	source $(VENV)/bin/activate && colcon --log-base log build --base-paths src --build-base build --install-base install
 
+# The numeric reference tests (marker numeric_reference: they compare with recorded numbers)
+# run a second time under another OpenBLAS kernel (SSE3, no FMA): their tolerances must follow
+# from the conditioning of what they compare, not from the machine that recorded them.
 test: lint colcon
 	$(PY) -m pytest
+	OPENBLAS_CORETYPE=Prescott $(PY) -m pytest -m numeric_reference -q
 
 bench: $(STAMP)
 	@for b in bench/*.py; do echo "== $$b"; $(PY) $$b || exit 1; done

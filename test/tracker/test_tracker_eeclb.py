@@ -225,9 +225,10 @@ def test_fixes_from_crb_distributed_channel_errors_have_covariance_r() -> None:
     pos = np.array([1.6, -30.0, 1.5])
     dl, ul = syn.path_sets(pos, CFG, clock_bias_s=1e-7)
     res = E.eeclb_detail(dl, ul, 0, 0, pos, CFG)
-    cov_eta = np.linalg.inv(res.channel_fim)
+    cov_eta = np.linalg.inv(res.channel_fim)  # of [L_DL, L_UL, az, el], L = c tau [m]
     rng = np.random.default_rng(11)
     draws = rng.multivariate_normal(np.zeros(4), cov_eta, size=4000)
+    draws[:, :2] /= SPEED_OF_LIGHT_MPS
     fixes = np.array([position_fix(dl.delay_s[0] + e[0], ul.delay_s[0] + e[1], ul.azimuth_rad[0] + e[2],
                                    ul.elevation_rad[0] + e[3], CFG) for e in draws])
     sample = np.cov((fixes[:, :2] - pos[:2]).T)

@@ -1,15 +1,19 @@
 """Regression: the tracker on a recorded sequence of real estimator outputs gives the same
-TrackStep numbers as the code at the time of recording (before the speed pass), to 1e-12
-relative (data/record_tracker_sequence.py records the sequence and the reference)."""
+TrackStep quantities as the code at the time of recording, within tolerances that follow from
+the conditioning of each quantity (data/record_tracker_sequence.py: what is compared, in which
+metric, and how the tolerances were measured). A numeric reference test: ``make test`` runs it
+again under another OpenBLAS kernel (OPENBLAS_CORETYPE=Prescott)."""
 
 from __future__ import annotations
 
 import importlib.util
-import re
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
+
+pytestmark = pytest.mark.numeric_reference
 
 _SCRIPT = Path(__file__).resolve().parent / "data" / "record_tracker_sequence.py"
 _spec = importlib.util.spec_from_file_location("record_tracker_sequence", _SCRIPT)
@@ -17,44 +21,40 @@ assert _spec is not None and _spec.loader is not None
 rec = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(rec)
 
-REL_TOL = 1e-12
-_FLOAT = re.compile(r"-?\d+\.\d+(?:e[-+]?\d+)?")
-
-
-def _loose(text: str) -> str:
-    """Numbers printed at full precision (e.g. eigenvalues in a reason) to 9 digits."""
-    return _FLOAT.sub(lambda m: f"{float(m.group()):.9g}", text)
-
 
 @pytest.fixture(scope="module")
-def replayed() -> tuple[dict, dict]:
-    return rec.load_reference(), rec.replay(rec.load_sequence())
+def replayed() -> tuple[Any, Any, Any]:
+    ref, tol = rec.load_reference()
+    return ref, tol, rec.replay(rec.load_sequence())
 
 
-def test_sequence_covers_the_branches(replayed: tuple[dict, dict]) -> None:
-    ref, _ = replayed
-    nlos = ref["eeclb-nlos/gated"][0]
-    cells = {(a, b) for a, b in nlos[:, -2:] if np.isfinite(a)}
-    assert any(a > 1 or b > 1 for a, b in cells)  # multi-path resolution cells (NLOS FIM)
+def test_sequence_covers_the_branches(replayed: tuple[Any, Any, Any]) -> None:
+    ref, _, _ = replayed
+    flags = [s["eeclb_flags"] for s in ref["eeclb-nlos/gated"][0] if s["eeclb_flags"] is not None]
+    assert any(f[3] > 1 or f[4] > 1 for f in flags)  # multi-path resolution cells (NLOS FIM)
     forms = {s[1] for case in ref.values() for s in case[1]}
     assert {"joseph", "snapshot", "first-fix", ""} <= forms
     assert any(s[0].startswith("no pair in gate") for s in ref["eeclb-los/gated"][1])
 
 
+def test_tolerances_are_tight_where_the_quantities_are_well_conditioned(replayed: tuple[Any, Any, Any]) -> None:
+    """The measured conditioning leaves the LoS-only, fixed-R and benchmark cases at the floor
+    (or near it): loose tolerances are where an EECLB-NLOS Schur complement is ill-conditioned
+    and where a covariance carries a capped direction."""
+    _, tol, _ = replayed
+    for name in ("eeclb-los/earliest", "eeclb-los/gated", "fixed/gated", "per-exchange/gated",
+                 "dead-reckoning/earliest", "eeclb-los/gated/first-fix"):
+        assert np.median(tol[name]) == rec.TOL_FLOOR and tol[name].max() <= 1e-7, (name, tol[name].max())
+    # snapshot mode: the state covariance holds the capped direction of information-form fixes
+    # (1e6 m^2, and 1e8 (m/s)^2 for the velocity): its representation is what limits it
+    assert np.median(tol["snapshot/earliest"]) == rec.TOL_FLOOR
+
+
 @pytest.mark.parametrize("case", [c[0] for c in rec.CASES])
-def test_same_numbers_as_recorded(replayed: tuple[dict, dict], case: str) -> None:
-    ref, now = replayed
-    r_nums, r_strs = ref[case]
-    nums, strs = now[case]
-    assert nums.shape == r_nums.shape
-    np.testing.assert_array_equal(np.isnan(nums), np.isnan(r_nums))
-    fin = np.isfinite(r_nums)
-    err = np.abs(nums[fin] - r_nums[fin])
-    bound = REL_TOL * np.abs(r_nums[fin])
-    worst = int(np.argmax(err - bound)) if err.size else 0
-    assert np.all(err <= bound), (
-        f"{case}: entry {np.flatnonzero(fin)[worst]} differs by {err[worst]:.3g} (ref {r_nums[fin][worst]!r})")
-    assert [[_loose(s) for s in row] for row in strs] == [[_loose(s) for s in row] for row in r_strs]
+def test_same_quantities_as_recorded(replayed: tuple[Any, Any, Any], case: str) -> None:
+    ref, tol, now = replayed
+    lines: list[str] = []
+    assert rec.report({case: now[case]}, {case: ref[case]}, {case: tol[case]}, lines.append), lines[0]
 
 
 def test_trusted_results_equal_validated_ones() -> None:

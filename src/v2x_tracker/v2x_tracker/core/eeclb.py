@@ -390,8 +390,10 @@ class EeclbResult:
     covariance V diag(min(1 / lambda_i, SINGULAR_COVARIANCE_M2)) V^T of the information
     Y = V diag(lambda) V^T (finite, for the published fix), and SINGULAR_COVARIANCE_M2 I when
     not ``well_posed``. fix_covariance_m2 [3, 3]: the bound on the 3-D fix (x, y, z), capped the
-    same way in information form (NaN when not well posed); channel_fim [4, 4]: F_eta of
-    eta = [tau_DL, tau_UL, az, el] (block diagonal); well_posed: the information is usable by
+    same way in information form (NaN when not well posed); channel_fim [4, 4]: the channel
+    information of [L_DL, L_UL, az, el] with the delays as path lengths L = c tau [m]
+    (F_eta of eta = [tau_DL, tau_UL, az, el] scaled by d tau / d L = 1/c; block diagonal;
+    :func:`channel_fim_in_length_units`); well_posed: the information is usable by
     the filter (False: zero gain / no delay information, a predicted position straight below the
     RSU, a singular nuisance block, non-finite or indefinite information, or no direction with
     variance below the cap; ``reason`` says why and the tracker skips the update);
@@ -402,6 +404,9 @@ class EeclbResult:
     use Y (information-form update), not R_k; angles_from_prediction: the UL azimuth estimate was
     on the endfire boundary and the angular derivatives were evaluated at the predicted angles
     (:func:`eeclb_detail`). ``reason`` also carries a note in these two cases ("" otherwise).
+    fix_information_m2inv [3, 3] [1/m^2]: in information form the information Y_3 of the 3-D fix
+    (b marginalised; :func:`position_information`), the quantity the capped
+    ``fix_covariance_m2`` is made from; None in covariance form (it is fix_covariance_m2^-1).
     """
 
     covariance_m2: FloatArray
@@ -414,6 +419,7 @@ class EeclbResult:
     information_m2inv: FloatArray = field(default_factory=lambda: np.zeros((2, 2)))
     information_form: bool = False
     angles_from_prediction: bool = False
+    fix_information_m2inv: FloatArray | None = None
 
 
 def _equivalent_fim(paths: PathSet, idx: npt.NDArray[np.intp], cfg: SystemConfig, noise_variance_w: float,
@@ -448,9 +454,21 @@ def _equivalent_fim(paths: PathSet, idx: npt.NDArray[np.intp], cfg: SystemConfig
                                 paths.gain[idx], cfg, paths.link, noise_variance_w, n_keep, grad)
 
 
+#: d tau / d L of eta = [tau_DL, tau_UL, az, el] against [L_DL, L_UL, az, el] (L = c tau).
+_TAU_PER_LENGTH = np.array([1.0 / SPEED_OF_LIGHT_MPS, 1.0 / SPEED_OF_LIGHT_MPS, 1.0, 1.0])
+_TAU_PER_LENGTH.setflags(write=False)
+
+
+def channel_fim_in_length_units(f_eta_s: FloatArray) -> FloatArray:
+    """F of [L_DL, L_UL, az, el] [4, 4] (L = c tau [m]) from F_eta of [tau_DL, tau_UL, az, el]
+    (delays in s): F_L = D F_eta D, D = diag(1/c, 1/c, 1, 1). Path lengths keep the entries
+    O(1..1e6) (a delay information is O(1e18..1e20) s^-2)."""
+    return np.asarray(f_eta_s * np.outer(_TAU_PER_LENGTH, _TAU_PER_LENGTH))
+
+
 def _ill_posed(reason: str, n_dl: int, n_ul: int, f_eta: FloatArray | None = None) -> EeclbResult:
     cov = SINGULAR_COVARIANCE_M2 * np.eye(2)
-    fim = np.full((4, 4), np.nan) if f_eta is None else f_eta
+    fim = np.full((4, 4), np.nan) if f_eta is None else channel_fim_in_length_units(f_eta)
     return EeclbResult(cov, np.full((3, 3), np.nan), fim, False, reason, n_dl, n_ul)
 
 
@@ -489,14 +507,17 @@ def capped_covariance(information: FloatArray, cap_m2: float = SINGULAR_COVARIAN
     return np.asarray(0.5 * (out + out.T))
 
 
-def position_information(f_eta: FloatArray, predicted_position_m: FloatArray, cfg: SystemConfig
+def position_information(channel_fim: FloatArray, predicted_position_m: FloatArray, cfg: SystemConfig
                          ) -> tuple[FloatArray, FloatArray]:
     """(Y [2, 2], Y_3 [3, 3]) [1/m^2]: the Fisher information of the horizontal position (z and
     b marginalised) and of the 3-D position (b marginalised), in information form.
 
-    F = T^T F_eta T [4, 4] in (x, y, z, b) with T = geometry.los_channel_jacobian at the
-    predicted position; Y_3 = F_xyz - F_xyz,b F_bb^-1 F_b,xyz and Y = Y_3,xy - Y_3,xy,z
-    Y_3,zz^-1 Y_3,z,xy (Schur complements). Only the scalars F_bb = J_DL + J_UL,tau (the clock
+    ``channel_fim`` is the channel information of [L_DL, L_UL, az, el] in path-length units
+    (:func:`channel_fim_in_length_units`, as in ``EeclbResult.channel_fim``).
+    F = T^T F_L T [4, 4] in (x, y, z, b) with T = d[L_DL, L_UL, az, el] / d[x, y, z, b]
+    (geometry.los_channel_jacobian at the predicted position, delay rows times c);
+    Y_3 = F_xyz - F_xyz,b F_bb^-1 F_b,xyz and Y = Y_3,xy - Y_3,xy,z Y_3,zz^-1 Y_3,z,xy (Schur
+    complements). Only the scalars F_bb = J_DL + J_UL,tau (the clock
     bias is seen with opposite signs on the two links) and Y_3,zz (the height, seen by the range
     and the elevation) are divided by; neither degenerates when the azimuth information does, so
     Y is accurate even when it is (near-)singular, which R_k = Y^-1 cannot be. Y = R_k^-1
@@ -504,7 +525,8 @@ def position_information(f_eta: FloatArray, predicted_position_m: FloatArray, cf
     Y_3,zz is not positive.
     """
     t = geometry.los_channel_jacobian(predicted_position_m, cfg.rsu_position, rsu_rotation(cfg))
-    f = t.T @ f_eta @ t
+    t = t / _TAU_PER_LENGTH[:, None]  # d[L_DL, L_UL, az, el] / d[x, y, z, b]
+    f = t.T @ channel_fim @ t
     f = 0.5 * (f + f.T)
     f_bb = float(f[3, 3])
     if not (f_bb > 0.0 and math.isfinite(f_bb)):
@@ -685,13 +707,16 @@ def eeclb_detail(
             cov = np.array([[r00, r01], [r01, r11]])
             det = r00 * r11 - r01 * r01
             info = np.array([[r11 / det, -r01 / det], [-r01 / det, r00 / det]])
-            return trusted(EeclbResult, covariance_m2=cov, fix_covariance_m2=cov3, channel_fim=f_eta, well_posed=True,
+            return trusted(EeclbResult, covariance_m2=cov, fix_covariance_m2=cov3,
+                           channel_fim=channel_fim_in_length_units(f_eta), well_posed=True,
                            reason=note, n_dl_in_cell=n_dl, n_ul_in_cell=n_ul, information_m2inv=info,
-                           information_form=False, angles_from_prediction=on_boundary)
+                           information_form=False, angles_from_prediction=on_boundary,
+                           fix_information_m2inv=None)
 
     # Information route (docstring): Y without inverting an ill-conditioned matrix.
+    f_len = channel_fim_in_length_units(f_eta)
     try:
-        y2, y3 = position_information(f_eta, pos, cfg)
+        y2, y3 = position_information(f_len, pos, cfg)
     except TrackerError as exc:
         return _ill_posed(f"ill-conditioned position information: {exc}", n_dl, n_ul, f_eta)
     if not (np.all(np.isfinite(y2)) and np.all(np.isfinite(y3))):
@@ -712,8 +737,8 @@ def eeclb_detail(
     why = (f"ill-conditioned R_k (cond(Y) = {cond:.3g}, largest variance {1.0 / lo if lo > 0 else math.inf:.3g} m^2): "
            f"information form, unobserved variance capped at {SINGULAR_COVARIANCE_M2:g} m^2")
     reason = f"{note}; {why}" if note else why
-    return EeclbResult(capped_covariance(y2), capped_covariance(y3), f_eta, True, reason, n_dl, n_ul, y2, True,
-                       on_boundary)
+    return EeclbResult(capped_covariance(y2), capped_covariance(y3), f_len, True, reason, n_dl, n_ul, y2, True,
+                       on_boundary, y3)
 
 
 def eeclb_reference(

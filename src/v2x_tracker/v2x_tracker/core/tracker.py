@@ -234,7 +234,8 @@ class TrackStep:
     skipped; over the observed subspace in information form, see ``nis_dof``); skipped_reason:
     "" if the measurement was used; predicted: (m_{k|k-1}, P_{k|k-1}) or None; n_dropped_dl /
     n_dropped_ul: NaN paths dropped; innovation [2] and innovation_covariance [2, 2] of the
-    update (H P H^T + R_k, with the published, capped R_k in information form); eeclb: the EECLB
+    update (H P H^T + R_k; None in information form, where R_k = Y^-1 does not exist and the NIS
+    is taken over the observed subspace, see ``nis_dof``); eeclb: the EECLB
     details (None in fixed and per-exchange modes); fix_position_3d_m: the un-projected 3-D fix
     (the published fix has z at the antenna height); update_form: how the measurement was used:
     ``joseph`` (Kalman update with R_k), ``information`` (information-form update with Y, R_k
@@ -537,9 +538,7 @@ class Tracker:
                     new_m, new_p, nu, nis, dof = kalman.update_information(
                         predicted[0], predicted[1], fix.position_m[:2], info,
                         observed_variance_max_m2=SINGULAR_COVARIANCE_M2)
-                    s_mat = predicted[1][:2, :2] + r_k
-                    s_mat = 0.5 * (s_mat + s_mat.T)
-                    form = "information"
+                    form = "information"  # no innovation covariance: Y^-1 does not exist
                 else:
                     new_m, new_p, nu, s_mat, nis = kalman.update(predicted[0], predicted[1], fix.position_m[:2], r_k)
                     info, dof, form = _information_of(r_k, eeclb_res), 2, "joseph"

@@ -13,13 +13,19 @@ In one run:
    1-3, the study's estimator parameters), each link through
    v2x_estimator.core.warm.SequentialEstimator exactly as estimator_node runs it; UL and DL
    CPU time per call (median, mean, p90, max), model orders and the LoS errors vs the truth.
+4. Input sequences (v2x_estimator.scenarios.sequence, 120 positions each): independent
+   positions (LoS; LoS + a far echo; LoS + ground bounce) and the lane in order, UL through
+   SequentialEstimator with the warm start on and off; RMSE/CRB of the LoS delay / azimuth /
+   elevation (errors normalised per exchange by the CRB of the true model), how often the warm
+   start was kept and why (start_reason); then all four back to back through one estimator.
 
 Inputs are v2x_msgs_py.core.model.mu plus noise at the link budget (v2x_estimator.scenarios);
 one BLAS thread. Latency is wall time (perf_counter) and, robust to other jobs on a shared
 machine, the thread's CPU time (thread_time). Writes bench/results/estimator.json and prints
 tables. Takes a few minutes.
-Usage: python bench/estimator.py [--draws N] [--latency-only]
-(--latency-only reruns sections 2 and 3 and replaces them in an existing JSON.)
+Usage: python bench/estimator.py [--draws N] [--latency-only] [--sequences-only]
+(--latency-only reruns sections 2 and 3, --sequences-only section 4, and replaces them in an
+existing JSON.)
 """
 
 from __future__ import annotations
@@ -29,6 +35,7 @@ import json
 import math
 import os
 import platform
+import re
 import time
 from pathlib import Path
 from typing import Any
@@ -44,7 +51,7 @@ from v2x_estimator.core.estimator import ChannelEstimator, EstimationResult, Est
 from v2x_estimator.core.glrt import cell_distance
 from v2x_estimator.core.warm import extrapolate
 from v2x_msgs_py.core import model
-from v2x_msgs_py.types import Link, PathSet, SystemConfig
+from v2x_msgs_py.types import ChannelObservation, Link, PathSet, SystemConfig
 
 from v2x_estimator import scenarios
 
@@ -270,6 +277,112 @@ def _lane(seeds: tuple[int, ...] = (1, 2, 3), repeats: int = 3) -> dict[str, Any
     return out
 
 
+SEQUENCE_CASES = scenarios.SEQUENCE_CASES
+
+
+def _reason_kind(reason: str) -> str:
+    """A start reason without its numbers (for counting)."""
+    return re.sub(r"\s+", " ", re.sub(r"[-+]?[0-9][0-9.e+-]*|\([^)]*\)", "", reason)).strip()
+
+
+def _sequence_run(
+    cfg: SystemConfig,
+    truths: list[PathSet],
+    rng: np.random.Generator,
+    *,
+    warm_start: bool,
+    segments: dict[str, slice] | None = None,
+) -> dict[str, Any]:
+    """One pass of a sequence through SequentialEstimator (as estimator_node runs it): the UL
+    LoS errors normalised by the CRB of the true model (z = error / CRB sd per exchange),
+    RMSE/CRB = sqrt(mean z^2), per segment of the sequence (default: all of it)."""
+    from v2x_estimator.core.warm import SequentialEstimator
+
+    geom = sp.Geometry.from_config(cfg, Link.UL)
+    seq = SequentialEstimator(ChannelEstimator(cfg), warm_start=warm_start)
+    z: list[list[float]] = []
+    cpu: list[float] = []
+    warm: list[bool] = []
+    reasons: list[str] = []
+    for k, true in enumerate(truths):
+        obs = scenarios.observe(cfg, true, rng)
+        obs = ChannelObservation(obs.link, k * scenarios.SEQUENCE_STEP_NS, obs.data)
+        c0 = time.thread_time()
+        res = seq.process(obs)
+        cpu.append(time.thread_time() - c0)
+        warm.append(bool(res.warm_started))
+        reasons.append(_reason_kind(res.start_reason))
+        crb = model.crb(
+            true.delay_s, true.azimuth_rad, true.elevation_rad, true.gain, cfg, Link.UL, cfg.noise_variance_w
+        )
+        sd = np.sqrt(np.diag(crb)[:3])
+        j = _los_index(res, true, geom)
+        if j is None:
+            z.append([math.inf] * 3)
+            continue
+        err = (
+            res.paths.delay_s[j] - true.delay_s[0],
+            res.paths.azimuth_rad[j] - true.azimuth_rad[0],
+            res.paths.elevation_rad[j] - true.elevation_rad[0],
+        )
+        z.append([float(e / s) for e, s in zip(err, sd, strict=True)])
+    za = np.array(z)
+    names = ("delay_s", "azimuth_rad", "elevation_rad")
+    out: dict[str, Any] = {}
+    for name, sl in (segments or {"all": slice(None)}).items():
+        zs = za[sl]
+        counts: dict[str, int] = {}
+        for r in reasons[sl]:
+            counts[r] = counts.get(r, 0) + 1
+        out[name] = {
+            "rmse_over_crb": dict(zip(names, np.sqrt(np.mean(zs**2, axis=0)).tolist(), strict=True)),
+            "max_abs_z": dict(zip(names, np.max(np.abs(zs), axis=0).tolist(), strict=True)),
+            "exchanges": int(zs.shape[0]),
+            "warm_started": int(np.sum(warm[sl])),
+            "start_reasons": counts,
+            "cpu_ms": {"median": float(np.median(cpu[sl])) * 1e3, "mean": float(np.mean(cpu[sl])) * 1e3},
+        }
+    return out
+
+
+def _sequences(cfg: SystemConfig, n_positions: int = 120, seed: int = 11) -> dict[str, Any]:
+    """Section 4: independent input sequences and the lane, warm start on and off (UL, through
+    SequentialEstimator with the default parameters); then all of them back to back through
+    one estimator (a node serving mixed traffic), per segment."""
+    truths = {
+        case: scenarios.sequence(cfg, case, n_positions, np.random.default_rng([seed, c]))
+        for c, case in enumerate(SEQUENCE_CASES)
+    }
+    out: dict[str, Any] = {"n_positions": n_positions, "seed": seed, "cases": {}}
+    for c, case in enumerate(SEQUENCE_CASES):
+        out["cases"][case] = {
+            label: _sequence_run(cfg, truths[case], np.random.default_rng([seed, c, 1]), warm_start=on)["all"]
+            for label, on in (("warm", True), ("cold", False))
+        }
+    chained: list[PathSet] = []
+    segments: dict[str, slice] = {}
+    for case in SEQUENCE_CASES:
+        segments[case] = slice(len(chained), len(chained) + len(truths[case]))
+        chained.extend(truths[case])
+    out["chained_warm"] = _sequence_run(
+        cfg, chained, np.random.default_rng([seed, 99]), warm_start=True, segments=segments
+    )
+    return out
+
+
+def _print_sequences(seq: dict[str, Any]) -> None:
+    rows = [(case, label, r) for case, runs in seq["cases"].items() for label, r in runs.items()]
+    rows += [(case, "chained", r) for case, r in seq["chained_warm"].items()]
+    for case, label, r in rows:
+        q = r["rmse_over_crb"]
+        print(
+            f"sequence {case:13s} {label:7s} RMSE/CRB tau {q['delay_s']:6.2f} az {q['azimuth_rad']:6.2f}"
+            f" el {q['elevation_rad']:6.2f}  warm {r['warm_started']:3d}/{r['exchanges']}"
+            f"  CPU {r['cpu_ms']['median']:6.2f}/{r['cpu_ms']['mean']:6.2f} ms  {r['start_reasons']}",
+            flush=True,
+        )
+
+
 def _print_latency(drive: dict[str, Any], lane: dict[str, Any]) -> None:
     for kind in ("cold", "warm", "warm_extrapolated"):
         dr = drive[kind]
@@ -298,10 +411,20 @@ def main() -> None:
     parser.add_argument("--draws", type=int, default=200)
     parser.add_argument("--modes", default=",".join(MODES))
     parser.add_argument("--latency-only", action="store_true", help="rerun the drive and lane sections only")
+    parser.add_argument("--sequences-only", action="store_true", help="rerun the input-sequence section only")
     args = parser.parse_args()
     cfg = SystemConfig()
     t_start = time.perf_counter()
     ref_start = reference_ms()
+    if args.sequences_only:
+        previous = json.loads(RESULTS.read_text())
+        seq = _sequences(cfg)
+        _print_sequences(seq)
+        previous["sequences"] = seq
+        previous["sequences_reference_workload_ms"] = {"start": ref_start, "end": reference_ms()}
+        RESULTS.write_text(json.dumps(previous, indent=1))
+        print(f"updated {RESULTS}")
+        return
     if args.latency_only:
         previous = json.loads(RESULTS.read_text())
         drive, lane = _drive(cfg), _lane()
@@ -329,8 +452,9 @@ def main() -> None:
                         f"/{rec['latency_ms']['p90']:6.2f} ms",
                         flush=True,
                     )
-    drive, lane = _drive(cfg), _lane()
+    drive, lane, seq = _drive(cfg), _lane(), _sequences(cfg)
     _print_latency(drive, lane)
+    _print_sequences(seq)
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(
         json.dumps(
@@ -349,6 +473,7 @@ def main() -> None:
                 "cases": records,
                 "drive": drive,
                 "lane": lane,
+                "sequences": seq,
             },
             indent=1,
         )

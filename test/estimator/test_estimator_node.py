@@ -86,6 +86,7 @@ def test_node_round_trips_an_observation_and_survives_malformed_input(graph: Any
     assert ok.level is DiagnosticLevel.OK
     assert ok.value("model_order") == "2" and float(ok.value("latency_ms") or "nan") > 0
     assert float(ok.value("cost_sigma2") or "nan") > 0 and int(ok.value("n_iterations") or "0") >= 1
+    assert ok.value("start") == "cold" and ok.value("start_reason") == "first exchange of the sequence"
 
     bad_encoding = observation_to_ros(obs)
     bad_encoding.encoding = "32FC2"
@@ -121,7 +122,9 @@ def test_node_round_trips_an_observation_and_survives_malformed_input(graph: Any
     second = paths_from_ros(got_paths[1])
     assert second.stamp_ns == later.stamp_ns and len(second) == 2
     assert _spin_until(executor, lambda: len(_diag_reports(got_diag)) == 2 + len(cases))
-    assert _diag_reports(got_diag)[-1].value("warm_started") == "true"
+    last = _diag_reports(got_diag)[-1]
+    assert last.value("warm_started") == "true"
+    assert last.value("start") == "warm" and last.value("start_reason") == "warm fit passed"
 
 
 def test_process_uses_warm_starts_and_rejects_the_other_link(ros_context: Any) -> None:

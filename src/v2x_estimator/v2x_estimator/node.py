@@ -110,6 +110,30 @@ class EstimatorNode(Node):
             0.0,
             1e6,
         )
+        self._declare_float(
+            "warm_max_gap_s", defaults.warm_max_gap_s, "ml: longest stamp gap a warm start bridges [s]", 1e-6, 1e9
+        )
+        self._declare_float(
+            "warm_gof_false_alarm",
+            defaults.warm_gof_false_alarm,
+            "ml: false-alarm probability of the warm fit's chi-square test [1]",
+            1e-300,
+            0.999999,
+        )
+        self._declare_float(
+            "warm_max_los_jump_cells",
+            defaults.warm_max_los_jump_cells,
+            "ml: largest move of the earliest path from the warm start [resolution cells]",
+            1e-6,
+            1e6,
+        )
+        self._declare_float(
+            "warm_cancellation_max",
+            defaults.warm_cancellation_max,
+            "ml: largest gain amplification of an in-cell pair in a kept warm fit [1]",
+            1.0,
+            1e12,
+        )
         self._declare_int("n_z", defaults_cfg.n_z, "array rows N_z [elements]", 1, 256)
         self._declare_int("n_x", defaults_cfg.n_x, "array columns N_x [elements]", 1, 256)
         self._declare_float("carrier_hz", defaults_cfg.carrier_hz, "carrier frequency [Hz]", 1e6, 1e12)
@@ -164,6 +188,10 @@ class EstimatorNode(Node):
                 cru_height_m=float(self._get("cru_height_m")),
                 ground_z_m=float(self._get("ground_z_m")),
                 estimate_noise=bool(self._get("estimate_noise")),
+                warm_max_gap_s=float(self._get("warm_max_gap_s")),
+                warm_gof_false_alarm=float(self._get("warm_gof_false_alarm")),
+                warm_max_los_jump_cells=float(self._get("warm_max_los_jump_cells")),
+                warm_cancellation_max=float(self._get("warm_cancellation_max")),
             )
             self.estimator = ChannelEstimator(self.cfg, self.params)
         except V2xError as exc:
@@ -254,6 +282,8 @@ class EstimatorNode(Node):
                 ("cost_sigma2", f"{result.cost:.3f}"),
                 ("converged", str(result.converged).lower()),
                 ("warm_started", str(result.warm_started).lower()),
+                ("start", result.start),
+                ("start_reason", result.start_reason),
                 ("noise_variance_w", f"{result.noise_variance_w:.6g}"),
                 ("mode", self.params.mode),
             ),

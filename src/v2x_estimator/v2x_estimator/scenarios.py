@@ -101,4 +101,48 @@ def observe(
     return ChannelObservation(paths.link, paths.stamp_ns, data)
 
 
-__all__ = ["PATH_KINDS", "Scene", "observe", "scene"]
+#: Input sequences of :func:`sequence`.
+SEQUENCE_CASES: tuple[str, ...] = ("los", "los+far-echo", "los+ground", "lane")
+#: Stamp step of :func:`sequence` [ns] (10 Hz exchanges).
+SEQUENCE_STEP_NS = 100_000_000
+
+
+def sequence(cfg: SystemConfig, case: str, n_positions: int, rng: np.random.Generator) -> list[PathSet]:
+    """True UL paths of one input sequence, stamps ``SEQUENCE_STEP_NS`` apart.
+
+    ``los``: independent positions 10-70 m on either side of the RSU, LoS only;
+    ``los+far-echo``: independent positions 10-70 m, LoS plus an echo 25-60 m longer from a
+    random direction (azimuth within +-60 deg, elevation -20..+5 deg) at 0.3-1.2 times the LoS
+    amplitude and a random phase; ``los+ground``: independent positions 15-45 m, LoS + ground
+    bounce; ``lane``: the default lane y = -70..70 m in 1.4 m steps in order, LoS + ground
+    bounce (``n_positions`` and ``rng`` unused).
+    """
+    if case not in SEQUENCE_CASES:
+        raise ValueError(f"case={case!r}, expected one of {SEQUENCE_CASES}")
+    if case == "lane":
+        ys = np.arange(-70.0, 70.0 + 1e-9, 1.4)
+        return [scene(cfg, -y, ("los", "ground"), stamp_ns=k * SEQUENCE_STEP_NS).ul for k, y in enumerate(ys)]
+    lo, hi = (15.0, 45.0) if case == "los+ground" else (10.0, 70.0)
+    kinds = ("los", "ground") if case == "los+ground" else ("los",)
+    out: list[PathSet] = []
+    for k in range(n_positions):
+        y = float(rng.uniform(lo, hi)) * (1.0 if rng.uniform() < 0.5 else -1.0)
+        ul = scene(cfg, -y, kinds, stamp_ns=k * SEQUENCE_STEP_NS).ul
+        if case == "los+far-echo":
+            extra_m = float(rng.uniform(25.0, 60.0))
+            az = math.radians(float(rng.uniform(-60.0, 60.0)))
+            el = math.radians(float(rng.uniform(-20.0, 5.0)))
+            gain = float(rng.uniform(0.3, 1.2)) * ul.gain[0] * np.exp(2j * math.pi * float(rng.uniform()))
+            ul = PathSet(
+                Link.UL,
+                ul.stamp_ns,
+                np.array([ul.delay_s[0], ul.delay_s[0] + extra_m / SPEED_OF_LIGHT_MPS]),
+                np.array([ul.azimuth_rad[0], az]),
+                np.array([ul.elevation_rad[0], el]),
+                np.array([ul.gain[0], gain]),
+            )
+        out.append(ul)
+    return out
+
+
+__all__ = ["PATH_KINDS", "SEQUENCE_CASES", "SEQUENCE_STEP_NS", "Scene", "observe", "scene", "sequence"]

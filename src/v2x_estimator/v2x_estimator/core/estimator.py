@@ -37,6 +37,7 @@ from .alias import resolve_aliases
 from .glrt import GroundModel, OrderSettings, cell_distance, grow, prune, reseed_bounces
 from .noise import estimate_noise_variance
 from .separable import Fit, Geometry, evaluate, from_azel, normalise_theta, polish, to_azel
+from .warm import degenerate_pair, warm_fit_problem
 
 FloatArray = npt.NDArray[np.float64]
 ComplexArray = npt.NDArray[np.complex128]
@@ -62,6 +63,13 @@ class EstimatorParams:
     split proposal [s]; cpd_rank_factor: noise-edge factor of the starting rank;
     endfire_mirror: also polish from the mirrored endfire side of near-endfire UL paths
     (``core.alias.mirror_candidates``; off: measured no gain on the lane, tens of ms).
+    Safe warm start (``core.warm``; docs/estimator.md, "Safe warm start"): warm_max_gap_s:
+    longest stamp gap after which the previous exchange still seeds the next [s];
+    warm_gof_false_alarm: false-alarm probability of the chi-square goodness-of-fit test of a
+    warm fit [1]; warm_max_los_jump_cells: largest move of the earliest path (delay and
+    direction) from the warm start [resolution cells]; warm_cancellation_max: largest gain
+    amplification of an in-cell pair (``core.warm.pair_amplification``) [1]. A warm fit
+    failing a test is compared with the cold path on the same observation.
     """
 
     mode: str = "ml"
@@ -84,6 +92,10 @@ class EstimatorParams:
     cell_merge: float = 0.7
     estimate_noise: bool = False
     endfire_mirror: bool = False
+    warm_max_gap_s: float = 0.5
+    warm_gof_false_alarm: float = 1e-4
+    warm_max_los_jump_cells: float = 0.5
+    warm_cancellation_max: float = 4.0
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -98,13 +110,25 @@ class EstimatorParams:
             value = getattr(self, name)
             if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < low:
                 raise EstimatorError(f"{name}={value!r} must be an int >= {low}")
-        for name in ("glrt_threshold", "als_tolerance", "lm_tolerance", "cpd_rank_factor", "cell_merge"):
+        for name in (
+            "glrt_threshold",
+            "als_tolerance",
+            "lm_tolerance",
+            "cpd_rank_factor",
+            "cell_merge",
+            "warm_max_gap_s",
+            "warm_max_los_jump_cells",
+            "warm_cancellation_max",
+        ):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise EstimatorError(f"{name}={value!r} must be a positive finite number")
         stall = self.lm_stall_tolerance
         if isinstance(stall, bool) or not (isinstance(stall, (int, float)) and math.isfinite(stall) and stall >= 0):
             raise EstimatorError(f"lm_stall_tolerance={stall!r} must be a finite number >= 0 (0: off)")
+        fa = self.warm_gof_false_alarm
+        if isinstance(fa, bool) or not (isinstance(fa, (int, float)) and 0.0 < fa < 1.0):
+            raise EstimatorError(f"warm_gof_false_alarm={fa!r} must be a probability in (0, 1)")
         if self.noise_variance_w is not None and not (
             math.isfinite(self.noise_variance_w) and self.noise_variance_w > 0
         ):
@@ -128,7 +152,10 @@ class EstimationResult:
     0.0); model_order: len(paths); cost: final ||Y - mu||^2 / sigma^2; n_iterations: LM plus
     ALS iterations; converged: the last polish (or the CPD in ``sa-cpd``) converged;
     warm_started: the warm start was used (not replaced by a cold start); noise_variance_w:
-    the per-entry noise variance used [W] (configured or estimated)."""
+    the per-entry noise variance used [W] (configured or estimated); start: which start the
+    reported fit came from, ``warm`` or ``cold``; start_reason: why (e.g. ``warm fit
+    passed``, ``stamp gap 0.800 s > warm_max_gap_s 0.5 s``, ``degenerate pair: ...; cold
+    compared, cold kept``; ``core.warm`` module doc)."""
 
     paths: PathSet
     model_order: int
@@ -137,6 +164,8 @@ class EstimationResult:
     converged: bool
     warm_started: bool = False
     noise_variance_w: float = math.nan
+    start: str = "cold"
+    start_reason: str = "no warm start given"
 
 
 class ChannelEstimator:
@@ -175,7 +204,14 @@ class ChannelEstimator:
         return geom
 
     def _result(
-        self, obs: ChannelObservation, s2: float, fit: Fit, n_iter: int, converged: bool, warm: bool
+        self,
+        obs: ChannelObservation,
+        s2: float,
+        fit: Fit,
+        n_iter: int,
+        converged: bool,
+        warm: bool,
+        reason: str = "no warm start given",
     ) -> EstimationResult:
         geom = self._geom[obs.link]
         if self.params.mode == "ml":  # endfire aliases of the final ML fit (core.alias)
@@ -188,7 +224,9 @@ class ChannelEstimator:
         p = theta.shape[0]
         tau, az, el = to_azel(theta, geom)
         paths = PathSet(obs.link, obs.stamp_ns, tau, az, el, gains)
-        return EstimationResult(paths, p, float(fit.cost), int(n_iter), bool(converged), warm, float(s2))
+        return EstimationResult(
+            paths, p, float(fit.cost), int(n_iter), bool(converged), warm, float(s2), "warm" if warm else "cold", reason
+        )
 
     def _start(self, ymat: ComplexArray, data: ComplexArray, geom: Geometry, s2: float) -> tuple[FloatArray, int, bool]:
         """Cold start: SA-CPD components (UL) or ESPRIT delays (DL); (theta, ALS its, converged)."""
@@ -288,22 +326,35 @@ class ChannelEstimator:
             fit = Fit(ev.theta, ev.gains, ev.cost, 0, conv, ev.residual)
             fit, _ = prune(ymat, fit, geom, s2, self._settings, repolish=False)
             return self._result(obs, s2, fit, n_als, conv, False)
-        sigma_units = float(ymat.size)
+        reason = "no warm start given"
         if warm_start is not None:
             theta_w = self._warm_theta(warm_start, obs.link)
+            reason = "warm start has no finite path"
             if theta_w.shape[0]:
                 fit_w, n_w = self._ml(ymat, theta_w, geom, s2, reseed=False)
-                if fit_w.cost <= sigma_units + 8.0 * math.sqrt(sigma_units):
-                    return self._result(obs, s2, fit_w, n_w, fit_w.converged, True)
+                atoms = evaluate(ymat, fit_w.theta, geom, s2)
+                problem = warm_fit_problem(fit_w, theta_w, geom, ymat.size, self.params, atoms.s0, atoms.d0)
+                if not problem:
+                    return self._result(obs, s2, fit_w, n_w, fit_w.converged, True, "warm fit passed")
                 theta0, n_als, _ = self._start(ymat, obs.data, geom, s2)
                 fit_c, n_c = self._ml(ymat, theta0, geom, s2, cold=True)
                 thr = self.params.glrt_threshold
-                if fit_w.cost + thr * fit_w.theta.shape[0] <= fit_c.cost + thr * fit_c.theta.shape[0]:
-                    return self._result(obs, s2, fit_w, n_w + n_c + n_als, fit_w.converged, True)
-                return self._result(obs, s2, fit_c, n_w + n_c + n_als, fit_c.converged, False)
+                # A degenerate warm fit must beat a non-degenerate cold one by a path's worth
+                # (the GLRT threshold) to be kept; otherwise the lower penalised cost wins.
+                margin = 0.0
+                if problem.startswith("degenerate"):
+                    cold_atoms = evaluate(ymat, fit_c.theta, geom, s2)
+                    if not degenerate_pair(fit_c, geom, self.params, cold_atoms.s0, cold_atoms.d0):
+                        margin = thr
+                pen_w = fit_w.cost + thr * fit_w.theta.shape[0] + margin
+                pen_c = fit_c.cost + thr * fit_c.theta.shape[0]
+                n_all = n_w + n_c + n_als
+                keep = fit_w if pen_w <= pen_c else fit_c
+                note = f"{problem}; cold compared, {'warm' if keep is fit_w else 'cold'} kept"
+                return self._result(obs, s2, keep, n_all, keep.converged, keep is fit_w, note)
         theta0, n_als, _ = self._start(ymat, obs.data, geom, s2)
         fit, n = self._ml(ymat, theta0, geom, s2, cold=True)
-        return self._result(obs, s2, fit, n + n_als, fit.converged, False)
+        return self._result(obs, s2, fit, n + n_als, fit.converged, False, reason)
 
     def _periodogram(self, ymat: ComplexArray, geom: Geometry, s2: float) -> Fit:
         theta = np.zeros((0, geom.n_theta))

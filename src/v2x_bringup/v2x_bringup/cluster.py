@@ -222,3 +222,10 @@ def engine_from_args(args: argparse.Namespace) -> AbstractContextManager[Engine]
         tls_config=args.tls_config,
         dashboard_address=args.dashboard_address,
     )
+
+
+def engine_name(args: argparse.Namespace) -> str:
+    """How the reports name the engine: the scheduler address, "serial" or the local cluster."""
+    if args.scheduler:
+        return str(args.scheduler)
+    return "serial" if args.workers == 0 else f"LocalCluster x {args.workers}"

@@ -29,7 +29,7 @@ from typing import Any  # noqa: E402
 import numpy as np  # noqa: E402
 from v2x_channel_sim.core.scene import Scene, default_scene, load_scene  # noqa: E402
 
-from .cluster import Progress, add_engine_arguments, engine_from_args  # noqa: E402
+from .cluster import Progress, add_engine_arguments, engine_from_args, engine_name  # noqa: E402
 from .core import boundmap as bm  # noqa: E402
 from .core.codeversion import code_version  # noqa: E402
 from .core.engine import Engine  # noqa: E402
@@ -227,15 +227,15 @@ def main(argv: list[str] | None = None) -> int:
         print("\nv2x-map: interrupted", file=sys.stderr)
         return 130
     wall_s = time.monotonic() - t0
-    engine_name = args.scheduler or ("serial" if args.workers == 0 else f"LocalCluster x {args.workers}")
+    engine_label = engine_name(args)
     files = write_npz_csv(grid, m, lane, args.out)
     files["fig_bound_map"] = write_figure(scene, grid, m, args.out)
     summary = summarise(scene, grid, m, lane)
-    summary.update(wall_time_s=wall_s, engine=engine_name)
+    summary.update(wall_time_s=wall_s, engine=engine_label)
     files["summary_json"] = args.out / "summary.json"
     files["summary_json"].write_text(json.dumps(jsonable(summary), indent=2, allow_nan=True))
     files["report_md"] = args.out / "report.md"
-    files["report_md"].write_text(report_markdown(summary, wall_s, engine_name))
+    files["report_md"].write_text(report_markdown(summary, wall_s, engine_label))
     print(files["report_md"].read_text())
     for k, p in files.items():
         print(f"  {k}: {p}")

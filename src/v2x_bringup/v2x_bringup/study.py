@@ -31,7 +31,7 @@ from v2x_channel_sim.core.scene import Scene, default_scene, load_scene  # noqa:
 from v2x_estimator.core.estimator import EstimatorParams  # noqa: E402
 
 from . import paramfile  # noqa: E402
-from .cluster import Progress, add_engine_arguments, engine_from_args  # noqa: E402
+from .cluster import Progress, add_engine_arguments, engine_from_args, engine_name  # noqa: E402
 from .core import metrics  # noqa: E402
 from .core.study import (  # noqa: E402
     IDENTIFICATIONS,
@@ -241,7 +241,7 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     wall_s = time.monotonic() - t0
     summary["wall_time_s"] = wall_s
-    summary["engine"] = args.scheduler or ("serial" if args.workers == 0 else f"LocalCluster x {args.workers}")
+    summary["engine"] = engine_name(args)
     files = write_outputs(summary, args.out)
     print(report_markdown(summary))
     print(f"wall time {wall_s:.1f} s on {summary['engine']}; outputs in {args.out}/:")

@@ -30,7 +30,7 @@ from typing import Any  # noqa: E402
 import yaml  # noqa: E402
 from v2x_channel_sim.core.scene import default_scene  # noqa: E402
 
-from .cluster import Progress, add_engine_arguments, engine_from_args  # noqa: E402
+from .cluster import Progress, add_engine_arguments, engine_from_args, engine_name  # noqa: E402
 from .core import boundmap as bm  # noqa: E402
 from .core import sweep as table  # noqa: E402
 from .core.codeversion import code_version  # noqa: E402
@@ -267,7 +267,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\nv2x-sweep: interrupted; finished runs are cached in {cache} and resume next time", file=sys.stderr)
         return 130
     meta = {
-        "engine": args.scheduler or ("serial" if args.workers == 0 else f"LocalCluster x {args.workers}"),
+        "engine": engine_name(args),
         "wall_time_s": time.monotonic() - t0,
         "tasks": {"submitted": counts[0].submitted, "cached": counts[0].cached} if counts else None,
     }

@@ -23,7 +23,9 @@ FILES = (
 )
 
 
-def test_three_run_study_writes_every_output_and_resumes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_three_run_study_writes_every_output_and_is_the_same_serial_and_resumed(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     out = tmp_path / "study"
     args = ["--runs", "3", "--max-exchanges", "12", "--workers", "2", "--out", str(out)]
     assert main(args) == 0
@@ -44,10 +46,13 @@ def test_three_run_study_writes_every_output_and_resumes(tmp_path: Path, capsys:
     cached = sorted((out / "cache").glob("run_*.npz"))
     assert len(cached) == 3
     capsys.readouterr()
-    assert main([*args, "--workers", "1"]) == 0  # from the cache: same numbers
-    again = json.loads((out / "summary.json").read_text())
-    for key, entry in summary["methods"].items():
-        assert again["methods"][key]["summary"] == entry["summary"]
+    # the same study serial in this process (no cache), then resumed from the cache: the
+    # numbers of the 2-worker LocalCluster, bit for bit
+    for extra in (["--workers", "0", "--no-cache"], ["--workers", "0"]):
+        assert main([*args, *extra]) == 0
+        again = json.loads((out / "summary.json").read_text())
+        for key, entry in summary["methods"].items():  # as JSON text: NaN equals NaN
+            assert json.dumps(again["methods"][key], sort_keys=True) == json.dumps(entry, sort_keys=True), key
 
 
 def test_mse_covariances_closed_form() -> None:

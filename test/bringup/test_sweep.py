@@ -234,3 +234,21 @@ def test_bound_map_on_the_cluster_equals_serial(engine: DaskEngine) -> None:
         np.testing.assert_array_equal(got[k], want[k], err_msg=k)
     np.testing.assert_array_equal(lane["bound_m"], lane_want["bound_m"])
     assert got["bound_m"].shape == (15, 15, 1) and 0 < np.sum(~got["los"]) < np.sum(~got["inside"])
+
+
+def test_rmse_interval_is_the_bootstrap_over_runs() -> None:
+    """Identical runs: no spread. 400 runs of one N(0, 1) error each: RMSE^2 has standard
+    deviation sqrt(2 / 400), so the 95 % interval of the RMSE is about 2 x 1.96 x
+    sqrt(2 / 400) / 2 = 0.139 wide (delta method), within 15 %."""
+    import numpy as np
+
+    same = np.tile([0.5, -1.0, 2.0], 7)
+    lo, hi = table.rmse_interval(same, 7)
+    assert lo == pytest.approx(hi) == pytest.approx(np.sqrt(np.mean(same**2)))
+    e = np.random.default_rng(3).standard_normal(400)
+    lo, hi = table.rmse_interval(e, 400)
+    rmse = float(np.sqrt(np.mean(e**2)))
+    assert lo < rmse < hi
+    assert hi - lo == pytest.approx(1.96 * np.sqrt(2 / 400), rel=0.15)
+    with_nan = np.array([1.0, np.nan, 1.0, 1.0])
+    assert table.rmse_interval(with_nan, 2) == pytest.approx((1.0, 1.0))

@@ -212,14 +212,18 @@ def report_markdown(
     lines += [
         "",
         "Position RMSE [m] with gated LoS identification (the graph's default; `table.csv` has every "
-        "method, identification and statistic):",
+        "method, identification and statistic), with its 95 % bootstrap interval over runs:",
         "",
         "| cell | " + " | ".join(keys) + " | " + " | ".join(LABELS.get(m.split("/")[0], m) for m in methods) + " |",
         "|---" * (1 + len(keys) + len(methods)) + "|",
     ]
     for c, d in zip(cells, done, strict=True):
         vals = [value_label(c.settings[k]) if k in c.settings else "" for k in keys]
-        rmse = [f"{d.summary['methods'][m]['summary']['rmse_m']:.3f}" for m in methods]
+        rmse = []
+        for m in methods:
+            e = d.summary["methods"][m]
+            lo, hi = table.rmse_interval(e["errors_m"], int(d.summary["runs"]))
+            rmse.append(f"{e['summary']['rmse_m']:.3f} [{lo:.2g}, {hi:.2g}]")
         lines.append(f"| {c.index} | " + " | ".join(vals) + " | " + " | ".join(rmse) + " |")
     lines += ["", "Average NEES (2 dof) of the same rows:", ""]
     lines += ["| cell | " + " | ".join(LABELS.get(m.split("/")[0], m) for m in methods) + " |",

@@ -12,6 +12,8 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
+
 from .boundmap import BOUNDS
 from .engine import StudyDone
 from .grid import Cell, swept_keys, value_label
@@ -26,6 +28,10 @@ METHOD_STATS: tuple[str, ...] = (
     "range_rmse_m",
 )
 FIXED_COLUMNS: tuple[str, ...] = ("cell", "method", "identification", "runs", "exchanges")
+#: Percentile-bootstrap interval of the RMSE over runs (:func:`rmse_interval`).
+INTERVAL_COLUMNS: tuple[str, ...] = ("rmse_ci95_lo_m", "rmse_ci95_hi_m")
+BOOTSTRAP_DRAWS = 2000
+BOOTSTRAP_SEED = 20240
 #: Columns that measure the machine, not the result (left out when tables are compared).
 TIMING_COLUMNS: tuple[str, ...] = ("wall_time_s",)
 
@@ -37,7 +43,29 @@ def bound_columns() -> list[str]:
 
 
 def table_columns(keys: Sequence[str]) -> list[str]:
-    return ["cell", *keys, *FIXED_COLUMNS[1:], *SUMMARY_STATS, *METHOD_STATS, *bound_columns(), *TIMING_COLUMNS]
+    return [
+        "cell", *keys, *FIXED_COLUMNS[1:], *SUMMARY_STATS, *INTERVAL_COLUMNS, *METHOD_STATS, *bound_columns(),
+        *TIMING_COLUMNS,
+    ]  # fmt: skip
+
+
+def rmse_interval(errors_m: Any, runs: int, *, level: float = 0.95) -> tuple[float, float]:
+    """Percentile-bootstrap interval of the RMSE over all runs and exchanges, resampling whole
+    runs (the errors of one run are correlated through its track): ``errors_m`` [runs * K] in
+    run-major order (the study's ``errors_m``); BOOTSTRAP_DRAWS draws with a fixed seed, so the
+    table stays bit-identical. NaN errors (no estimate) are left out, as in the RMSE."""
+    e = np.asarray(errors_m, dtype=np.float64).reshape(runs, -1)
+    ok = np.isfinite(e)
+    ss = np.where(ok, e * e, 0.0).sum(axis=1)
+    n = ok.sum(axis=1)
+    if n.sum() == 0:
+        return math.nan, math.nan
+    idx = np.random.default_rng(BOOTSTRAP_SEED).integers(0, runs, size=(BOOTSTRAP_DRAWS, runs))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        draws = np.sqrt(ss[idx].sum(axis=1) / n[idx].sum(axis=1))
+    draws = draws[np.isfinite(draws)]
+    tail = 50.0 * (1.0 - level)
+    return float(np.percentile(draws, tail)), float(np.percentile(draws, 100.0 - tail))
 
 
 def _cell_value(v: Any) -> Any:
@@ -60,6 +88,7 @@ def table_rows(
             row.update({k: _cell_value(cell.settings[k]) if k in cell.settings else None for k in keys})
             row.update(method=method, identification=ident, runs=int(s["runs"]), exchanges=int(s["exchanges"]))
             row.update({k: float(entry["summary"][k]) for k in SUMMARY_STATS})
+            row["rmse_ci95_lo_m"], row["rmse_ci95_hi_m"] = rmse_interval(entry["errors_m"], int(s["runs"]))
             row.update({k: float(entry[k]) for k in METHOD_STATS})
             for b in BOUNDS:
                 stats = lane.get(b, {})

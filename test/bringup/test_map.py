@@ -65,6 +65,9 @@ def test_los_free_area_is_the_walls_shadow(one_wall_map: tuple[Path, dict[str, n
             if want:  # no LoS: the LoS-only bound is infinite
                 assert np.isinf(m["bound_m"][j, i, 0])
     assert checked > 1100 and hidden > 60
+    # boresight +x (yaw -90 deg): behind the array's plane is x < 0 (x = 0 is on the plane)
+    off_plane = xs != 0.0
+    np.testing.assert_array_equal(m["behind"][:, off_plane], np.broadcast_to(xs[off_plane] < 0, (36, 35)))
 
 
 @pytest.mark.parametrize("xy", [(12.0, -6.0), (40.0, 30.0), (-8.0, 14.0), (2.0, 24.0)])
@@ -110,7 +113,7 @@ def test_outputs_and_lane_statistics(one_wall_map: tuple[Path, dict[str, np.ndar
         assert (out / name).is_file(), name
     assert (out / "fig_bound_map.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     rows = (out / "bound_map.csv").read_text().splitlines()
-    assert len(rows) == 1 + 36 * 36 and rows[0].startswith("x_m,y_m,inside,los,n_paths,bound_los_m")
+    assert len(rows) == 1 + 36 * 36 and rows[0].startswith("x_m,y_m,inside,los,behind,n_paths,bound_los_m")
     summary = json.loads((out / "summary.json").read_text())
     lane = m["lane_bound_m"][:, 0]
     assert lane.shape == (41,)

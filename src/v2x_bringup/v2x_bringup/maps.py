@@ -77,7 +77,7 @@ def write_npz_csv(grid: bm.MapGrid, m: dict[str, Any], lane: dict[str, Any], out
     arrays.update({f"lane_{k}": v for k, v in lane.items()})
     files["bound_map_npz"] = out / "bound_map.npz"
     np.savez_compressed(files["bound_map_npz"], **arrays)
-    cols = ["x_m", "y_m", "inside", "los", "n_paths"]
+    cols = ["x_m", "y_m", "inside", "los", "behind", "n_paths"]
     for b in bm.BOUNDS:
         cols += [f"bound_{b}_m", f"lateral_{b}_m", f"along_{b}_m"]
     xx, yy = np.meshgrid(grid.x_m, grid.y_m)
@@ -88,18 +88,19 @@ def write_npz_csv(grid: bm.MapGrid, m: dict[str, Any], lane: dict[str, Any], out
         for j in range(grid.shape[0]):
             for i in range(grid.shape[1]):
                 row: list[Any] = [f"{xx[j, i]:.6g}", f"{yy[j, i]:.6g}", int(m["inside"][j, i]), int(m["los"][j, i]),
-                                  int(m["n_paths"][j, i])]
+                                  int(m["behind"][j, i]), int(m["n_paths"][j, i])]
                 for bi in range(len(bm.BOUNDS)):
                     row += [f"{m[k][j, i, bi]:.6g}" for k in ("bound_m", "lateral_m", "along_m")]
                 w.writerow(row)
     files["lane_csv"] = out / "lane.csv"
     with files["lane_csv"].open("w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["x_m", "y_m", "los", *[f"{k}_{b}_m" for b in bm.BOUNDS for k in ("bound", "lateral", "along")]])
+        names = [f"{k}_{b}_m" for b in bm.BOUNDS for k in ("bound", "lateral", "along")]
+        w.writerow(["x_m", "y_m", "los", "behind", *names])
         for k in range(lane["position_m"].shape[0]):
             p = lane["position_m"][k]
             vals = [f"{lane[n][k, b]:.6g}" for b in range(len(bm.BOUNDS)) for n in ("bound_m", "lateral_m", "along_m")]
-            w.writerow([f"{p[0]:.6g}", f"{p[1]:.6g}", int(lane["los"][k]), *vals])
+            w.writerow([f"{p[0]:.6g}", f"{p[1]:.6g}", int(lane["los"][k]), int(lane["behind"][k]), *vals])
     return files
 
 
@@ -125,7 +126,8 @@ def write_figure(scene: Scene, grid: bm.MapGrid, m: dict[str, Any], out: Path, *
     fig, axes = plt.subplots(2, 2, figsize=(11, 10), sharex=True, sharey=True, layout="constrained")
     lane = scene.build_trajectory().positions_m
     rsu = scene.rsu_position
-    bore = scene.rotation @ np.array([0.0, 1.0, 0.0])
+    bore = bm.boresight(scene)
+    plane = np.array([bore[1], -bore[0]]) / max(float(np.hypot(bore[0], bore[1])), 1e-12)  # array plane at z
     norm = LogNorm(vmin=vmin_m, vmax=vmax_m)
     image: Any = None
     for ax, (name, b, title) in zip(axes.ravel(), panels, strict=True):
@@ -140,6 +142,10 @@ def write_figure(scene: Scene, grid: bm.MapGrid, m: dict[str, Any], out: Path, *
             lo, hi = box.lo_m, box.hi_m
             ax.add_patch(Rectangle((lo[0], lo[1]), hi[0] - lo[0], hi[1] - lo[1], fc="0.75", ec="0.3", lw=0.8))
         ax.plot(lane[:, 0], lane[:, 1], "-", color="tab:red", lw=1.2, label="lane")
+        ax.plot(rsu[0] + 200 * np.array([-plane[0], plane[0]]), rsu[1] + 200 * np.array([-plane[1], plane[1]]), "--",
+                color="tab:orange", lw=0.9, label="array plane (behind it: mirrored fixes)")
+        ax.set_xlim(grid.x_m[0], grid.x_m[-1])
+        ax.set_ylim(grid.y_m[0], grid.y_m[-1])
         ax.plot(rsu[0], rsu[1], "^", color="tab:orange", ms=9, mec="k", label="RSU")
         ax.annotate("", xy=(rsu[0] + 15 * bore[0], rsu[1] + 15 * bore[1]), xytext=(rsu[0], rsu[1]),
                     arrowprops={"arrowstyle": "->", "color": "tab:orange", "lw": 1.6})
@@ -168,6 +174,8 @@ def summarise(scene: Scene, grid: bm.MapGrid, m: dict[str, Any], lane: dict[str,
         "outdoor_points": int(outdoor.sum()),
         "fraction_outdoor_without_los": float(np.mean(~m["los"][outdoor])) if outdoor.any() else float("nan"),
         "lane_without_los": int(np.sum(~lane["los"])),
+        "fraction_outdoor_behind_array": float(np.mean(m["behind"][outdoor])) if outdoor.any() else float("nan"),
+        "lane_fraction_behind_array": float(np.mean(lane["behind"])),
         "lane": {b: bm.lane_statistics(lane["bound_m"][:, i]) for i, b in enumerate(bm.BOUNDS)},
         "lane_lateral": {b: bm.lane_statistics(lane["lateral_m"][:, i]) for i, b in enumerate(bm.BOUNDS)},
         "lane_along": {b: bm.lane_statistics(lane["along_m"][:, i]) for i, b in enumerate(bm.BOUNDS)},
@@ -181,7 +189,8 @@ def report_markdown(summary: dict[str, Any], wall_s: float, engine: str) -> str:
         f"# Bound map of {summary['scene']}: {g['nx']} x {g['ny']} points at height {g['height_m']:g} m",
         "",
         f"{summary['outdoor_points']} points outside buildings, {100 * summary['fraction_outdoor_without_los']:.1f} % "
-        f"of them without LoS; {summary['lane_without_los']} lane positions without LoS. "
+        f"of them without LoS; {summary['lane_without_los']} lane positions without LoS; "
+        f"{100 * summary['lane_fraction_behind_array']:.0f} % of the lane behind the array's plane (mirrored fixes). "
         f"Wall time {wall_s:.1f} s on {engine}.",
         "",
         "Along the lane (the trajectory's positions):",

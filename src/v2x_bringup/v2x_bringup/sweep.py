@@ -27,6 +27,7 @@ from collections.abc import Sequence  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
+import numpy as np  # noqa: E402
 import yaml  # noqa: E402
 from v2x_channel_sim.core.scene import default_scene  # noqa: E402
 
@@ -96,13 +97,18 @@ def load_grid(
 
 def lane_bounds(engine: Engine, cells: Sequence[Cell]) -> list[dict[str, dict[str, float]]]:
     """Per cell, the position error bound along its lane (core.boundmap: the trajectory's
-    positions, one task per distinct scene) and its statistics per bound."""
+    positions, one task per distinct scene): its statistics per bound, and under ``"lane"``
+    the fraction of the lane behind the array's plane."""
     keys = [hashlib.sha256(f"{c.scene!r}{code_version()}".encode()).hexdigest()[:16] for c in cells]
     handles = {k: engine.submit(f"lane-bound-{k}", bm.map_chunk, c.scene, c.scene.build_trajectory().positions_m)
                for k, c in zip(keys, cells, strict=True)}
     got = {h: v for h, v in engine.as_completed(list(handles.values()))}
     return [
-        {b: bm.lane_statistics(got[handles[k]]["bound_m"][:, i]) for i, b in enumerate(bm.BOUNDS)} for k in keys
+        {
+            **{b: bm.lane_statistics(got[handles[k]]["bound_m"][:, i]) for i, b in enumerate(bm.BOUNDS)},
+            "lane": {"fraction_behind_array": float(np.mean(got[handles[k]]["behind"]))},
+        }
+        for k in keys
     ]
 
 
@@ -171,9 +177,11 @@ def write_figures(rows: list[dict[str, Any]], keys: list[str], out: Path) -> dic
             first = [table.select(rows, where, methods[0], "earliest", key, v) for v in values]
             for b in bm.BOUNDS:
                 y = [r[f"lane_bound_{b}_fraction"] if r is not None else float("nan") for r in first]
-                ax.plot(x, y, "s-", ms=3, color="k", label=f"bound: {b}")
+                ax.plot(x, y, "s-", ms=3, color="k", label=f"bound <= {bm.LANE_THRESHOLD_M:g} m ({b})")
+            y = [r["lane_behind_array_fraction"] if r is not None else float("nan") for r in first]
+            ax.plot(x, y, "v--", ms=3, color="tab:red", label="behind the array's plane")
             ax.set_ylim(-0.02, 1.02)
-            ax.set_ylabel(f"lane fraction with bound <= {bm.LANE_THRESHOLD_M:g} m")
+            ax.set_ylabel("fraction of the lane")
             ax.set_title("position error bound along the lane", fontsize=8)
             for a in ax_row:
                 if not numeric:

@@ -196,8 +196,19 @@ def lane_direction(scene: Scene) -> FloatArray:
     return np.array([0.0, 1.0]) if n == 0 else d / n
 
 
+def boresight(scene: Scene) -> FloatArray:
+    """The array's boresight in ``map``: R [0, 1, 0] (docs/conventions.md, "Frames and geometry")."""
+    return np.asarray(scene.rotation @ np.array([0.0, 1.0, 0.0]), dtype=np.float64)
+
+
+def behind_array(scene: Scene, points_m: npt.ArrayLike) -> npt.NDArray[np.bool_]:
+    """[N] True where the direction from the RSU lies behind the array's plane (module doc)."""
+    p = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
+    return np.asarray((p - scene.rsu_position) @ boresight(scene) < 0.0)
+
+
 def map_chunk(scene: Scene, points_m: FloatArray) -> dict[str, Any]:
-    """The map at ``points_m`` [N, 3]: ``inside`` [N], ``los`` [N], ``n_paths`` [N],
+    """The map at ``points_m`` [N, 3]: ``inside`` [N], ``los`` [N], ``behind`` [N], ``n_paths`` [N],
     ``information`` [N, n_bounds, 2, 2] [1/m^2] and ``bound_m`` / ``lateral_m`` / ``along_m``
     [N, n_bounds] [m] (module doc)."""
     pts = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
@@ -207,6 +218,7 @@ def map_chunk(scene: Scene, points_m: FloatArray) -> dict[str, Any]:
     out: dict[str, Any] = {
         "inside": np.zeros(n, dtype=bool),
         "los": np.zeros(n, dtype=bool),
+        "behind": behind_array(scene, pts),
         "n_paths": np.zeros(n, dtype=np.int64),
         "information": np.zeros((n, nb, 2, 2)),
         "bound_m": np.full((n, nb), np.nan),

@@ -37,9 +37,10 @@ TIMING_COLUMNS: tuple[str, ...] = ("wall_time_s",)
 
 
 #: Per cell, the position error bound along the lane (core.boundmap), per bound b:
-#: ``lane_bound_<b>_fraction`` (of the lane with a bound <= 0.5 m) and ``lane_bound_<b>_median_m``.
+#: ``lane_bound_<b>_fraction`` (of the lane with a bound <= 0.5 m) and ``lane_bound_<b>_median_m``;
+#: and the fraction of the lane behind the array's plane (mirrored fixes, core.boundmap).
 def bound_columns() -> list[str]:
-    return [f"lane_bound_{b}_{s}" for b in BOUNDS for s in ("fraction", "median_m")]
+    return [*(f"lane_bound_{b}_{s}" for b in BOUNDS for s in ("fraction", "median_m")), "lane_behind_array_fraction"]
 
 
 def table_columns(keys: Sequence[str]) -> list[str]:
@@ -94,6 +95,7 @@ def table_rows(
                 stats = lane.get(b, {})
                 row[f"lane_bound_{b}_fraction"] = float(stats.get("fraction_at_most_threshold", math.nan))
                 row[f"lane_bound_{b}_median_m"] = float(stats.get("median_m", math.nan))
+            row["lane_behind_array_fraction"] = float(lane.get("lane", {}).get("fraction_behind_array", math.nan))
             row["wall_time_s"] = float(d.compute_s)
             rows.append(row)
     return rows

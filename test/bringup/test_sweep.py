@@ -252,3 +252,14 @@ def test_rmse_interval_is_the_bootstrap_over_runs() -> None:
     assert hi - lo == pytest.approx(1.96 * np.sqrt(2 / 400), rel=0.15)
     with_nan = np.array([1.0, np.nan, 1.0, 1.0])
     assert table.rmse_interval(with_nan, 2) == pytest.approx((1.0, 1.0))
+
+
+def test_code_version_covers_the_numerics_and_nothing_else() -> None:
+    from v2x_bringup.core.codeversion import MAP_ROOTS, STUDY_ROOTS, source_files
+
+    study, bound = source_files(STUDY_ROOTS), source_files(MAP_ROOTS)
+    for name in ("v2x_bringup.core.study", "v2x_estimator.core.separable", "v2x_tracker.core.eeclb",
+                 "v2x_channel_sim.core.raytrace", "v2x_msgs_py.core.model", "v2x_msgs_py.types"):
+        assert name in study, name
+    assert "v2x_channel_sim.core.raytrace" in bound and "v2x_bringup.core.boundmap" not in study
+    assert not any(n.endswith((".node", ".study", ".sweep", ".maps", ".cluster")) and ".core." not in n for n in study)

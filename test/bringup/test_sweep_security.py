@@ -82,3 +82,24 @@ def test_engine_options_fail_with_one_line(
     assert study_main(["--runs", "1", "--max-exchanges", "2", "--out", str(tmp_path / "o"), *extra]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and needle in err[0], err
+
+
+def test_a_worker_with_other_code_is_refused() -> None:
+    """The code version is part of every cache key: a worker that runs other code would fill
+    the cache with numbers of another program, so the engine refuses it, naming the worker."""
+    from v2x_bringup.cluster import _check_versions
+    from v2x_bringup.core.codeversion import code_versions
+    from v2x_bringup.errors import StudyError
+
+    class FakeClient:
+        def __init__(self, versions: dict[str, object]) -> None:
+            self.versions = versions
+
+        def run(self, fn: object) -> dict[str, object]:
+            assert fn is code_versions
+            return self.versions
+
+    mine = code_versions()
+    _check_versions(FakeClient({"tcp://a:1": list(mine), "tcp://b:2": mine}))  # lists travel too
+    with pytest.raises(StudyError, match=r"worker tcp://b:2 runs code version .* \(1 of 2 differ\)"):
+        _check_versions(FakeClient({"tcp://a:1": mine, "tcp://b:2": (mine[0], "0" * 16)}))

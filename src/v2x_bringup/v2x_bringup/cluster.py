@@ -13,7 +13,7 @@
   from the file ``tls_config`` names (a Dask configuration fragment, docs/sweeps.md,
   "Security").
 
-The workers must run the same code as this process: their :func:`~.core.codeversion.code_version`
+The workers must run the same code as this process: their :func:`~.core.codeversion.code_versions`
 is checked at connection, since it is part of every cache key.
 """
 
@@ -31,7 +31,7 @@ from typing import Any, TextIO
 
 import yaml
 
-from .core.codeversion import code_version
+from .core.codeversion import code_versions
 from .core.engine import Engine, SerialEngine
 from .errors import StudyError
 
@@ -125,9 +125,9 @@ def read_tls_config(path: Path) -> Any:
 
 
 def _check_versions(client: Any) -> None:
-    mine = code_version()
-    theirs = client.run(code_version)
-    bad = {w: v for w, v in theirs.items() if v != mine}
+    mine = code_versions()
+    theirs = client.run(code_versions)
+    bad = {w: v for w, v in theirs.items() if tuple(v) != mine}  # a tuple may travel as a list
     if bad:
         worker, version = next(iter(bad.items()))
         raise StudyError(

@@ -31,7 +31,7 @@ from v2x_channel_sim.core.scene import Scene, default_scene, load_scene  # noqa:
 
 from .cluster import Progress, add_engine_arguments, engine_from_args, engine_name  # noqa: E402
 from .core import boundmap as bm  # noqa: E402
-from .core.codeversion import code_version  # noqa: E402
+from .core.codeversion import MAP_ROOTS, code_version  # noqa: E402
 from .core.engine import Engine  # noqa: E402
 from .errors import StudyError  # noqa: E402
 from .score import jsonable  # noqa: E402
@@ -48,7 +48,7 @@ def compute_map(
 ) -> tuple[dict[str, Any], dict[str, Any]]:
     """(the map [Ny, Nx, ...], the lane [K, ...]): one task per grid row and one for the
     trajectory's own positions."""
-    key = hashlib.sha256(f"{scene!r}{grid.x_m.tobytes()!r}{code_version()}".encode()).hexdigest()[:16]
+    key = hashlib.sha256(f"{scene!r}{grid.x_m.tobytes()!r}{code_version(MAP_ROOTS)}".encode()).hexdigest()[:16]
     lane_pts = scene.build_trajectory().positions_m
     handles = [engine.submit(f"map-{key}-{j}", bm.map_chunk, scene, grid.row(j)) for j in range(grid.shape[0])]
     lane_h = engine.submit(f"map-{key}-lane-{grid.height_m}", bm.map_chunk, scene, lane_pts)

@@ -34,7 +34,7 @@ from v2x_channel_sim.core.scene import default_scene  # noqa: E402
 from .cluster import Progress, add_engine_arguments, engine_from_args, engine_name  # noqa: E402
 from .core import boundmap as bm  # noqa: E402
 from .core import sweep as table  # noqa: E402
-from .core.codeversion import code_version  # noqa: E402
+from .core.codeversion import MAP_ROOTS, code_version  # noqa: E402
 from .core.engine import Engine, StudyDone, StudyJob, TaskCounts, run_studies  # noqa: E402
 from .core.grid import Base, Cell, GridError, expand, scene_to_dict, swept_keys, value_label  # noqa: E402
 from .core.study import without_errors  # noqa: E402
@@ -99,7 +99,7 @@ def lane_bounds(engine: Engine, cells: Sequence[Cell]) -> list[dict[str, dict[st
     """Per cell, the position error bound along its lane (core.boundmap: the trajectory's
     positions, one task per distinct scene): its statistics per bound, and under ``"lane"``
     the fraction of the lane behind the array's plane."""
-    keys = [hashlib.sha256(f"{c.scene!r}{code_version()}".encode()).hexdigest()[:16] for c in cells]
+    keys = [hashlib.sha256(f"{c.scene!r}{code_version(MAP_ROOTS)}".encode()).hexdigest()[:16] for c in cells]
     handles = {k: engine.submit(f"lane-bound-{k}", bm.map_chunk, c.scene, c.scene.build_trajectory().positions_m)
                for k, c in zip(keys, cells, strict=True)}
     got = {h: v for h, v in engine.as_completed(list(handles.values()))}

@@ -3,9 +3,10 @@
 The package versions say nothing while the code is being developed, and a git commit is not
 there in an installed package, so the version is a content hash: SHA-256 over the source of
 every module that the numerical tasks import, found by following the ``import`` statements
-(absolute ``v2x_*`` and relative ones) from :data:`ROOTS` through the installed packages. A
-change to any of those files (the simulator, the estimator, the tracker, the study) changes
-the version and so every cache key; a change to a ROS node, a CLI or a document does not.
+(absolute ``v2x_*`` and relative ones) from the tasks' modules (:data:`STUDY_ROOTS`,
+:data:`MAP_ROOTS`) through the installed packages. A change to any of those files (the
+simulator, the estimator, the tracker, the study) changes the version and so every cache key;
+a change to a ROS node, a CLI, a document or the other graph's modules does not.
 """
 
 from __future__ import annotations
@@ -16,8 +17,10 @@ import importlib.util
 from functools import lru_cache
 from pathlib import Path
 
-#: Modules whose import closure computes the cached results.
-ROOTS: tuple[str, ...] = ("v2x_bringup.core.engine", "v2x_bringup.core.study", "v2x_bringup.core.boundmap")
+#: Modules whose import closure computes a study's results (the tasks of core/engine.py).
+STUDY_ROOTS: tuple[str, ...] = ("v2x_bringup.core.engine",)
+#: ... and a bound map's (core/boundmap.py).
+MAP_ROOTS: tuple[str, ...] = ("v2x_bringup.core.boundmap",)
 #: Only modules of these top-level packages are followed (numpy & co are pinned elsewhere).
 PACKAGES: tuple[str, ...] = ("v2x_msgs_py", "v2x_channel_sim", "v2x_estimator", "v2x_tracker", "v2x_bringup")
 
@@ -52,7 +55,7 @@ def _imports(name: str, path: Path) -> set[str]:
     return {m for m in out if m.split(".")[0] in PACKAGES}
 
 
-def source_files(roots: tuple[str, ...] = ROOTS) -> dict[str, Path]:
+def source_files(roots: tuple[str, ...] = STUDY_ROOTS) -> dict[str, Path]:
     """Module name -> source file of the import closure of ``roots`` (module doc)."""
     seen: dict[str, Path] = {}
     todo = list(roots)
@@ -69,13 +72,18 @@ def source_files(roots: tuple[str, ...] = ROOTS) -> dict[str, Path]:
     return seen
 
 
-@lru_cache(maxsize=1)
-def code_version() -> str:
-    """SHA-256 (hex, 16 digits) of the modules of :func:`source_files`, by module name."""
+@lru_cache(maxsize=4)
+def code_version(roots: tuple[str, ...] = STUDY_ROOTS) -> str:
+    """SHA-256 (hex, 16 digits) of the modules of :func:`source_files` of ``roots``, by name."""
     digest = hashlib.sha256()
-    for name, path in sorted(source_files().items()):
+    for name, path in sorted(source_files(roots).items()):
         digest.update(name.encode())
         digest.update(b"\0")
         digest.update(path.read_bytes())
         digest.update(b"\0")
     return digest.hexdigest()[:16]
+
+
+def code_versions() -> tuple[str, str]:
+    """(study, map) code versions: what a worker must share with the process driving it."""
+    return code_version(STUDY_ROOTS), code_version(MAP_ROOTS)

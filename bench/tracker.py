@@ -11,7 +11,7 @@ deliver them). Timed, per exchange, over several passes:
   (test/tracker/data, 26 exchanges);
 - the components: predict, gate (identify_los gated), EECLB-LOS, EECLB-NLOS, update;
 - references: FilterPy's KalmanFilter predict + update (the same Q and Joseph form), and the
-  EECLB through the shared Jacobian-based model.fisher_information (eeclb_reference);
+  EECLB through the Jacobian-form Fisher information (test/support/eeclb_oracle.py);
 - near endfire (CRU at (1.6, -60, 1.5), 88.5 deg off boresight): the EECLB with the azimuth
   estimate on the boundary pi/2 (angular derivatives at the prediction), just below it
   (pi/2 - 1e-6: ill-conditioned, information route), and the information-form update.
@@ -40,18 +40,24 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import json  # noqa: E402
 import platform  # noqa: E402
+import sys  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "test"))  # the test fixtures (support/)
+
 import numpy as np  # noqa: E402
 from filterpy.common import Q_discrete_white_noise  # noqa: E402
 from filterpy.kalman import KalmanFilter  # noqa: E402
 from machine_speed import reference_ms  # noqa: E402  (bench/ is on sys.path)
+from support import synthetic  # noqa: E402
+from support.eeclb_oracle import eeclb_reference  # noqa: E402
+from v2x_msgs_py.core import model  # noqa: E402
 from v2x_msgs_py.types import Link, PathSet, SystemConfig  # noqa: E402
 from v2x_tracker.core import eeclb as E  # noqa: E402
-from v2x_tracker.core import kalman, synthetic  # noqa: E402
+from v2x_tracker.core import kalman  # noqa: E402
 from v2x_tracker.core.identify import identify_los  # noqa: E402
 from v2x_tracker.core.tracker import Tracker, TrackerParams  # noqa: E402
 
@@ -123,10 +129,11 @@ def _endfire_lane(
         stamp = (k + 1) * PERIOD_NS
         pos = np.array([lateral_m, -70.0 + 1.4 * k, 1.5])
         dl, ul = synthetic.path_sets(pos, CFG, stamp_ns=stamp, clock_bias_s=3e-7)
-        fim_u = E.fisher_information(ul.delay_s, ul.azimuth_rad, ul.elevation_rad, ul.gain, CFG, Link.UL, sigma2,
+        fim_u = model.fisher_information(ul.delay_s, ul.azimuth_rad, ul.elevation_rad, ul.gain, CFG, Link.UL, sigma2,
                                      angle_jacobian=native)
         cov_u = np.linalg.inv(fim_u[:3, :3] - fim_u[:3, 3:] @ np.linalg.solve(fim_u[3:, 3:], fim_u[3:, :3]))
-        j_dl = E.los_equivalent_fim(float(dl.delay_s[0]), 0.0, 0.0, complex(dl.gain[0]), CFG, Link.DL, sigma2)
+        j_dl = model.single_path_information(float(dl.delay_s[0]), 0.0, 0.0, complex(dl.gain[0]), CFG, Link.DL,
+                                            sigma2)
         d = rng.multivariate_normal(np.zeros(3), cov_u) * k_crb
         el0, az0 = float(ul.elevation_rad[0]), float(ul.azimuth_rad[0])
         el = float(np.arcsin(np.sin(el0) + d[2]))
@@ -254,9 +261,9 @@ def main() -> None:
     results["core_predict_gate_eeclb_los_update"] = _stats(_time_each(lambda: core_cycle("los"), reps))
     results["core_predict_gate_eeclb_nlos_update"] = _stats(_time_each(lambda: core_cycle("nlos"), reps))
     results["reference_eeclb_los_shared_model"] = _stats(_time_each(
-        lambda: E.eeclb_reference(dl, ul, 0, 0, pos, CFG, mode="los"), 500))
+        lambda: eeclb_reference(dl, ul, 0, 0, pos, CFG, mode="los"), 500))
     results["reference_eeclb_nlos_shared_model"] = _stats(_time_each(
-        lambda: E.eeclb_reference(dl, ul, 0, 0, pos, CFG, mode="nlos"), 500))
+        lambda: eeclb_reference(dl, ul, 0, 0, pos, CFG, mode="nlos"), 500))
 
     # Near endfire: boundary azimuth (predicted angles), just below (information route), and
     # the information-form update with that Y.

@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import os
 import random
+import sys
 from collections.abc import Iterator
+from pathlib import Path
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ["ROS_DOMAIN_ID"] = os.environ.get("V2X_TEST_DOMAIN_ID", str(random.SystemRandom().randint(1, 100)))
@@ -16,6 +18,9 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import pytest  # noqa: E402
+
+# Shared fixtures and oracles (test/support/): importable as ``support.<module>``.
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
 @pytest.fixture

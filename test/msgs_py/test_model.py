@@ -1,14 +1,18 @@
-"""The shared observation model against its definitions (SPEC sections 2, 3, 5)."""
+"""The shared observation model against its definitions (docs/conventions.md, "Frames and
+geometry", "Propagation and signals"): steering, mu, its Jacobian against central differences,
+the separable Fisher information against the Jacobian form (support.fisher_oracle)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from support.fisher_oracle import jacobian_fisher_information, schur
 from v2x_msgs_py.core import geometry, model
 from v2x_msgs_py.core.constants import SPEED_OF_LIGHT_MPS
 from v2x_msgs_py.types import Link, SystemConfig
 
 CFG = SystemConfig()
+SIGMA2 = CFG.noise_variance_w
 RNG = np.random.default_rng(20261213)
 
 
@@ -133,3 +137,90 @@ def test_fix_inverts_range_azel_and_rtt_cancels_bias() -> None:
     assert tau_dl - tau_ul == pytest.approx(5e-7, rel=1e-9)
     np.testing.assert_allclose(geometry.position_from_range_azel(r, az, el, CFG.rsu_position, rot), x, atol=1e-12)
     assert r / SPEED_OF_LIGHT_MPS == pytest.approx((tau_dl + tau_ul) / 2, rel=1e-15)
+
+
+# ------------------------------------------------------------------ the Fisher information
+def _random_paths(rng: np.random.Generator, link: Link, n: int) -> tuple[np.ndarray, ...]:
+    tau = rng.uniform(30e-9, 300e-9, size=n)
+    az = rng.uniform(-1.2, 1.2, size=n) if link is Link.UL else np.zeros(n)
+    el = rng.uniform(-1.0, 0.5, size=n) if link is Link.UL else np.zeros(n)
+    g = (rng.normal(size=n) + 1j * rng.normal(size=n)) * 1e-6
+    return tau, az, el, g
+
+
+@pytest.mark.parametrize("link", [Link.UL, Link.DL])
+@pytest.mark.parametrize("n_paths", [1, 2, 3])
+def test_separable_fisher_information_equals_the_jacobian_form(link: Link, n_paths: int) -> None:
+    """model.fisher_information (separable moments) == 2/sigma^2 Re{J^H J} with the explicit
+    Jacobian (the oracle) to 1e-11 of the largest entry, for two array sizes."""
+    rng = np.random.default_rng(n_paths + (10 if link is Link.UL else 0))
+    for cfg in (CFG, SystemConfig(n_z=3, n_x=5, n_subcarriers=64, subcarrier_spacing_hz=120e3)):
+        for _ in range(3):
+            p = _random_paths(rng, link, n_paths)
+            ref = jacobian_fisher_information(*p, cfg, link, SIGMA2)
+            fast = model.fisher_information(*p, cfg, link, SIGMA2)
+            np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-11 * np.max(np.abs(ref)))
+
+
+@pytest.mark.parametrize("link", [Link.UL, Link.DL])
+def test_whitened_jacobian_is_a_factor_of_the_fisher_information(link: Link) -> None:
+    """A^T A = Xi (to 1e-11 of the largest entry) on N_z N_x 2P compressed rows per part."""
+    rng = np.random.default_rng(4)
+    p = _random_paths(rng, link, 3)
+    a = model.whitened_jacobian(*p, CFG, link, SIGMA2)
+    fim = model.fisher_information(*p, CFG, link, SIGMA2)
+    n_ant = CFG.n_z * CFG.n_x if link is Link.UL else 1
+    assert a.shape == (2 * n_ant * 6, fim.shape[0])
+    np.testing.assert_allclose(a.T @ a, fim, rtol=0, atol=1e-11 * np.max(np.abs(fim)))
+
+
+@pytest.mark.parametrize("link", [Link.UL, Link.DL])
+def test_single_path_information_equals_the_schur_complement_of_the_gains(link: Link) -> None:
+    rng = np.random.default_rng(5)
+    n_keep = 3 if link is Link.UL else 1
+    for cfg in (CFG, SystemConfig(n_z=3, n_x=5, n_subcarriers=64, subcarrier_spacing_hz=120e3)):
+        for _ in range(5):
+            tau, az, el, g = _random_paths(rng, link, 1)
+            ref = schur(jacobian_fisher_information(tau, az, el, g, cfg, link, SIGMA2), n_keep)
+            got = model.single_path_information(tau[0], az[0], el[0], g[0], cfg, link, SIGMA2)
+            np.testing.assert_allclose(got, ref, rtol=0, atol=1e-9 * np.max(np.abs(ref)))
+
+
+def test_angle_jacobian_reparametrises_the_fisher_information() -> None:
+    """With G = d(u_x, u_z)/d(az, el) at the own angles it is the default; with G = (1, 0, 1) it
+    is the information of the direction cosines, and the two are related by the chain rule."""
+    rng = np.random.default_rng(9)
+    tau, az, el, g = _random_paths(rng, Link.UL, 3)
+    ref = model.fisher_information(tau, az, el, g, CFG, Link.UL, SIGMA2)
+    own = model.fisher_information(tau, az, el, g, CFG, Link.UL, SIGMA2, angle_jacobian=model.angle_jacobian_at(az, el))
+    np.testing.assert_array_equal(own, ref)
+    native = model.fisher_information(tau, az, el, g, CFG, Link.UL, SIGMA2,
+                                      angle_jacobian=np.tile([1.0, 0.0, 1.0], (3, 1)))
+    grad = model.angle_jacobian_at(az, el)
+    chain = np.eye(15)
+    for i in range(3):
+        chain[5 * i + 1:5 * i + 3, 5 * i + 1:5 * i + 3] = [[grad[i, 0], grad[i, 1]], [0.0, grad[i, 2]]]
+    np.testing.assert_allclose(chain.T @ native @ chain, ref, rtol=0, atol=1e-11 * np.max(np.abs(ref)))
+
+
+def test_fisher_information_rejects_bad_input() -> None:
+    with pytest.raises(ValueError, match="noise_variance_w"):
+        model.fisher_information([1e-7], [0.1], [0.0], [1e-6], CFG, Link.UL, 0.0)
+    with pytest.raises(ValueError, match="gain has shape"):
+        model.fisher_information([1e-7, 2e-7], [0.1, 0.2], [0.0, 0.0], [1e-6], CFG, Link.UL, SIGMA2)
+    with pytest.raises(ValueError, match="angle_jacobian"):
+        model.fisher_information([1e-7], [0.1], [0.0], [1e-6], CFG, Link.UL, SIGMA2, angle_jacobian=np.ones((2, 3)))
+
+
+def test_direction_cosines_are_compared_modulo_their_period() -> None:
+    """u and u + 2 give the same steering vector at lambda/2, so their distance is 0; the mirror
+    -u of an endfire direction u = 0.98 is 0.04 away, not 1.96."""
+    a = model.steering_vector(np.arcsin(0.98), 0.0, CFG)
+    u_alias = 0.98 - 2.0
+    n_x = np.arange(CFG.n_x)
+    alias = np.kron(np.exp(1j * np.pi * u_alias * n_x), np.ones(CFG.n_z))
+    np.testing.assert_allclose(a, alias, atol=1e-12)
+    np.testing.assert_allclose(model.wrap_direction_cosine([0.98 - (-0.98), 2.0, -1.0, 0.3]), [-0.04, 0.0, -1.0, 0.3],
+                               atol=1e-12)
+    # a general spacing: period 2 pi / kd
+    assert float(model.wrap_direction_cosine(1.5, kd_rad=2.0 * np.pi)) == pytest.approx(-0.5)

@@ -1,55 +1,24 @@
-"""EECLB: the fast Fisher information against the shared model, the full chain against a
-central-finite-difference Fisher information of the observation model, LOS vs NLOS order,
-the resolution cell and the singular cases."""
+"""EECLB and nuisance removal: the chain against a central-finite-difference Fisher information of
+the observation model and against the literal Jacobian chain (support.eeclb_oracle), LOS vs NLOS
+order, the resolution cell (direction cosines modulo their period), the joint UL/DL in-cell paths,
+the Schur complement of nearly coincident paths and the singular cases."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from support import synthetic as syn
+from support.eeclb_oracle import eeclb_reference
 from v2x_msgs_py.core import geometry, model
 from v2x_msgs_py.core.constants import SPEED_OF_LIGHT_MPS
 from v2x_msgs_py.types import Link, PathSet, SystemConfig
 from v2x_tracker.core import eeclb as E
-from v2x_tracker.core import synthetic as syn
+from v2x_tracker.core import nuisance as N
 from v2x_tracker.core.fix import rsu_rotation
 from v2x_tracker.errors import TrackerError
 
 CFG = SystemConfig()
 SIGMA2 = CFG.noise_variance_w
-
-
-def _random_paths(rng: np.random.Generator, link: Link, n: int) -> PathSet:
-    tau = rng.uniform(30e-9, 300e-9, size=n)
-    az = rng.uniform(-1.2, 1.2, size=n) if link is Link.UL else np.zeros(n)
-    el = rng.uniform(-1.0, 0.5, size=n) if link is Link.UL else np.zeros(n)
-    g = (rng.normal(size=n) + 1j * rng.normal(size=n)) * 1e-6
-    return PathSet(link, 0, tau, az, el, g)
-
-
-@pytest.mark.parametrize("link", [Link.UL, Link.DL])
-@pytest.mark.parametrize("n_paths", [1, 2, 3])
-def test_separable_fim_equals_shared_model(link: Link, n_paths: int) -> None:
-    rng = np.random.default_rng(n_paths + (10 if link is Link.UL else 0))
-    for _ in range(3):
-        p = _random_paths(rng, link, n_paths)
-        ref = model.fisher_information(p.delay_s, p.azimuth_rad, p.elevation_rad, p.gain, CFG, link, SIGMA2)
-        fast = E.fisher_information(p.delay_s, p.azimuth_rad, p.elevation_rad, p.gain, CFG, link, SIGMA2)
-        np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-11 * np.max(np.abs(ref)))
-
-
-@pytest.mark.parametrize("link", [Link.UL, Link.DL])
-def test_closed_form_los_fim_equals_schur_of_shared_model(link: Link) -> None:
-    rng = np.random.default_rng(5)
-    n_keep = 3 if link is Link.UL else 1
-    for cfg in (CFG, SystemConfig(n_z=3, n_x=5, n_subcarriers=64, subcarrier_spacing_hz=120e3)):
-        for _ in range(5):
-            p = _random_paths(rng, link, 1)
-            ref = model.fisher_information(p.delay_s, p.azimuth_rad, p.elevation_rad, p.gain, cfg, link, SIGMA2)
-            a, b, d = ref[:n_keep, :n_keep], ref[:n_keep, n_keep:], ref[n_keep:, n_keep:]
-            ref_eq = a - b @ np.linalg.inv(d) @ b.T
-            got = E.los_equivalent_fim(p.delay_s[0], p.azimuth_rad[0], p.elevation_rad[0], p.gain[0], cfg, link,
-                                       SIGMA2)
-            np.testing.assert_allclose(got, ref_eq, rtol=0, atol=1e-9 * np.max(np.abs(ref_eq)))
 
 
 def _fd_position_bound(position: np.ndarray, bias_s: float, g_dl: complex, g_ul: complex) -> np.ndarray:
@@ -86,8 +55,8 @@ def test_single_path_eeclb_equals_finite_difference_fisher_bound(position: tuple
     got = E.eeclb(dl, ul, 0, 0, pos, CFG, mode="los")
     ref = _fd_position_bound(pos, bias, complex(dl.gain[0]), complex(ul.gain[0]))
     np.testing.assert_allclose(got, ref, rtol=1e-6, atol=1e-6 * np.max(np.abs(ref)))
-    # and the literal Jacobian chain of SPEC section 5 (model FIM + los_channel_jacobian)
-    np.testing.assert_allclose(got, E.eeclb_reference(dl, ul, 0, 0, pos, CFG), rtol=1e-10,
+    # and the literal Jacobian chain (Jacobian-form FIM + los_channel_jacobian)
+    np.testing.assert_allclose(got, eeclb_reference(dl, ul, 0, 0, pos, CFG), rtol=1e-10,
                                atol=1e-12 * np.max(np.abs(ref)))
 
 
@@ -97,7 +66,7 @@ def test_fast_equals_reference_chain_at_a_predicted_position_off_the_truth() -> 
     pred = pos + np.array([0.4, -0.7, 0.0])
     for mode in ("los", "nlos"):
         got = E.eeclb(dl, ul, 0, 0, pred, CFG, mode=mode)  # type: ignore[arg-type]
-        ref = E.eeclb_reference(dl, ul, 0, 0, pred, CFG, mode=mode)  # type: ignore[arg-type]
+        ref = eeclb_reference(dl, ul, 0, 0, pred, CFG, mode=mode)  # type: ignore[arg-type]
         np.testing.assert_allclose(got, ref, rtol=1e-8, atol=1e-10 * np.max(np.abs(ref)))
 
 
@@ -105,8 +74,8 @@ def test_fast_equals_reference_chain_at_a_predicted_position_off_the_truth() -> 
 def test_nlos_minus_los_is_psd_with_the_ground_bounce_in_the_cell(y_m: float) -> None:
     pos = np.array([1.6, y_m, 1.5])
     dl, ul = syn.path_sets(pos, CFG, extra=[syn.ExtraPath(syn.ground_image(pos), -0.5)])
-    assert E.resolution_cell(ul, 0, CFG).tolist() == [0, 1]
-    assert E.resolution_cell(dl, 0, CFG).tolist() == [0, 1]
+    assert N.resolution_cell(ul, 0, CFG).tolist() == [0, 1]
+    assert N.resolution_cell(dl, 0, CFG).tolist() == [0, 1]
     los = E.eeclb_detail(dl, ul, 0, 0, pos, CFG, mode="los")
     nlos = E.eeclb_detail(dl, ul, 0, 0, pos, CFG, mode="nlos")
     assert los.well_posed and nlos.well_posed and nlos.n_ul_in_cell == 2 and los.n_ul_in_cell == 1
@@ -133,8 +102,8 @@ def test_nlos_equals_los_when_no_path_is_in_the_cell() -> None:
     dl2, ul2 = syn.path_sets(pos, CFG, extra=[syn.ExtraPath(tuple(src), 0.5)])
     ux = np.cos(ul2.elevation_rad) * np.sin(ul2.azimuth_rad)
     assert abs(ux[1] - ux[0]) > 2.0 / CFG.n_x
-    assert E.resolution_cell(ul2, 0, CFG).tolist() == [0]
-    assert E.resolution_cell(dl2, 0, CFG).tolist() == [0, 1]  # the DL sees delay only
+    assert N.resolution_cell(ul2, 0, CFG).tolist() == [0]
+    assert N.resolution_cell(dl2, 0, CFG).tolist() == [0, 1]  # the DL sees delay only
 
 
 @pytest.mark.parametrize(("d_angle_rad", "d_delay_s"), [(1e-4, 1e-11), (1e-5, 1e-12), (3e-6, 3e-13)])
@@ -156,7 +125,7 @@ def test_nlos_schur_complement_is_accurate_for_nearly_coincident_in_cell_paths(
     gain = np.array([3e-6 + 1e-6j, -1e-6 + 2e-6j])
     s2 = CFG.noise_variance_w
     ul = PathSet(Link.UL, 0, tau, az, el, gain)
-    got = E._equivalent_fim(ul, np.array([0, 1]), CFG, s2, 3)
+    got = N.los_information(ul, np.array([0, 1]), CFG, s2)
     jac = model.mu_jacobian(tau, az, el, gain, CFG, Link.UL)
     a = np.vstack([jac.real, jac.imag]) * math.sqrt(2.0 / s2)
     u, _, _ = np.linalg.svd(a[:, 3:], full_matrices=False)
@@ -165,8 +134,8 @@ def test_nlos_schur_complement_is_accurate_for_nearly_coincident_in_cell_paths(
     assert np.max(np.abs(got - ref)) <= 1e-10 * np.max(np.abs(ref))
     lam_got, lam_ref = np.linalg.eigvalsh(got), np.linalg.eigvalsh(ref)
     assert lam_got[0] == pytest.approx(lam_ref[0], rel=1e-4) and lam_ref[0] > 0.0
-    fim = E.fisher_information(tau, az, el, gain, CFG, Link.UL, s2)
-    assert E._scaled_condition(fim[3:, 3:]) > E.NUISANCE_CONDITION_MAX  # the hard case indeed
+    fim = model.fisher_information(tau, az, el, gain, CFG, Link.UL, s2)
+    assert N.scaled_condition(fim[3:, 3:]) > N.NUISANCE_CONDITION_MAX  # the hard case indeed
 
 
 def test_nlos_with_in_cell_paths_on_one_link_only() -> None:
@@ -177,7 +146,7 @@ def test_nlos_with_in_cell_paths_on_one_link_only() -> None:
     for d, u, n in ((dl, ul_los, (2, 1)), (dl_los, ul, (1, 2))):
         res = E.eeclb_detail(d, u, 0, 0, pos, CFG, mode="nlos")
         assert (res.n_dl_in_cell, res.n_ul_in_cell) == n and res.well_posed
-        ref = E.eeclb_reference(d, u, 0, 0, pos, CFG, mode="nlos")
+        ref = eeclb_reference(d, u, 0, 0, pos, CFG, mode="nlos")
         np.testing.assert_allclose(res.covariance_m2, ref, rtol=1e-8, atol=1e-10 * np.max(np.abs(ref)))
 
 

@@ -11,11 +11,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from support import synthetic as syn
+from support.eeclb_oracle import eeclb_reference
 from v2x_msgs_py.core import geometry
 from v2x_msgs_py.types import Link, PathSet, SystemConfig
 from v2x_tracker.core import eeclb as E
 from v2x_tracker.core import kalman
-from v2x_tracker.core import synthetic as syn
 from v2x_tracker.core.fix import rsu_rotation
 from v2x_tracker.core.tracker import Tracker, TrackerParams
 
@@ -131,7 +132,7 @@ def test_information_route_is_the_inverse_of_r_when_well_conditioned(mode: str) 
         res = E.eeclb_detail(dl, ul, 0, 0, pred, CFG, mode=mode)  # type: ignore[arg-type]
         assert res.well_posed and not res.information_form
         y, y3 = E.position_information(res.channel_fim, pred, CFG)
-        ref = E.eeclb_reference(dl, ul, 0, 0, pred, CFG, mode=mode)  # type: ignore[arg-type]
+        ref = eeclb_reference(dl, ul, 0, 0, pred, CFG, mode=mode)  # type: ignore[arg-type]
         # whitened: L^T Y L = I for R = L L^T (scale-free, unlike Y R = I)
         ell = np.linalg.cholesky(ref)
         np.testing.assert_allclose(ell.T @ y @ ell, np.eye(2), atol=1e-8)
@@ -139,25 +140,6 @@ def test_information_route_is_the_inverse_of_r_when_well_conditioned(mode: str) 
         np.testing.assert_allclose(ell.T @ res.information_m2inv @ ell, np.eye(2), atol=1e-10)
         ell3 = np.linalg.cholesky(res.fix_covariance_m2)
         np.testing.assert_allclose(ell3.T @ y3 @ ell3, np.eye(3), atol=1e-8)
-
-
-def test_angle_jacobian_reparametrises_the_fim() -> None:
-    """fisher_information with G = d(u_x, u_z)/d(az, el) at the own angles is the default; with
-    G = identity it is the FIM in (u_x, u_z), and the two are related by the chain rule."""
-    rng = np.random.default_rng(9)
-    tau = rng.uniform(50e-9, 200e-9, 3)
-    az, el = rng.uniform(-1.2, 1.2, 3), rng.uniform(-0.8, 0.3, 3)
-    g = (rng.normal(size=3) + 1j * rng.normal(size=3)) * 1e-6
-    sigma2 = CFG.noise_variance_w
-    ref = E.fisher_information(tau, az, el, g, CFG, Link.UL, sigma2)
-    own = E.fisher_information(tau, az, el, g, CFG, Link.UL, sigma2, angle_jacobian=E.angle_jacobian_at(az, el))
-    np.testing.assert_array_equal(own, ref)
-    native = E.fisher_information(tau, az, el, g, CFG, Link.UL, sigma2, angle_jacobian=np.tile([1.0, 0.0, 1.0], (3, 1)))
-    grad = E.angle_jacobian_at(az, el)
-    chain = np.eye(15)
-    for i in range(3):
-        chain[5 * i + 1:5 * i + 3, 5 * i + 1:5 * i + 3] = [[grad[i, 0], grad[i, 1]], [0.0, grad[i, 2]]]
-    np.testing.assert_allclose(chain.T @ native @ chain, ref, rtol=0, atol=1e-11 * np.max(np.abs(ref)))
 
 
 def test_boundary_azimuth_evaluates_the_angular_information_at_the_prediction() -> None:

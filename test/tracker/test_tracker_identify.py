@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy.stats import chi2
+from support import synthetic as syn
 from v2x_msgs_py.core import geometry
 from v2x_msgs_py.types import Link, PathSet, SystemConfig
-from v2x_tracker.core import synthetic as syn
 from v2x_tracker.core.fix import rsu_rotation
 from v2x_tracker.core.identify import DEFAULT_GATE_FLOOR_STD, gate_distances, identify_los
 from v2x_tracker.core.tracker import Tracker, TrackerParams

@@ -14,10 +14,10 @@ import math
 import numpy as np
 import pytest
 from scipy.stats import chi2
+from support import synthetic as syn
 from v2x_msgs_py.types import Link, PathSet, SystemConfig
 from v2x_tracker.core import eeclb as E
 from v2x_tracker.core import initiation as I
-from v2x_tracker.core import synthetic as syn
 from v2x_tracker.core.tracker import Tracker, TrackerParams, TrackStep
 from v2x_tracker.errors import TrackerError
 

@@ -16,9 +16,9 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import PointCloud2, PointField
+from support import synthetic as syn
 from v2x_msgs_py.conversions import diagnostics_from_ros, fix_from_ros, paths_to_ros, stamp_from_ros, track_from_ros
 from v2x_msgs_py.types import SystemConfig
-from v2x_tracker.core import synthetic as syn
 from v2x_tracker.errors import TrackerError
 from v2x_tracker.node import TrackerNode
 

@@ -7,10 +7,10 @@ import sys
 
 import numpy as np
 import pytest
+from support import synthetic as syn
 from v2x_msgs_py.types import Link, PathSet, SystemConfig
 from v2x_tracker.core import eeclb as E
 from v2x_tracker.core import kalman
-from v2x_tracker.core import synthetic as syn
 from v2x_tracker.core.tracker import Tracker, TrackerParams
 from v2x_tracker.errors import StampError, TrackerError
 
@@ -212,7 +212,7 @@ def test_first_fix_prior_and_predict_to() -> None:
 
 def test_core_imports_no_ros() -> None:
     code = (
-        "import sys; import v2x_tracker.core.tracker, v2x_tracker.core.synthetic; "
+        "import sys; import v2x_tracker.core.tracker, v2x_tracker.core.pcrb; "
         "bad = [m for m in sys.modules if m.startswith(('rclpy', 'sensor_msgs', 'nav_msgs', 'geometry_msgs'))]; "
         "assert not bad, bad"
     )

@@ -25,6 +25,7 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
+import math
 from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -32,13 +33,16 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+from v2x_channel_sim.core.antenna import gain_lin
+from v2x_channel_sim.core.raytrace import RayPath, scene_faces, trace
 from v2x_channel_sim.core.scene import Scene
 from v2x_channel_sim.core.simulate import RunSimulator
 from v2x_estimator.core.estimator import ChannelEstimator, EstimatorParams
 from v2x_estimator.core.warm import SequentialEstimator
 from v2x_msgs_py.core.constants import SPEED_OF_LIGHT_MPS
-from v2x_msgs_py.core.geometry import rtt_range_m
+from v2x_msgs_py.core.geometry import azel_from_local, rotation_matrix, rtt_range_m
 from v2x_msgs_py.types import Link, PathSet, SystemConfig
+from v2x_tracker.core import pcrb as bounds
 from v2x_tracker.core.tracker import Tracker, TrackerParams
 
 from ..errors import StudyError
@@ -80,6 +84,67 @@ def prior_for_run(initial_state: npt.ArrayLike, run_seed: int) -> tuple[FloatArr
     chol = np.linalg.cholesky(PRIOR_COVARIANCE)
     mean = np.asarray(initial_state, dtype=np.float64) + chol @ rng.standard_normal(4)
     return mean, PRIOR_COVARIANCE.copy()
+
+
+# --------------------------------------------------------------------------- bounds
+#: The PCRB variants drawn and tabulated (v2x_tracker.core.pcrb): LoS only, every path with its
+#: parameters following from the position through the scene, every other path a free nuisance.
+BOUND_VARIANTS: tuple[str, ...] = bounds.BOUND_VARIANTS
+
+
+def bound_paths(scene: Scene, ray_paths: list[RayPath], *, cru_heading_rad: float = math.pi / 2
+                ) -> tuple[tuple[bounds.PathGeometry, ...], npt.NDArray[np.complex128]]:
+    """(geometry, gain [P]) of ray-traced paths (RSU -> CRU, v2x_channel_sim.core.raytrace.trace)
+    for v2x_tracker.core.pcrb.position_information: each path's image map from its faces (in
+    propagation order from the CRU, the reverse of the tracer's) and its complex gain as the
+    simulator forms it, rho = sqrt(P_T / S) g sqrt(G_RSU G_CRU) (the same on both links; the RSU
+    pattern at the departure direction in the array frame, the CRU pattern at the arrival
+    direction in the CRU frame, heading ``cru_heading_rad`` from map x)."""
+    faces = scene_faces(scene)
+    geometry = tuple(bounds.PathGeometry.from_reflections(faces.normal[list(p.faces[::-1])],
+                                                           faces.offset[list(p.faces[::-1])])
+                     if p.faces else bounds.PathGeometry.los() for p in ray_paths)
+    dep = np.array([p.departure_dir for p in ray_paths])
+    arr = np.array([p.arrival_dir for p in ray_paths])
+    az, el = azel_from_local(dep @ scene.rotation)
+    az_c, el_c = azel_from_local(arr @ rotation_matrix(0.0, 0.0, cru_heading_rad - math.pi / 2))
+    g = np.array([p.gain for p in ray_paths], dtype=np.complex128)
+    rho = math.sqrt(scene.system.tx_power_per_subcarrier_w) * g * np.sqrt(
+        gain_lin(scene.rsu_pattern, az, el) * gain_lin(scene.cru_pattern, az_c, el_c))
+    return geometry, rho
+
+
+def position_bound_information(scene: Scene, position_m: npt.ArrayLike, *, variant: str = "scene",
+                               ray_paths: list[RayPath] | None = None, max_order: int = 2,
+                               cru_heading_rad: float = math.pi / 2, height_known: bool = True) -> FloatArray:
+    """Y [2, 2] [1/m^2]: the position information of both links at one CRU position from the
+    scene's ray-traced paths (traced here unless given), v2x_tracker.core.pcrb.position_information
+    with ``variant`` ``los`` | ``scene`` | ``free``. Raises StudyError where there is no LoS."""
+    paths = trace(scene, scene.rsu_position, position_m, max_order=max_order) if ray_paths is None else ray_paths
+    if not paths or paths[0].faces:
+        raise StudyError(f"no line of sight at {np.asarray(position_m).tolist()}: the bounds need the LoS path")
+    geometry, rho = bound_paths(scene, paths, cru_heading_rad=cru_heading_rad)
+    return bounds.position_information(position_m, geometry, rho, rho, scene.system,
+                                       variant=variant, height_known=height_known)  # type: ignore[arg-type]
+
+
+def lane_pcrb(scene: Scene, traced: list[list[RayPath]], *, variant: str, sigma_a_mps2: float = 0.1,
+              predict_step_s: float = 0.01, prior_covariance: npt.ArrayLike | None = None) -> FloatArray:
+    """sqrt(trace) of the position block of the PCRB [K] [m] along the scene's trajectory (the
+    study's prior covariance P_0 at the first exchange; v2x_tracker.core.pcrb.pcrb); exchanges
+    without a LoS path add no information."""
+    traj = scene.build_trajectory()
+    info = np.zeros((traj.n_exchanges, 2, 2))
+    for k in range(traj.n_exchanges):
+        v = traj.velocity_mps(k)
+        heading = math.atan2(v[1], v[0]) if math.hypot(v[0], v[1]) > 0 else math.pi / 2
+        if traced[k] and not traced[k][0].faces:
+            info[k] = position_bound_information(scene, traj.position_m(k), variant=variant, ray_paths=traced[k],
+                                                 cru_heading_rad=heading)
+    p0 = PRIOR_COVARIANCE if prior_covariance is None else np.asarray(prior_covariance, dtype=np.float64)
+    stamps = np.array([traj.stamp_offset_ns(k) for k in range(traj.n_exchanges)], dtype=np.int64)
+    p = bounds.pcrb(info, stamps, p0, sigma_a_mps2=sigma_a_mps2, predict_step_s=predict_step_s)
+    return np.sqrt(np.trace(p[:, :2, :2], axis1=1, axis2=2))
 
 
 # --------------------------------------------------------------------------- pass 1 data

@@ -15,9 +15,35 @@ Xi = 2 / sigma^2 Re{J^H J}, with sigma^2 the per-entry noise variance [W].
 
 Flattening: the model functions return [N_z, N_x, S] arrays; Jacobian rows follow the C
 order of that array (the FIM does not depend on the row order).
+
+The Fisher information (:func:`fisher_information`) is the one every package uses (the EECLB,
+the posterior CRB and the bound maps of v2x_tracker, the estimator's benchmark). It is built
+from separable moments instead of the [N_z N_x S, n P] Jacobian: every Jacobian column of path
+i is atom_i (x) (c0 + c_z n_z + c_x n_x + c_k k) with complex coefficients C_i (d/dtau:
+c_k = -j 2 pi df rho; d/daz: c_x = j k0 d_x cos(el) cos(az) rho; d/del:
+c_x = -j k0 d_x sin(el) sin(az) rho, c_z = j k0 d_z cos(el) rho; gains: c0 = 1, j), and the
+atoms factorise over (n_z, n_x, k), so
+
+    [J^H J]_(i a),(j b) = sum_pq conj(C_i[a, p]) G_ij[p, q] C_j[b, q],
+    G_ij[p, q] = prod over axes of sum_n n^(o_axis(p, q)) conj(atom_i[n]) atom_j[n],
+
+with o_axis(p, q) in {0, 1, 2} the power of that axis' index in v_p v_q, v = [1, n_z, n_x, k].
+Cost O(P^2 (N_z + N_x + S)). The Jacobian form Xi = 2 / sigma^2 Re{J^H J} with J =
+:func:`mu_jacobian` is the test oracle (test/support/fisher_oracle.py). Where a Schur complement
+of that information is ill-conditioned, :func:`whitened_jacobian` gives a factor A with
+A^T A = Xi on N_z N_x 2P rows (the subcarrier factors compressed onto an orthonormal basis), so
+that the complement can be taken from a QR factorisation without squaring the condition number.
+
+Direction cosines are periodic: the phase step pi u per element (d = lambda / 2) makes u and
+u + 2 the same steering vector. Distances between direction cosines are therefore taken modulo
+that period (:func:`wrap_direction_cosine`); near endfire a direction u and its mirror -u are
+2 - 2 |u| apart, not 2 |u| (:func:`mirror_alias_threshold`).
 """
 
 from __future__ import annotations
+
+import math
+from functools import lru_cache
 
 import numpy as np
 import numpy.typing as npt
@@ -45,15 +71,16 @@ def mirror_alias_threshold(n_elements: int, kd_rad: float = np.pi) -> float:
     return float(thr) if thr < 1.0 else float("inf")
 
 
+def wrap_direction_cosine(difference: npt.ArrayLike, kd_rad: float = np.pi) -> npt.NDArray[np.float64]:
+    """A difference of direction cosines reduced to [-P/2, P/2) modulo the grating period
+    P = 2 pi / kd (2 at lambda/2): the distance the array sees between two directions."""
+    period = 2.0 * np.pi / kd_rad
+    d = np.asarray(difference, dtype=np.float64)
+    return np.asarray((d + 0.5 * period) % period - 0.5 * period)
+
+
 def params_per_path(link: Link) -> int:
     return len(PARAMS_UL) if Link(link) is Link.UL else len(PARAMS_DL)
-
-
-def array_shape(cfg: SystemConfig, link: Link) -> tuple[int, int, int]:
-    """Observation shape [N_z, N_x, S] of a link."""
-    if Link(link) is Link.UL:
-        return (cfg.n_z, cfg.n_x, cfg.n_subcarriers)
-    return (1, 1, cfg.n_subcarriers)
 
 
 def steering_x(azimuth_rad: npt.ArrayLike, elevation_rad: npt.ArrayLike, cfg: SystemConfig) -> ComplexArray:
@@ -160,6 +187,123 @@ def mu_jacobian(
     return stacked.reshape(n_paths * len(cols), -1).T
 
 
+# Power of (n_z, n_x, k) in v_p v_q for v = [1, n_z, n_x, k] (module docstring).
+_AXIS_OF_V = np.array([-1, 0, 1, 2])
+_ORDER = np.zeros((3, 4, 4), dtype=np.int64)
+for _p in range(4):
+    for _q in range(4):
+        for _ax in range(3):
+            _ORDER[_ax, _p, _q] = int(_AXIS_OF_V[_p] == _ax) + int(_AXIS_OF_V[_q] == _ax)
+
+
+@lru_cache(maxsize=64)
+def _powers(n_len: int) -> FloatArray:
+    """[n^0, n^1, n^2] for n = 0..N-1 [N, 3] and their sums [3] (read-only, cached)."""
+    n = np.arange(n_len, dtype=np.float64)
+    out = np.stack([np.ones_like(n), n, n * n], axis=1)
+    out.setflags(write=False)
+    return out
+
+
+@lru_cache(maxsize=64)
+def _index_sums(n_len: int) -> FloatArray:
+    out = _powers(n_len).sum(axis=0)
+    out.setflags(write=False)
+    return out
+
+
+@lru_cache(maxsize=16)
+def _pair_indices(n_paths: int) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.intp]]:
+    """Upper-triangle (rows, columns) index arrays (cached)."""
+    iu, ju = np.triu_indices(n_paths, 1)
+    return iu, ju
+
+
+def _axis_moments(phase: FloatArray, n_len: int) -> ComplexArray:
+    """M[i, j, o] = sum_n n^o conj(f_i[n]) f_j[n], o = 0, 1, 2, for the axis factors
+    f_i[n] = exp(j phase_i n) (steering vectors, delay response). conj(f_i) f_j =
+    exp(j (phase_j - phase_i) n): the diagonal is the plain index sums, and only the upper
+    triangle needs exponentials (the lower one is its conjugate)."""
+    n_paths = phase.shape[0]
+    out = np.empty((n_paths, n_paths, 3), dtype=np.complex128)
+    diag = np.arange(n_paths)
+    out[diag, diag, :] = _index_sums(n_len)
+    if n_paths > 1:
+        iu, ju = _pair_indices(n_paths)
+        m = np.exp(1j * np.outer(phase[ju] - phase[iu], np.arange(n_len, dtype=np.float64))) @ _powers(n_len)
+        out[iu, ju, :] = m
+        out[ju, iu, :] = m.conj()
+    return out
+
+
+def _single_element_moments(n_paths: int) -> ComplexArray:
+    """The z and x moments of the DL, which has no array (one element, index 0): 1 for the
+    power 0, 0 otherwise, for every pair (= _axis_moments(zeros(P), 1))."""
+    out = np.zeros((n_paths, n_paths, 3), dtype=np.complex128)
+    out[:, :, 0] = 1.0
+    return out
+
+
+def angle_jacobian_at(azimuth_rad: npt.ArrayLike, elevation_rad: npt.ArrayLike) -> FloatArray:
+    """G [P, 3] = (d u_x / d az, d u_x / d el, d u_z / d el) = (cos el cos az, -sin el sin az,
+    cos el) per path: the Jacobian of the direction cosines u_x = cos(el) sin(az),
+    u_z = sin(el) with respect to the angles (d u_z / d az = 0)."""
+    az = np.atleast_1d(np.asarray(azimuth_rad, dtype=np.float64))
+    el = np.atleast_1d(np.asarray(elevation_rad, dtype=np.float64))
+    return np.stack([np.cos(el) * np.cos(az), -np.sin(el) * np.sin(az), np.cos(el)], axis=1)
+
+
+def _coefficients(
+    delay_s: FloatArray, azimuth_rad: FloatArray, elevation_rad: FloatArray, gain: ComplexArray, cfg: SystemConfig,
+    link: Link, angle_jacobian: FloatArray | None,
+) -> ComplexArray:
+    """C [P, n, 4]: Jacobian columns as atom (x) (C . [1, n_z, n_x, k]) (module docstring).
+
+    The angle columns are k0 d_x (d u_x / d theta) n_x + k0 d_z (d u_z / d theta) n_z with the
+    factors G = ``angle_jacobian`` [P, 3] (:func:`angle_jacobian_at` of the paths' own angles
+    when None)."""
+    n_paths = delay_s.shape[0]
+    d_tau = -2j * np.pi * cfg.subcarrier_spacing_hz * gain
+    if link is Link.DL:
+        c = np.zeros((n_paths, 3, 4), dtype=np.complex128)
+        c[:, 0, 3] = d_tau
+        c[:, 1, 0] = 1.0
+        c[:, 2, 0] = 1j
+        return c
+    k0 = 2.0 * np.pi / cfg.wavelength_m
+    g = angle_jacobian_at(azimuth_rad, elevation_rad) if angle_jacobian is None else angle_jacobian
+    c = np.zeros((n_paths, 5, 4), dtype=np.complex128)
+    c[:, 0, 3] = d_tau
+    c[:, 1, 2] = 1j * k0 * cfg.d_x_m * g[:, 0] * gain
+    c[:, 2, 1] = 1j * k0 * cfg.d_z_m * g[:, 2] * gain
+    c[:, 2, 2] = 1j * k0 * cfg.d_x_m * g[:, 1] * gain
+    c[:, 3, 0] = 1.0
+    c[:, 4, 0] = 1j
+    return c
+
+
+def _path_arrays(
+    delay_s: npt.ArrayLike, azimuth_rad: npt.ArrayLike, elevation_rad: npt.ArrayLike, gain: npt.ArrayLike,
+    link: Link, noise_variance_w: float, angle_jacobian: npt.ArrayLike | None,
+) -> tuple[FloatArray, FloatArray, FloatArray, ComplexArray, Link, FloatArray | None]:
+    if not (noise_variance_w > 0 and math.isfinite(noise_variance_w)):
+        raise ValueError(f"noise_variance_w={noise_variance_w!r} must be positive and finite")
+    link = Link(link)
+    tau = np.atleast_1d(np.asarray(delay_s, dtype=np.float64))
+    n = tau.shape[0]
+    az = np.broadcast_to(np.atleast_1d(np.asarray(azimuth_rad, dtype=np.float64)), (n,))
+    el = np.broadcast_to(np.atleast_1d(np.asarray(elevation_rad, dtype=np.float64)), (n,))
+    g = np.atleast_1d(np.asarray(gain, dtype=np.complex128))
+    if g.shape != (n,):
+        raise ValueError(f"gain has shape {g.shape}, expected ({n},) like delay_s")
+    grad: FloatArray | None = None
+    if angle_jacobian is not None and link is Link.UL:
+        grad = np.asarray(angle_jacobian, dtype=np.float64)
+        if grad.shape != (n, 3) or not np.all(np.isfinite(grad)):
+            raise ValueError(f"angle_jacobian has shape {grad.shape} or non-finite values, expected [{n}, 3] finite")
+    return tau, az, el, g, link, grad
+
+
 def fisher_information(
     delay_s: npt.ArrayLike,
     azimuth_rad: npt.ArrayLike,
@@ -168,13 +312,114 @@ def fisher_information(
     cfg: SystemConfig,
     link: Link,
     noise_variance_w: float,
+    *,
+    angle_jacobian: npt.ArrayLike | None = None,
 ) -> FloatArray:
-    """Xi(xi) = 2 / sigma^2 Re{J^H J} [n P, n P] (paper eq. FIM_compute)."""
-    if not noise_variance_w > 0:
-        raise ValueError(f"noise_variance_w={noise_variance_w!r} must be positive")
-    jac = mu_jacobian(delay_s, azimuth_rad, elevation_rad, gain, cfg, link)
-    fim = (2.0 / noise_variance_w) * np.real(jac.conj().T @ jac)
-    return 0.5 * (fim + fim.T)  # exactly symmetric (the product is only up to rounding)
+    """Xi(xi) = 2 / sigma^2 Re{J^H J} [n P, n P] (paper Sec. III-B: the FIM of the per-link
+    observation), parameters per path (tau, az, el, Re rho, Im rho) on the UL and
+    (tau, Re rho, Im rho) on the DL, by separable moments (module docstring).
+
+    angle_jacobian [P, 3] (UL only): the factors (d u_x/d az, d u_x/d el, d u_z/d el) of the
+    angle columns (:func:`angle_jacobian_at`). None: at the paths' own angles (the (az, el)
+    parametrisation). A row (1, 0, 1) makes that path's two angle parameters the direction
+    cosines (u_x, u_z) themselves, whose information does not degenerate at endfire; a row at
+    other angles evaluates d u / d(az, el) there. The atoms (the phases) always use the paths'
+    own angles.
+    """
+    tau, az, el, g, link, grad = _path_arrays(delay_s, azimuth_rad, elevation_rad, gain, link, noise_variance_w,
+                                              angle_jacobian)
+    mk = _axis_moments(-2.0 * np.pi * cfg.subcarrier_spacing_hz * tau, cfg.n_subcarriers)
+    if link is Link.DL:
+        mz = mx = _single_element_moments(tau.shape[0])
+    else:
+        k0 = 2.0 * np.pi / cfg.wavelength_m
+        mz = _axis_moments(k0 * cfg.d_z_m * np.sin(el), cfg.n_z)
+        mx = _axis_moments(k0 * cfg.d_x_m * np.cos(el) * np.sin(az), cfg.n_x)
+    gram = mz[:, :, _ORDER[0]] * mx[:, :, _ORDER[1]] * mk[:, :, _ORDER[2]]  # [P, P, 4, 4]
+    c = _coefficients(tau, az, el, g, cfg, link, grad)
+    jhj = np.einsum("iap,ijpq,jbq->iajb", c.conj(), gram, c)
+    size = tau.shape[0] * c.shape[1]
+    fim = (2.0 / noise_variance_w) * np.real(jhj).reshape(size, size)
+    return np.asarray(0.5 * (fim + fim.T))
+
+
+def whitened_jacobian(
+    delay_s: npt.ArrayLike,
+    azimuth_rad: npt.ArrayLike,
+    elevation_rad: npt.ArrayLike,
+    gain: npt.ArrayLike,
+    cfg: SystemConfig,
+    link: Link,
+    noise_variance_w: float,
+    *,
+    angle_jacobian: npt.ArrayLike | None = None,
+) -> FloatArray:
+    """A [2 N_z N_x m, n P] real, m <= 2P, with A^T A = :func:`fisher_information` (same
+    parameters and order): the whitened Jacobian sqrt(2 / sigma^2) [Re J; Im J] compressed along
+    the subcarriers. Every column's subcarrier factor is d_i or d_i * k for some path i, so with
+    Q_k an orthonormal basis of those 2P vectors (Householder QR of [d, d * k], exact to rounding
+    however close the delays are) J = (I (x) Q_k) (I (x) Q_k^H) J, and the compressed rows carry
+    the whole information. For Schur complements that the FIM would take with an ill-conditioned
+    pivot: a QR factorisation of A (nuisance columns first) gives them without squaring the
+    condition number."""
+    tau, az, el, g, link, grad = _path_arrays(delay_s, azimuth_rad, elevation_rad, gain, link, noise_variance_w,
+                                              angle_jacobian)
+    n_paths = tau.shape[0]
+    a_z, a_x, d = path_factors(tau, az, el, cfg, link)  # [P, Z], [P, X], [P, S]
+    n_z, n_x = a_z.shape[1], a_x.shape[1]
+    k = np.arange(cfg.n_subcarriers, dtype=np.float64)
+    q_k = np.linalg.qr(np.concatenate([d, d * k], axis=0).T, mode="reduced")[0]  # [S, m]
+    dq = d @ q_k.conj()  # [P, m]: Q_k^H d_i
+    dkq = (d * k) @ q_k.conj()  # [P, m]: Q_k^H (d_i * k)
+    zz = a_z * np.arange(n_z)
+    xx = a_x * np.arange(n_x)
+
+    def kron3(fz: ComplexArray, fx: ComplexArray, fk: ComplexArray) -> ComplexArray:
+        return (fz[:, :, None, None] * fx[:, None, :, None] * fk[:, None, None, :]).reshape(n_paths, -1)
+
+    # Compressed atoms of the four terms [1, n_z, n_x, k] per path: [P, 4, N_z N_x m].
+    basis = np.stack([kron3(a_z, a_x, dq), kron3(zz, a_x, dq), kron3(a_z, xx, dq), kron3(a_z, a_x, dkq)], axis=1)
+    c = _coefficients(tau, az, el, g, cfg, link, grad)  # [P, n, 4]
+    cols = np.einsum("iap,ipr->iar", c, basis).reshape(n_paths * c.shape[1], -1)  # [P n, rows]
+    return np.asarray(math.sqrt(2.0 / noise_variance_w) * np.concatenate([cols.real, cols.imag], axis=1).T)
+
+
+def single_path_information(
+    delay_s: float, azimuth_rad: float, elevation_rad: float, gain: complex, cfg: SystemConfig, link: Link,
+    noise_variance_w: float,
+) -> FloatArray:
+    """Equivalent FIM of one path's (tau, az, el) on the UL [3, 3], of tau on the DL [1, 1],
+    with the complex gain removed by Schur complement, in closed form.
+
+    Derivation: the gain columns span the complex multiples of the atom, so the Schur
+    complement is 2/sigma^2 Re{J_t^H (I - a a^H / N) J_t}. Every column of J_t is
+    atom (x) j rho L(n_z, n_x, k) with L real and linear (L_tau = -2 pi df k,
+    L_az = k0 d_x cos(el) cos(az) n_x, L_el = -k0 d_x sin(el) sin(az) n_x + k0 d_z cos(el) n_z),
+    and |atom| = 1, so the complement is (2 N |rho|^2 / sigma^2) Cov(L_a, L_b) over the uniform
+    grid of N = N_z N_x S entries, where the indices are independent with
+    Var(n) = (N_axis^2 - 1) / 12: the delay is decoupled from the angles.
+    """
+    if not (noise_variance_w > 0 and math.isfinite(noise_variance_w)):
+        raise ValueError(f"noise_variance_w={noise_variance_w!r} must be positive and finite")
+    s = cfg.n_subcarriers
+    w0 = 2.0 * math.pi * cfg.subcarrier_spacing_hz
+    var_k = (s * s - 1) / 12.0
+    power = float(abs(complex(gain))) ** 2
+    if Link(link) is Link.DL:
+        return np.array([[(2.0 * s * power / noise_variance_w) * w0 * w0 * var_k]])
+    nz, nx = cfg.n_z, cfg.n_x
+    scale = 2.0 * nz * nx * s * power / noise_variance_w
+    var_x = (nx * nx - 1) / 12.0
+    var_z = (nz * nz - 1) / 12.0
+    k0 = 2.0 * math.pi / cfg.wavelength_m
+    ce, se = math.cos(elevation_rad), math.sin(elevation_rad)
+    ca, sa = math.cos(azimuth_rad), math.sin(azimuth_rad)
+    alpha = k0 * cfg.d_x_m * ce * ca
+    beta = -k0 * cfg.d_x_m * se * sa
+    gamma = k0 * cfg.d_z_m * ce
+    j_aa, j_ae, j_ee = scale * alpha * alpha * var_x, scale * alpha * beta * var_x, \
+        scale * (beta * beta * var_x + gamma * gamma * var_z)
+    return np.array([[scale * w0 * w0 * var_k, 0.0, 0.0], [0.0, j_aa, j_ae], [0.0, j_ae, j_ee]])
 
 
 def crb(
@@ -186,6 +431,6 @@ def crb(
     link: Link,
     noise_variance_w: float,
 ) -> FloatArray:
-    """Cramer-Rao bound Xi^{-1} [n P, n P] (paper eq. FIMCRB)."""
+    """Cramer-Rao bound Xi^{-1} [n P, n P] of all path parameters (gains included)."""
     fim = fisher_information(delay_s, azimuth_rad, elevation_rad, gain, cfg, link, noise_variance_w)
     return np.asarray(np.linalg.inv(fim), dtype=np.float64)

@@ -1,8 +1,9 @@
-"""Path sets built from geometry, for tests and benchmarks (no channel estimation).
+"""Path sets built from geometry, for tests and benchmarks (no channel estimation; a test
+fixture, not part of the installed package).
 
 The LoS path of each link has the parameters of geometry.los_channel_parameters and the
-free-space gain rho = sqrt(P_T / S) lambda / (4 pi L) exp(-j 2 pi f_c L / c) (SPEC section 3,
-isotropic elements). Extra paths are given by a point (an image source or a scatterer) seen
+free-space gain rho = sqrt(P_T / S) lambda / (4 pi L) exp(-j 2 pi f_c L / c) (docs/conventions.md,
+"Propagation and signals"; isotropic elements). Extra paths are given by a point (an image source or a scatterer) seen
 from the RSU: the path length is |x_RSU - image| (+ extra_length), the UL angles are those of
 the image, the gain is ``amplitude`` times the free-space gain of that length.
 """
@@ -17,8 +18,7 @@ import numpy.typing as npt
 from v2x_msgs_py.core import geometry
 from v2x_msgs_py.core.constants import SPEED_OF_LIGHT_MPS
 from v2x_msgs_py.types import Link, PathSet, SystemConfig
-
-from .fix import rsu_rotation
+from v2x_tracker.core.fix import rsu_rotation
 
 FloatArray = npt.NDArray[np.float64]
 

@@ -1,0 +1,182 @@
+"""Nuisance removal: which paths are nuisance, and the equivalent Fisher information of what is
+kept (docs/conventions.md, "Position fix, EECLB and gating").
+
+The Fisher information of the observation model is v2x_msgs_py.core.model.fisher_information
+(one for every package). This module takes Schur complements of it:
+
+    J_keep = A - B D^-1 B^T   for   Xi = [[A, B], [B^T, D]]   (kept parameters first),
+
+the information left for the kept parameters when the others are unknown (nuisance).
+
+Numerics (:func:`schur_complement`). Forming Xi squares the condition number of the Jacobian, so a
+complement taken from Xi loses about log10 cond(D) digits: with two nuisance paths that nearly
+coincide (a ground bounce at the endfire lane end, cond(D) > 1e12) it came out wrong by up to
+50 % or indefinite. When the diagonally scaled nuisance block has a condition number above
+NUISANCE_CONDITION_MAX (1e8; below it the FIM route is accurate to 1e-8, measured on the lane)
+the complement is taken from a QR factorisation of a factor A of Xi (A^T A = Xi,
+v2x_msgs_py.core.model.whitened_jacobian), nuisance columns first: with A = Q R the complement
+is exactly R_kk^T R_kk (R_kk the trailing block), PSD by construction and accurate to about
+1e-6 where the FIM route was off by 50 % (both against a 60-digit evaluation).
+
+The LoS resolution cell (:func:`resolution_cell`). An estimated path j of the same link lies in
+the cell of the LoS path 0 when |tau_j - tau_0| < 1 / W (W = S df) and, on the UL, it is not
+resolvable in angle by the array: with the normalised direction cosines
+u_x = (2 d_x / lambda) cos(el) sin(az) and u_z = (2 d_z / lambda) sin(el),
+|u_x,j - u_x,0|_2 < 2 / N_x AND |u_z,j - u_z,0|_2 < 2 / N_z, where |.|_2 is the distance modulo
+the grating period 2 (v2x_msgs_py.core.model.wrap_direction_cosine): near endfire a mirror
+component at -u_x is 2 - 2 |u_x| from u_x, an alias the array cannot resolve, not 2 |u_x| (half
+the null-to-null beam width, the Rayleigh resolution in u-space, per axis). The DL has no array:
+the delay condition alone.
+
+The DL's in-cell paths from the UL (:func:`joint_dl_paths`). Both links see the same physical
+paths; their delays differ by twice the clock bias (tau_DL = L/c + b, tau_UL = L/c - b), so the
+DL delay of a path j is tau_DL,LoS + (tau_UL,j - tau_UL,LoS). The single DL antenna resolves
+less than the array (the ground bounce merges with the LoS in 60 % of the DL estimates at 70 m,
+docs/estimator.md), and the DL's single-path estimate is then biased while its one-path bound is
+tight: on the lane, fixes whose DL had one in-cell path and whose UL had two had a fix NEES of 36
+(2 expected). The joint nuisance set adds, for every UL in-cell path that no DL in-cell path
+matches, a DL path at its DL delay with the UL gain scaled by the LoS gain ratio, so that the DL
+bound carries the paths the DL estimate merged.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+import numpy.typing as npt
+from v2x_msgs_py.core import model
+from v2x_msgs_py.types import Link, PathSet, SystemConfig
+
+FloatArray = npt.NDArray[np.float64]
+
+#: Largest condition number of the (diagonally scaled) nuisance block for which the Schur
+#: complement is taken from the FIM itself; above it the QR route of :func:`schur_complement`.
+NUISANCE_CONDITION_MAX = 1.0e8
+#: Two delays closer than this fraction of the delay resolution 1/W are one path for the DL
+#: (:func:`joint_dl_paths`): 0.01 / W = 0.17 m of path length, below the 0.3 m of the
+#: shortest ground-bounce excess on the lane; an alias pair of UL components (same path, two
+#: directions) is 1e-6 / W apart.
+SAME_DELAY_FRACTION = 0.01
+#: A DL in-cell path within this fraction of 1/W of a UL path's DL delay is that path (4.3 m).
+MATCH_DELAY_FRACTION = 0.25
+
+
+def resolution_cell(paths: PathSet, index: int, cfg: SystemConfig) -> npt.NDArray[np.intp]:
+    """Indices of the paths of ``paths`` inside the LoS resolution cell of path ``index``
+    (module docstring), ``index`` first."""
+    inside = np.abs(paths.delay_s - paths.delay_s[index]) < 1.0 / cfg.bandwidth_hz
+    if paths.link is Link.UL:
+        kd_x = 2.0 * math.pi * cfg.d_x_m / cfg.wavelength_m
+        kd_z = 2.0 * math.pi * cfg.d_z_m / cfg.wavelength_m
+        ux = np.cos(paths.elevation_rad) * np.sin(paths.azimuth_rad)
+        uz = np.sin(paths.elevation_rad)
+        # in units of the Rayleigh cell 2 / N of the normalised cosine (kd u / pi)
+        inside &= np.abs(model.wrap_direction_cosine(ux - ux[index], kd_x)) * (kd_x / math.pi) < 2.0 / cfg.n_x
+        inside &= np.abs(model.wrap_direction_cosine(uz - uz[index], kd_z)) * (kd_z / math.pi) < 2.0 / cfg.n_z
+    inside[index] = False
+    return np.concatenate((np.array([index], dtype=np.intp), np.flatnonzero(inside)))
+
+
+def joint_dl_paths(dl: PathSet, dl_index: int, ul: PathSet, ul_index: int, cfg: SystemConfig,
+                   ul_cell: npt.NDArray[np.intp]) -> tuple[PathSet, int]:
+    """(DL paths with the UL's unmatched in-cell paths appended, number appended) (module
+    docstring). A UL in-cell path j maps to the DL delay tau_DL,LoS + (tau_UL,j - tau_UL,LoS) with
+    the gain rho_UL,j rho_DL,LoS / rho_UL,LoS; it is dropped when it lies within
+    SAME_DELAY_FRACTION / W of the DL LoS (a component of the LoS itself) or of a path already
+    appended (the same delay: one DL path, gains summed), and when a DL in-cell path other than
+    the LoS lies within MATCH_DELAY_FRACTION / W of it (the DL resolved it)."""
+    width = cfg.bandwidth_hz
+    t_dl, t_ul = float(dl.delay_s[dl_index]), float(ul.delay_s[ul_index])
+    g_ul0 = complex(ul.gain[ul_index])
+    ratio = complex(dl.gain[dl_index]) / g_ul0 if g_ul0 != 0 else 0.0
+    dl_cell = resolution_cell(dl, dl_index, cfg)
+    resolved = dl.delay_s[dl_cell[1:]]
+    delays: list[float] = []
+    gains: list[complex] = []
+    for j in ul_cell[1:]:
+        d = t_dl + (float(ul.delay_s[j]) - t_ul)
+        if abs(d - t_dl) * width < SAME_DELAY_FRACTION or np.any(np.abs(resolved - d) * width < MATCH_DELAY_FRACTION):
+            continue
+        same = [n for n, v in enumerate(delays) if abs(v - d) * width < SAME_DELAY_FRACTION]
+        g = complex(ul.gain[j]) * ratio
+        if same:
+            gains[same[0]] += g
+        else:
+            delays.append(d)
+            gains.append(g)
+    if not delays:
+        return dl, 0
+    n = len(delays)
+    zeros = np.zeros(len(dl) + n)
+    return PathSet(dl.link, dl.stamp_ns, np.concatenate([dl.delay_s, delays]), zeros, zeros,
+                   np.concatenate([dl.gain, np.array(gains, dtype=np.complex128)])), n
+
+
+def scaled_condition(block: FloatArray) -> float:
+    """cond(S D S), S = diag(D)^-1/2 (inf when D is not positive definite)."""
+    d = np.diag(block)
+    if not np.all(d > 0.0) or not np.all(np.isfinite(block)):
+        return math.inf
+    inv = 1.0 / np.sqrt(d)
+    lam = np.linalg.eigvalsh(block * np.outer(inv, inv))
+    return math.inf if lam[0] <= 0.0 else float(lam[-1] / lam[0])
+
+
+def schur_complement(information: FloatArray, n_keep: int, *,
+                     factor: Callable[[], FloatArray] | None = None) -> FloatArray:
+    """Equivalent information [n_keep, n_keep] of the first n_keep parameters, the others
+    nuisance (module docstring). ``factor()``: A with A^T A = ``information`` (same column
+    order), used when the scaled nuisance block is ill-conditioned; without it the FIM route is
+    always taken. Raises numpy.linalg.LinAlgError when the nuisance block is singular and no
+    factor is given, or the factor has a zero or non-finite column."""
+    a = information[:n_keep, :n_keep]
+    if information.shape[0] == n_keep:
+        return np.array(a)
+    b = information[:n_keep, n_keep:]
+    dmat = information[n_keep:, n_keep:]
+    if factor is None or scaled_condition(dmat) <= NUISANCE_CONDITION_MAX:
+        out = a - b @ np.linalg.solve(dmat, b.T)
+        return np.asarray(0.5 * (out + out.T))
+    mat = factor()
+    size = mat.shape[1]
+    order = np.concatenate([np.arange(n_keep, size), np.arange(n_keep)])
+    cols = mat[:, order]
+    norms = np.linalg.norm(cols, axis=0)
+    if not np.all(norms > 0.0) or not np.all(np.isfinite(norms)):
+        raise np.linalg.LinAlgError(f"Jacobian column norms {norms.tolist()} not positive and finite")
+    r = np.asarray(np.linalg.qr(cols / norms, mode="r"), dtype=np.float64)
+    r_kk = r[size - n_keep:, size - n_keep:] * norms[size - n_keep:]
+    out = r_kk.T @ r_kk
+    return np.asarray(0.5 * (out + out.T))
+
+
+def los_information(paths: PathSet, idx: npt.NDArray[np.intp], cfg: SystemConfig, noise_variance_w: float,
+                    los_angles_rad: tuple[float, float] | None = None) -> FloatArray:
+    """Equivalent FIM of the LoS path idx[0]'s (tau, az, el) [3, 3] on the UL, tau [1, 1] on the
+    DL, with its gain and every parameter of the other paths idx[1:] as nuisance.
+
+    los_angles_rad: (az, el) at which the LoS path's angular derivatives are evaluated (None: its
+    own estimate; the EECLB evaluates them at the prediction when the estimate sits on the
+    endfire boundary). The angles of the other (nuisance) paths are parametrised by their
+    direction cosines (u_x, u_z): the Schur complement does not depend on an invertible
+    reparametrisation of the nuisance, and (u_x, u_z) stays regular at endfire where (az, el)
+    does not (a nuisance path estimated on the boundary would otherwise make the block singular).
+    One path: the closed form v2x_msgs_py.core.model.single_path_information.
+    """
+    i0 = int(idx[0])
+    if los_angles_rad is None:
+        los_angles_rad = (float(paths.azimuth_rad[i0]), float(paths.elevation_rad[i0]))
+    if idx.shape[0] == 1:
+        return model.single_path_information(float(paths.delay_s[i0]), los_angles_rad[0], los_angles_rad[1],
+                                             complex(paths.gain[i0]), cfg, paths.link, noise_variance_w)
+    n_keep = 3 if paths.link is Link.UL else 1
+    grad = None
+    if paths.link is Link.UL:
+        grad = np.tile(np.array([1.0, 0.0, 1.0]), (idx.shape[0], 1))
+        grad[0] = model.angle_jacobian_at(los_angles_rad[0], los_angles_rad[1])[0]
+    args = (paths.delay_s[idx], paths.azimuth_rad[idx], paths.elevation_rad[idx], paths.gain[idx], cfg, paths.link,
+            noise_variance_w)
+    fim = model.fisher_information(*args, angle_jacobian=grad)
+    return schur_complement(fim, n_keep, factor=lambda: model.whitened_jacobian(*args, angle_jacobian=grad))

@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -15,7 +16,6 @@ from v2x_bringup.maps import main
 from v2x_channel_sim.core.raytrace import trace
 from v2x_channel_sim.core.scene import load_scene
 from v2x_channel_sim.core.simulate import path_sets
-from v2x_msgs_py.core.geometry import los_channel_parameters
 from v2x_msgs_py.core.model import fisher_information
 from v2x_msgs_py.types import Link
 
@@ -27,7 +27,8 @@ WALL_X, WALL_Y = (29.5, 30.5), (0.0, 20.0)
 @pytest.fixture(scope="module")
 def one_wall_map(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, np.ndarray]]:
     out = tmp_path_factory.mktemp("map")
-    args = ["--scene", str(ONE_WALL), "--resolution", "2", "--extent", "-10", "60", "-30", "40", "--workers", "0"]
+    args = ["--scene", str(ONE_WALL), "--resolution", "2", "--extent", "-10", "60", "-30", "40", "--workers", "0",
+            "--bounds", "los,scene,free"]
     assert main([*args, "--out", str(out)]) == 0
     with np.load(out / "bound_map.npz") as data:
         return out, {k: data[k] for k in data.files}
@@ -70,41 +71,86 @@ def test_los_free_area_is_the_walls_shadow(one_wall_map: tuple[Path, dict[str, n
     np.testing.assert_array_equal(m["behind"][:, off_plane], np.broadcast_to(xs[off_plane] < 0, (36, 35)))
 
 
-@pytest.mark.parametrize("xy", [(12.0, -6.0), (40.0, 30.0), (-8.0, 14.0), (2.0, 24.0)])
+def _direct_information(scene: Any, p: np.ndarray, variant: str) -> np.ndarray:
+    """J [2, 2] computed directly: every traced path's (tau, az, el) by central differences of
+    the ray tracer's output in (x, y) (paths matched by their faces), the clock bias entering
+    the DL delays as +b and the UL's as -b, the Jacobian-form Fisher information of each link
+    (v2x_msgs_py.core.model.fisher_information: (tau, az, el, Re rho, Im rho) per path on the UL,
+    (tau, Re rho, Im rho) on the DL), the gains (and in ``free`` every parameter of the paths but
+    the LoS) nuisance on each link, Schur complement on (x, y)."""
+
+    def params(q: np.ndarray) -> dict[tuple[int, ...], tuple[np.ndarray, np.ndarray, complex]]:
+        paths = trace(scene, scene.rsu_position, q)
+        dl, ul = path_sets(scene, paths, 0)
+        out = {}
+        for i, path in enumerate(paths):
+            out[path.faces] = (np.array([dl.delay_s[i]]), np.array([ul.delay_s[i], ul.azimuth_rad[i],
+                                                                     ul.elevation_rad[i]]), complex(ul.gain[i]))
+        return out
+
+    base = params(p)
+    keys = [k for k in base if k == ()] + [k for k in base if k != ()] if variant != "los" else [()]
+    h = 1e-4
+    shifted = [(params(p + h * e), params(p - h * e)) for e in np.eye(3)[:2]]
+    sigma2 = scene.system.noise_variance_w
+    n_theta = 3  # x, y, b
+    blocks = []
+    for link, per, slot in ((Link.DL, 3, 0), (Link.UL, 5, 1)):
+        geo = per - 2
+        n = per * len(keys)
+        t = np.zeros((n, n_theta))
+        free_rows: list[int] = []
+        for i, k in enumerate(keys):
+            for c, (plus, minus) in enumerate(shifted):
+                t[per * i:per * i + geo, c] = (plus[k][slot] - minus[k][slot]) / (2 * h)
+            t[per * i, 2] = 1.0 if link is Link.DL else -1.0
+            free_rows += [per * i + geo, per * i + geo + 1]
+            if variant == "free" and k != ():
+                free_rows += list(range(per * i, per * i + geo))
+        delay = np.array([base[k][slot][0] for k in keys])
+        az = np.array([base[k][1][1] for k in keys]) if link is Link.UL else np.zeros(len(keys))
+        el = np.array([base[k][1][2] for k in keys]) if link is Link.UL else np.zeros(len(keys))
+        gain = np.array([base[k][2] for k in keys])
+        xi = fisher_information(delay, az, el, gain, scene.system, link, sigma2)
+        blocks.append((t, free_rows, xi))
+    size = n_theta + sum(len(fr) for _, fr, _ in blocks)
+    info = np.zeros((size, size))
+    col = n_theta
+    for t, free_rows, xi in blocks:
+        full = np.zeros((t.shape[0], size))
+        full[:, :n_theta] = t
+        full[free_rows, col + np.arange(len(free_rows))] = 1.0
+        full[free_rows, :n_theta] = 0.0
+        col += len(free_rows)
+        info += full.T @ xi @ full
+    a, b, d = info[:2, :2], info[:2, 2:], info[2:, 2:]
+    return np.asarray(a - b @ np.linalg.solve(d, b.T))
+
+
+@pytest.mark.parametrize("xy", [(12.0, -6.0), (40.0, 30.0), (-8.0, 14.0), (2.0, 24.0), (50.0, -20.0)])
 def test_bound_equals_a_direct_computation(
     one_wall_map: tuple[Path, dict[str, np.ndarray]], xy: tuple[float, float]
 ) -> None:
-    """LoS-only bound: F_eta from the Jacobian-form Fisher information of each link's LoS path
-    (v2x_msgs_py.core.model, gains by Schur complement), T = d eta / d(x, y, b) by central
-    differences of the LoS geometry, J = Schur_b(T^T F_eta T); sqrt(trace J^-1)."""
+    """Every bound at a few points (LoS only, the ground and wall bounces following the
+    position, bounces as free nuisance) against :func:`_direct_information`: an independent
+    route through the ray tracer's own output, finite differences and the Jacobian-form Fisher
+    information. Tolerance 1e-4: the central differences (h = 0.1 mm) are good to about 1e-7 of
+    the derivatives, and the complements at these points are conditioned to about 1e-3."""
     _, m = one_wall_map
     scene = load_scene(ONE_WALL)
     i, j = int(np.argmin(np.abs(m["x_m"] - xy[0]))), int(np.argmin(np.abs(m["y_m"] - xy[1])))
     p = np.array([m["x_m"][i], m["y_m"][j], float(m["height_m"])])
-    paths = trace(scene, scene.rsu_position, p)
-    assert paths[0].type == "los"
-    dl, ul = path_sets(scene, paths, 0)
-    sigma2 = scene.system.noise_variance_w
-    f_eta = np.zeros((4, 4))
-    for link, ps, sl in ((Link.DL, dl, slice(0, 1)), (Link.UL, ul, slice(1, 4))):
-        fim = fisher_information(ps.delay_s[:1], ps.azimuth_rad[:1], ps.elevation_rad[:1], ps.gain[:1], scene.system,
-                                 link, sigma2)
-        n = fim.shape[0] - 2  # the gain's (Re, Im) are the last two
-        f_eta[sl, sl] = fim[:n, :n] - fim[:n, n:] @ np.linalg.solve(fim[n:, n:], fim[n:, :n])
-    h = np.array([1e-4, 1e-4, 1e-13])  # x, y [m], b [s]
-
-    def eta(v: np.ndarray) -> np.ndarray:
-        return los_channel_parameters([v[0], v[1], p[2]], scene.rsu_position, scene.rotation, v[2])
-
-    x0 = np.array([p[0], p[1], 0.0])
-    t = np.stack([(eta(x0 + h[k] * e) - eta(x0 - h[k] * e)) / (2 * h[k]) for k, e in enumerate(np.eye(3))], axis=1)
-    full = t.T @ f_eta @ t
-    info = full[:2, :2] - np.outer(full[:2, 2], full[2, :2]) / full[2, 2]
-    want = math.sqrt(np.trace(np.linalg.inv(info)))
-    assert m["bound_m"][j, i, 0] == pytest.approx(want, rel=1e-5)
-    np.testing.assert_allclose(m["information"][j, i, 0], info, rtol=1e-5, atol=1e-8 * np.abs(info).max())
+    assert m["los"][j, i] and m["n_paths"][j, i] >= 2  # a bounce at least (the ground)
     u = bm.lane_direction(scene)
-    assert m["along_m"][j, i, 0] == pytest.approx(math.sqrt(u @ np.linalg.inv(info) @ u), rel=1e-5)
+    for b, variant in enumerate(str(v) for v in m["bounds"]):
+        info = _direct_information(scene, p, variant)
+        np.testing.assert_allclose(m["information"][j, i, b], info, rtol=1e-4, atol=1e-6 * np.abs(info).max())
+        assert m["bound_m"][j, i, b] == pytest.approx(math.sqrt(np.trace(np.linalg.inv(info))), rel=1e-4)
+        assert m["along_m"][j, i, b] == pytest.approx(math.sqrt(u @ np.linalg.inv(info) @ u), rel=1e-4)
+    # knowing the scene never loses information against free bounces (PSD difference)
+    scene_b, free_b = list(m["bounds"]).index("scene"), list(m["bounds"]).index("free")
+    diff = m["information"][j, i, scene_b] - m["information"][j, i, free_b]
+    assert np.linalg.eigvalsh(diff).min() >= -1e-9 * np.abs(diff).max()
 
 
 def test_outputs_and_lane_statistics(one_wall_map: tuple[Path, dict[str, np.ndarray]]) -> None:

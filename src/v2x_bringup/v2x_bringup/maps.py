@@ -38,20 +38,21 @@ from .score import jsonable  # noqa: E402
 
 LABELS = {
     "los": "LoS only",
-    "following": "all paths, bounces following the position",
+    "scene": "all paths, bounces following the position (scene known)",
     "free": "all paths, free nuisance",
 }
 
 
 def compute_map(
-    engine: Engine, scene: Scene, grid: bm.MapGrid, *, progress: Any = None
+    engine: Engine, scene: Scene, grid: bm.MapGrid, *, bounds: tuple[str, ...] = bm.GRID_BOUNDS, progress: Any = None
 ) -> tuple[dict[str, Any], dict[str, Any]]:
-    """(the map [Ny, Nx, ...], the lane [K, ...]): one task per grid row and one for the
-    trajectory's own positions."""
-    key = hashlib.sha256(f"{scene!r}{grid.x_m.tobytes()!r}{code_version(MAP_ROOTS)}".encode()).hexdigest()[:16]
+    """(the map [Ny, Nx, ...] of ``bounds``, the lane [K, ...] of every bound, each with its
+    ``bounds`` names): one task per grid row and one for the trajectory's own positions."""
+    text = f"{scene!r}{grid.x_m.tobytes()!r}{grid.height_m!r}{bounds!r}{code_version(MAP_ROOTS)}"
+    key = hashlib.sha256(text.encode()).hexdigest()[:16]
     lane_pts = scene.build_trajectory().positions_m
-    handles = [engine.submit(f"map-{key}-{j}", bm.map_chunk, scene, grid.row(j)) for j in range(grid.shape[0])]
-    lane_h = engine.submit(f"map-{key}-lane-{grid.height_m}", bm.map_chunk, scene, lane_pts)
+    handles = [engine.submit(f"map-{key}-{j}", bm.map_chunk, scene, grid.row(j), bounds) for j in range(grid.shape[0])]
+    lane_h = engine.submit(f"map-{key}-lane", bm.map_chunk, scene, lane_pts, bm.BOUNDS)
     index = {h: j for j, h in enumerate(handles)}
     rows: list[Any] = [None] * len(handles)
     lane: dict[str, Any] = {}
@@ -64,21 +65,23 @@ def compute_map(
         if progress is not None:
             progress(done, total)
     lane["position_m"] = lane_pts
-    return bm.stack_chunks(rows, grid.shape), lane
+    lane["bounds"] = np.array(bm.BOUNDS)
+    m = bm.stack_chunks(rows, grid.shape)
+    m["bounds"] = np.array(bounds)
+    return m, lane
 
 
 def write_npz_csv(grid: bm.MapGrid, m: dict[str, Any], lane: dict[str, Any], out: Path) -> dict[str, Path]:
     out.mkdir(parents=True, exist_ok=True)
     files: dict[str, Path] = {}
-    arrays: dict[str, Any] = {
-        "x_m": grid.x_m, "y_m": grid.y_m, "height_m": np.array(grid.height_m), "bounds": np.array(bm.BOUNDS),
-    }
+    arrays: dict[str, Any] = {"x_m": grid.x_m, "y_m": grid.y_m, "height_m": np.array(grid.height_m)}
     arrays.update({k: v for k, v in m.items()})
     arrays.update({f"lane_{k}": v for k, v in lane.items()})
     files["bound_map_npz"] = out / "bound_map.npz"
     np.savez_compressed(files["bound_map_npz"], **arrays)
     cols = ["x_m", "y_m", "inside", "los", "behind", "n_paths"]
-    for b in bm.BOUNDS:
+    grid_bounds = [str(b) for b in m["bounds"]]
+    for b in grid_bounds:
         cols += [f"bound_{b}_m", f"lateral_{b}_m", f"along_{b}_m"]
     xx, yy = np.meshgrid(grid.x_m, grid.y_m)
     files["bound_map_csv"] = out / "bound_map.csv"
@@ -89,7 +92,7 @@ def write_npz_csv(grid: bm.MapGrid, m: dict[str, Any], lane: dict[str, Any], out
             for i in range(grid.shape[1]):
                 row: list[Any] = [f"{xx[j, i]:.6g}", f"{yy[j, i]:.6g}", int(m["inside"][j, i]), int(m["los"][j, i]),
                                   int(m["behind"][j, i]), int(m["n_paths"][j, i])]
-                for bi in range(len(bm.BOUNDS)):
+                for bi in range(len(grid_bounds)):
                     row += [f"{m[k][j, i, bi]:.6g}" for k in ("bound_m", "lateral_m", "along_m")]
                 w.writerow(row)
     files["lane_csv"] = out / "lane.csv"
@@ -106,8 +109,9 @@ def write_npz_csv(grid: bm.MapGrid, m: dict[str, Any], lane: dict[str, Any], out
 
 def write_figure(scene: Scene, grid: bm.MapGrid, m: dict[str, Any], out: Path, *, vmin_m: float = 1e-3,
                  vmax_m: float = 1e2) -> Path:
-    """Four panels on a log colour scale: the most complete bound, the LoS-only bound, and
-    the most complete one across and along the lane; buildings, lane, RSU and boresight
+    """Four panels on a log colour scale: the scene's bound (all paths, bounces following the
+    position; the first of the grid's bounds if it has no ``scene``), the LoS-only bound, and the
+    scene's across and along the lane; buildings, lane, RSU, its boresight and the array's plane
     drawn, the area without LoS hatched."""
     import matplotlib
 
@@ -116,10 +120,12 @@ def write_figure(scene: Scene, grid: bm.MapGrid, m: dict[str, Any], out: Path, *
     from matplotlib.colors import LogNorm
     from matplotlib.patches import Rectangle
 
-    main_b = len(bm.BOUNDS) - 1
+    names = [str(b) for b in m["bounds"]]
+    main_b = names.index("scene") if "scene" in names else 0
+    los_b = names.index("los") if "los" in names else main_b
     panels = [
-        ("bound_m", main_b, f"sqrt(tr J^-1), {LABELS[bm.BOUNDS[main_b]]}"),
-        ("bound_m", 0, f"sqrt(tr J^-1), {LABELS['los']}"),
+        ("bound_m", main_b, f"sqrt(tr J^-1), {LABELS[names[main_b]]}"),
+        ("bound_m", los_b, f"sqrt(tr J^-1), {LABELS[names[los_b]]}"),
         ("lateral_m", main_b, "across the lane"),
         ("along_m", main_b, "along the lane"),
     ]
@@ -214,6 +220,9 @@ def main(argv: list[str] | None = None) -> int:
                         "(default: the trajectory's)")
     parser.add_argument("--extent", type=float, nargs=4, default=None, metavar=("XMIN", "XMAX", "YMIN", "YMAX"),
                         help="area [m] (default: the buildings, the RSU and the lane)")
+    parser.add_argument("--bounds", default=",".join(bm.GRID_BOUNDS),
+                        help=f"bounds of the grid, comma-separated from {','.join(bm.BOUNDS)} (default "
+                        f"{','.join(bm.GRID_BOUNDS)}; the lane always gets all)")
     parser.add_argument("--out", type=Path, default=Path("map"), help="output directory (default map/)")
     add_engine_arguments(parser, cache=False)
     args = parser.parse_args(argv)
@@ -221,6 +230,10 @@ def main(argv: list[str] | None = None) -> int:
         scene = load_scene(args.scene) if args.scene else default_scene()
         grid = bm.map_grid(scene, resolution_m=args.resolution, height_m=args.height,
                            extent_m=tuple(args.extent) if args.extent else None)
+        bounds = tuple(b.strip() for b in str(args.bounds).split(",") if b.strip())
+        bad = [b for b in bounds if b not in bm.BOUNDS]
+        if bad or not bounds:
+            raise StudyError(f"--bounds={args.bounds!r}: {bad or 'none'} not among {list(bm.BOUNDS)}")
     except (StudyError, OSError, ValueError) as exc:
         print(f"v2x-map: {exc}", file=sys.stderr)
         return 2
@@ -228,7 +241,7 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.monotonic()
     try:
         with engine_from_args(args) as engine:
-            m, lane = compute_map(engine, scene, grid, progress=Progress("v2x-map"))
+            m, lane = compute_map(engine, scene, grid, bounds=bounds, progress=Progress("v2x-map"))
     except StudyError as exc:
         print(f"v2x-map: {exc}", file=sys.stderr)
         return 2

@@ -1,27 +1,34 @@
 """Position-error-bound maps of a scene's ground plane (docs/sweeps.md, "Bound maps").
 
 At every point x = (x, y, H) of a grid at the CRU antenna height H, the ray tracer gives the
-paths from the RSU reference point (LoS and bounces up to second order), and
-:func:`v2x_channel_sim.core.simulate.path_sets` their parameters on both links (clock bias
-b = 0, the bound does not depend on it; CRU heading +y). The Fisher information of each link
-with gains as nuisance gives the equivalent information of the channel parameters eta, and
-with T = d eta / d(x, y, b) (height known) the position information
+paths from the RSU reference point (LoS and bounces up to second order), and the Fisher
+information of both links the equivalent 2 x 2 information of the horizontal position (height
+known; gains and the clock bias nuisance),
 
-    J(x, y) = Schur_b(T^T F_eta T)                              [2, 2] [1/m^2]
+    J(x, y) = Schur_(x, y)( sum_l T_l^T Xi_l T_l )              [2, 2] [1/m^2]
 
-(clock bias b marginalised by the Schur complement), whose inverse bounds the covariance of
-any unbiased RTT fix (docs/conventions.md, "Position fix, EECLB and gating"). The map shows
-sqrt(trace J^-1) [m] and, along and across the lane, sqrt(u^T J^-1 u) with u the lane's unit
-direction (and its normal).
+with Xi_l the Fisher information of link l at the true path parameters and T_l their
+derivatives with respect to (x, y, c b): one observation model, the tracker's per-position
+information (v2x_tracker.core.pcrb.position_information, through
+:func:`.study.position_bound_information`; docs/tracker.md, "Posterior CRB"). Its inverse
+bounds the covariance of any unbiased RTT fix (docs/conventions.md, "Position fix, EECLB and
+gating"). The map shows sqrt(trace J^-1) [m] and, along and across the lane, sqrt(u^T J^-1 u)
+with u the lane's unit direction (and its normal).
 
-Bounds: ``los``: the LoS path of both links alone (F_eta = diag(J_DL, J_UL) of eta =
-[tau_DL, tau_UL, az, el], each the LoS path's equivalent Fisher information with its gain as
-nuisance, v2x_tracker.core.eeclb.los_equivalent_fim), T from the LoS geometry
-(v2x_msgs_py.core.geometry.los_channel_jacobian without the z column). A point without LoS
-has no ``los`` bound (inf) and is marked.
+Bounds (:data:`BOUNDS`): ``los``, the LoS path alone; ``scene``, every path with its delay and
+direction following from the position through the scene (image method); ``free``, every path
+but the LoS a free nuisance on each link (the EECLB-NLOS at the true parameters, vacuous
+wherever the DL's paths share one delay cell). A point without LoS has no bound (the variants
+need the LoS path: inf) and is marked.
 
-Points inside a building are NaN. Everything here is per point and deterministic, so a map
-is split into row chunks (:func:`map_chunk`) that run on any engine (:mod:`.engine`).
+The bound is local (near the truth). A planar array measures the direction cosines along its
+axes only, so a direction and its mirror in the array's plane (local y -> -y) give the same
+observation: wherever the LoS leaves the RSU behind that plane (``behind``: (x - x_RSU) . b < 0,
+b the boresight R [0, 1, 0]) an estimator that reports directions in front of the array
+(|az| <= 90 deg) places the fix at the mirror point, however small the bound.
+
+Points inside a building are NaN. Everything here is per point and deterministic, so a map is
+split into row chunks (:func:`map_chunk`) that run on any engine (:mod:`.engine`).
 """
 
 from __future__ import annotations
@@ -34,15 +41,16 @@ import numpy as np
 import numpy.typing as npt
 from v2x_channel_sim.core.raytrace import RayPath, trace
 from v2x_channel_sim.core.scene import Scene
-from v2x_channel_sim.core.simulate import path_sets
-from v2x_msgs_py.core.geometry import los_channel_jacobian
-from v2x_msgs_py.types import PathSet
-from v2x_tracker.core.eeclb import los_equivalent_fim
+
+from .study import BOUND_VARIANTS, position_bound_information
 
 FloatArray = npt.NDArray[np.float64]
 
-#: The bounds a map holds, in this order along the ``information`` axis.
-BOUNDS: tuple[str, ...] = ("los",)
+#: Every bound (module doc), in this order along the ``information`` axis of the lane.
+BOUNDS: tuple[str, ...] = BOUND_VARIANTS
+#: The bounds of a map's grid: the free-nuisance bound (vacuous where it matters, and as
+#: costly as the scene's) is computed along the lane only, unless asked for.
+GRID_BOUNDS: tuple[str, ...] = ("los", "scene")
 #: Lane statistic of docs/sweeps.md: the fraction of the lane with a bound at most this [m].
 LANE_THRESHOLD_M = 0.5
 MAX_ORDER = 2
@@ -114,37 +122,6 @@ def inside_building(scene: Scene, points_m: npt.ArrayLike) -> npt.NDArray[np.boo
     return out
 
 
-def los_position_information(scene: Scene, position_m: FloatArray, dl: PathSet, ul: PathSet, los: int) -> FloatArray:
-    """J [2, 2] of the ``los`` bound (module doc) at a point whose LoS path is index ``los``."""
-    cfg = scene.system
-    sigma2 = cfg.noise_variance_w
-    f_eta = np.zeros((4, 4))
-    dl_fim = los_equivalent_fim(float(dl.delay_s[los]), 0.0, 0.0, complex(dl.gain[los]), cfg, dl.link, sigma2)
-    f_eta[0, 0] = dl_fim[0, 0]
-    f_eta[1:, 1:] = los_equivalent_fim(
-        float(ul.delay_s[los]), float(ul.azimuth_rad[los]), float(ul.elevation_rad[los]), complex(ul.gain[los]),
-        cfg, ul.link, sigma2,
-    )  # fmt: skip
-    with np.errstate(invalid="ignore", divide="ignore"):  # straight below the RSU: no azimuth, no information
-        t = los_channel_jacobian(position_m, scene.rsu_position, scene.rotation)[:, [0, 1, 3]]  # z known
-    if not np.all(np.isfinite(t)):
-        return np.zeros((2, 2))
-    return schur(t.T @ f_eta @ t, 2)
-
-
-def schur(fim: FloatArray, n_keep: int) -> FloatArray:
-    """Equivalent information of the first ``n_keep`` parameters, the rest nuisance:
-    A - B D^-1 B^T (a singular nuisance block gives no information: zeros)."""
-    a, b, d = fim[:n_keep, :n_keep], fim[:n_keep, n_keep:], fim[n_keep:, n_keep:]
-    if d.size == 0:
-        return np.array(a, dtype=np.float64)
-    try:
-        out = a - b @ np.linalg.solve(d, b.T)
-    except np.linalg.LinAlgError:
-        return np.zeros((n_keep, n_keep))
-    return np.asarray(0.5 * (out + out.T), dtype=np.float64)
-
-
 def bound_from_information(info: FloatArray, direction: FloatArray | None = None) -> float:
     """sqrt(trace J^-1) [m], or sqrt(u^T J^-1 u) along unit ``direction``; inf where J is
     singular or not positive definite."""
@@ -174,17 +151,18 @@ def point_geometry(scene: Scene, position_m: FloatArray) -> PointGeometry:
     return PointGeometry(False, any(p.type == "los" for p in paths), paths)
 
 
-def point_information(scene: Scene, position_m: FloatArray, geom: PointGeometry) -> FloatArray:
-    """J of every bound in :data:`BOUNDS` [n_bounds, 2, 2]; NaN inside buildings, zeros where a
-    bound has no information (no LoS)."""
-    out = np.zeros((len(BOUNDS), 2, 2))
+def point_information(
+    scene: Scene, position_m: FloatArray, geom: PointGeometry, bounds: tuple[str, ...] = BOUNDS
+) -> FloatArray:
+    """J of every bound in ``bounds`` [n_bounds, 2, 2]; NaN inside buildings, zeros where
+    there is no LoS (no information the variants can use)."""
+    out = np.zeros((len(bounds), 2, 2))
     if geom.inside:
         return np.full_like(out, np.nan)
     if not geom.los:
         return out
-    dl, ul = path_sets(scene, geom.paths, 0)
-    los = next(i for i, p in enumerate(geom.paths) if p.type == "los")
-    out[0] = los_position_information(scene, position_m, dl, ul, los)
+    for b, variant in enumerate(bounds):
+        out[b] = position_bound_information(scene, position_m, variant=variant, ray_paths=geom.paths)
     return out
 
 
@@ -207,12 +185,12 @@ def behind_array(scene: Scene, points_m: npt.ArrayLike) -> npt.NDArray[np.bool_]
     return np.asarray((p - scene.rsu_position) @ boresight(scene) < 0.0)
 
 
-def map_chunk(scene: Scene, points_m: FloatArray) -> dict[str, Any]:
+def map_chunk(scene: Scene, points_m: FloatArray, bounds: tuple[str, ...] = BOUNDS) -> dict[str, Any]:
     """The map at ``points_m`` [N, 3]: ``inside`` [N], ``los`` [N], ``behind`` [N], ``n_paths`` [N],
     ``information`` [N, n_bounds, 2, 2] [1/m^2] and ``bound_m`` / ``lateral_m`` / ``along_m``
-    [N, n_bounds] [m] (module doc)."""
+    [N, n_bounds] [m] for each of ``bounds`` (module doc)."""
     pts = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
-    n, nb = pts.shape[0], len(BOUNDS)
+    n, nb = pts.shape[0], len(bounds)
     u = lane_direction(scene)
     normal = np.array([u[1], -u[0]])
     out: dict[str, Any] = {
@@ -227,7 +205,7 @@ def map_chunk(scene: Scene, points_m: FloatArray) -> dict[str, Any]:
     }
     for i, p in enumerate(pts):
         geom = point_geometry(scene, p)
-        info = point_information(scene, p, geom)
+        info = point_information(scene, p, geom, bounds)
         out["inside"][i], out["los"][i], out["n_paths"][i] = geom.inside, geom.los, len(geom.paths)
         out["information"][i] = info
         if geom.inside:

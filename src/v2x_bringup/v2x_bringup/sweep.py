@@ -27,7 +27,6 @@ from collections.abc import Sequence  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
-import numpy as np  # noqa: E402
 import yaml  # noqa: E402
 from v2x_channel_sim.core.scene import default_scene  # noqa: E402
 
@@ -96,20 +95,17 @@ def load_grid(
 
 
 def lane_bounds(engine: Engine, cells: Sequence[Cell]) -> list[dict[str, dict[str, float]]]:
-    """Per cell, the position error bound along its lane (core.boundmap: the trajectory's
-    positions, one task per distinct scene): its statistics per bound, and under ``"lane"``
-    the fraction of the lane behind the array's plane."""
-    keys = [hashlib.sha256(f"{c.scene!r}{code_version(MAP_ROOTS)}".encode()).hexdigest()[:16] for c in cells]
-    handles = {k: engine.submit(f"lane-bound-{k}", bm.map_chunk, c.scene, c.scene.build_trajectory().positions_m)
-               for k, c in zip(keys, cells, strict=True)}
-    got = {h: v for h, v in engine.as_completed(list(handles.values()))}
-    return [
-        {
-            **{b: bm.lane_statistics(got[handles[k]]["bound_m"][:, i]) for i, b in enumerate(bm.BOUNDS)},
-            "lane": {"fraction_behind_array": float(np.mean(got[handles[k]]["behind"]))},
-        }
-        for k in keys
+    """Per cell, the lane columns (core.sweep.lane_bound_task: the bounds along the lane and
+    the PCRB of the pass), one task per distinct scene and tracker motion model."""
+    keys = [
+        hashlib.sha256(f"{c.scene!r}{c.cfg.tracker!r}{c.cfg.max_exchanges}{code_version(MAP_ROOTS)}".encode())
+        .hexdigest()[:16]
+        for c in cells
     ]
+    handles = {k: engine.submit(f"lane-bound-{k}", table.lane_bound_task, c.scene, c.cfg)
+               for k, c in zip(keys, cells, strict=True)}
+    got = dict(engine.as_completed(list(handles.values())))
+    return [got[handles[k]] for k in keys]
 
 
 def write_table(rows: list[dict[str, Any]], columns: list[str], out: Path) -> dict[str, Path]:
@@ -145,9 +141,10 @@ def _slug(key: str) -> str:
 
 
 def write_figures(rows: list[dict[str, Any]], keys: list[str], out: Path) -> dict[str, Path]:
-    """One figure per swept setting: RMSE against its value, one line per method, without
-    gating (left) and gated (middle), and the fraction of the lane whose position error bound
-    is <= 0.5 m (right); a row of panels per combination of the other settings."""
+    """One figure per swept setting: RMSE against its value, one line per method and the
+    posterior CRB of the pass (dashed), without gating (left) and gated (middle), and the
+    fraction of the lane whose position error bound is <= 0.5 m and that behind the array's
+    plane (right); a row of panels per combination of the other settings."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -170,6 +167,9 @@ def write_figures(rows: list[dict[str, Any]], keys: list[str], out: Path) -> dic
                     got = [table.select(rows, where, m, ident, key, v) for v in values]
                     y = [r["rmse_m"] if r is not None else float("nan") for r in got]
                     ax.semilogy(x, y, "o-", ms=3, label=LABELS.get(m, m))
+                ref = [table.select(rows, where, methods[0], ident, key, v) for v in values]
+                y = [r.get("pcrb_scene_rms_m", float("nan")) if r is not None else float("nan") for r in ref]
+                ax.semilogy(x, y, "k--", lw=1.5, label="PCRB (all paths, scene known)")
                 ax.set_ylabel("position RMSE [m]")
                 ax.set_title(("gated" if ident == "gated" else "no gating") + (f"; {context}" if context else ""),
                              fontsize=8)

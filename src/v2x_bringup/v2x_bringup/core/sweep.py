@@ -2,8 +2,8 @@
 
 One row per cell x method x LoS identification, with the cell's settings as columns (a
 mapping or list value as compact JSON text), the study's statistics of that method
-(docs/pipeline.md, "v2x-study"), the cell's position error bound along the lane
-(:mod:`.boundmap`) and the seconds the cell's tasks took.
+(docs/pipeline.md, "v2x-study"), the cell's position error bounds along the lane
+(:mod:`.boundmap`) and its posterior CRB, and the seconds the cell's tasks took.
 """
 
 from __future__ import annotations
@@ -13,10 +13,13 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+from v2x_channel_sim.core.scene import Scene
+from v2x_channel_sim.core.simulate import trace_trajectory
 
-from .boundmap import BOUNDS
+from .boundmap import BOUNDS, lane_statistics, map_chunk
 from .engine import StudyDone
 from .grid import Cell, swept_keys, value_label
+from .study import StudyConfig, lane_pcrb, prior_for_run, tracker_params
 
 #: Statistics per row, from the study summary (``summary`` entry or the method entry).
 SUMMARY_STATS: tuple[str, ...] = ("rmse_m", "median_m", "p68_m", "p90_m", "p95_m", "max_m")
@@ -36,11 +39,32 @@ BOOTSTRAP_SEED = 20240
 TIMING_COLUMNS: tuple[str, ...] = ("wall_time_s",)
 
 
-#: Per cell, the position error bound along the lane (core.boundmap), per bound b:
-#: ``lane_bound_<b>_fraction`` (of the lane with a bound <= 0.5 m) and ``lane_bound_<b>_median_m``;
-#: and the fraction of the lane behind the array's plane (mirrored fixes, core.boundmap).
+#: Per cell, along the lane (its first ``max_exchanges`` positions), per bound b (core.boundmap):
+#: ``lane_bound_<b>_fraction`` (of the lane with a bound <= 0.5 m), ``lane_bound_<b>_median_m``
+#: and ``pcrb_<b>_rms_m``, sqrt(mean_k trace P_k) of the posterior CRB of the pass (the bound
+#: on the RMSE column of an unbiased tracker with the study's motion model and prior); and the
+#: fraction of the lane behind the array's plane (mirrored fixes).
 def bound_columns() -> list[str]:
-    return [*(f"lane_bound_{b}_{s}" for b in BOUNDS for s in ("fraction", "median_m")), "lane_behind_array_fraction"]
+    per = [f"{prefix}_{b}_{s}" for b in BOUNDS for prefix, s in (("lane_bound", "fraction"),
+                                                                   ("lane_bound", "median_m"), ("pcrb", "rms_m"))]
+    return [*per, "lane_behind_array_fraction"]
+
+
+def lane_bound_task(scene: Scene, cfg: StudyConfig) -> dict[str, dict[str, float]]:
+    """The lane columns of a cell (:func:`bound_columns`): the bounds at the trajectory's
+    positions (:func:`.boundmap.map_chunk`) and the PCRB of the pass (:func:`.study.lane_pcrb`,
+    the tracker's sigma_a and step of ``cfg``)."""
+    traced = trace_trajectory(scene)
+    k_n = len(traced) if cfg.max_exchanges is None else min(len(traced), cfg.max_exchanges)
+    chunk = map_chunk(scene, scene.build_trajectory().positions_m[:k_n], BOUNDS)
+    params = tracker_params(cfg.tracker, scene, "eeclb-nlos", "gated", prior_for_run(np.zeros(4), 0))
+    out: dict[str, dict[str, float]] = {"lane": {"fraction_behind_array": float(np.mean(chunk["behind"]))}}
+    for i, b in enumerate(BOUNDS):
+        out[b] = lane_statistics(chunk["bound_m"][:, i])
+        pcrb = lane_pcrb(scene, traced, variant=b, sigma_a_mps2=params.sigma_a_mps2,
+                         predict_step_s=params.predict_step_s)[:k_n]
+        out[b]["pcrb_rms_m"] = float(np.sqrt(np.mean(pcrb**2)))
+    return out
 
 
 def table_columns(keys: Sequence[str]) -> list[str]:
@@ -95,6 +119,7 @@ def table_rows(
                 stats = lane.get(b, {})
                 row[f"lane_bound_{b}_fraction"] = float(stats.get("fraction_at_most_threshold", math.nan))
                 row[f"lane_bound_{b}_median_m"] = float(stats.get("median_m", math.nan))
+                row[f"pcrb_{b}_rms_m"] = float(stats.get("pcrb_rms_m", math.nan))
             row["lane_behind_array_fraction"] = float(lane.get("lane", {}).get("fraction_behind_array", math.nan))
             row["wall_time_s"] = float(d.compute_s)
             rows.append(row)

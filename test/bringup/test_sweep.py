@@ -268,3 +268,37 @@ def test_code_version_covers_the_numerics_and_nothing_else() -> None:
         assert name in study, name
     assert "v2x_channel_sim.core.raytrace" in bound and "v2x_bringup.core.boundmap" not in study
     assert not any(n.endswith((".node", ".study", ".sweep", ".maps", ".cluster")) and ".core." not in n for n in study)
+
+
+def test_a_background_sweep_stops_on_sigint_and_resumes(tmp_path: Path) -> None:
+    """v2x-sweep started with SIGINT ignored (as a shell's background job is) still stops on
+    SIGINT: exit 130, the finished results in the cache; resumed, it runs only the rest."""
+    import subprocess
+    import sys
+    import time
+
+    grid = tmp_path / "grid.yaml"
+    grid.write_text(GRID)
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "v2x_bringup.sweep", str(grid), "--workers", "0", "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    deadline = time.monotonic() + 150
+    while len(list((out / "cache").glob("*.npz"))) < 3 and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err.decode()[-2000:]
+    assert "interrupted; finished runs are cached" in err.decode()
+    finished = len(list((out / "cache").glob("*.npz")))
+    assert 3 <= finished < 24
+
+    class Submitted(Exception):  # the graph as a resumed sweep submits it, then stop
+        pass
+
+    def check(counts: TaskCounts) -> None:
+        assert counts.cached == finished and counts.submitted["pass1"] + counts.submitted["pass2"] == 24 - finished
+        raise Submitted
+
+    with pytest.raises(Submitted):
+        run_studies(SerialEngine(), _jobs(_cells(tmp_path)), cache_dir=out / "cache", on_counts=check)

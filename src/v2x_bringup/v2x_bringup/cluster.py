@@ -22,7 +22,9 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import signal
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import AbstractContextManager, contextmanager
@@ -229,3 +231,26 @@ def engine_name(args: argparse.Namespace) -> str:
     if args.scheduler:
         return str(args.scheduler)
     return "serial" if args.workers == 0 else f"LocalCluster x {args.workers}"
+
+
+@contextmanager
+def interrupts() -> Iterator[None]:
+    """SIGINT and SIGTERM raise KeyboardInterrupt inside the block, so that the CLIs close their
+    cluster, keep every finished result in the cache and exit 130, also when started as a
+    background job (which inherits SIGINT ignored: Python then installs no handler). The
+    previous handlers are restored after the block (only the main thread can set them)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def stop(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+
+    before = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    for sig in before:
+        signal.signal(sig, stop)
+    try:
+        yield
+    finally:
+        for sig, handler in before.items():
+            signal.signal(sig, handler)

@@ -29,7 +29,7 @@ from typing import Any  # noqa: E402
 import numpy as np  # noqa: E402
 from v2x_channel_sim.core.scene import Scene, default_scene, load_scene  # noqa: E402
 
-from .cluster import Progress, add_engine_arguments, engine_from_args, engine_name  # noqa: E402
+from .cluster import Progress, add_engine_arguments, engine_from_args, engine_name, interrupts  # noqa: E402
 from .core import boundmap as bm  # noqa: E402
 from .core.codeversion import MAP_ROOTS, code_version  # noqa: E402
 from .core.engine import Engine  # noqa: E402
@@ -240,7 +240,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"v2x-map: {grid.shape[1]} x {grid.shape[0]} points of {scene.name}", file=sys.stderr)
     t0 = time.monotonic()
     try:
-        with engine_from_args(args) as engine:
+        with interrupts(), engine_from_args(args) as engine:
             m, lane = compute_map(engine, scene, grid, bounds=bounds, progress=Progress("v2x-map"))
     except StudyError as exc:
         print(f"v2x-map: {exc}", file=sys.stderr)

@@ -31,7 +31,7 @@ from v2x_channel_sim.core.scene import Scene, default_scene, load_scene  # noqa:
 from v2x_estimator.core.estimator import EstimatorParams  # noqa: E402
 
 from . import paramfile  # noqa: E402
-from .cluster import Progress, add_engine_arguments, engine_from_args, engine_name  # noqa: E402
+from .cluster import Progress, add_engine_arguments, engine_from_args, engine_name, interrupts  # noqa: E402
 from .core import metrics  # noqa: E402
 from .core.study import (  # noqa: E402
     IDENTIFICATIONS,
@@ -231,7 +231,7 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.monotonic()
     cache = None if args.no_cache else (args.cache or args.out / "cache")
     try:
-        with engine_from_args(args) as engine:
+        with interrupts(), engine_from_args(args) as engine:
             _, _, summary = run_study(scene, cfg, engine=engine, cache_dir=cache, progress=Progress("v2x-study"))
     except StudyError as exc:
         print(f"v2x-study: {exc}", file=sys.stderr)

@@ -30,7 +30,7 @@ from typing import Any  # noqa: E402
 import yaml  # noqa: E402
 from v2x_channel_sim.core.scene import default_scene  # noqa: E402
 
-from .cluster import Progress, add_engine_arguments, engine_from_args, engine_name  # noqa: E402
+from .cluster import Progress, add_engine_arguments, engine_from_args, engine_name, interrupts  # noqa: E402
 from .core import boundmap as bm  # noqa: E402
 from .core import sweep as table  # noqa: E402
 from .core.codeversion import MAP_ROOTS, code_version  # noqa: E402
@@ -266,7 +266,7 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.monotonic()
     counts: list[TaskCounts] = []
     try:
-        with engine_from_args(args) as engine:
+        with interrupts(), engine_from_args(args) as engine:
             bounds = lane_bounds(engine, cells)
             done = run_studies(
                 engine, [StudyJob(c.scene, c.cfg) for c in cells], cache_dir=cache, progress=Progress("v2x-sweep"),

@@ -94,18 +94,26 @@ def load_grid(
     return data, expand(data, base)
 
 
-def lane_bounds(engine: Engine, cells: Sequence[Cell]) -> list[dict[str, dict[str, float]]]:
-    """Per cell, the lane columns (core.sweep.lane_bound_task: the bounds along the lane and
-    the PCRB of the pass), one task per distinct scene and tracker motion model."""
-    keys = [
-        hashlib.sha256(f"{c.scene!r}{c.cfg.tracker!r}{c.cfg.max_exchanges}{code_version(MAP_ROOTS)}".encode())
-        .hexdigest()[:16]
-        for c in cells
-    ]
-    handles = {k: engine.submit(f"lane-bound-{k}", table.lane_bound_task, c.scene, c.cfg)
-               for k, c in zip(keys, cells, strict=True)}
-    got = dict(engine.as_completed(list(handles.values())))
-    return [got[handles[k]] for k in keys]
+def submit_lane_bounds(engine: Engine, cells: Sequence[Cell]) -> list[Any]:
+    """Per cell, the task of its lane columns (core.sweep.lane_bound_task: the bounds along the
+    lane and the PCRB of the pass; one per distinct scene, tracker and truncation). Submitted
+    before the studies, they run beside them."""
+    handles: dict[str, Any] = {}
+    out = []
+    for c in cells:
+        text = f"{c.scene!r}{c.cfg.tracker!r}{c.cfg.max_exchanges}{code_version(MAP_ROOTS)}"
+        key = f"lane-bound-{hashlib.sha256(text.encode()).hexdigest()[:16]}"
+        if key not in handles:
+            handles[key] = engine.submit(key, table.lane_bound_task, c.scene, c.cfg)
+        out.append(handles[key])
+    return out
+
+
+def gather(engine: Engine, handles: Sequence[Any]) -> list[Any]:
+    """The results of ``handles`` in their order."""
+    unique = list(dict.fromkeys(handles))
+    got = dict(engine.as_completed(unique))
+    return [got[h] for h in handles]
 
 
 def write_table(rows: list[dict[str, Any]], columns: list[str], out: Path) -> dict[str, Path]:
@@ -267,11 +275,12 @@ def main(argv: list[str] | None = None) -> int:
     counts: list[TaskCounts] = []
     try:
         with interrupts(), engine_from_args(args) as engine:
-            bounds = lane_bounds(engine, cells)
+            lane_handles = submit_lane_bounds(engine, cells)
             done = run_studies(
                 engine, [StudyJob(c.scene, c.cfg) for c in cells], cache_dir=cache, progress=Progress("v2x-sweep"),
                 on_counts=counts.append,
             )
+            bounds = gather(engine, lane_handles)
     except StudyError as exc:
         print(f"v2x-sweep: {exc}", file=sys.stderr)
         return 2

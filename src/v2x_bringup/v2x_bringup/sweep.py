@@ -183,9 +183,9 @@ def write_figures(rows: list[dict[str, Any]], keys: list[str], out: Path) -> dic
                              fontsize=8)
             ax = ax_row[2]
             first = [table.select(rows, where, methods[0], "earliest", key, v) for v in values]
-            for b in bm.BOUNDS:
+            for b, style in zip(bm.BOUNDS, ("s:", "s-", "s-."), strict=False):
                 y = [r[f"lane_bound_{b}_fraction"] if r is not None else float("nan") for r in first]
-                ax.plot(x, y, "s-", ms=3, color="k", label=f"bound <= {bm.LANE_THRESHOLD_M:g} m ({b})")
+                ax.plot(x, y, style, ms=3, color="k", label=f"bound <= {bm.LANE_THRESHOLD_M:g} m ({b})")
             y = [r["lane_behind_array_fraction"] if r is not None else float("nan") for r in first]
             ax.plot(x, y, "v--", ms=3, color="tab:red", label="behind the array's plane")
             ax.set_ylim(-0.02, 1.02)

@@ -231,9 +231,12 @@ def run_studies(
     submitted = {"trace": 0, "pass1": 0, "mse": 0, "pass2": 0}
     cached = 0
     computed = [{"pass1": 0, "pass2": 0} for _ in jobs]
+    seen: set[str] = set()
     for c, job in enumerate(jobs):
         key = job.cfg.key(job.scene)
-        cached += sum(v is not None for v in p1_val[c]) + sum(v is not None for v in p2_val[c])
+        if key not in seen:  # cells with equal settings share their results: count them once
+            seen.add(key)
+            cached += sum(v is not None for v in p1_val[c]) + sum(v is not None for v in p2_val[c])
         need_p2 = [i for i, v in enumerate(p2_val[c]) if v is None]
         need_p1 = [i for i, v in enumerate(p1_val[c]) if v is None]
         if not need_p1 and not need_p2:

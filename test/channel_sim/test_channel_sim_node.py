@@ -99,7 +99,7 @@ BAD_PARAMS = [
     ("max_order", 9),
     ("max_exchanges", -1),
     ("start_delay_s", -0.5),
-    ("rate_hz", 20),  # an int where a float is declared
+    ("rate_hz", "20"),  # a string where a float is declared (an int is taken as that float)
     ("scene_file", "/nonexistent/scene.yaml"),
     ("clock_bias_std_s", -1e-9),
 ]

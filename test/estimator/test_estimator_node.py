@@ -158,7 +158,7 @@ def _overrides(**values: Any) -> list[Any]:
         ("max_paths", 0),
         ("n_subcarriers", 2),
         ("rsu_rpy_rad", [0.0, 0.0]),
-        ("glrt_threshold", 20),
+        ("glrt_threshold", "20"),
     ],
 )
 def test_bad_parameter_refuses_to_start_naming_it(ros_context: Any, name: str, value: Any) -> None:
@@ -166,3 +166,14 @@ def test_bad_parameter_refuses_to_start_naming_it(ros_context: Any, name: str, v
 
     with pytest.raises(EstimatorError, match=name):
         EstimatorNode(context=ros_context, parameter_overrides=_overrides(**{name: value}))
+
+
+def test_an_integer_for_a_float_parameter_is_that_float(ros_context: Any) -> None:
+    from v2x_estimator.node import EstimatorNode
+
+    node = EstimatorNode(context=ros_context, parameter_overrides=_overrides(glrt_threshold=20))
+    try:
+        assert node.params.glrt_threshold == 20.0 and isinstance(node.params.glrt_threshold, float)
+        assert node.get_parameter("glrt_threshold").value == 20.0
+    finally:
+        node.destroy_node()

@@ -127,7 +127,8 @@ def test_malformed_out_of_order_and_unpaired_inputs_get_diagnostics(harness: Any
     # out of order: an older stamp than the processed one
     _, old_ul, _ = _pair(0)
     harness.ul_pub.publish(old_ul)
-    assert harness.spin_until(lambda: any("out-of-order" in r.message for r in harness.reports()))
+    assert harness.spin_until(lambda: any("before the last processed stamp" in r.message and r.value("rejected")
+                                          == "backwards" for r in harness.reports()))
     # wrong topic: a DL path set on the UL topic
     dl3, ul3, _ = _pair(3)
     harness.ul_pub.publish(dl3)

@@ -21,7 +21,6 @@ complete MCAP file with summary and a new metadata.yaml. The cut original is kep
 
 from __future__ import annotations
 
-import argparse
 import mmap
 import os
 import shutil
@@ -46,16 +45,13 @@ from rosbags.rosbag2.storage_mcap import (
 )
 from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.store import Typestore
+from v2x_msgs_py.startup import ArgumentParser
 
-from .core.bagio import McapScan, scan_mcap
+from .core.bagio import DEFAULT_CHUNK_SIZE_BYTES, MAX_CHUNK_SIZE_BYTES, McapScan, scan_mcap
 from .errors import BagError, McapFormatError
 
 #: The typestore of every bag of this project (ROS 2 Jazzy message definitions and hashes).
 TYPESTORE_ID = Stores.ROS2_JAZZY
-#: Default chunk size [bytes]: a SIGKILL loses at most this much (plus the flush period).
-DEFAULT_CHUNK_SIZE_BYTES = 256 * 1024
-#: rosbags' McapWriter closes a chunk above this size whatever ours is [bytes].
-MAX_CHUNK_SIZE_BYTES = 2**20
 
 _TYPESTORE: Typestore | None = None
 
@@ -192,21 +188,52 @@ def bag_files(bag: Path) -> tuple[Path, Path]:
     return bag, mcaps[0]
 
 
+def metadata_problem(bag_dir: Path) -> str | None:
+    """Why ``bag_dir/metadata.yaml`` is unusable (None if it reads as rosbag2 metadata naming
+    the bag's storage files): missing, not UTF-8 YAML, or without ``rosbag2_bagfile_information``."""
+    import yaml
+
+    meta = bag_dir / "metadata.yaml"
+    if not meta.exists():
+        return f"{meta}: missing"
+    try:
+        data = yaml.safe_load(meta.read_text("utf-8"))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        return f"{meta}: cannot be read: {' '.join(str(exc).split())[:160]}"
+    info = data.get("rosbag2_bagfile_information") if isinstance(data, dict) else None
+    if not isinstance(info, dict):
+        return f"{meta}: not rosbag2 metadata (no rosbag2_bagfile_information mapping)"
+    files = info.get("relative_file_paths")
+    if not isinstance(files, list) or not all(isinstance(f, str) and (bag_dir / f).exists() for f in files):
+        return f"{meta}: relative_file_paths={files!r} does not name the bag's files"
+    return None
+
+
 def open_reader(bag: Path) -> Reader:
     """An open rosbags Reader, or a :class:`BagError` naming the file and what is wrong."""
     bag = Path(bag)
     if not bag.exists():
         raise BagError(f"{bag}: no such bag (the path does not exist)")
-    if bag.is_dir() and not (bag / "metadata.yaml").exists():
-        hint = " (an unfinished recording? run `v2x-bag repair` on it)" if list(bag.glob("*.mcap")) else ""
-        raise BagError(f"{bag}: missing metadata.yaml{hint}")
+    if bag.is_dir():
+        problem = metadata_problem(bag)
+        if problem is not None:
+            has_mcap = bool(list(bag.glob("*.mcap")))
+            hint = f"; `v2x-bag repair {bag}` rebuilds it from the MCAP" if has_mcap else ""
+            if problem.endswith(": missing"):
+                hint = " (an unfinished recording? run `v2x-bag repair` on it)" if has_mcap else ""
+                raise BagError(f"{bag}: missing metadata.yaml{hint}")
+            raise BagError(f"{problem}{hint}")
     try:
         reader = Reader(bag)
         reader.open()
-    except (ReaderError, OSError, KeyError, ValueError, AssertionError) as exc:
-        detail = str(exc) or type(exc).__name__
+    except (ReaderError, OSError, KeyError, ValueError, AssertionError, TypeError, AttributeError) as exc:
+        detail = " ".join((str(exc) or type(exc).__name__).split())
         hint = " (a cut recording? run `v2x-bag repair` on it)" if "magic" in detail or "Truncated" in detail else ""
-        raise BagError(f"{bag}: cannot be read: {detail}{hint}") from None
+        where = bag
+        if bag.is_dir():
+            mcaps = sorted(bag.glob("*.mcap"))
+            where = mcaps[0] if len(mcaps) == 1 else bag
+        raise BagError(f"{where}: cannot be read: {detail}{hint}") from None
     return reader
 
 
@@ -269,14 +296,21 @@ def repair(bag: Path | str, *, force: bool = False, backup: bool = True) -> dict
     """Rebuild a complete bag from a cut MCAP file; returns a report dict.
 
     Keeps every message of every complete chunk, in file order, with its log time and its
-    serialized bytes unchanged. A complete bag (footer present and metadata.yaml there) is
-    left alone unless ``force``.
+    serialized bytes unchanged. A complete bag (footer present and a readable metadata.yaml) is
+    left alone unless ``force``; a bag whose metadata.yaml is missing or unreadable is rebuilt
+    from its MCAP file (``metadata_problem`` in the report names what was wrong).
     """
     bag_dir, mcap_path = bag_files(Path(bag))
     scan = _scan_file(mcap_path)
     if scan.profile != "ros2":
         raise BagError(f"{mcap_path}: MCAP profile {scan.profile!r}, expected 'ros2'")
-    has_meta = (bag_dir / "metadata.yaml").exists()
+    meta_problem = metadata_problem(bag_dir)
+    if meta_problem is None and scan.complete:
+        try:  # what rosbags itself refuses in a metadata.yaml that parses
+            open_reader(bag_dir).close()
+        except BagError as exc:
+            meta_problem = str(exc)
+    has_meta = meta_problem is None
     report: dict[str, Any] = {
         "bag": str(bag_dir),
         "file": str(mcap_path),
@@ -285,6 +319,7 @@ def repair(bag: Path | str, *, force: bool = False, backup: bool = True) -> dict
         "chunks": scan.n_chunks,
         "stop_reason": scan.stop_reason,
         "was_complete": bool(scan.complete and has_meta),
+        "metadata_problem": meta_problem or "",
         "counts": scan.counts_by_topic(),
         "repaired": False,
     }
@@ -351,12 +386,14 @@ def info(bag: Path | str) -> dict[str, Any]:
     """Topics, types, counts, QoS and times of a finished bag (or of a cut file, by scanning)."""
     bag = Path(bag)
     bag_dir, mcap_path = bag_files(bag)
-    if not (bag_dir / "metadata.yaml").exists() or not _scan_tail_ok(mcap_path):
+    meta_problem = metadata_problem(bag_dir)
+    if meta_problem is not None or not _scan_tail_ok(mcap_path):
         scan = _scan_file(mcap_path)
+        what = f"incomplete recording ({scan.stop_reason})" if not scan.complete else meta_problem
         return {
             "bag": str(bag_dir),
             "complete": False,
-            "note": f"incomplete recording ({scan.stop_reason}); `v2x-bag repair {bag_dir}` rebuilds it",
+            "note": f"{what}; `v2x-bag repair {bag_dir}` rebuilds it",
             "chunks": scan.n_chunks,
             "message_count": len(scan.messages),
             "topics": {t: {"count": n} for t, n in sorted(scan.counts_by_topic().items())},
@@ -410,7 +447,7 @@ def _print_info(data: Mapping[str, Any]) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="v2x-bag", description="Inspect and repair v2x MCAP bags.")
+    parser = ArgumentParser(prog="v2x-bag", description="Inspect and repair v2x MCAP bags.")
     sub = parser.add_subparsers(dest="command", required=True)
     p_repair = sub.add_parser("repair", help="rebuild the MCAP summary and metadata.yaml of a cut bag")
     p_repair.add_argument("bag", type=Path)
@@ -426,16 +463,18 @@ def main(argv: Sequence[str] | None = None) -> int:
                 print(f"{report['bag']}: complete, nothing to repair (use --force to rewrite)")
             else:
                 total = sum(report["counts"].values())
+                why = f"; {report['metadata_problem']}" if report["metadata_problem"] else ""
                 print(
                     f"{report['bag']}: repaired: kept {total} messages in {report['chunks']} chunks "
-                    f"({report['kept_bytes']} of {report['file_bytes']} bytes; stopped at: {report['stop_reason']})"
+                    f"({report['kept_bytes']} of {report['file_bytes']} bytes; stopped at: {report['stop_reason']}"
+                    f"{why})"
                 )
                 for topic, n in sorted(report["counts"].items()):
                     print(f"  {topic}: {n}")
         else:
             _print_info(info(args.bag))
-    except (BagError, WriterError) as exc:
-        print(f"v2x-bag: error: {exc}", file=sys.stderr)
+    except (BagError, WriterError, OSError) as exc:
+        print(f"v2x-bag: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
     return 0
 

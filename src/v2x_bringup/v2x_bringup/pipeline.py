@@ -15,7 +15,6 @@ os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
-import argparse  # noqa: E402
 import datetime as _dt  # noqa: E402
 import math  # noqa: E402
 import signal  # noqa: E402
@@ -27,10 +26,17 @@ from dataclasses import dataclass, field  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
+from v2x_msgs_py.errors import SettingError, V2xError  # noqa: E402
+from v2x_msgs_py.startup import ArgumentParser  # noqa: E402
+
 from v2x_msgs_py import topics  # noqa: E402
 
 from . import paramfile  # noqa: E402
 from .errors import PipelineError  # noqa: E402
+
+
+class StartError(PipelineError):
+    """The graph could not start: a node refused its configuration (exit code 2)."""
 
 #: Node name -> (package, executable, remappings). The names are the sections of the
 #: parameter file (config/intersection.yaml).
@@ -66,6 +72,9 @@ def _recorder_received(msg: Any, into: dict[str, int]) -> None:
                     into[kv.key.removeprefix("received:")] = int(kv.value)
 
 
+#: Nodes that consume stamped data and run on the simulator's /clock (use_sim_time).
+SIM_TIME_NODES = ("estimator_ul", "estimator_dl", "tracker")
+
 #: One process: the order in which the executor serves the ready callbacks of a wait. The
 #: chain first (observation -> paths -> track: the latency), then the recorder, whose messages
 #: wait in its reader queue for a few milliseconds (their log time is the take time), then
@@ -84,28 +93,33 @@ class RunOptions:
     processes: bool = False
     drain_timeout_s: float = 10.0
     extra: dict[str, dict[str, Any]] = field(default_factory=dict)
+    #: Set by the run functions when SIGINT (Ctrl-C) stopped the run.
+    interrupted: bool = False
 
     def overrides(self) -> dict[str, dict[str, Any]]:
         """Per-node parameters set by the harness (they beat the parameter file)."""
         # The simulator waits until its own publishers have matched the estimator and the
         # recorder on each CSI topic (and the recorder on the truth): graph-level subscription
         # counts do not prove that discovery has completed between two processes.
+        # The graph runs on the simulator's clock (/clock = the exchange stamps) at every rate
+        # factor, and the consumers of stamped data with use_sim_time, so that the time policy
+        # judges stamps against the clock they were made on (docs/reliability.md). The recorder
+        # logs receive times on the wall clock, as `ros2 bag record` does by default.
         sim: dict[str, Any] = {"loop": False, "wait_for_subscribers": 2}
-        if self.rate_factor > 1.0:
+        if self.rate_factor > 0:
             sim.update(use_sim_clock=True, rate_factor=float(self.rate_factor))
-        elif self.rate_factor > 0:
-            sim.update(use_sim_clock=False, rate_factor=float(self.rate_factor))
         if self.seed is not None:
             sim["seed"] = int(self.seed)
         if self.max_exchanges:
             sim["max_exchanges"] = int(self.max_exchanges)
         out: dict[str, dict[str, Any]] = {"channel_sim": sim, "recorder": {"bag_path": str(self.bag_path)}}
+        for node in SIM_TIME_NODES:
+            out[node] = {"use_sim_time": True}
         if self.rate_factor > 1.0:
-            out["tracker"] = {"buffer_size": self.pairing_buffer_size()}
+            out["tracker"]["buffer_size"] = self.pairing_buffer_size()
         for node, params in self.extra.items():
             out.setdefault(node, {}).update(params)
         return out
-
 
     def pairing_buffer_size(self) -> int:
         """The tracker's pairing buffer at this rate factor: the parameter file's (16 by
@@ -113,10 +127,11 @@ class RunOptions:
         With one process per node the DL paths (about 1 ms of estimation) run ahead of the
         UL paths (about 4.5 ms) whenever the chain is near its capacity; once 16 exchanges
         wait for their UL half, the tracker would give up every pair from then on. (The
-        pairing timeout is on the node clock, the wall clock, and needs no scaling.)"""
-        from v2x_tracker.node import PARAMETERS
+        pairing timeout is on the steady wall clock and needs no scaling.)"""
+        from v2x_tracker.core.settings import TrackerNodeSettings
 
-        base = int(paramfile.section(self.params_file, "tracker").get("buffer_size", PARAMETERS["buffer_size"][0]))
+        default = TrackerNodeSettings().buffer_size
+        base = int(paramfile.section(self.params_file, "tracker").get("buffer_size", default))
         return min(10_000, math.ceil(base * max(1.0, self.rate_factor)))
 
 
@@ -196,7 +211,10 @@ def run_in_process(
             if opts.params_file is not None:
                 cli += ["--params-file", str(opts.params_file)]
             params = [Parameter(k, value=v) for k, v in overrides.get(name, {}).items()]
-            nodes[name] = classes[name](context=context, cli_args=cli, parameter_overrides=params)
+            try:
+                nodes[name] = classes[name](context=context, cli_args=cli, parameter_overrides=params)
+            except V2xError as exc:
+                raise StartError(f"node {name} refuses to start: {exc}") from None
             executor.add_node(nodes[name])
         if on_nodes is not None:
             on_nodes(nodes)
@@ -226,6 +244,7 @@ def run_in_process(
         while context.ok() and time.monotonic() < t_end:
             executor.spin_once(timeout_sec=0.01)
     except (KeyboardInterrupt, ExternalShutdownException):
+        opts.interrupted = True
         print("v2x-pipeline: interrupted, finishing the bag", file=sys.stderr)
     finally:
         if "recorder" in nodes:
@@ -329,8 +348,10 @@ def run_processes(opts: RunOptions, *, stop_after_s: float | None = None) -> dic
                 n for n, p in procs.items() if p.poll() is not None and not (n == "channel_sim" and p.returncode == 0)
             ]
             if dead:
-                codes = [procs[n].returncode for n in dead]
-                raise PipelineError(f"node process(es) {dead} exited early (codes {codes})")
+                raise PipelineError(
+                    f"node {', '.join(f'{n} {_exit_text(procs[n].returncode)}' for n in dead)} after "
+                    f"{seen['truth']} of {n_expected} exchanges; the bag is finished, the run is incomplete"
+                )
             if seen["truth"] and time.monotonic() - t_last_change > opts.drain_timeout_s:
                 print(
                     f"v2x-pipeline: {seen['track']} of {n_expected} tracks after {opts.drain_timeout_s:.0f} s "
@@ -350,7 +371,7 @@ def run_processes(opts: RunOptions, *, stop_after_s: float | None = None) -> dic
         }
         _wait_for_recorder(executor, recorded, published, opts.drain_timeout_s, procs.get("recorder"))
     except KeyboardInterrupt:
-        interrupted = True
+        interrupted = opts.interrupted = True
         print("v2x-pipeline: interrupted, finishing the bag", file=sys.stderr)
     finally:
         # The recorder first, with SIGINT, so that it finishes the bag; then everyone else.
@@ -368,6 +389,87 @@ def run_processes(opts: RunOptions, *, stop_after_s: float | None = None) -> dic
     for topic, _stamp, _raw in iter_raw(opts.bag_path):
         counts[topic] = counts.get(topic, 0) + 1
     return counts
+
+
+def _exit_text(code: int | None) -> str:
+    """'died (SIGKILL)' / 'exited with code 2'."""
+    if code is not None and code < 0:
+        try:
+            return f"died ({signal.Signals(-code).name})"
+        except ValueError:
+            return f"died (signal {-code})"
+    return f"exited with code {code}"
+
+
+# --------------------------------------------------------------------------- verdict
+@dataclass
+class RunVerdict:
+    """What the recorded bag says about a run: exchanges published and processed, inputs
+    rejected (the /diagnostics reports carrying ``rejected``, per node)."""
+
+    expected: int
+    published: int = 0
+    paths: dict[str, int] = field(default_factory=dict)
+    tracker_reports: int = 0
+    rejected: dict[str, list[str]] = field(default_factory=dict)
+
+    @property
+    def processed(self) -> int:
+        return min([self.tracker_reports, *self.paths.values()])
+
+    @property
+    def lost(self) -> int:
+        return max(0, self.expected - self.processed)
+
+    def problems(self) -> list[str]:
+        out = []
+        if self.lost:
+            detail = ", ".join(f"{t} {n}" for t, n in sorted(self.paths.items()))
+            out.append(
+                f"{self.lost} of {self.expected} exchanges lost (simulator published {self.published}, "
+                f"tracker processed {self.tracker_reports}; {detail})"
+            )
+        n_rej = sum(len(v) for v in self.rejected.values())
+        if n_rej:
+            first = "; ".join(f"{node}: {msgs[0]}" for node, msgs in sorted(self.rejected.items()))
+            per_node = ", ".join(f"{node} {len(msgs)}" for node, msgs in sorted(self.rejected.items()))
+            out.append(f"{n_rej} inputs rejected ({per_node}; first: {first})")
+        return out
+
+
+def run_verdict(bag: Path, expected: int) -> RunVerdict:
+    """Count, in the bag, the exchanges the chain processed and the inputs its nodes rejected."""
+    from v2x_msgs_py.conversions import diagnostics_from_ros
+    from v2x_msgs_py.types import REJECTED_KEY
+
+    from .bagtool import iter_decoded
+
+    v = RunVerdict(expected, paths={topics.RSU_PATHS: 0, topics.CRU_PATHS: 0})
+    wanted = [topics.TRUTH, topics.RSU_PATHS, topics.CRU_PATHS, topics.DIAGNOSTICS]
+    for topic, _t, msg in iter_decoded(bag, [t for t in wanted if t in _bag_topics(bag)]):
+        if topic == topics.TRUTH:
+            v.published += 1
+        elif topic in v.paths:
+            v.paths[topic] += 1
+        else:
+            for report in diagnostics_from_ros(msg)[1]:
+                kind = report.value(REJECTED_KEY)
+                if kind is not None:
+                    node = report.name.split(":")[0]
+                    v.rejected.setdefault(node, []).append(report.message)
+                elif report.name == TRACKER_STATUS[0] and report.value(TRACKER_STATUS[1]) is not None:
+                    v.tracker_reports += 1
+    return v
+
+
+def _bag_topics(bag: Path) -> set[str]:
+    from .bagtool import open_reader
+
+    reader = open_reader(bag)
+    try:
+        return {c.topic for c in reader.connections}
+    finally:
+        reader.close()
 
 
 def _param_text(value: Any) -> str:
@@ -405,7 +507,8 @@ def _wait_for_subscribers(
             return
         dead = [n for n, p in procs.items() if p.poll() is not None]
         if dead:
-            raise PipelineError(f"node process(es) {dead} exited during start-up")
+            codes = ", ".join(f"{n} {_exit_text(procs[n].returncode)}" for n in dead)
+            raise StartError(f"node {codes} during start-up (its own message is above)")
         executor.spin_once(timeout_sec=0.05)
     raise PipelineError(f"subscriptions not matched within {timeout_s:.0f} s: {missing}")
 
@@ -457,7 +560,10 @@ def default_bag_path(name: str | None) -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="v2x-pipeline", description=__doc__.split("\n\n")[0])
+    """Exit code 0: every exchange processed and no input rejected (or interrupted by the user);
+    1: exchanges lost or inputs rejected, or a node died (named); 2: a usage or configuration
+    error (one line)."""
+    parser = ArgumentParser(prog="v2x-pipeline", description=__doc__.split("\n\n")[0])
     parser.add_argument(
         "--params", type=Path, default=None, help=f"ROS parameter file (default {DEFAULT_PARAMS} when it exists)"
     )
@@ -466,7 +572,7 @@ def main(argv: list[str] | None = None) -> int:
         "--rate-factor",
         type=float,
         default=1.0,
-        help="1 = real time at 10 Hz; > 1 = that many times faster on simulated time",
+        help="simulated time runs this many times faster than real time (1 = 10 Hz)",
     )
     parser.add_argument("--processes", action="store_true", help="one process per node over DDS (loopback)")
     parser.add_argument("--seed", type=int, default=None, help="simulator seed (overrides the parameter file)")
@@ -482,16 +588,20 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, signal.default_int_handler)
     params = args.params if args.params is not None else (DEFAULT_PARAMS if DEFAULT_PARAMS.exists() else None)
     bag = default_bag_path(args.bag)
-    if args.rate_factor <= 0:
-        print(f"v2x-pipeline: --rate-factor={args.rate_factor} must be > 0", file=sys.stderr)
-        return 2
-    if params is not None and not params.exists():
-        print(f"v2x-pipeline: parameter file {params} does not exist", file=sys.stderr)
-        return 2
+    if not (math.isfinite(args.rate_factor) and args.rate_factor > 0):
+        return _usage(f"--rate-factor={args.rate_factor} must be a positive number")
+    if args.max_exchanges < 0:
+        return _usage(f"--max-exchanges={args.max_exchanges} must be >= 0")
+    try:
+        paramfile.load(params)  # the whole file, against every node's schema
+        if args.seed is not None:
+            paramfile.check_setting("channel_sim.seed", args.seed, source="--seed")
+        n_expected = expected_exchanges(RunOptions(params, bag, args.rate_factor, max_exchanges=args.max_exchanges))
+    except (SettingError, V2xError, OSError) as exc:
+        return _usage(str(exc))
     if bag.exists():
         if not args.force:
-            print(f"v2x-pipeline: {bag} exists; choose another --bag or pass --force", file=sys.stderr)
-            return 2
+            return _usage(f"{bag} exists; choose another --bag or pass --force")
         import shutil
 
         shutil.rmtree(bag)
@@ -500,21 +610,36 @@ def main(argv: list[str] | None = None) -> int:
     if args.study_prior:
         opts.extra["tracker"] = study_prior_params(opts)
     mode = "one process per node" if args.processes else "one process, one executor"
-    print(
-        f"v2x-pipeline: {expected_exchanges(opts)} exchanges, {mode}, rate factor {args.rate_factor:g}, "
-        f"params {params}, bag {bag}"
-    )
+    print(f"v2x-pipeline: {n_expected} exchanges, {mode}, rate factor {args.rate_factor:g}, params {params}, bag {bag}")
     try:
         counts = run_processes(opts) if args.processes else run_in_process(opts)
+    except StartError as exc:
+        return _usage(str(exc))
     except PipelineError as exc:
-        print(f"v2x-pipeline: {exc}", file=sys.stderr)
+        print(f"v2x-pipeline: FAILED: {exc}", file=sys.stderr)
         return 1
     print("v2x-pipeline: bag written: " + ", ".join(f"{t} {n}" for t, n in sorted(counts.items())))
-    if args.no_score:
-        return 0
-    from .score import main as score_main
+    verdict = run_verdict(bag, n_expected)
+    code = 0
+    if not args.no_score:
+        from .score import main as score_main
 
-    return score_main([str(bag), "--force"])
+        code = score_main([str(bag), "--force"])
+    if opts.interrupted:
+        print(f"v2x-pipeline: interrupted after {verdict.published} of {n_expected} exchanges", file=sys.stderr)
+        return code
+    problems = verdict.problems()
+    for line in problems:
+        print(f"v2x-pipeline: FAILED: {line}", file=sys.stderr)
+    if problems:
+        return 1
+    print(f"v2x-pipeline: all {n_expected} exchanges processed, no input rejected")
+    return code
+
+
+def _usage(message: str) -> int:
+    print(f"v2x-pipeline: error: {' '.join(message.split())}", file=sys.stderr)
+    return 2
 
 
 if __name__ == "__main__":

@@ -18,23 +18,24 @@ message whatever the time; ``autostart:=false`` disables the timer.
 
 from __future__ import annotations
 
-import sys
 import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any, cast
 
 import rclpy
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.publisher import Publisher
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import Connection, ConnectionExtRosbag2, Qos, QosDurability, QosReliability
+from v2x_msgs_py.params import declare_settings
+from v2x_msgs_py.startup import init_or_exit, start_node
 
 from v2x_msgs_py import conversions, qos, topics
 
 from .bagtool import open_reader
+from .core.settings import PlayerSettings
 from .errors import BagError, ParameterError
 from .recorder import message_class
 
@@ -70,106 +71,26 @@ class PlayerNode(Node):
             raise
 
     def _declare(self) -> None:
-        d = ParameterType.PARAMETER_DOUBLE
-
-        def rng(lo: float, hi: float) -> list[FloatingPointRange]:
-            return [FloatingPointRange(from_value=lo, to_value=hi, step=0.0)]
-
-        self.declare_parameter(
-            "bag_path",
-            "",
-            ParameterDescriptor(type=ParameterType.PARAMETER_STRING, description="bag directory to replay"),
-        )
-        self.declare_parameter(
-            "rate_factor",
-            1.0,
-            ParameterDescriptor(
-                type=d, description="playback speed [1] (2.0 = twice as fast)", floating_point_range=rng(0.01, 100.0)
-            ),
-        )
-        self.declare_parameter(
-            "start_offset_s",
-            0.0,
-            ParameterDescriptor(
-                type=d, description="skip this much bag time from its start [s]", floating_point_range=rng(0.0, 1.0e6)
-            ),
-        )
-        self.declare_parameter(
-            "topics",
-            [""],
-            ParameterDescriptor(
-                type=ParameterType.PARAMETER_STRING_ARRAY, description="topics to replay ([] or [''] = all)"
-            ),
-        )
-        self.declare_parameter(
-            "loop", False, ParameterDescriptor(type=ParameterType.PARAMETER_BOOL, description="start again at the end")
-        )
-        self.declare_parameter(
-            "publish_clock",
-            True,
-            ParameterDescriptor(type=ParameterType.PARAMETER_BOOL, description="publish /clock = recorded log time"),
-        )
-        self.declare_parameter(
-            "clock_rate_hz",
-            100.0,
-            ParameterDescriptor(
-                type=d, description="/clock publication rate [Hz]", floating_point_range=rng(1.0, 10000.0)
-            ),
-        )
-        self.declare_parameter(
-            "delay_s",
-            0.5,
-            ParameterDescriptor(
-                type=d,
-                description="wall time before playback starts, for discovery [s]",
-                floating_point_range=rng(0.0, 3600.0),
-            ),
-        )
-        self.declare_parameter(
-            "tick_period_s",
-            0.002,
-            ParameterDescriptor(
-                type=d, description="timer period of the playback loop [s]", floating_point_range=rng(0.0001, 1.0)
-            ),
-        )
-        self.declare_parameter(
-            "autostart",
-            True,
-            ParameterDescriptor(
-                type=ParameterType.PARAMETER_BOOL,
-                description="play from a timer (false: drive publish_due/step yourself)",
-            ),
-        )
-
-    def _param(self, name: str) -> Any:
-        return self.get_parameter(name).value
+        (self.settings,) = declare_settings(self, PlayerSettings, error=ParameterError)
 
     def _configure(self) -> None:
-        bag_param = str(self._param("bag_path"))
+        cfg: PlayerSettings = self.settings
+        bag_param = cfg.bag_path
         if not bag_param:
-            raise ParameterError("bag_path='' : give the bag directory to replay")
-        self.rate_factor = float(self._param("rate_factor"))
-        self.start_offset_ns = round(float(self._param("start_offset_s")) * 1e9)
-        clock_rate = float(self._param("clock_rate_hz"))
-        delay_s = float(self._param("delay_s"))
-        tick_s = float(self._param("tick_period_s"))
-        for name, value, lo, hi in (
-            ("rate_factor", self.rate_factor, 0.01, 100.0),
-            ("start_offset_s", self.start_offset_ns / 1e9, 0.0, 1.0e6),
-            ("clock_rate_hz", clock_rate, 1.0, 10000.0),
-            ("delay_s", delay_s, 0.0, 3600.0),
-            ("tick_period_s", tick_s, 0.0001, 1.0),
-        ):
-            if not lo <= value <= hi:
-                raise ParameterError(f"{name}={value} must be in [{lo}, {hi}]")
-        self.loop = bool(self._param("loop"))
-        self.publish_clock = bool(self._param("publish_clock"))
+            raise ParameterError("parameter bag_path='' : give the bag directory to replay")
+        self.rate_factor = cfg.rate_factor
+        self.start_offset_ns = round(cfg.start_offset_s * 1e9)
+        clock_rate = cfg.clock_rate_hz
+        delay_s = cfg.delay_s
+        tick_s = cfg.tick_period_s
+        self.loop = cfg.loop
+        self.publish_clock = cfg.publish_clock
         try:
             self._reader = open_reader(Path(bag_param))
         except BagError as exc:
             raise ParameterError(f"bag_path: {exc}") from None
         self.bag_path = Path(bag_param)
-        selection = [str(t) for t in (self._param("topics") or []) if str(t)]
+        selection = [str(t) for t in cfg.topics if str(t)]
         recorded = {c.topic for c in self._reader.connections}
         unknown = sorted(set(selection) - recorded)
         if unknown:
@@ -207,7 +128,7 @@ class PlayerNode(Node):
         self._t0_ns: int | None = None
         self._timer = None
         self._clock_timer = None
-        if bool(self._param("autostart")):
+        if cfg.autostart:
             self._start_wall_ns = time.monotonic_ns() + round(delay_s * 1e9)
             self._timer = self.create_timer(tick_s, self._tick)
             if self._clock_pub is not None:
@@ -313,14 +234,8 @@ class PlayerNode(Node):
 
 def main(args: Sequence[str] | None = None) -> None:
     """Replay until the end of the bag (or SIGINT with ``loop``), then exit."""
-    rclpy.init(args=list(args) if args is not None else None)
-    try:
-        node = PlayerNode()
-    except ParameterError as exc:
-        print(f"player_node: {exc}", file=sys.stderr)
-        if rclpy.ok():
-            rclpy.shutdown()
-        sys.exit(2)
+    init_or_exit("player_node", list(args) if args is not None else None)
+    node = start_node("player_node", PlayerNode)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:

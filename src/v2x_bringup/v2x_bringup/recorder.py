@@ -17,9 +17,12 @@ recorder cannot receive from (incompatible QoS or another type on a recorded top
 in the ROS graph at every report, logged once and listed in the report (WARN); the recorder's
 subscriptions carry no QoS event handlers of their own (docs/pipeline.md, "Performance").
 
-Parameters (validated at start; a bad one stops the node with a message naming it):
-``bag_path`` (""), ``run_name`` (""), ``topics`` (every topic of the contract),
-``chunk_size_bytes``, ``flush_period_s``, ``queue_depth``, ``overwrite``, ``diagnostics_period_s``.
+Parameters: the settings of :class:`v2x_bringup.core.settings.RecorderSettings`
+(docs/parameters.md; a bad one stops the node with one line naming it and exit code 2).
+Flushing and reporting run on the steady clock, so they go on under ``use_sim_time`` when
+/clock stops; the default flush period (50 ms) bounds what a SIGKILL loses to the messages of
+one exchange at 10 Hz (docs/reliability.md, bench/recorder.py). A /clock jump backwards is
+logged (INFO) and recording goes on.
 """
 
 from __future__ import annotations
@@ -29,28 +32,26 @@ import importlib
 import re
 import shutil
 import signal
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import rclpy
-from rcl_interfaces.msg import (
-    FloatingPointRange,
-    IntegerRange,
-    ParameterDescriptor,
-    ParameterType,
-)
 from rclpy._rclpy_pybind11 import RCLError
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSCompatibility, QoSProfile, qos_check_compatible
 from rclpy.subscription import Subscription
 from rosbags.interfaces import Connection, Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+from v2x_msgs_py.params import declare_settings
+from v2x_msgs_py.startup import init_or_exit, start_node
+from v2x_msgs_py.timing import on_clock_jump_back
 
 from v2x_msgs_py import DiagnosticLevel, DiagnosticReport, conversions, qos, topics
 
-from .bagtool import DEFAULT_CHUNK_SIZE_BYTES, MAX_CHUNK_SIZE_BYTES, BagWriter, typestore
+from .bagtool import BagWriter, typestore
+from .core.settings import RecorderSettings
 from .errors import BagError, ParameterError
 
 _TYPE_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]*/msg/[A-Z][A-Za-z0-9]*$")
@@ -191,78 +192,18 @@ class RecorderNode(Node):
 
     # ------------------------------------------------------------------ parameters
     def _declare(self) -> None:
-        str_t, arr_t = ParameterType.PARAMETER_STRING, ParameterType.PARAMETER_STRING_ARRAY
-        self.declare_parameter(
-            "bag_path",
-            "",
-            ParameterDescriptor(
-                type=str_t, description="bag directory to create; '' = bags/<run_name or UTC timestamp>/"
-            ),
-        )
-        self.declare_parameter(
-            "run_name",
-            "",
-            ParameterDescriptor(type=str_t, description="run name (default bag directory name, custom_data)"),
-        )
-        self.declare_parameter(
-            "topics",
-            list(topics.TOPIC_TYPES),
-            ParameterDescriptor(
-                type=arr_t, description="topics to record: contract names, or 'name:pkg/msg/Type' for others"
-            ),
-        )
-        self.declare_parameter(
-            "chunk_size_bytes",
-            DEFAULT_CHUNK_SIZE_BYTES,
-            ParameterDescriptor(
-                type=ParameterType.PARAMETER_INTEGER,
-                description="MCAP chunk size [bytes]; a chunk is flushed to disk when it closes",
-                integer_range=[IntegerRange(from_value=1024, to_value=MAX_CHUNK_SIZE_BYTES, step=1)],
-            ),
-        )
-        self.declare_parameter(
-            "flush_period_s",
-            1.0,
-            ParameterDescriptor(
-                type=ParameterType.PARAMETER_DOUBLE,
-                description="close and flush the pending chunk this often [s] (bounds what a SIGKILL loses)",
-                floating_point_range=[FloatingPointRange(from_value=0.01, to_value=3600.0, step=0.0)],
-            ),
-        )
-        self.declare_parameter(
-            "diagnostics_period_s",
-            1.0,
-            ParameterDescriptor(
-                type=ParameterType.PARAMETER_DOUBLE,
-                description="period of the /diagnostics report [s]",
-                floating_point_range=[FloatingPointRange(from_value=0.01, to_value=3600.0, step=0.0)],
-            ),
-        )
-        self.declare_parameter(
-            "queue_depth",
-            1000,
-            ParameterDescriptor(
-                type=ParameterType.PARAMETER_INTEGER,
-                description="history depth of each subscription [messages] (reader side; >= the publishers')",
-                integer_range=[IntegerRange(from_value=1, to_value=100_000, step=1)],
-            ),
-        )
-        self.declare_parameter(
-            "overwrite",
-            False,
-            ParameterDescriptor(type=ParameterType.PARAMETER_BOOL, description="replace an existing bag at bag_path"),
-        )
+        (self.settings,) = declare_settings(self, RecorderSettings, error=ParameterError)
 
     def _configure(self) -> None:
-        run_name = str(self.get_parameter("run_name").value)
+        cfg: RecorderSettings = self.settings
+        run_name = cfg.run_name
         if run_name and (("/" in run_name) or run_name in (".", "..")):
-            raise ParameterError(f"run_name={run_name!r} must be a plain directory name")
-        bag_param = str(self.get_parameter("bag_path").value)
-        bag = Path(bag_param) if bag_param else default_bag_path(run_name)
-        overwrite = bool(self.get_parameter("overwrite").value)
-        specs = list(self.get_parameter("topics").value or [])
+            raise ParameterError(f"parameter run_name={run_name!r} must be a plain directory name")
+        bag = Path(cfg.bag_path) if cfg.bag_path else default_bag_path(run_name)
+        overwrite = cfg.overwrite
+        specs = list(cfg.topics)
         if not specs:
-            raise ParameterError("topics=[] names no topic to record")
+            raise ParameterError("parameter topics=[] names no topic to record")
         states: dict[str, _TopicState] = {}
         for spec in specs:
             name, msgtype = parse_topic_spec(str(spec))
@@ -273,17 +214,10 @@ class RecorderNode(Node):
                 raise ParameterError(f"topics: {name!r} is given twice")
             states[resolved] = _TopicState(resolved, msgtype, contract_name(name) or resolved)
             message_class(msgtype)  # importable in this environment, before anything is created
-        queue_depth = int(self.get_parameter("queue_depth").value)
-        if not 1 <= queue_depth <= 100_000:
-            raise ParameterError(f"queue_depth={queue_depth} must be in [1, 100000]")
-        chunk = int(self.get_parameter("chunk_size_bytes").value)
-        if not 1024 <= chunk <= MAX_CHUNK_SIZE_BYTES:
-            raise ParameterError(f"chunk_size_bytes={chunk} must be in [1024, {MAX_CHUNK_SIZE_BYTES}]")
-        flush_s = float(self.get_parameter("flush_period_s").value)
-        diag_s = float(self.get_parameter("diagnostics_period_s").value)
-        for pname, v in (("flush_period_s", flush_s), ("diagnostics_period_s", diag_s)):
-            if not 0.01 <= v <= 3600.0:
-                raise ParameterError(f"{pname}={v} must be in [0.01, 3600] s")
+        queue_depth = cfg.queue_depth
+        chunk = cfg.chunk_size_bytes
+        flush_s = cfg.flush_period_s
+        diag_s = cfg.diagnostics_period_s
         if bag.exists():
             if not overwrite:
                 raise ParameterError(f"bag_path={str(bag)!r} exists; set overwrite:=true to replace it")
@@ -315,8 +249,13 @@ class RecorderNode(Node):
             qos.DATA,
             event_callbacks=qos.NO_PUBLISHER_EVENTS,  # QoS events are watched on the subscription side
         )
-        self._flush_timer = self.create_timer(flush_s, self._flush)
-        self._diag_timer = self.create_timer(diag_s, self.publish_diagnostics)
+        # Steady clock: flushing and reporting go on whatever /clock does (use_sim_time).
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._flush_timer = self.create_timer(flush_s, self._flush, clock=steady)
+        self._diag_timer = self.create_timer(diag_s, self.publish_diagnostics, clock=steady)
+        self._jump_handle = on_clock_jump_back(
+            self, lambda what: self.get_logger().info(f"{what}: log times follow the node clock; recording goes on")
+        )
         self.get_logger().info(f"recording {len(states)} topics to {bag}")
 
     # ------------------------------------------------------------------ recording
@@ -510,15 +449,8 @@ def format_counts(counts: dict[str, int]) -> str:
 
 def main(args: Sequence[str] | None = None) -> None:
     """Record until SIGINT/SIGTERM, then finish the bag and print the counts."""
-    rclpy.init(args=list(args) if args is not None else None)
-    node: RecorderNode | None = None
-    try:
-        node = RecorderNode()
-    except ParameterError as exc:
-        print(f"recorder_node: {exc}", file=sys.stderr)
-        if rclpy.ok():
-            rclpy.shutdown()
-        sys.exit(2)
+    init_or_exit("recorder_node", list(args) if args is not None else None)
+    node = start_node("recorder_node", RecorderNode)
     # rclpy's handlers shut the context down on SIGINT; do the same on SIGTERM explicitly so
     # that spin returns and the bag is finished whatever rclpy's signal options are.
     # SIGTERM only sets a flag: the loop below then stops between two callbacks, so a message

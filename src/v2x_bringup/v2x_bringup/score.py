@@ -32,7 +32,6 @@ print one line naming the file and what is missing, exit status 2.
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 import math
@@ -46,6 +45,7 @@ import numpy as np
 import numpy.typing as npt
 from v2x_msgs_py.core.constants import SPEED_OF_LIGHT_MPS
 from v2x_msgs_py.errors import MessageError
+from v2x_msgs_py.startup import ArgumentParser
 from v2x_msgs_py.types import GroundTruth, PositionFix, SceneMarkers, SystemConfig, TrackEstimate
 
 from v2x_msgs_py import conversions, topics
@@ -476,7 +476,7 @@ def format_table(summary: Mapping[str, Any]) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="v2x-score", description="Score a recorded v2x run against ground truth.")
+    parser = ArgumentParser(prog="v2x-score", description="Score a recorded v2x run against ground truth.")
     parser.add_argument("bag", type=Path, help="bag directory")
     parser.add_argument("--out", type=Path, default=None, help="output directory (default <bag>/score/)")
     parser.add_argument("--force", action="store_true", help="overwrite existing outputs")
@@ -491,8 +491,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             if existing:
                 raise OutputExistsError(f"{existing[0]} exists; use --force to overwrite")
         result = score_run(args.bag, los_tolerance_m=args.los_tolerance_m)
-        write_outputs(result.summary, result.per_exchange, out, force=args.force, scene=result.scene)
     except (BagError, OutputExistsError) as exc:
+        print(f"v2x-score: error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
+    try:
+        write_outputs(result.summary, result.per_exchange, out, force=args.force, scene=result.scene)
+    except OSError as exc:
+        where = exc.filename if exc.filename else out
+        print(f"v2x-score: error: cannot write the score to {where}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    except OutputExistsError as exc:
         print(f"v2x-score: error: {exc}", file=sys.stderr)
         return 2
     print(format_table(result.summary))

@@ -15,9 +15,7 @@ import os
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")  # before numpy loads BLAS, here and in the workers
 
-import argparse  # noqa: E402
 import csv  # noqa: E402
-import dataclasses  # noqa: E402
 import json  # noqa: E402
 import multiprocessing  # noqa: E402
 import sys  # noqa: E402
@@ -31,6 +29,8 @@ import numpy as np  # noqa: E402
 from v2x_channel_sim.core.scene import Scene, default_scene, load_scene  # noqa: E402
 from v2x_channel_sim.core.simulate import trace_trajectory  # noqa: E402
 from v2x_estimator.core.estimator import EstimatorParams  # noqa: E402
+from v2x_msgs_py.startup import ArgumentParser  # noqa: E402
+from v2x_tracker.core.tracker import TrackerParams  # noqa: E402
 
 from . import paramfile  # noqa: E402
 from .core import metrics  # noqa: E402
@@ -92,15 +92,14 @@ def _ordered_map(
 
 def _load_params(path: Path | None) -> dict[str, Any]:
     """Estimator and tracker settings from a ROS parameter file (the estimator_ul and tracker
-    sections), so that the study and the graph run the same configuration."""
-    est = paramfile.section(path, "estimator_ul")
-    trk = paramfile.section(path, "tracker")
-    # Every estimator setting except the heights, which the study takes from the scene.
-    est_keys = {f.name for f in dataclasses.fields(EstimatorParams)} - {"rsu_height_m", "cru_height_m", "ground_z_m"}
-    trk_keys = {"sigma_a_mps2", "predict_step_s", "gate_probability", "gate_floor_std"}
+    sections, checked by the schemas: docs/parameters.md), so that the study and the graph run
+    the same configuration: every estimator setting but the heights (group ``geometry``, from
+    the scene) and the tracker's motion model and gate (groups ``motion``, ``gate``); the study
+    sets identification, covariance, prior and antenna height per method itself."""
+    paramfile.load(path)  # the whole file, one line per problem
     return {
-        "estimator": {k: v for k, v in est.items() if k in est_keys},
-        "tracker": {k: tuple(v) if isinstance(v, list) else v for k, v in trk.items() if k in trk_keys},
+        "estimator": paramfile.values(path, "estimator_ul", EstimatorParams, exclude_groups=("geometry",)),
+        "tracker": paramfile.values(path, "tracker", TrackerParams, groups=("motion", "gate")),
     }
 
 
@@ -250,7 +249,7 @@ def _csv(path: Path, cols: dict[str, Any]) -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="v2x-study", description=__doc__.split("\n\n")[0])
+    parser = ArgumentParser(prog="v2x-study", description=__doc__.split("\n\n")[0])
     parser.add_argument("--runs", type=int, default=100, help="Monte Carlo runs (default 100)")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="worker processes")
     parser.add_argument("--out", type=Path, default=Path("study"), help="output directory (default study/)")

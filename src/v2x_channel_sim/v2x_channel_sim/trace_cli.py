@@ -8,11 +8,12 @@ receiver towards where the wave comes from) and ``points`` (interaction points).
 
 from __future__ import annotations
 
-import argparse
 import cmath
 import json
 import sys
 from typing import Any
+
+from v2x_msgs_py.startup import ArgumentParser
 
 from .core.raytrace import RayPath, trace
 from .core.scene import default_scene, load_scene
@@ -45,7 +46,7 @@ def format_table(paths: list[RayPath]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="v2x-trace", description=__doc__.splitlines()[0] if __doc__ else None)
+    parser = ArgumentParser(prog="v2x-trace", description=__doc__.splitlines()[0] if __doc__ else None)
     parser.add_argument("--scene", default="", help="scene YAML file (default: the built-in intersection)")
     parser.add_argument("--rx", nargs=3, type=float, required=True, metavar=("X", "Y", "Z"), help="receiver [m]")
     parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
@@ -54,8 +55,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         scene = load_scene(args.scene) if args.scene else default_scene()
         paths = trace(scene, scene.rsu_position, args.rx, max_order=args.max_order)
-    except ChannelSimError as exc:
-        print(f"v2x-trace: {exc}", file=sys.stderr)
+    except (ChannelSimError, OSError) as exc:
+        print(f"v2x-trace: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
     if args.json:
         print(json.dumps([path_to_dict(p) for p in paths], indent=2))

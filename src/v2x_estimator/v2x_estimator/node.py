@@ -7,46 +7,49 @@ One executable, one instance per link by remapping::
 
 Subscribes ``csi`` (sensor_msgs/Image, 64FC2), publishes ``paths`` (sensor_msgs/PointCloud2,
 one point per path) with the observation's stamp, and ``/diagnostics`` (latency, model order,
-iterations, final cost). A malformed, non-finite or other-link observation gets an ERROR
-diagnostic naming the field and no output; the node keeps serving.
+iterations, final cost). A malformed, non-finite, physically absurd (CSI magnitude beyond the
+link budget) or other-link observation gets an ERROR diagnostic naming the field and value and
+no output; a stamp the time policy rejects (far ahead of the node clock, backwards, duplicate)
+a WARN; every rejection is also logged and carries ``rejected`` on /diagnostics. A /clock jump
+backwards starts a new sequence (cold start) with an INFO. The node keeps serving
+(docs/reliability.md). Parameters: the settings of ``core.settings.NODE_SCHEMAS``
+(docs/parameters.md); a bad one stops the node with one line and exit code 2.
 """
 
 from __future__ import annotations
 
-import math
-import sys
 import time
 from typing import Any
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
-from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import Image, PointCloud2
 from v2x_msgs_py.conversions import diagnostics_to_ros, observation_from_ros, paths_to_ros, stamp_from_ros
+from v2x_msgs_py.core.timepolicy import StampCheck, StampGate, Verdict
 from v2x_msgs_py.errors import V2xError
-from v2x_msgs_py.types import LINK_FRAMES, ChannelObservation, DiagnosticLevel, DiagnosticReport, Link, SystemConfig
+from v2x_msgs_py.params import declare_settings
+from v2x_msgs_py.startup import init_or_exit, start_node
+from v2x_msgs_py.timing import clock_now_ns, on_clock_jump_back
+from v2x_msgs_py.types import (
+    LINK_FRAMES,
+    REJECTED_KEY,
+    ChannelObservation,
+    DiagnosticLevel,
+    DiagnosticReport,
+    Link,
+    PhysicalLimits,
+)
 
 from v2x_msgs_py import qos, topics
 
-from .core.estimator import MODES, ChannelEstimator, EstimationResult, EstimatorParams
+from .core.estimator import ChannelEstimator, EstimationResult
+from .core.settings import NODE_SCHEMAS
 from .core.warm import SequentialEstimator
 from .errors import EstimatorError
 
 NODE_NAME = "estimator"
-
-_D = ParameterType.PARAMETER_DOUBLE
-_I = ParameterType.PARAMETER_INTEGER
-
-
-def _frange(lo: float, hi: float) -> list[FloatingPointRange]:
-    return [FloatingPointRange(from_value=lo, to_value=hi, step=0.0)]
-
-
-def _irange(lo: int, hi: int) -> list[IntegerRange]:
-    return [IntegerRange(from_value=lo, to_value=hi, step=1)]
 
 
 class EstimatorNode(Node):
@@ -56,123 +59,24 @@ class EstimatorNode(Node):
         super().__init__(NODE_NAME, **kwargs)
         try:
             self._configure()
-        except ParameterException as exc:
-            self.destroy_node()
-            raise EstimatorError(f"bad parameter: {exc}") from exc
-        except EstimatorError:
+        except V2xError:
             self.destroy_node()
             raise
 
     def _configure(self) -> None:
-        defaults_cfg = SystemConfig()
-        defaults = EstimatorParams()
-        self._declare_str(
-            "link", "ul", "receiving side: 'ul' (RSU array, rsu_array) or 'dl' (CRU antenna, cru_antenna)"
-        )
-        self._declare_str("mode", defaults.mode, f"estimator: one of {list(MODES)}")
-        self._declare_int("max_paths", defaults.max_paths, "model-order cap [paths]", 1, 32)
-        self._declare_float("glrt_threshold", defaults.glrt_threshold, "GLRT cost drop per path [sigma^2]", 1e-3, 1e9)
-        self.declare_parameter(
-            "warm_start",
-            True,
-            ParameterDescriptor(type=ParameterType.PARAMETER_BOOL, description="ml: start from the previous exchange"),
-        )
-        self.declare_parameter(
-            "warm_extrapolate",
-            True,
-            ParameterDescriptor(
-                type=ParameterType.PARAMETER_BOOL,
-                description="ml: extrapolate the last two exchanges' paths linearly to the new stamp",
-            ),
-        )
-        self.declare_parameter(
-            "estimate_noise",
-            False,
-            ParameterDescriptor(
-                type=ParameterType.PARAMETER_BOOL,
-                description="estimate the noise variance from each observation instead of the link budget",
-            ),
-        )
-        self._declare_float("rsu_height_m", defaults.rsu_height_m, "RSU reference height above ground [m]", 0.01, 1e3)
-        self._declare_float("cru_height_m", defaults.cru_height_m, "CRU antenna height above ground [m]", 0.01, 1e3)
-        self._declare_float("ground_z_m", defaults.ground_z_m, "map z of the ground plane [m]", -1e4, 1e4)
-        self._declare_int("n_z_aug", defaults.n_z_aug, "SA-CPD vertical augmentation n_z' [1]", 0, 64)
-        self._declare_int("n_x_aug", defaults.n_x_aug, "SA-CPD horizontal augmentation n_x' [1]", 0, 64)
-        self._declare_int("als_max_iterations", defaults.als_max_iterations, "CPD iteration cap [1]", 0, 100000)
-        self._declare_int("lm_max_iterations", defaults.lm_max_iterations, "ML polish iteration cap [1]", 0, 100000)
-        self._declare_float(
-            "lm_tolerance", defaults.lm_tolerance, "ML polish: predicted-decrease convergence [sigma^2]", 1e-12, 1e6
-        )
-        self._declare_float(
-            "lm_stall_tolerance",
-            defaults.lm_stall_tolerance,
-            "ML polish: stop when 3 accepted steps lower the cost by less than this [sigma^2] (0: off)",
-            0.0,
-            1e6,
-        )
-        self._declare_int("n_z", defaults_cfg.n_z, "array rows N_z [elements]", 1, 256)
-        self._declare_int("n_x", defaults_cfg.n_x, "array columns N_x [elements]", 1, 256)
-        self._declare_float("carrier_hz", defaults_cfg.carrier_hz, "carrier frequency [Hz]", 1e6, 1e12)
-        self._declare_float(
-            "subcarrier_spacing_hz", defaults_cfg.subcarrier_spacing_hz, "subcarrier spacing [Hz]", 1.0, 1e9
-        )
-        self._declare_int("n_subcarriers", defaults_cfg.n_subcarriers, "subcarriers S [1]", 4, 1 << 16)
-        self._declare_int("n_symbols", defaults_cfg.n_symbols, "averaged OFDM symbols [1]", 1, 1 << 16)
-        self._declare_float("tx_power_dbm", defaults_cfg.tx_power_dbm, "total transmit power [dBm]", -100.0, 100.0)
-        self._declare_float("noise_psd_dbm_hz", defaults_cfg.noise_psd_dbm_hz, "noise density [dBm/Hz]", -250.0, 0.0)
-        self._declare_float("noise_figure_db", defaults_cfg.noise_figure_db, "receiver noise figure [dB]", 0.0, 60.0)
-        self.declare_parameter(
-            "rsu_rpy_rad",
-            list(defaults_cfg.rsu_rpy_rad),
-            ParameterDescriptor(
-                type=ParameterType.PARAMETER_DOUBLE_ARRAY,
-                description="RSU roll, pitch, yaw [rad] (R = Rz Ry Rx), used by the ground-bounce image method",
-            ),
-        )
-
-        link_name = str(self._get("link"))
-        if link_name not in (Link.UL.value, Link.DL.value):
-            raise EstimatorError(f"parameter link={link_name!r} must be 'ul' or 'dl'")
-        self.link = Link(link_name)
-        rpy = [float(v) for v in self._get("rsu_rpy_rad")]
-        if len(rpy) != 3 or not all(math.isfinite(v) for v in rpy):
-            raise EstimatorError(f"parameter rsu_rpy_rad={rpy!r} must be three finite angles")
+        node_settings, self.params, self.cfg, policy = declare_settings(self, *NODE_SCHEMAS, error=EstimatorError)
+        self.link = Link(node_settings.link)
         try:
-            self.cfg = SystemConfig(
-                carrier_hz=float(self._get("carrier_hz")),
-                subcarrier_spacing_hz=float(self._get("subcarrier_spacing_hz")),
-                n_subcarriers=int(self._get("n_subcarriers")),
-                n_symbols=int(self._get("n_symbols")),
-                tx_power_dbm=float(self._get("tx_power_dbm")),
-                noise_psd_dbm_hz=float(self._get("noise_psd_dbm_hz")),
-                noise_figure_db=float(self._get("noise_figure_db")),
-                n_z=int(self._get("n_z")),
-                n_x=int(self._get("n_x")),
-                rsu_rpy_rad=(rpy[0], rpy[1], rpy[2]),
-            )
-            self.params = EstimatorParams(
-                mode=str(self._get("mode")),
-                max_paths=int(self._get("max_paths")),
-                glrt_threshold=float(self._get("glrt_threshold")),
-                n_z_aug=int(self._get("n_z_aug")),
-                n_x_aug=int(self._get("n_x_aug")),
-                als_max_iterations=int(self._get("als_max_iterations")),
-                lm_max_iterations=int(self._get("lm_max_iterations")),
-                lm_tolerance=float(self._get("lm_tolerance")),
-                lm_stall_tolerance=float(self._get("lm_stall_tolerance")),
-                rsu_height_m=float(self._get("rsu_height_m")),
-                cru_height_m=float(self._get("cru_height_m")),
-                ground_z_m=float(self._get("ground_z_m")),
-                estimate_noise=bool(self._get("estimate_noise")),
-            )
             self.estimator = ChannelEstimator(self.cfg, self.params)
         except V2xError as exc:
             raise EstimatorError(f"parameter error: {exc}") from exc
-        self.warm_start = bool(self._get("warm_start"))
-        self.warm_extrapolate = bool(self._get("warm_extrapolate"))
-        self.sequence = SequentialEstimator(
-            self.estimator, warm_start=self.warm_start, warm_extrapolate=self.warm_extrapolate
-        )
+        self.warm_start = node_settings.warm_start
+        self.warm_extrapolate = node_settings.warm_extrapolate
+        self.limits = PhysicalLimits.for_config(self.cfg)
+        self.gate = StampGate(policy)
+        self.n_rejected = 0
+        self._new_sequence()
+        self._jump_handle = on_clock_jump_back(self, self._on_clock_jump)
 
         ev = qos.NO_PUBLISHER_EVENTS
         self._pub_paths = self.create_publisher(PointCloud2, topics.PATHS, qos.DATA, event_callbacks=ev)
@@ -180,41 +84,51 @@ class EstimatorNode(Node):
         self._sub = self.create_subscription(Image, topics.CSI, self._on_csi, qos.DATA)
         self._diag_name = f"{self.get_name()}: {self.link.value} channel estimation"
 
-    # ------------------------------------------------------------------ parameters
-    def _get(self, name: str) -> Any:
-        return self.get_parameter(name).value
-
-    def _declare_str(self, name: str, default: str, text: str) -> None:
-        self.declare_parameter(
-            name, default, ParameterDescriptor(type=ParameterType.PARAMETER_STRING, description=text)
+    def _new_sequence(self) -> None:
+        """Forget the previous exchanges (warm start and time reference)."""
+        self.sequence = SequentialEstimator(
+            self.estimator, warm_start=self.warm_start, warm_extrapolate=self.warm_extrapolate
         )
+        self.gate.reset()
 
-    def _declare_int(self, name: str, default: int, text: str, lo: int, hi: int) -> None:
-        self.declare_parameter(
-            name, default, ParameterDescriptor(type=_I, description=text, integer_range=_irange(lo, hi))
-        )
-
-    def _declare_float(self, name: str, default: float, text: str, lo: float, hi: float) -> None:
-        self.declare_parameter(
-            name, float(default), ParameterDescriptor(type=_D, description=text, floating_point_range=_frange(lo, hi))
-        )
+    def _on_clock_jump(self, what: str) -> None:
+        self._new_sequence()
+        self.get_logger().info(f"{what}: sequence state reset (the next observation starts cold)")
 
     # ------------------------------------------------------------------ work
-    def process(self, obs: ChannelObservation) -> EstimationResult:
-        """Estimate the paths of one observation of this node's link (the callback's core)."""
+    def check_link(self, obs: ChannelObservation) -> None:
+        """Raise EstimatorError naming both links when ``obs`` is not of this node's link."""
         if obs.link is not self.link:
             raise EstimatorError(
                 f"observation link={obs.link.value!r} (frame {LINK_FRAMES[obs.link]!r}) but this node "
                 f"estimates link={self.link.value!r} (frame {LINK_FRAMES[self.link]!r})"
             )
-        result = self.sequence.process(obs)
-        return result
+
+    def process(self, obs: ChannelObservation) -> EstimationResult:
+        """Estimate the paths of one observation of this node's link (the callback's core)."""
+        self.check_link(obs)
+        return self.sequence.process(obs)
 
     def _diagnose(
         self, stamp_ns: int, level: DiagnosticLevel, message: str, values: tuple[tuple[str, str], ...]
     ) -> None:
         report = DiagnosticReport(self._diag_name, level, message, values, LINK_FRAMES[self.link])
         self._pub_diag.publish(diagnostics_to_ros(stamp_ns, [report]))
+
+    def _reject(self, stamp_ns: int, level: DiagnosticLevel, kind: str, message: str) -> None:
+        """Report a rejected observation: /diagnostics (with ``rejected``) and the log."""
+        self.n_rejected += 1
+        self._diagnose(stamp_ns, level, message, (("stamp_ns", str(stamp_ns)), (REJECTED_KEY, kind)))
+        log = self.get_logger()
+        (log.warning if level is DiagnosticLevel.WARN else log.error)(message)
+
+    def _admit(self, obs: ChannelObservation) -> StampCheck:
+        """The time policy (docs/reliability.md): judge the stamp, reset on a resync."""
+        check = self.gate.check(obs.stamp_ns, clock_now_ns(self))
+        if check.verdict is Verdict.RESYNC:
+            self._new_sequence()
+            self.get_logger().info(f"observation {check.reason}")
+        return check
 
     def _on_csi(self, msg: Image) -> None:
         try:
@@ -223,21 +137,21 @@ class EstimatorNode(Node):
             stamp_ns = 0
         t0 = time.perf_counter()
         try:
-            obs = observation_from_ros(msg, n_z=self.cfg.n_z)
+            obs = observation_from_ros(msg, n_z=self.cfg.n_z, limits=self.limits)
+            self.check_link(obs)
+            check = self._admit(obs)
+            if check.rejected:
+                self._reject(obs.stamp_ns, DiagnosticLevel.WARN, check.verdict.value,
+                             f"observation rejected: {check.reason}")
+                return
             result = self.process(obs)
         except V2xError as exc:
-            self._diagnose(
-                stamp_ns, DiagnosticLevel.ERROR, f"observation rejected: {exc}", (("stamp_ns", str(stamp_ns)),)
-            )
+            self._reject(stamp_ns, DiagnosticLevel.ERROR, "malformed", f"observation rejected: {exc}")
             return
         except Exception as exc:  # never crash on one observation
-            self._diagnose(
-                stamp_ns,
-                DiagnosticLevel.ERROR,
-                f"estimation failed: {type(exc).__name__}: {exc}",
-                (("stamp_ns", str(stamp_ns)),),
-            )
+            self._reject(stamp_ns, DiagnosticLevel.ERROR, "failed", f"estimation failed: {type(exc).__name__}: {exc}")
             return
+        self.gate.accept(obs.stamp_ns)
         latency_s = time.perf_counter() - t0
         self._pub_paths.publish(paths_to_ros(result.paths))
         level = DiagnosticLevel.OK if result.converged else DiagnosticLevel.WARN
@@ -261,26 +175,18 @@ class EstimatorNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)
-    node: EstimatorNode | None = None
-    code = 0
+    init_or_exit("estimator_node", args)
+    node = start_node("estimator_node", EstimatorNode)
     try:
-        node = EstimatorNode()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except EstimatorError as exc:
-        print(f"estimator_node refuses to start: {exc}", file=sys.stderr)
-        code = 2
     finally:
-        if node is not None:
-            node.destroy_node()
+        node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
-    if code:
-        raise SystemExit(code)
 
 
 __all__ = ["NODE_NAME", "EstimatorNode", "main"]

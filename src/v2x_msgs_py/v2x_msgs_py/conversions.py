@@ -16,7 +16,15 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from .errors import CovarianceError, EncodingError, FieldError, MessageError, NonFiniteError, ShapeError
+from .errors import (
+    CovarianceError,
+    EncodingError,
+    FieldError,
+    MessageError,
+    NonFiniteError,
+    PhysicalRangeError,
+    ShapeError,
+)
 from .types import (
     FRAME_CRU,
     FRAME_MAP,
@@ -27,9 +35,12 @@ from .types import (
     GroundTruth,
     Link,
     PathSet,
+    PhysicalLimits,
     PositionFix,
     SceneMarkers,
     TrackEstimate,
+    check_observation_magnitude,
+    check_path_domains,
 )
 
 IMAGE_ENCODING = "64FC2"
@@ -105,8 +116,12 @@ def observation_to_ros(obs: ChannelObservation) -> Any:
     return msg
 
 
-def observation_from_ros(msg: Any, *, n_z: int = 2, exchange_index: int = -1) -> ChannelObservation:
-    """Inverse of :func:`observation_to_ros`; ``n_z`` is the number of array rows (UL)."""
+def observation_from_ros(
+    msg: Any, *, n_z: int = 2, exchange_index: int = -1, limits: PhysicalLimits | None = None
+) -> ChannelObservation:
+    """Inverse of :func:`observation_to_ros`; ``n_z`` is the number of array rows (UL). With
+    ``limits`` an entry of absurd magnitude (beyond the link budget) raises
+    :class:`~v2x_msgs_py.errors.PhysicalRangeError` naming its (row, subcarrier) and value."""
     link = _frame_link(str(msg.header.frame_id), "Image")
     if msg.encoding != IMAGE_ENCODING:
         raise EncodingError(f"Image.encoding={msg.encoding!r}, expected {IMAGE_ENCODING!r}")
@@ -130,6 +145,8 @@ def observation_from_ros(msg: Any, *, n_z: int = 2, exchange_index: int = -1) ->
         nz, nx = n_z, height // n_z
     rows = np.frombuffer(raw, dtype=_LE_C128).reshape(height, width)
     _require_finite("Image.data (row, subcarrier)", rows)
+    if limits is not None:
+        check_observation_magnitude(rows, limits, what="Image.data (row, subcarrier)")
     data = rows.reshape(nx, nz, width).transpose(1, 0, 2).astype(np.complex128)
     return ChannelObservation(link, stamp_from_ros(msg.header.stamp), data, exchange_index)
 
@@ -161,11 +178,14 @@ def paths_to_ros(paths: PathSet) -> Any:
     return msg
 
 
-def paths_from_ros(msg: Any, *, allow_nonfinite: bool = False) -> PathSet:
+def paths_from_ros(msg: Any, *, allow_nonfinite: bool = False, limits: PhysicalLimits | None = None) -> PathSet:
     """Inverse of :func:`paths_to_ros`. Fields are located by name (any order/offset).
 
     With ``allow_nonfinite`` NaN paths are kept (so that a consumer can drop them with a
-    diagnostic); otherwise they raise :class:`NonFiniteError`.
+    diagnostic); otherwise they raise :class:`NonFiniteError`. With ``limits`` a cloud of
+    more than ``limits.max_paths`` points, or a finite value outside its physical domain
+    (:func:`~v2x_msgs_py.types.check_path_domains`), raises
+    :class:`~v2x_msgs_py.errors.PhysicalRangeError` naming the field, the index and the value.
     """
     link = _frame_link(str(msg.header.frame_id), "PointCloud2")
     if bool(msg.is_bigendian):
@@ -174,6 +194,10 @@ def paths_from_ros(msg: Any, *, allow_nonfinite: bool = False) -> PathSet:
     n = height * width
     if height not in (0, 1) and width:
         raise ShapeError(f"PointCloud2.height={height}, expected 1 (unorganised cloud)")
+    if limits is not None and n > limits.max_paths:
+        raise PhysicalRangeError(
+            f"PointCloud2.width={width}: {n} paths in one message exceed max_paths={limits.max_paths}"
+        )
     offsets: dict[str, int] = {}
     present = {str(f.name): f for f in msg.fields}
     for name in PATH_FIELDS:
@@ -205,7 +229,7 @@ def paths_from_ros(msg: Any, *, allow_nonfinite: bool = False) -> PathSet:
     if not allow_nonfinite:
         for name in PATH_FIELDS:
             _require_finite(f"PointCloud2 field {name!r}", cols[name])
-    return PathSet(
+    paths = PathSet(
         link,
         stamp_from_ros(msg.header.stamp),
         cols["delay_s"],
@@ -213,6 +237,10 @@ def paths_from_ros(msg: Any, *, allow_nonfinite: bool = False) -> PathSet:
         cols["elevation_rad"],
         cols["gain_re"] + 1j * cols["gain_im"],
     )
+    if limits is not None:
+        with np.errstate(over="ignore", invalid="ignore"):
+            check_path_domains(paths, limits, what="PointCloud2 field ")
+    return paths
 
 
 # --------------------------------------------------------------------------- covariance helpers

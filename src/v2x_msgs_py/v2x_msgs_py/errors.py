@@ -11,6 +11,11 @@ class ValueCheckError(V2xError, ValueError):
     """A core type was built from an ill-formed value (wrong shape, NaN, bad stamp)."""
 
 
+class SettingError(V2xError, ValueError):
+    """A setting (node parameter, parameter-file entry, sweep key) is unknown or ill-valued;
+    the message is one line naming where it came from, the setting and the value."""
+
+
 class MessageError(V2xError, ValueError):
     """A ROS message could not be converted to a core type."""
 
@@ -33,3 +38,8 @@ class FieldError(MessageError):
 
 class CovarianceError(MessageError):
     """A covariance is not symmetric (or not finite)."""
+
+
+class PhysicalRangeError(MessageError):
+    """A value is finite but outside its physical domain (a delay beyond one period 1/df, an
+    angle outside its interval, a gain or CSI magnitude beyond the link budget, too many paths)."""

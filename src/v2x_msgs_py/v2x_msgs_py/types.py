@@ -16,7 +16,8 @@ import numpy as np
 import numpy.typing as npt
 
 from .core.constants import SPEED_OF_LIGHT_MPS, db_to_lin, dbm_to_w
-from .errors import ValueCheckError
+from .core.schema import setting
+from .errors import PhysicalRangeError, ValueCheckError
 
 FloatArray = npt.NDArray[np.float64]
 ComplexArray = npt.NDArray[np.complex128]
@@ -92,22 +93,34 @@ class SystemConfig:
     Units: carrier_hz [Hz], subcarrier_spacing_hz [Hz], tx_power_dbm [dBm] (total over the
     S subcarriers), noise_psd_dbm_hz [dBm/Hz], noise_figure_db [dB], element spacings [m]
     (``None`` = lambda/2), rsu_position_m [m] (element (0, 0), the array reference point),
-    rsu_rpy_rad [rad] (roll, pitch, yaw; R = Rz(yaw) Ry(pitch) Rx(roll)).
+    rsu_rpy_rad [rad] (roll, pitch, yaw; R = Rz(yaw) Ry(pitch) Rx(roll)). The field metadata is
+    the schema of the radio settings every node that needs them declares (docs/parameters.md;
+    a spacing of 0.0 in a parameter file stands for None).
     """
 
-    carrier_hz: float = 5.9e9
-    subcarrier_spacing_hz: float = 60e3
-    n_subcarriers: int = 288
-    n_symbols: int = 12
-    tx_power_dbm: float = 10.0
-    noise_psd_dbm_hz: float = -174.0
-    noise_figure_db: float = 8.0
-    n_z: int = 2
-    n_x: int = 4
-    spacing_z_m: float | None = None
-    spacing_x_m: float | None = None
-    rsu_position_m: tuple[float, float, float] = (0.0, 0.0, 10.0)
-    rsu_rpy_rad: tuple[float, float, float] = (0.0, 0.0, -math.pi / 2)
+    carrier_hz: float = setting(5.9e9, "carrier frequency f_c", unit="Hz", lo=1e6, hi=1e12, group="radio")
+    subcarrier_spacing_hz: float = setting(60e3, "subcarrier spacing df", unit="Hz", lo=1.0, hi=1e9, group="radio")
+    n_subcarriers: int = setting(288, "subcarriers S", unit="1", lo=4, hi=65536, group="radio")
+    n_symbols: int = setting(12, "OFDM symbols averaged N_sym", unit="1", lo=1, hi=65536, group="radio")
+    tx_power_dbm: float = setting(10.0, "total transmit power P_T", unit="dBm", lo=-100.0, hi=100.0, group="radio")
+    noise_psd_dbm_hz: float = setting(-174.0, "noise density N_0", unit="dBm/Hz", lo=-250.0, hi=0.0, group="radio")
+    noise_figure_db: float = setting(8.0, "receiver noise figure NF", unit="dB", lo=0.0, hi=60.0, group="radio")
+    n_z: int = setting(2, "array rows N_z", unit="1", lo=1, hi=256, group="array")
+    n_x: int = setting(4, "array columns N_x", unit="1", lo=1, hi=256, group="array")
+    spacing_z_m: float | None = setting(
+        None, "vertical element spacing d_z", unit="m", lo=0.0, hi=10.0, lo_open=True, none_as=0.0, group="array"
+    )
+    spacing_x_m: float | None = setting(
+        None, "horizontal element spacing d_x", unit="m", lo=0.0, hi=10.0, lo_open=True, none_as=0.0, group="array"
+    )
+    rsu_position_m: tuple[float, float, float] = setting(
+        (0.0, 0.0, 10.0), "RSU array reference point (element (0, 0)) [x, y, z] in map", unit="m", length=3,
+        group="array",
+    )
+    rsu_rpy_rad: tuple[float, float, float] = setting(
+        (0.0, 0.0, -math.pi / 2), "RSU roll, pitch, yaw (R = Rz(yaw) Ry(pitch) Rx(roll))", unit="rad", length=3,
+        group="array",
+    )
 
     def __post_init__(self) -> None:
         positive = {
@@ -256,6 +269,89 @@ class PathSet(_ArrayEq):
         return cls(link, stamp_ns, z, z, z, np.zeros(0, dtype=np.complex128))
 
 
+#: Power gain of an antenna pair that no realistic link exceeds [dB] (two 10 dBi antennas; the
+#: TR 38.901 element has 8 dBi): the link-budget bound of a path gain is sqrt(P_T / S) times
+#: 10^(this / 20), a passive path having an amplitude of at most 1 (SPEC: rho = sqrt(P_T/S) g
+#: sqrt(G_tx G_rx)).
+ANTENNA_PAIR_GAIN_BOUND_DB = 20.0
+#: CSI entries may hold the sum of this many paths at the gain bound (plus 10 noise stds).
+CSI_PATH_BOUND = 64
+#: Rounding tolerance of the angle domains [rad].
+_ANGLE_TOL = 1e-9
+
+
+@dataclass(frozen=True)
+class PhysicalLimits:
+    """What a value crossing the ROS boundary may physically be (docs/reliability.md,
+    "Physical validation"): delays within one period 1/df of zero (|tau| < 1/df; the estimator
+    publishes the representative in [-1/(2 df), 1/(2 df)), a clock bias can make a delay
+    negative), azimuth in [-pi, pi], elevation in [-pi/2, pi/2], |gain| <= ``max_gain``, at
+    most ``max_paths`` paths per message, CSI entries |y| <= ``max_csi``. Build it with
+    :meth:`for_config`."""
+
+    delay_period_s: float
+    max_gain: float
+    max_csi: float
+    max_paths: int = 32
+
+    @classmethod
+    def for_config(cls, cfg: SystemConfig, *, max_paths: int = 32) -> PhysicalLimits:
+        max_gain = math.sqrt(cfg.tx_power_per_subcarrier_w) * 10.0 ** (ANTENNA_PAIR_GAIN_BOUND_DB / 20.0)
+        max_csi = CSI_PATH_BOUND * max_gain + 10.0 * math.sqrt(cfg.noise_variance_w)
+        return cls(1.0 / cfg.subcarrier_spacing_hz, max_gain, max_csi, int(max_paths))
+
+
+def _first_outside(values: Any, ok: Any, finite: Any = None) -> tuple[int, float] | None:
+    bad = np.flatnonzero((np.isfinite(values) if finite is None else finite) & ~ok)
+    if bad.size == 0:
+        return None
+    i = int(bad[0])
+    return i, float(values[i])
+
+
+def check_path_domains(paths: PathSet, limits: PhysicalLimits, *, what: str = "") -> None:
+    """Raise :class:`~v2x_msgs_py.errors.PhysicalRangeError` naming the field, the path index
+    and the value of the first path outside :class:`PhysicalLimits` (non-finite entries are
+    left to the caller, which may drop them). ``what`` prefixes the field names."""
+    n = len(paths)
+    if n > limits.max_paths:
+        raise PhysicalRangeError(f"{what}{n} paths in one message exceed max_paths={limits.max_paths}")
+    period = limits.delay_period_s
+    checks = (
+        ("delay_s", paths.delay_s, np.abs(paths.delay_s) < period, f"outside (-{period:.6g}, {period:.6g}) s = +-1/df"),
+        ("azimuth_rad", paths.azimuth_rad, np.abs(paths.azimuth_rad) <= math.pi + _ANGLE_TOL, "outside [-pi, pi]"),
+        ("elevation_rad", paths.elevation_rad, np.abs(paths.elevation_rad) <= math.pi / 2 + _ANGLE_TOL,
+         "outside [-pi/2, pi/2]"),
+    )  # fmt: skip
+    for name, values, ok, text in checks:
+        found = _first_outside(values, ok)
+        if found is not None:
+            raise PhysicalRangeError(f"{what}{name}[{found[0]}]={found[1]!r} is {text}")
+    with np.errstate(over="ignore"):
+        mag = np.abs(paths.gain)
+    finite = np.isfinite(paths.gain.real) & np.isfinite(paths.gain.imag)
+    found = _first_outside(mag, mag <= limits.max_gain, finite)
+    if found is not None:
+        raise PhysicalRangeError(
+            f"{what}gain[{found[0]}] has magnitude {found[1]:.6g} sqrt(W), above the link-budget bound "
+            f"{limits.max_gain:.3g} sqrt(W)"
+        )
+
+
+def check_observation_magnitude(data: Any, limits: PhysicalLimits, *, what: str = "data") -> None:
+    """Raise :class:`~v2x_msgs_py.errors.PhysicalRangeError` naming the index and value of the
+    first CSI entry whose magnitude exceeds ``limits.max_csi`` (an absurd observation)."""
+    with np.errstate(over="ignore"):
+        mag = np.abs(np.asarray(data))
+    bad = np.argwhere(~(mag <= limits.max_csi))
+    if bad.size:
+        idx = tuple(int(i) for i in bad[0])
+        raise PhysicalRangeError(
+            f"{what} at {idx} has magnitude {float(mag[idx]):.6g} sqrt(W), above the link-budget bound "
+            f"{limits.max_csi:.3g} sqrt(W)"
+        )
+
+
 def _check_covariance(name: str, cov: Any, *, atol: float = 0.0) -> None:
     _check_finite(name, cov)
     if not np.array_equal(cov, cov.T) and not np.allclose(cov, cov.T, rtol=0.0, atol=atol):
@@ -336,6 +432,11 @@ class GroundTruth(_ArrayEq):
         _check_finite("velocity_mps", vel)
         object.__setattr__(self, "position_m", pos)
         object.__setattr__(self, "velocity_mps", vel)
+
+
+#: /diagnostics key of a report about a rejected input; its value names the kind (future,
+#: backwards, duplicate, malformed, ...). v2x-pipeline counts these reports (docs/reliability.md).
+REJECTED_KEY = "rejected"
 
 
 class DiagnosticLevel(IntEnum):

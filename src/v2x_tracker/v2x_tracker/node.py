@@ -14,12 +14,20 @@ Topics (relative, remappable):
 Pairing: by equal stamp in a buffer of at most ``buffer_size`` exchanges. When the pair of a
 stamp completes, older incomplete exchanges are processed first as skipped updates (each
 topic is delivered in order, so their missing half is lost); an exchange whose other half has
-not arrived within ``pairing_timeout_s`` of the NODE clock is processed as a skipped update
-(the track is published as the prediction). Nothing ever waits on a lost message.
+not arrived within ``pairing_timeout_s`` (a transport delay: measured on the steady wall
+clock, whatever the node clock) is processed as a skipped update (the track is published as
+the prediction). Nothing ever waits on a lost message.
 
-Bad input never stops the node: malformed messages, a path set on the wrong topic, duplicate
-or out-of-order stamps (<= the last processed one) and NaN paths (dropped) are reported on
-/diagnostics and the node keeps running.
+Bad input never stops the node (docs/reliability.md): malformed messages, a path set on the
+wrong topic, paths outside their physical domain (delay beyond +-1/df, angles outside their
+intervals, gains beyond the link budget, more than ``max_paths`` paths) and stamps the time
+policy rejects (more than ``future_horizon_s`` ahead of the node clock, duplicate, older than
+the last processed exchange) are reported on /diagnostics (with ``rejected``) and in the log,
+and never become the node's reference; NaN paths are dropped with a diagnostic. A /clock jump
+backwards (a bag played again) drops the track and the pending exchanges with an INFO, as does
+a source that starts again (``resync_after`` consecutive older, increasing stamps).
+Parameters: the settings of ``core.settings.NODE_SCHEMAS`` (docs/parameters.md); a bad one
+stops the node with one line and exit code 2.
 """
 
 from __future__ import annotations
@@ -30,23 +38,26 @@ from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
-from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
-from v2x_msgs_py.conversions import diagnostics_to_ros, fix_to_ros, paths_from_ros, track_to_ros
-from v2x_msgs_py.errors import MessageError, V2xError
-from v2x_msgs_py.types import DiagnosticLevel, DiagnosticReport, Link, PathSet, SystemConfig
+from v2x_msgs_py.conversions import diagnostics_to_ros, fix_to_ros, paths_from_ros, stamp_from_ros, track_to_ros
+from v2x_msgs_py.core.timepolicy import StampGate, Verdict
+from v2x_msgs_py.errors import MessageError, PhysicalRangeError, V2xError
+from v2x_msgs_py.params import declare_settings
+from v2x_msgs_py.startup import init_or_exit, start_node
+from v2x_msgs_py.timing import clock_now_ns, on_clock_jump_back
+from v2x_msgs_py.types import REJECTED_KEY, DiagnosticLevel, DiagnosticReport, Link, PathSet, PhysicalLimits
 
 from v2x_msgs_py import qos, topics
 
-from .core.tracker import IDENTIFICATIONS, PRIORS, Tracker, TrackerParams, TrackStep
+from .core.settings import NODE_SCHEMAS
+from .core.tracker import Tracker, TrackStep
 from .errors import StampError, TrackerError
 
 NODE_NAME = "tracker"
@@ -65,95 +76,19 @@ def _fmt(value: float | None) -> str:
     return "nan" if value is None or not math.isfinite(value) else f"{value:.6g}"
 
 
+def _header_stamp(msg: Any) -> int:
+    """The message's stamp [ns] for a diagnostic (0 when it cannot be read)."""
+    try:
+        return max(0, stamp_from_ros(msg.header.stamp))
+    except Exception:
+        return 0
+
+
 @dataclass
 class _Pending:
-    first_seen_ns: int
+    first_seen_ns: int  # steady clock
     dl: PathSet | None = None
     ul: PathSet | None = None
-
-
-def _describe(description: str, ptype: int, *, lo: float | None = None, hi: float | None = None,
-              integer: bool = False) -> ParameterDescriptor:
-    desc = ParameterDescriptor(description=description, type=ptype)
-    if lo is not None and hi is not None:
-        if integer:
-            desc.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=1)]
-        else:
-            desc.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)]
-    return desc
-
-
-_D = ParameterType.PARAMETER_DOUBLE
-_DA = ParameterType.PARAMETER_DOUBLE_ARRAY
-_I = ParameterType.PARAMETER_INTEGER
-_S = ParameterType.PARAMETER_STRING
-_B = ParameterType.PARAMETER_BOOL
-_DEFAULT_CFG = SystemConfig()
-
-#: name -> (default, descriptor)
-PARAMETERS: dict[str, tuple[Any, ParameterDescriptor]] = {
-    "identification": ("gated", _describe(f"LoS identification, one of {list(IDENTIFICATIONS)}", _S)),
-    "covariance_mode": ("eeclb-los", _describe(
-        "measurement covariance: eeclb-los | eeclb-nlos | fixed | snapshot | dead-reckoning "
-        "(per-exchange needs offline R_k and is refused here)", _S)),
-    "sigma_a_mps2": (0.1, _describe("acceleration noise std sigma_a [m/s^2]", _D, lo=1e-6, hi=100.0)),
-    "predict_step_s": (0.01, _describe("maximum prediction step T [s]", _D, lo=1e-4, hi=1.0)),
-    "gate_probability": (0.99, _describe("gate probability p_G, beta = chi2.ppf(p_G, 3) [1]", _D, lo=0.5,
-                                         hi=0.999999)),
-    "gate_floor_std": ([0.5, math.radians(2.0), math.radians(5.0)], _describe(
-        "floor of the gate covariance, std of [range m, azimuth rad, elevation rad]", _DA)),
-    "fixed_covariance_m2": ([1.0, 0.0, 0.0, 1.0], _describe(
-        "R for covariance_mode=fixed, row-major 2x2 [m^2] (ignored otherwise)", _DA)),
-    "antenna_height_m": (1.5, _describe("known CRU antenna height [m]", _D, lo=-100.0, hi=1000.0)),
-    "prior": ("first-fix", _describe(f"prior, one of {list(PRIORS)}", _S)),
-    "prior_mean": ([0.0, 0.0, 0.0, 0.0], _describe("prior mean [x m, y m, vx m/s, vy m/s] (prior=parameters)", _DA)),
-    "prior_covariance_diag": ([1.0, 1.0, 1.0, 1.0], _describe(
-        "prior covariance diagonal [m^2, m^2, (m/s)^2, (m/s)^2] (prior=parameters)", _DA)),
-    "first_fix_velocity_variance_m2ps2": (400.0, _describe(
-        "velocity variance of a first-fix start (zero velocity) [(m/s)^2]", _D, lo=1e-6, hi=1e6)),
-    "init_max_std_m": (0.0, _describe(
-        "track initiation: a fix may start the track only if its R_k is in covariance form with largest std <= "
-        "this [m]; 0 = off (docs/tracker.md, Track initiation)", _D, lo=0.0, hi=1e6)),
-    "init_confirm_fixes": (1, _describe(
-        "track initiation: consecutive observable fixes consistent with constant velocity (chi-square at "
-        "gate_probability) needed to start the track [1]; 1 = start from the first (observable) fix", _I, lo=1, hi=100,
-        integer=True)),
-    "reinit_after_misses": (0, _describe(
-        "drop the track and initiate again after this many consecutive exchanges without an update because no "
-        "pair was in the gate or the EECLB was ill-posed [1]; 0 = never", _I, lo=0, hi=1000000, integer=True)),
-    "pairing_timeout_s": (0.5, _describe("wait for the other link of an exchange at most this long [s] (node clock)",
-                                         _D, lo=0.001, hi=60.0)),
-    "buffer_size": (16, _describe("maximum number of exchanges waiting for their pair [1]", _I, lo=1, hi=10000,
-                                  integer=True)),
-    "publish_predictions": (False, _describe("publish predictions every predict_step_s on v2x/track_predicted", _B)),
-    "n_z": (_DEFAULT_CFG.n_z, _describe("array rows N_z [1]", _I, lo=1, hi=64, integer=True)),
-    "n_x": (_DEFAULT_CFG.n_x, _describe("array columns N_x [1]", _I, lo=1, hi=64, integer=True)),
-    "carrier_hz": (_DEFAULT_CFG.carrier_hz, _describe("carrier frequency f_c [Hz]", _D, lo=1e6, hi=1e12)),
-    "subcarrier_spacing_hz": (_DEFAULT_CFG.subcarrier_spacing_hz, _describe("subcarrier spacing [Hz]", _D, lo=1.0,
-                                                                            hi=1e9)),
-    "n_subcarriers": (_DEFAULT_CFG.n_subcarriers, _describe("subcarriers S [1]", _I, lo=1, hi=65536, integer=True)),
-    "n_symbols": (_DEFAULT_CFG.n_symbols, _describe("OFDM symbols averaged N_sym [1]", _I, lo=1, hi=65536,
-                                                    integer=True)),
-    "tx_power_dbm": (_DEFAULT_CFG.tx_power_dbm, _describe("total transmit power [dBm]", _D, lo=-100.0, hi=100.0)),
-    "noise_psd_dbm_hz": (_DEFAULT_CFG.noise_psd_dbm_hz, _describe("noise density [dBm/Hz]", _D, lo=-250.0, hi=0.0)),
-    "noise_figure_db": (_DEFAULT_CFG.noise_figure_db, _describe("noise figure [dB]", _D, lo=0.0, hi=60.0)),
-    "rsu_position_m": (list(_DEFAULT_CFG.rsu_position_m), _describe("RSU array reference point [x, y, z] [m]", _DA)),
-    "rsu_rpy_rad": (list(_DEFAULT_CFG.rsu_rpy_rad), _describe("RSU roll, pitch, yaw [rad]", _DA)),
-}
-
-
-def _array(name: str, value: Any, n: int) -> list[float]:
-    vals = [float(v) for v in value]
-    if len(vals) != n or not all(math.isfinite(v) for v in vals):
-        raise TrackerError(f"parameter {name}={list(value)!r} must be {n} finite numbers")
-    return vals
-
-
-def _off_if_zero(name: str, value: Any) -> float | None:
-    v = float(value)
-    if not (math.isfinite(v) and v >= 0.0):
-        raise TrackerError(f"parameter {name}={value!r} must be >= 0 (0 = off)")
-    return v if v > 0.0 else None
 
 
 class TrackerNode(Node):
@@ -161,17 +96,25 @@ class TrackerNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        for name, (default, desc) in PARAMETERS.items():
-            try:
-                self.declare_parameter(name, default, desc)
-            except (InvalidParameterValueException, InvalidParameterTypeException) as exc:
-                raise TrackerError(f"parameter {name}: {exc}") from exc
-        self.cfg, self.params, self.pairing_timeout_s, self.buffer_size, publish_predictions = self._read_parameters()
-        self.tracker = Tracker(self.cfg, self.params)
+        try:
+            settings, self.params, self.cfg, policy = declare_settings(self, *NODE_SCHEMAS, error=TrackerError)
+            if self.params.covariance_mode == "per-exchange":
+                raise TrackerError("parameter covariance_mode='per-exchange' needs offline per-exchange R_k; "
+                                   "the live node accepts eeclb-los, eeclb-nlos, fixed, snapshot, dead-reckoning")
+            self.tracker = Tracker(self.cfg, self.params)
+        except V2xError:
+            self.destroy_node()
+            raise
+        self.pairing_timeout_s = settings.pairing_timeout_s
+        self.buffer_size = settings.buffer_size
+        self.limits = PhysicalLimits.for_config(self.cfg, max_paths=settings.max_paths)
+        self.gate = StampGate(policy)
         self._pending: OrderedDict[int, _Pending] = OrderedDict()
         self.last_step: TrackStep | None = None
         self._warned_horizon = False
         self.n_processed = 0
+        self.n_rejected = 0
+        self._jump_handle = on_clock_jump_back(self, self._on_clock_jump)
 
         ev = qos.NO_PUBLISHER_EVENTS
         self._fix_pub = self.create_publisher(PoseWithCovarianceStamped, FIX_TOPIC, qos.DATA, event_callbacks=ev)
@@ -179,67 +122,30 @@ class TrackerNode(Node):
         self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.DATA, event_callbacks=ev)
         self._pred_pub = (
             self.create_publisher(Odometry, PREDICTED_TOPIC, qos.DATA, event_callbacks=ev)
-            if publish_predictions
+            if settings.publish_predictions
             else None
         )
         self.create_subscription(PointCloud2, DL_TOPIC, lambda m: self._on_paths(m, Link.DL), qos.DATA)
         self.create_subscription(PointCloud2, UL_TOPIC, lambda m: self._on_paths(m, Link.UL), qos.DATA)
-        self.create_timer(min(0.05, self.pairing_timeout_s / 4.0), self._on_timeout_check)
-        if publish_predictions:
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(min(0.05, self.pairing_timeout_s / 4.0), self._on_timeout_check, clock=steady)
+        if settings.publish_predictions:
             self.create_timer(self.params.predict_step_s, self._on_predict_timer)
 
-    # ------------------------------------------------------------------ parameters
-    def _read_parameters(self) -> tuple[SystemConfig, TrackerParams, float, int, bool]:
-        p = {name: self.get_parameter(name).value for name in PARAMETERS}
-        try:
-            cfg = SystemConfig(
-                carrier_hz=float(p["carrier_hz"]), subcarrier_spacing_hz=float(p["subcarrier_spacing_hz"]),
-                n_subcarriers=int(p["n_subcarriers"]), n_symbols=int(p["n_symbols"]),
-                tx_power_dbm=float(p["tx_power_dbm"]), noise_psd_dbm_hz=float(p["noise_psd_dbm_hz"]),
-                noise_figure_db=float(p["noise_figure_db"]), n_z=int(p["n_z"]), n_x=int(p["n_x"]),
-                rsu_position_m=tuple(_array("rsu_position_m", p["rsu_position_m"], 3)),  # type: ignore[arg-type]
-                rsu_rpy_rad=tuple(_array("rsu_rpy_rad", p["rsu_rpy_rad"], 3)),  # type: ignore[arg-type]
-            )
-        except V2xError as exc:
-            if isinstance(exc, TrackerError):
-                raise
-            raise TrackerError(f"invalid radio parameter: {exc}") from exc
-        if p["covariance_mode"] == "per-exchange":
-            raise TrackerError("parameter covariance_mode='per-exchange' needs offline per-exchange R_k; "
-                               "the live node accepts eeclb-los, eeclb-nlos, fixed, snapshot, dead-reckoning")
-        diag = _array("prior_covariance_diag", p["prior_covariance_diag"], 4)
-        if not all(v > 0 for v in diag):
-            raise TrackerError(f"parameter prior_covariance_diag={diag!r} must be positive")
-        prior_mean = _array("prior_mean", p["prior_mean"], 4)
-        fixed = np.array(_array("fixed_covariance_m2", p["fixed_covariance_m2"], 4)).reshape(2, 2)
-        params = TrackerParams(
-            identification=str(p["identification"]),
-            covariance_mode=str(p["covariance_mode"]),
-            sigma_a_mps2=float(p["sigma_a_mps2"]),
-            predict_step_s=float(p["predict_step_s"]),
-            gate_probability=float(p["gate_probability"]),
-            gate_floor_std=tuple(_array("gate_floor_std", p["gate_floor_std"], 3)),  # type: ignore[arg-type]
-            fixed_covariance_m2=fixed if p["covariance_mode"] == "fixed" else None,
-            antenna_height_m=float(p["antenna_height_m"]),
-            prior=str(p["prior"]),
-            prior_mean=prior_mean if p["prior"] == "parameters" else None,
-            prior_covariance=np.diag(diag) if p["prior"] == "parameters" else None,
-            first_fix_velocity_variance_m2ps2=float(p["first_fix_velocity_variance_m2ps2"]),
-            init_max_std_m=_off_if_zero("init_max_std_m", p["init_max_std_m"]),
-            init_confirm_fixes=int(p["init_confirm_fixes"]),
-            reinit_after_misses=int(p["reinit_after_misses"]),
-        )
-        timeout = float(p["pairing_timeout_s"])
-        if not (math.isfinite(timeout) and timeout > 0):
-            raise TrackerError(f"parameter pairing_timeout_s={timeout!r} must be positive")
-        buffer_size = int(p["buffer_size"])
-        if buffer_size < 1:
-            raise TrackerError(f"parameter buffer_size={buffer_size!r} must be >= 1")
-        return cfg, params, timeout, buffer_size, bool(p["publish_predictions"])
+    def _restart(self, why: str) -> None:
+        """Drop the track, the pending exchanges and the time reference (a new sequence)."""
+        self.tracker = Tracker(self.cfg, self.params)
+        self._pending.clear()
+        self.gate.reset()
+        self.last_step = None
+        self.get_logger().info(f"{why}: track and pending exchanges dropped, initiating again")
+
+    def _on_clock_jump(self, what: str) -> None:
+        self._restart(what)
 
     # ------------------------------------------------------------------ helpers
-    def _now_ns(self) -> int:
-        return int(self.get_clock().now().nanoseconds)
+    def _now_ns(self) -> int | None:
+        return clock_now_ns(self)
 
     def _diagnose(self, stamp_ns: int, level: DiagnosticLevel, message: str,
                   values: tuple[tuple[str, str], ...] = ()) -> None:
@@ -283,7 +189,8 @@ class TrackerNode(Node):
             message = f"track lost: {skipped}"  # names the miss count (TrackStep.skipped_reason)
         if step.n_dropped_dl or step.n_dropped_ul:
             message += f" (dropped NaN paths: DL {step.n_dropped_dl}, UL {step.n_dropped_ul})"
-        age_ms = (self._now_ns() - stamp_ns) / 1e6
+        now = self._now_ns()
+        age_ms = (now - stamp_ns) / 1e6 if now is not None else None  # node clock: simulated with use_sim_time
         values = (
             ("stamp_ns", str(stamp_ns)),
             ("identification", self.params.identification),
@@ -320,10 +227,19 @@ class TrackerNode(Node):
         try:
             self.process_pair(dl, ul, stamp_ns=stamp_ns, note=note)
         except StampError as exc:
-            self._diagnose(stamp_ns, DiagnosticLevel.WARN, f"rejected exchange: {exc}",
-                           (("stamp_ns", str(stamp_ns)), ("last_stamp_ns", str(self.tracker.last_stamp_ns))))
+            self._reject(stamp_ns, "backwards", f"rejected exchange: {exc}",
+                         (("last_stamp_ns", str(self.tracker.last_stamp_ns)),))
+            return
         except V2xError as exc:
-            self._diagnose(stamp_ns, DiagnosticLevel.ERROR, f"rejected exchange: {exc}", (("stamp_ns", str(stamp_ns)),))
+            self._reject(stamp_ns, "invalid", f"rejected exchange: {exc}", level=DiagnosticLevel.ERROR)
+            return
+        self.gate.accept(stamp_ns)
+
+    def _reject(self, stamp_ns: int, kind: str, message: str, values: tuple[tuple[str, str], ...] = (),
+                *, level: DiagnosticLevel = DiagnosticLevel.WARN) -> None:
+        """Report a rejected input on /diagnostics (with ``rejected``: kind) and in the log."""
+        self.n_rejected += 1
+        self._diagnose(stamp_ns, level, message, (("stamp_ns", str(stamp_ns)), (REJECTED_KEY, kind), *values))
 
     def _flush(self, stamp_ns: int, entry: _Pending, reason: str) -> None:
         self._process_safely(stamp_ns, entry.dl, entry.ul, note=reason)
@@ -331,33 +247,39 @@ class TrackerNode(Node):
     def _on_paths(self, msg: PointCloud2, link: Link) -> None:
         topic = DL_TOPIC if link is Link.DL else UL_TOPIC
         try:
-            paths = paths_from_ros(msg, allow_nonfinite=True)
+            paths = paths_from_ros(msg, allow_nonfinite=True, limits=self.limits)
+        except PhysicalRangeError as exc:
+            self._reject(_header_stamp(msg), "implausible", f"implausible path set on {topic}: {exc}",
+                         (("topic", topic),), level=DiagnosticLevel.ERROR)
+            return
         except (MessageError, V2xError, ValueError) as exc:
-            self._diagnose(0, DiagnosticLevel.ERROR, f"malformed message on {topic}: {exc}", (("topic", topic),))
+            self._reject(_header_stamp(msg), "malformed", f"malformed message on {topic}: {exc}",
+                         (("topic", topic),), level=DiagnosticLevel.ERROR)
             return
         stamp = paths.stamp_ns
         if paths.link is not link:
-            self._diagnose(stamp, DiagnosticLevel.ERROR,
-                           f"{paths.link.value.upper()} path set (frame) received on the {link.value.upper()} topic "
-                           f"{topic}; ignored", (("topic", topic), ("stamp_ns", str(stamp))))
+            self._reject(stamp, "invalid", f"{paths.link.value.upper()} path set (frame) received on the "
+                         f"{link.value.upper()} topic {topic}; ignored", (("topic", topic),),
+                         level=DiagnosticLevel.ERROR)
             return
-        last = self.tracker.last_stamp_ns
-        if last is not None and stamp <= last:
-            self._diagnose(stamp, DiagnosticLevel.WARN,
-                           f"out-of-order or duplicate stamp on {topic}: stamp_ns={stamp} <= last processed {last}; "
-                           "ignored", (("topic", topic), ("stamp_ns", str(stamp)), ("last_stamp_ns", str(last))))
+        check = self.gate.check(stamp, self._now_ns())
+        if check.verdict is Verdict.RESYNC:
+            self._restart(f"path set on {topic}: {check.reason}")
+        elif check.rejected:
+            self._reject(stamp, check.verdict.value, f"rejected path set on {topic}: {check.reason}",
+                         (("topic", topic), ("last_stamp_ns", str(self.gate.reference_ns))))
             return
         entry = self._pending.get(stamp)
         if entry is None:
-            entry = _Pending(self._now_ns())
+            entry = _Pending(time.monotonic_ns())
             self._pending[stamp] = entry
             # keep the buffer sorted by stamp (arrivals are almost always in order)
             if any(s > stamp for s in self._pending):
                 self._pending = OrderedDict(sorted(self._pending.items()))
         if (entry.dl if link is Link.DL else entry.ul) is not None:
-            self._diagnose(stamp, DiagnosticLevel.WARN,
-                           f"duplicate {link.value.upper()} path set for stamp_ns={stamp}; the first one is kept",
-                           (("topic", topic), ("stamp_ns", str(stamp))))
+            self._reject(stamp, "duplicate",
+                         f"duplicate {link.value.upper()} path set for stamp_ns={stamp}; the first one is kept",
+                         (("topic", topic),))
             return
         if link is Link.DL:
             entry.dl = paths
@@ -375,7 +297,7 @@ class TrackerNode(Node):
     def _on_timeout_check(self) -> None:
         if not self._pending:
             return
-        now = self._now_ns()
+        now = time.monotonic_ns()
         limit_ns = int(self.pairing_timeout_s * 1e9)
         expired = [s for s, e in self._pending.items() if now - e.first_seen_ns > limit_ns]
         if expired:
@@ -388,7 +310,7 @@ class TrackerNode(Node):
         if self._pred_pub is None or last is None or self.tracker.state is None:
             return
         now = self._now_ns()
-        if now <= last:
+        if now is None or now <= last:
             return
         if now - last > PREDICTION_HORIZON_NS:
             if not self._warned_horizon:
@@ -408,27 +330,19 @@ class TrackerNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)
-    node: TrackerNode | None = None
+    init_or_exit("tracker_node", args)
+    node = start_node("tracker_node", TrackerNode)
     executor = SingleThreadedExecutor()
-    failed: TrackerError | None = None
     try:
-        node = TrackerNode()
         executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except TrackerError as exc:  # a bad parameter: refuse to start, say which
-        failed = exc
-        rclpy.logging.get_logger(NODE_NAME).fatal(f"tracker_node refuses to start: {exc}")
     finally:
-        if node is not None:
-            executor.remove_node(node)
-            node.destroy_node()
+        executor.remove_node(node)
+        node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
-    if failed is not None:
-        raise SystemExit(1)
 
 
 if __name__ == "__main__":

@@ -25,6 +25,12 @@ from ..errors import McapFormatError
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
+#: Default chunk size of the recorder [bytes]: a SIGKILL loses at most this much (plus the
+#: flush period).
+DEFAULT_CHUNK_SIZE_BYTES = 256 * 1024
+#: rosbags' McapWriter closes a chunk above this size whatever ours is [bytes].
+MAX_CHUNK_SIZE_BYTES = 2**20
+
 OP_HEADER = 0x01
 OP_FOOTER = 0x02
 OP_SCHEMA = 0x03
@@ -284,4 +290,13 @@ def _next_record(buf: memoryview, pos: int) -> tuple[tuple[int, int, memoryview]
     return (op, pos, buf[pos + 9 : end]), ""
 
 
-__all__ = ["MCAP_MAGIC", "McapChannel", "McapMessage", "McapScan", "McapSchema", "scan_mcap"]
+__all__ = [
+    "DEFAULT_CHUNK_SIZE_BYTES",
+    "MAX_CHUNK_SIZE_BYTES",
+    "MCAP_MAGIC",
+    "McapChannel",
+    "McapMessage",
+    "McapScan",
+    "McapSchema",
+    "scan_mcap",
+]

@@ -36,6 +36,7 @@ from v2x_channel_sim.core.scene import Scene
 from v2x_channel_sim.core.simulate import RunSimulator
 from v2x_estimator.core.estimator import ChannelEstimator, EstimatorParams
 from v2x_estimator.core.warm import SequentialEstimator
+from v2x_msgs_py.core import schema
 from v2x_msgs_py.core.constants import SPEED_OF_LIGHT_MPS
 from v2x_msgs_py.core.geometry import rtt_range_m
 from v2x_msgs_py.types import Link, PathSet, SystemConfig
@@ -233,8 +234,7 @@ def tracker_params(
     prior: tuple[FloatArray, FloatArray],
     **extra: Any,
 ) -> TrackerParams:
-    kw = dict(base)
-    kw.update(
+    fixed: dict[str, Any] = dict(
         identification=identification,
         covariance_mode=mode,
         prior="parameters",
@@ -242,8 +242,8 @@ def tracker_params(
         prior_covariance=tuple(tuple(float(v) for v in row) for row in prior[1]),
         antenna_height_m=antenna_height_m(scene),
     )
-    kw.update(extra)
-    return TrackerParams(**kw)
+    fixed.update(extra)
+    return schema.build(TrackerParams, {k: v for k, v in base.items() if k not in fixed}, **fixed)
 
 
 # --------------------------------------------------------------------------- pass 1 / pass 2 per run

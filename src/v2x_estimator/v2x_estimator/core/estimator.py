@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 from v2x_msgs_py.core.geometry import rotation_matrix
+from v2x_msgs_py.core.schema import setting
 from v2x_msgs_py.types import ChannelObservation, Link, PathSet, SystemConfig
 
 from ..errors import EstimatorError
@@ -62,28 +63,47 @@ class EstimatorParams:
     split proposal [s]; cpd_rank_factor: noise-edge factor of the starting rank;
     endfire_mirror: also polish from the mirrored endfire side of near-endfire UL paths
     (``core.alias.mirror_candidates``; off: measured no gain on the lane, tens of ms).
+    The field metadata (unit, range, description) is the schema of estimator_node's
+    parameters and of the parameter file's estimator sections (docs/parameters.md); a
+    noise_variance_w of 0.0 there stands for None.
     """
 
-    mode: str = "ml"
-    max_paths: int = 6
-    glrt_threshold: float = 25.0
-    noise_variance_w: float | None = None
-    n_z_aug: int = 2
-    n_x_aug: int = 1
-    als_max_iterations: int = 50
-    als_tolerance: float = 1e-8
-    lm_max_iterations: int = 50
-    lm_tolerance: float = 1e-3
-    lm_stall_tolerance: float = 0.0
-    seed_ground_bounce: bool = True
-    rsu_height_m: float = 10.0
-    cru_height_m: float = 1.5
-    ground_z_m: float = 0.0
-    split_delay_s: float = 10e-9
-    cpd_rank_factor: float = 2.0
-    cell_merge: float = 0.7
-    estimate_noise: bool = False
-    endfire_mirror: bool = False
+    mode: str = setting("ml", "estimator: ml (at the CRB) | sa-cpd (the paper) | periodogram", choices=MODES)
+    max_paths: int = setting(6, "model-order cap", unit="paths", lo=1, hi=32)
+    glrt_threshold: float = setting(25.0, "GLRT cost drop per added path", unit="sigma^2", lo=1e-3, hi=1e9)
+    noise_variance_w: float | None = setting(
+        None, "per-entry noise variance", unit="W", lo=0.0, lo_open=True, hi=1.0, none_as=0.0
+    )
+    n_z_aug: int = setting(2, "SA-CPD vertical augmentation n_z'", unit="1", lo=0, hi=64, group="sa-cpd")
+    n_x_aug: int = setting(1, "SA-CPD horizontal augmentation n_x'", unit="1", lo=0, hi=64, group="sa-cpd")
+    als_max_iterations: int = setting(50, "CPD iteration cap", unit="1", lo=0, hi=100000, group="sa-cpd")
+    als_tolerance: float = setting(1e-8, "CPD relative tolerance", unit="1", lo=0.0, lo_open=True, hi=1.0,
+                                   group="sa-cpd")
+    lm_max_iterations: int = setting(50, "ML polish iteration cap", unit="1", lo=0, hi=100000, group="ml")
+    lm_tolerance: float = setting(1e-3, "ML polish: predicted-decrease convergence", unit="sigma^2", lo=1e-12,
+                                  hi=1e6, group="ml")
+    lm_stall_tolerance: float = setting(
+        0.0, "ML polish: stop when 3 accepted steps lower the cost by less than this (0: off)", unit="sigma^2",
+        lo=0.0, hi=1e6, group="ml",
+    )
+    seed_ground_bounce: bool = setting(True, "propose ground-bounce images (image method)", group="ml")
+    rsu_height_m: float = setting(10.0, "RSU reference height above the ground plane", unit="m", lo=0.01,
+                                  hi=1e3, group="geometry")
+    cru_height_m: float = setting(1.5, "CRU antenna height above the ground plane", unit="m", lo=0.01, hi=1e3,
+                                  group="geometry")
+    ground_z_m: float = setting(0.0, "map z of the ground plane", unit="m", lo=-1e4, hi=1e4, group="geometry")
+    split_delay_s: float = setting(10e-9, "offset of the DL split proposal", unit="s", lo=-1e-5, hi=1e-5,
+                                   group="ml")
+    cpd_rank_factor: float = setting(2.0, "noise-edge factor of the starting rank", unit="1", lo=0.0,
+                                     lo_open=True, hi=100.0, group="sa-cpd")
+    cell_merge: float = setting(0.7, "merge proposals closer than this many resolution cells", unit="1",
+                                lo=0.0, lo_open=True, hi=10.0, group="ml")
+    estimate_noise: bool = setting(
+        False, "estimate the noise variance from each observation instead of the link budget"
+    )
+    endfire_mirror: bool = setting(
+        False, "also polish from the mirrored endfire side of near-endfire UL paths", group="ml"
+    )
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:

@@ -52,6 +52,7 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+from v2x_msgs_py.core.schema import Kind, setting
 from v2x_msgs_py.types import Link, PathSet, PositionFix, SystemConfig, TrackEstimate
 
 from ..errors import StampError, TrackerError
@@ -113,26 +114,69 @@ class TrackerParams:
     gate_probability) fixes needed to start; reinit_after_misses [1] >= 0: drop the track after
     this many consecutive exchanges without an update because no pair was in the gate or the
     EECLB was ill-posed, and initiate again (0 = never).
+
+    The field metadata (unit, range, description, and the node default where tracker_node's
+    differs) is the schema of tracker_node's parameters and of the parameter file's tracker
+    section (docs/parameters.md); per_exchange_covariance_m2 and prior_stamp_ns are set by
+    code only.
     """
 
-    identification: str = "earliest"
-    covariance_mode: str = "eeclb-los"
-    sigma_a_mps2: float = 0.1
-    predict_step_s: float = 0.01
-    gate_probability: float = 0.99
-    gate_floor_std: tuple[float, float, float] = DEFAULT_GATE_FLOOR_STD
-    fixed_covariance_m2: Any = None
+    identification: str = setting("earliest", "LoS identification (paper eq. gate for gated)",
+                                  choices=IDENTIFICATIONS, ros_default="gated", group="identification")
+    covariance_mode: str = setting(
+        "eeclb-los", "measurement covariance R_k (module docstring; the node refuses per-exchange)",
+        choices=COVARIANCE_MODES, group="covariance",
+    )
+    sigma_a_mps2: float = setting(0.1, "acceleration noise std sigma_a", unit="m/s^2", lo=1e-6, hi=100.0,
+                                  group="motion")
+    predict_step_s: float = setting(0.01, "maximum prediction step T", unit="s", lo=1e-4, hi=1.0, group="motion")
+    gate_probability: float = setting(0.99, "gate probability p_G, beta = chi2.ppf(p_G, 3)", unit="1", lo=0.5,
+                                      hi=0.999999, group="gate")
+    gate_floor_std: tuple[float, float, float] = setting(
+        DEFAULT_GATE_FLOOR_STD, "floor of the gate covariance, std of [range, azimuth, elevation]",
+        unit="m, rad, rad", length=3, lo=0.0, lo_open=True, group="gate",
+    )
+    fixed_covariance_m2: Any = setting(
+        None, "R of covariance_mode fixed, row-major 2x2", unit="m^2", kind=Kind.FLOATS, shape=(2, 2),
+        ros_default=[1.0, 0.0, 0.0, 1.0], when=("covariance_mode", "fixed"), group="covariance",
+    )
     per_exchange_covariance_m2: Any = None
-    antenna_height_m: float = 1.5
-    prior: str = "parameters"
-    prior_mean: Any = None
-    prior_covariance: Any = None
+    antenna_height_m: float = setting(1.5, "known CRU antenna height", unit="m", lo=-100.0, hi=1000.0,
+                                      group="geometry")
+    prior: str = setting("parameters", "prior: parameters (prior_mean, prior_covariance) or first-fix",
+                         choices=PRIORS, ros_default="first-fix", group="prior")
+    prior_mean: Any = setting(
+        None, "prior mean [x, y, vx, vy]", unit="m, m, m/s, m/s", kind=Kind.FLOATS, length=4,
+        ros_default=[0.0, 0.0, 0.0, 0.0], when=("prior", "parameters"), group="prior",
+    )
+    prior_covariance: Any = setting(
+        None, "prior covariance (a parameter file gives its diagonal)", unit="m^2, m^2, (m/s)^2, (m/s)^2",
+        kind=Kind.FLOATS, length=4, codec="diagonal", lo=0.0, lo_open=True, ros_name="prior_covariance_diag",
+        ros_default=[1.0, 1.0, 1.0, 1.0], when=("prior", "parameters"), group="prior",
+    )
     prior_stamp_ns: int | None = None
-    first_fix_velocity_variance_m2ps2: float = 400.0
-    noise_variance_w: float | None = None
-    init_max_std_m: float | None = None
-    init_confirm_fixes: int = 1
-    reinit_after_misses: int = 0
+    first_fix_velocity_variance_m2ps2: float = setting(
+        400.0, "velocity variance of a first-fix start (zero velocity)", unit="(m/s)^2", lo=1e-6, hi=1e6,
+        group="initiation",
+    )
+    noise_variance_w: float | None = setting(
+        None, "the EECLB's noise variance per entry", unit="W", lo=0.0, lo_open=True, hi=1.0, none_as=0.0,
+        group="covariance",
+    )
+    init_max_std_m: float | None = setting(
+        None, "a fix may start the track only if its R_k is in covariance form with largest std <= this "
+        "(docs/tracker.md, Track initiation)", unit="m", lo=0.0, lo_open=True, hi=1e6, none_as=0.0,
+        group="initiation",
+    )
+    init_confirm_fixes: int = setting(
+        1, "consecutive observable fixes consistent with constant velocity (chi-square at gate_probability) "
+        "needed to start the track; 1 = the first (observable) fix", unit="1", lo=1, hi=100, group="initiation",
+    )
+    reinit_after_misses: int = setting(
+        0, "drop the track and initiate again after this many consecutive exchanges without an update because "
+        "no pair was in the gate or the EECLB was ill-posed; 0 = never", unit="1", lo=0, hi=1000000,
+        group="initiation",
+    )
 
     def __post_init__(self) -> None:
         def choice(name: str, options: tuple[str, ...]) -> None:

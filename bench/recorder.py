@@ -1,12 +1,21 @@
-"""Recorder throughput at 10x the nominal topic rates, and a back-to-back CSI burst.
+"""Recorder throughput at 10x the nominal topic rates, a back-to-back CSI burst, and what a
+SIGKILL loses.
 
-A recorder_node subprocess records while this process publishes pre-serialized contract
-messages: every exchange topic at 10x 10 Hz = 100 Hz (the UL CSI Image is 2x4x288 complex128,
-36.9 kB), /clock at 10x 100 Hz, /diagnostics at 10x 4 nodes x 10 Hz. Then a burst of CSI
-images published as fast as Python can. Counts published vs. found in the finished bag give the
-drops; the bag size over the recording time the sustained write rate.
+Throughput: a recorder_node subprocess records while this process publishes pre-serialized
+contract messages: every exchange topic at 10x 10 Hz = 100 Hz (the UL CSI Image is 2x4x288
+complex128, 36.9 kB), /clock at 10x 100 Hz, /diagnostics at 10x 4 nodes x 10 Hz. Then a burst of
+CSI images published as fast as Python can. Counts published vs. found in the finished bag give
+the drops; the bag size over the recording time the sustained write rate.
 
-Writes bench/results/recorder.json and prints a table. Usage: python bench/recorder.py [--seconds S]
+Crash loss (docs/reliability.md, issue 13 part 4): ``--kills`` times, a fresh recorder records
+the graph's traffic at the nominal 10 Hz (per exchange /clock, both CSI, the truth, both path
+sets, fix, track and four /diagnostics reports: 12 messages) and is killed with SIGKILL at a
+uniformly random moment 1-3 s into the run; ``v2x-bag repair`` rebuilds the bag, and the
+messages published before the kill but missing from it are the loss of that kill. Measured with
+the default flush period and with the previous default (1 s) beside it.
+
+Writes bench/results/recorder.json and prints tables.
+Usage: python bench/recorder.py [--seconds S] [--kills N]
 """
 
 from __future__ import annotations
@@ -174,12 +183,104 @@ def run(seconds: float, burst: int) -> dict[str, Any]:
     }
 
 
+#: The graph's messages of one exchange, in the order the nodes publish them (12 messages).
+EXCHANGE_TOPICS = ("/clock", "/v2x/cru/csi", "/v2x/rsu/csi", "/v2x/truth", "/diagnostics", "/v2x/cru/paths",
+                   "/diagnostics", "/v2x/rsu/paths", "/diagnostics", "/v2x/fix", "/v2x/track", "/diagnostics")
+
+
+def _kill_once(tmp: Path, flush_period_s: float, kill_after_s: float, rng: np.random.Generator) -> dict[str, Any]:
+    """One recorder, the nominal traffic, a SIGKILL after ``kill_after_s``; the loss."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.serialization import serialize_message
+    from v2x_bringup.bagtool import iter_decoded, repair
+    from v2x_bringup.recorder import message_class
+
+    from v2x_msgs_py import qos, topics
+
+    bag = tmp / "kill"
+    cmd = [sys.executable, "-m", "v2x_bringup.recorder", "--ros-args", "-p", f"bag_path:={bag}",
+           "-p", f"flush_period_s:={flush_period_s!r}"]  # fmt: skip
+    shm_before = bag_helpers.shm_snapshot()
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    rclpy.init()
+    node = Node("recorder_kill_bench")
+    pubs = {t: node.create_publisher(message_class(mt), t, qos.profile_for(t)) for t, mt in topics.TOPIC_TYPES.items()
+            if t != topics.SCENE}  # fmt: skip
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    sent = 0
+    owned: set[str] = set()
+    try:
+        if not bag_helpers.spin_until(ex, lambda: all(p.get_subscription_count() >= 1 for p in pubs.values()), 30.0):
+            raise RuntimeError("recorder did not subscribe within 30 s")
+        pool = [{t: serialize_message(m) for t, m in bag_helpers.contract_messages(k, rng).items()} for k in range(20)]
+        owned = bag_helpers.shm_mapped_by(proc.pid)
+        t0 = time.monotonic()
+        t_kill = t0 + kill_after_s
+        k = 0
+        while True:
+            t_next = t0 + k * 0.1
+            while time.monotonic() < min(t_next, t_kill):
+                ex.spin_once(timeout_sec=max(0.0, min(t_next, t_kill) - time.monotonic()))
+            if time.monotonic() >= t_kill:
+                break
+            msgs = pool[k % len(pool)]
+            for t in EXCHANGE_TOPICS:
+                pubs[t].publish(msgs[t])
+                sent += 1
+            k += 1
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        ex.remove_node(node)
+        node.destroy_node()
+        rclpy.shutdown()
+        bag_helpers.cleanup_shm(shm_before, owned)
+    report = repair(bag, backup=False)
+    kept = sum(1 for topic, _t, msg in iter_decoded(bag) if topic != "/diagnostics"
+               or all(st.hardware_id != "recorder" for st in msg.status))  # fmt: skip
+    lost = sent - kept
+    return {"kill_after_s": round(kill_after_s, 3), "published": sent, "kept": kept, "lost": lost,
+            "lost_exchanges": round(lost / len(EXCHANGE_TOPICS), 3), "chunks": report["chunks"]}  # fmt: skip
+
+
+def crash_loss(kills: int, flush_period_s: float, seed: int = 0) -> dict[str, Any]:
+    """``kills`` SIGKILLs of a recorder at random moments: messages lost per kill."""
+    rng = np.random.default_rng([seed, int(flush_period_s * 1000)])
+    runs = []
+    with TemporaryDirectory() as tmp:
+        for _ in range(kills):
+            d = Path(tmp) / f"k{len(runs)}"
+            d.mkdir()
+            runs.append(_kill_once(d, flush_period_s, float(rng.uniform(1.0, 3.0)), rng))
+    lost = [r["lost"] for r in runs]
+    return {
+        "flush_period_s": flush_period_s,
+        "kills": kills,
+        "messages_per_exchange": len(EXCHANGE_TOPICS),
+        "lost_per_kill_mean": round(float(np.mean(lost)), 2),
+        "lost_per_kill_max": int(max(lost)),
+        "lost_exchanges_per_kill_max": round(max(lost) / len(EXCHANGE_TOPICS), 3),
+        "runs": runs,
+    }
+
+
 def main() -> None:
+    from v2x_bringup.core.settings import DEFAULT_FLUSH_PERIOD_S
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=10.0)
     parser.add_argument("--burst", type=int, default=1000)
+    parser.add_argument("--kills", type=int, default=20, help="SIGKILLs per flush period (0: skip)")
     args = parser.parse_args()
     res = run(args.seconds, args.burst)
+    if args.kills:
+        res["sigkill"] = [crash_loss(args.kills, DEFAULT_FLUSH_PERIOD_S), crash_loss(args.kills, 1.0)]
     out_dir = Path(__file__).resolve().parent / "results"
     out_dir.mkdir(exist_ok=True)
     (out_dir / "recorder.json").write_text(json.dumps(res, indent=2) + "\n")
@@ -201,6 +302,10 @@ def main() -> None:
     print("recorder-reported sequence gaps:", res["recorder_sequence_gaps"])
     if res["total_drops"]:
         print("drops per topic:", {t: n for t, n in res["drops_per_topic"].items() if n})
+    for c in res.get("sigkill", []):
+        print(f"SIGKILL x{c['kills']} at random moments, flush period {c['flush_period_s']:g} s: messages lost per "
+              f"kill mean {c['lost_per_kill_mean']}, max {c['lost_per_kill_max']} "
+              f"(= {c['lost_exchanges_per_kill_max']} exchanges of {c['messages_per_exchange']} messages)")
 
 
 if __name__ == "__main__":

@@ -50,21 +50,25 @@ def test_graph_entities_and_serving_order(tmp_path: Path) -> None:
         info = seen[name]
         assert set(params) <= set(info["services"]), (name, info["services"])
         assert info["n_pubs"] >= 1 and info["pub_handlers"] == 0, (name, info)
-    # incompatible QoS and incompatible type, on every subscription of the chain
-    assert seen["estimator_ul"]["sub_handlers"] == [2] and seen["estimator_dl"]["sub_handlers"] == [2]
-    assert seen["tracker"]["sub_handlers"] == [2, 2]
+    # incompatible QoS and incompatible type, on every subscription of the chain; the chain runs
+    # on the simulator's clock (use_sim_time: rclpy's /clock subscription, with its handlers)
+    assert seen["estimator_ul"]["sub_handlers"] == [2, 2] and seen["estimator_dl"]["sub_handlers"] == [2, 2]
+    assert seen["tracker"]["sub_handlers"] == [2, 2, 2]
     assert seen["recorder"]["sub_handlers"] == [0] * 10
     # what is left of the event handlers: the chain's and rclpy's /parameter_events publishers'
-    assert sum(seen[n]["waitables"] for n in SERVING_ORDER) == 2 + 2 + 4 + 5 * 2
+    assert sum(seen[n]["waitables"] for n in SERVING_ORDER) == 2 + 2 + 4 + 5 * 2 + 3 * 2
 
 
 def test_pairing_buffer_spans_the_same_wall_time_at_any_rate(tmp_path: Path) -> None:
     """At F x real time the tracker's pairing buffer holds F times the parameter file's 16
     exchanges (1.6 s of wall time either way), capped at the parameter's range."""
-    from v2x_tracker.node import PARAMETERS
+    from v2x_tracker.core.settings import TrackerNodeSettings
 
-    assert PARAMETERS["buffer_size"][0] == 16
-    sizes = {f: RunOptions(PARAMS, tmp_path / "b", f).overrides().get("tracker", {}) for f in (1.0, 2.5, 50.0, 5000.0)}
+    assert TrackerNodeSettings().buffer_size == 16
+    sizes = {
+        f: {k: v for k, v in RunOptions(PARAMS, tmp_path / "b", f).overrides()["tracker"].items() if k != "use_sim_time"}
+        for f in (1.0, 2.5, 50.0, 5000.0)
+    }
     assert sizes[1.0] == {}  # real time: the file's value stands
     assert sizes[2.5] == {"buffer_size": 40} and sizes[50.0] == {"buffer_size": 800}
     assert sizes[5000.0] == {"buffer_size": 10_000}

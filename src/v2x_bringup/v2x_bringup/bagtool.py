@@ -25,6 +25,7 @@ import mmap
 import os
 import shutil
 import sys
+import time
 from collections import defaultdict
 from collections.abc import Iterator, Mapping, Sequence
 from io import BytesIO
@@ -72,6 +73,8 @@ class _FlushingMcapStorage(McapWriter):
     def __init__(self, path: Path, compression: Any) -> None:
         super().__init__(path, compression)
         self.chunks_closed = 0
+        #: time.monotonic() of the first message of the pending chunk (None: no pending message)
+        self.pending_since: float | None = None
         self.durable_counts: dict[int, int] = defaultdict(int)
         self.bytes_flushed = 0
 
@@ -89,6 +92,8 @@ class _FlushingMcapStorage(McapWriter):
         write_channel(self.chunk.bio, self.channels[-1], self.schemas)
 
     def write(self, connection: Connection, timestamp: int, data: bytes | memoryview) -> None:
+        if self.pending_since is None:
+            self.pending_since = time.monotonic()
         super().write(connection, timestamp, data)
         if self.chunk.bio.tell() >= self.chunk_size_bytes:
             self.close_chunk()
@@ -98,6 +103,7 @@ class _FlushingMcapStorage(McapWriter):
         super().close_chunk()
         self.bio.flush()
         self.chunks_closed += 1
+        self.pending_since = None
         for cid, n in pending.items():
             self.durable_counts[cid] += n
         self.bytes_flushed = self.bio.tell()
@@ -143,10 +149,13 @@ class BagWriter(Writer):
             offered_qos_profiles=list(offered_qos_profiles),
         )
 
-    def flush(self) -> bool:
-        """Close the pending chunk if it holds messages (they are then on disk); True if it did."""
+    def flush(self, *, older_than_s: float = 0.0) -> bool:
+        """Close the pending chunk if it holds messages (they are then on disk), or with
+        ``older_than_s`` only if its first message was written longer ago; True if it did."""
         storage = self._storage()
-        if storage.pending_messages:
+        since = storage.pending_since
+        if storage.pending_messages and (older_than_s <= 0.0 or (since is not None
+                                                                  and time.monotonic() - since >= older_than_s)):
             storage.close_chunk()
             return True
         return False

@@ -20,9 +20,10 @@ subscriptions carry no QoS event handlers of their own (docs/pipeline.md, "Perfo
 Parameters: the settings of :class:`v2x_bringup.core.settings.RecorderSettings`
 (docs/parameters.md; a bad one stops the node with one line naming it and exit code 2).
 Flushing and reporting run on the steady clock, so they go on under ``use_sim_time`` when
-/clock stops; the default flush period (50 ms) bounds what a SIGKILL loses to the messages of
-one exchange at 10 Hz (docs/reliability.md, bench/recorder.py). A /clock jump backwards is
-logged (INFO) and recording goes on.
+/clock stops. The default flush period (20 ms; a chunk is also closed by the first message
+written after it is that old) bounds what a SIGKILL loses to the messages of one exchange at
+10 Hz (docs/reliability.md, bench/recorder.py). A /clock jump backwards is logged (INFO) and
+recording goes on.
 """
 
 from __future__ import annotations
@@ -251,6 +252,7 @@ class RecorderNode(Node):
         )
         # Steady clock: flushing and reporting go on whatever /clock does (use_sim_time).
         steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._flush_s = flush_s
         self._flush_timer = self.create_timer(flush_s, self._flush, clock=steady)
         self._diag_timer = self.create_timer(diag_s, self.publish_diagnostics, clock=steady)
         self._jump_handle = on_clock_jump_back(
@@ -296,6 +298,11 @@ class RecorderNode(Node):
             self.get_logger().error(f"cannot write a message of {st.topic}: {exc}", throttle_duration_sec=5.0)
             return
         st.received += 1
+        try:  # bound what a SIGKILL loses even when the flush timer is late (a busy executor)
+            self._writer.flush(older_than_s=self._flush_s)
+        except Exception as exc:
+            self._write_errors += 1
+            self.get_logger().error(f"cannot flush the bag: {exc}", throttle_duration_sec=5.0)
         seq = info.get("publication_sequence_number") if isinstance(info, dict) else None
         if isinstance(seq, int) and not st.multi_publisher:
             if st.last_seq is not None:

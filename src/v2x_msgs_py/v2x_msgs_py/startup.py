@@ -111,7 +111,7 @@ def ros_args_problem(argv: Sequence[str]) -> str | None:
         elif a == "--":
             inside = False
         elif inside and a in _OPTIONS_WITH_VALUE:
-            if i + 1 >= len(args) or args[i + 1].startswith("--"):
+            if i + 1 >= len(args) or args[i + 1].startswith("-"):
                 return f"ROS argument {a} needs a value"
             value = args[i + 1]
             problem = _option_problem(a, value)

@@ -151,7 +151,9 @@ class TrackerNode(Node):
                   values: tuple[tuple[str, str], ...] = ()) -> None:
         report = DiagnosticReport(DIAG_NAME, level, message, values, HARDWARE_ID)
         self._diag_pub.publish(diagnostics_to_ros(max(0, int(stamp_ns)), [report]))
-        if level >= DiagnosticLevel.WARN:
+        if level >= DiagnosticLevel.ERROR:
+            self.get_logger().error(message)
+        elif level >= DiagnosticLevel.WARN:
             self.get_logger().warning(message)
 
     # ------------------------------------------------------------------ processing

@@ -10,9 +10,10 @@ from v2x_msgs_py import topics
 
 from .bagio import DEFAULT_CHUNK_SIZE_BYTES, MAX_CHUNK_SIZE_BYTES
 
-#: Default period of the recorder's chunk flush [s]: half the 100 ms exchange period, so that
-#: a SIGKILL loses at most the messages of one exchange at 10 Hz (docs/reliability.md).
-DEFAULT_FLUSH_PERIOD_S = 0.05
+#: Default period of the recorder's chunk flush [s]: a fifth of the 100 ms exchange period, so
+#: that a SIGKILL loses at most the messages of one exchange at 10 Hz (docs/reliability.md,
+#: bench/recorder.py); a chunk is also closed at the first message written after it is this old.
+DEFAULT_FLUSH_PERIOD_S = 0.02
 
 
 @dataclass(frozen=True)

@@ -143,9 +143,16 @@ class Setting:
             return f"one of {list(s.choices)}"
         if s.lo is None and s.hi is None:
             return ""
-        lo = "-inf" if s.lo is None else f"{s.lo:g}"
-        hi = "inf" if s.hi is None else f"{s.hi:g}"
+        lo = "-inf" if s.lo is None else _bound(s.lo, self.kind)
+        hi = "inf" if s.hi is None else _bound(s.hi, self.kind)
         return f"{'(' if s.lo_open or s.lo is None else '['}{lo}, {hi}{')' if s.hi_open or s.hi is None else ']'}"
+
+
+def _bound(x: float, kind: Kind) -> str:
+    """A bound as the user writes it: integers in full (1048576), floats short (1e-06)."""
+    if kind is Kind.INT and float(x).is_integer():
+        return str(int(x))
+    return f"{x:g}"
 
 
 def _kind_of(annotation: Any, spec: Spec, name: str) -> tuple[Kind, bool]:

@@ -51,7 +51,7 @@ CLOCK_PER_TICK = 10  # /clock at 10x 100 Hz
 DIAG_PER_TICK = 4  # four nodes report per exchange
 
 
-def run(seconds: float, burst: int) -> dict[str, Any]:
+def run(seconds: float, burst: int, flush_period_s: float | None = None) -> dict[str, Any]:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
@@ -73,6 +73,7 @@ def run(seconds: float, burst: int) -> dict[str, Any]:
                 f"bag_path:={bag}",
                 "-p",
                 "diagnostics_period_s:=0.2",
+                *(["-p", f"flush_period_s:={flush_period_s!r}"] if flush_period_s is not None else []),
             ],
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
@@ -183,6 +184,7 @@ def run(seconds: float, burst: int) -> dict[str, Any]:
     }
 
 
+AB_KEYS = ("late_ticks", "sustained_10x_drops", "burst_drops", "sustained_write_rate_MB_per_s", "drops_per_topic")
 #: The graph's messages of one exchange, in the order the nodes publish them (12 messages).
 EXCHANGE_TOPICS = ("/clock", "/v2x/cru/csi", "/v2x/rsu/csi", "/v2x/truth", "/diagnostics", "/v2x/cru/paths",
                    "/diagnostics", "/v2x/rsu/paths", "/diagnostics", "/v2x/fix", "/v2x/track", "/diagnostics")
@@ -278,9 +280,19 @@ def main() -> None:
     parser.add_argument("--burst", type=int, default=1000)
     parser.add_argument("--kills", type=int, default=20, help="SIGKILLs per flush period (0: skip)")
     args = parser.parse_args()
+    from machine_speed import reference_ms  # bench/ is on sys.path
+
+    ref_start = reference_ms()
     res = run(args.seconds, args.burst)
+    # the flush period's cost on throughput: interleaved A/B, the default against the previous 1 s
+    res["throughput_ab"] = [
+        {k: v for k, v in run(args.seconds / 2, args.burst, f).items() if k in AB_KEYS} | {"flush_period_s": f}
+        for f in (DEFAULT_FLUSH_PERIOD_S, 1.0, DEFAULT_FLUSH_PERIOD_S, 1.0)
+    ]
     if args.kills:
         res["sigkill"] = [crash_loss(args.kills, DEFAULT_FLUSH_PERIOD_S), crash_loss(args.kills, 1.0)]
+    # bench/machine_speed.py: this VM's speed varies 2-3x; compare runs with it
+    res["reference_workload_ms"] = {"start": ref_start, "end": reference_ms()}
     out_dir = Path(__file__).resolve().parent / "results"
     out_dir.mkdir(exist_ok=True)
     (out_dir / "recorder.json").write_text(json.dumps(res, indent=2) + "\n")

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+
 from v2x_bringup import bagtool, score
 
 _spec = importlib.util.spec_from_file_location(

@@ -10,18 +10,17 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
 import pytest
-from v2x_bringup import bagtool
 from v2x_bringup.pipeline import run_verdict
 from v2x_channel_sim.core.scene import default_scene
 from v2x_channel_sim.core.simulate import RunSimulator
 from v2x_msgs_py.conversions import observation_to_ros, paths_to_ros
 from v2x_msgs_py.types import ChannelObservation, PathSet
 
+from v2x_bringup import bagtool
 from v2x_msgs_py import qos, topics
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -70,8 +69,8 @@ def test_injected_future_stamps_are_rejected_and_reported(tmp_path: Path, ros_co
     watch = _Watch(ros_context)
     proc = _pipeline(tmp_path, "--rate-factor", "1.0", "--max-exchanges", str(n))
     try:
-        running = watch.until(lambda: len(watch.truth) >= 3 and watch.csi.get_subscription_count() >= 2
-                              and watch.dl.get_subscription_count() >= 2 or proc.poll() is not None, 90.0)
+        running = watch.until(lambda: (len(watch.truth) >= 3 and watch.csi.get_subscription_count() >= 2
+                              and watch.dl.get_subscription_count() >= 2) or proc.poll() is not None, 90.0)
         assert running and proc.poll() is None, ("the graph did not run", len(watch.truth), proc.communicate())
         ex = RunSimulator(default_scene(), seed=0).exchange(3)
         watch.csi.publish(observation_to_ros(ChannelObservation(ex.ul.link, 5000 * 10**9, ex.ul.data)))

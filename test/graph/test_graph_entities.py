@@ -65,10 +65,11 @@ def test_pairing_buffer_spans_the_same_wall_time_at_any_rate(tmp_path: Path) -> 
     from v2x_tracker.core.settings import TrackerNodeSettings
 
     assert TrackerNodeSettings().buffer_size == 16
-    sizes = {
-        f: {k: v for k, v in RunOptions(PARAMS, tmp_path / "b", f).overrides()["tracker"].items() if k != "use_sim_time"}
-        for f in (1.0, 2.5, 50.0, 5000.0)
-    }
+    def tracker_overrides(f: float) -> dict[str, object]:
+        given = RunOptions(PARAMS, tmp_path / "b", f).overrides()["tracker"]
+        return {k: v for k, v in given.items() if k != "use_sim_time"}
+
+    sizes = {f: tracker_overrides(f) for f in (1.0, 2.5, 50.0, 5000.0)}
     assert sizes[1.0] == {}  # real time: the file's value stands
     assert sizes[2.5] == {"buffer_size": 40} and sizes[50.0] == {"buffer_size": 800}
     assert sizes[5000.0] == {"buffer_size": 10_000}

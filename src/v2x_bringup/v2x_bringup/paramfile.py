@@ -141,10 +141,38 @@ def check_setting(dotted: str, value: Any, *, source: str = "") -> Any:
     return _check_value(where, node, key, value)
 
 
+def markdown_tables() -> str:
+    """The parameter tables of docs/parameters.md, generated from the schemas (one table per
+    schema, listed under the sections that use it)."""
+    users: dict[type, list[str]] = {}
+    for node, schemas in NODE_SCHEMAS.items():
+        for cls in schemas:
+            users.setdefault(cls, []).append(node)
+    lines: list[str] = []
+    for cls, nodes in users.items():
+        module = cls.__module__
+        lines += [f"### `{cls.__name__}` ({module}): {', '.join(nodes)}", ""]
+        lines += ["| parameter | type | default | unit | range | description |", "|---|---|---|---|---|---|"]
+        for row in schema.describe(cls):
+            cells = [f"`{row['name']}`", row["type"], f"`{row['default']}`", row["unit"], row["range"],
+                     row["description"]]  # fmt: skip
+            lines.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
+        internal = [n for n, it in schema.settings_of(cls).items() if not it.spec.ros]
+        internal += schema.internal_fields(cls)
+        if internal:
+            lines += ["", f"Set by code only (no parameter): {', '.join(f'`{n}`' for n in internal)}."]
+        lines.append("")
+    return "\n".join(lines)
+
+
 def scene(params_file: Path | None) -> Scene:
     """The scene channel_sim_node would load (its ``scene_file``, "" = the built-in one)."""
     scene_file = str(section(params_file, "channel_sim").get("scene_file", "") or "")
     return load_scene(Path(scene_file)) if scene_file else default_scene()
 
 
-__all__ = ["NODE_SCHEMAS", "check_setting", "load", "scene", "section", "values"]
+__all__ = ["NODE_SCHEMAS", "check_setting", "load", "markdown_tables", "scene", "section", "values"]
+
+
+if __name__ == "__main__":
+    print(markdown_tables())

@@ -47,8 +47,6 @@ def descriptor(item: Setting) -> ParameterDescriptor:
     bounds = item.bounds_text()
     if bounds:
         text += f"; {bounds}"
-    if spec.none_as is not None:
-        text += f"; {spec.none_as!r} = none"
     desc = ParameterDescriptor(name=item.ros_name, type=_ROS_TYPES[item.kind], description=text, read_only=True)
     if spec.choices:
         desc.additional_constraints = f"one of {list(spec.choices)}"

@@ -108,10 +108,12 @@ class SystemConfig:
     n_z: int = setting(2, "array rows N_z", unit="1", lo=1, hi=256, group="array")
     n_x: int = setting(4, "array columns N_x", unit="1", lo=1, hi=256, group="array")
     spacing_z_m: float | None = setting(
-        None, "vertical element spacing d_z", unit="m", lo=0.0, hi=10.0, lo_open=True, none_as=0.0, group="array"
+        None, "vertical element spacing d_z; 0 = lambda/2", unit="m", lo=0.0, hi=10.0, lo_open=True, none_as=0.0,
+        group="array",
     )
     spacing_x_m: float | None = setting(
-        None, "horizontal element spacing d_x", unit="m", lo=0.0, hi=10.0, lo_open=True, none_as=0.0, group="array"
+        None, "horizontal element spacing d_x; 0 = lambda/2", unit="m", lo=0.0, hi=10.0, lo_open=True, none_as=0.0,
+        group="array",
     )
     rsu_position_m: tuple[float, float, float] = setting(
         (0.0, 0.0, 10.0), "RSU array reference point (element (0, 0)) [x, y, z] in map", unit="m", length=3,

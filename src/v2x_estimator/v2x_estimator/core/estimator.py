@@ -72,7 +72,8 @@ class EstimatorParams:
     max_paths: int = setting(6, "model-order cap", unit="paths", lo=1, hi=32)
     glrt_threshold: float = setting(25.0, "GLRT cost drop per added path", unit="sigma^2", lo=1e-3, hi=1e9)
     noise_variance_w: float | None = setting(
-        None, "per-entry noise variance", unit="W", lo=0.0, lo_open=True, hi=1.0, none_as=0.0
+        None, "per-entry noise variance; 0 = the link budget's (SystemConfig)", unit="W", lo=0.0, lo_open=True,
+        hi=1.0, none_as=0.0,
     )
     n_z_aug: int = setting(2, "SA-CPD vertical augmentation n_z'", unit="1", lo=0, hi=64, group="sa-cpd")
     n_x_aug: int = setting(1, "SA-CPD horizontal augmentation n_x'", unit="1", lo=0, hi=64, group="sa-cpd")

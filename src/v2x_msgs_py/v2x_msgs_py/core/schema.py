@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import json
 import math
 import types
 import typing
@@ -417,8 +418,6 @@ def describe(cls: type) -> list[dict[str, str]]:
         if not item.spec.ros:
             continue
         extra = []
-        if item.spec.none_as is not None:
-            extra.append(f"{item.spec.none_as!r} = none")
         if item.spec.when is not None:
             extra.append(f"used when {item.spec.when[0]} = {item.spec.when[1]!r}")
         text = item.spec.description + (f" ({'; '.join(extra)})" if extra else "")
@@ -426,7 +425,7 @@ def describe(cls: type) -> list[dict[str, str]]:
             {
                 "name": item.ros_name,
                 "type": item.kind.value,
-                "default": _show(item.file_default()),
+                "default": json.dumps(item.file_default()),
                 "unit": item.spec.unit,
                 "range": item.bounds_text(),
                 "description": text,

@@ -160,12 +160,13 @@ class TrackerParams:
         group="initiation",
     )
     noise_variance_w: float | None = setting(
-        None, "the EECLB's noise variance per entry", unit="W", lo=0.0, lo_open=True, hi=1.0, none_as=0.0,
+        None, "the EECLB's noise variance per entry; 0 = the link budget's (SystemConfig)", unit="W", lo=0.0,
+        lo_open=True, hi=1.0, none_as=0.0,
         group="covariance",
     )
     init_max_std_m: float | None = setting(
         None, "a fix may start the track only if its R_k is in covariance form with largest std <= this "
-        "(docs/tracker.md, Track initiation)", unit="m", lo=0.0, lo_open=True, hi=1e6, none_as=0.0,
+        "(docs/tracker.md, Track initiation); 0 = off", unit="m", lo=0.0, lo_open=True, hi=1e6, none_as=0.0,
         group="initiation",
     )
     init_confirm_fixes: int = setting(

@@ -5,11 +5,13 @@ is finished and readable, the exit code is 1."""
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import os
 import signal
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -62,13 +64,33 @@ class _Watch:
         bag_helpers.teardown(self.executor, self.node)
 
 
+@contextlib.contextmanager
+def _graph(cwd: Path, ros_context: Any, *args: str) -> Iterator[tuple[subprocess.Popen[str], _Watch]]:
+    """A v2x-pipeline subprocess and this test's node; both gone at the end, whatever happened."""
+    watch = _Watch(ros_context)
+    proc = _pipeline(cwd, *args)
+    try:
+        yield proc, watch
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+        watch.close()
+
+
+def _failed_run(proc: subprocess.Popen[str]) -> str:
+    """Wait for the pipeline; it must exit 1 without a traceback. Its stderr."""
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 1, (out, err)
+    assert "Traceback" not in err, err
+    return err
+
+
 def test_injected_future_stamps_are_rejected_and_reported(tmp_path: Path, ros_context: Any) -> None:
     """One UL CSI stamped 5000 s and one lone DL path set 1000 s ahead of /clock, injected into a
     running graph (the issue's stalls): both rejected, all exchanges processed, exit code 1."""
     n = 30
-    watch = _Watch(ros_context)
-    proc = _pipeline(tmp_path, "--rate-factor", "1.0", "--max-exchanges", str(n))
-    try:
+    with _graph(tmp_path, ros_context, "--rate-factor", "1.0", "--max-exchanges", str(n)) as (proc, watch):
         running = watch.until(lambda: (len(watch.truth) >= 3 and watch.csi.get_subscription_count() >= 2
                               and watch.dl.get_subscription_count() >= 2) or proc.poll() is not None, 90.0)
         assert running and proc.poll() is None, ("the graph did not run", len(watch.truth), proc.communicate())
@@ -77,14 +99,7 @@ def test_injected_future_stamps_are_rejected_and_reported(tmp_path: Path, ros_co
         p = ex.dl_paths
         watch.dl.publish(paths_to_ros(PathSet(p.link, 1001 * 10**9, p.delay_s, p.azimuth_rad, p.elevation_rad,
                                               p.gain)))
-        out, err = proc.communicate(timeout=120)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
-        watch.close()
-    assert proc.returncode == 1, (out, err)
-    assert "Traceback" not in err, err
+        err = _failed_run(proc)
     failed = [ln for ln in err.splitlines() if "FAILED" in ln]
     assert len(failed) == 1, err
     assert "2 inputs rejected (estimator_ul 1, tracker 1" in failed[0], failed
@@ -112,23 +127,14 @@ def _child(parent: int, word: str) -> int:
 @pytest.mark.parametrize(("node", "word"), [("tracker", "tracker_node"), ("estimator_ul", "__node:=estimator_ul")])
 def test_sigkill_of_a_node_is_named_and_the_bag_finished(tmp_path: Path, ros_context: Any, node: str,
                                                          word: str) -> None:
-    watch = _Watch(ros_context)
     shm_before = bag_helpers.shm_snapshot()
-    proc = _pipeline(tmp_path, "--processes", "--rate-factor", "2.0", "--max-exchanges", "80")
     victim_shm: set[str] = set()
-    try:
+    with _graph(tmp_path, ros_context, "--processes", "--rate-factor", "2.0", "--max-exchanges", "80") as (proc, watch):
         assert watch.until(lambda: len(watch.truth) >= 10, 120.0), "the graph did not run"
         victim = _child(proc.pid, word)
         victim_shm = bag_helpers.shm_mapped_by(victim)
         os.kill(victim, signal.SIGKILL)
-        out, err = proc.communicate(timeout=120)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
-        watch.close()
-    assert proc.returncode == 1, (out, err)
-    assert "Traceback" not in err, err
+        err = _failed_run(proc)
     assert f"node {node} died (SIGKILL)" in err and "the bag is finished" in err, err
     info = bagtool.info(tmp_path / "bags" / "run")
     assert info["complete"] is True and info["topics"][topics.TRUTH]["count"] >= 10, info

@@ -7,13 +7,14 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from v2x_bringup import paramfile
 from v2x_estimator.core.estimator import EstimatorParams
 from v2x_msgs_py.core import schema
 from v2x_msgs_py.core.schema import Kind
 from v2x_msgs_py.errors import SettingError
 from v2x_msgs_py.types import SystemConfig
 from v2x_tracker.core.tracker import TrackerParams
+
+from v2x_bringup import paramfile
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIG = ROOT / "config" / "intersection.yaml"

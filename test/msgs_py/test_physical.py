@@ -8,7 +8,6 @@ import math
 
 import numpy as np
 import pytest
-from v2x_msgs_py import conversions as cv
 from v2x_msgs_py.errors import PhysicalRangeError
 from v2x_msgs_py.types import (
     ANTENNA_PAIR_GAIN_BOUND_DB,
@@ -19,6 +18,8 @@ from v2x_msgs_py.types import (
     PhysicalLimits,
     SystemConfig,
 )
+
+from v2x_msgs_py import conversions as cv
 
 CFG = SystemConfig()
 LIM = PhysicalLimits.for_config(CFG, max_paths=8)

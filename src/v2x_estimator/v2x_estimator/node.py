@@ -168,6 +168,8 @@ class EstimatorNode(Node):
                 ("cost_sigma2", f"{result.cost:.3f}"),
                 ("converged", str(result.converged).lower()),
                 ("warm_started", str(result.warm_started).lower()),
+                ("start", result.start),
+                ("start_reason", result.start_reason),
                 ("noise_variance_w", f"{result.noise_variance_w:.6g}"),
                 ("mode", self.params.mode),
             ),

@@ -2,7 +2,7 @@
 tracker_node with use_sim_time and a /clock of this test. A stamp far ahead of /clock is
 rejected and never becomes the reference; the tracker's age_ms is small and non-negative in
 simulated time; a /clock jump backwards (a bag played again) resets both nodes' sequence state
-with an INFO, after which the older stamps are processed (the estimator cold)."""
+with an INFO, after which the older stamps are processed (the estimator from a new sequence)."""
 
 from __future__ import annotations
 
@@ -88,6 +88,16 @@ class Graph:
         return est, trk
 
 
+def _in_sequence(report: Any, *, first: bool) -> None:
+    """The estimator's core saw the exchange as the first of a sequence, or as the next one
+    (its warm/cold choice on the data itself is the estimator's business: docs/estimator.md)."""
+    reason = report.value("start_reason") or ""
+    if first:
+        assert reason == "first exchange of the sequence", reason
+    else:
+        assert "stamp" not in reason and "restarted" not in reason, reason
+
+
 @pytest.fixture(scope="module")
 def graph(probe: Any) -> Graph:
     return Graph(probe)
@@ -98,7 +108,7 @@ def test_simulated_time_future_stamps_age_and_clock_jumps(graph: Graph, capfd: p
     for k in range(3):
         graph.exchange(k, T0_NS + k * PERIOD_NS)
         est, trk = graph.wait_for(T0_NS + k * PERIOD_NS)
-        assert est.value("warm_started") == ("true" if k else "false")
+        _in_sequence(est, first=k == 0)
         assert 0.0 <= float(trk.value("age_ms") or "nan") < 1000.0, trk.value("age_ms")
     last = T0_NS + 2 * PERIOD_NS
     # a stamp 1000 s ahead of /clock on both links: rejected, never the reference
@@ -115,13 +125,14 @@ def test_simulated_time_future_stamps_age_and_clock_jumps(graph: Graph, capfd: p
     assert graph.est.gate.reference_ns == last and graph.trk.gate.reference_ns == last
     graph.exchange(3, last + PERIOD_NS)  # the next good exchange is processed by both
     est, _ = graph.wait_for(last + PERIOD_NS)
-    assert est.value("warm_started") == "true"
+    _in_sequence(est, first=False)  # the rejected stamp did not restart the estimator's sequence
+    assert graph.est.sequence.restarts == 0
     # /clock jumps back 50 s: both nodes reset (INFO), the older stamps are processed, cold
     capfd.readouterr()
     back = T0_NS - 50 * 10**9
     graph.exchange(4, back)
     est, trk = graph.wait_for(back)
-    assert est.value("warm_started") == "false"
+    _in_sequence(est, first=True)  # a new sequence: not "before the previous"
     assert graph.est.gate.reference_ns == back and graph.trk.gate.reference_ns == back
     err = capfd.readouterr().err
     assert "[INFO]" in err and "clock jumped back by 50.3 s" in err, err

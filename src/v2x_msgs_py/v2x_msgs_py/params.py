@@ -3,7 +3,8 @@
 :func:`declare_settings` declares every setting of the given schema dataclasses on a node as a
 read-only parameter with a ``ParameterDescriptor`` (type, description with unit, range,
 choices), after checking the node's overrides (``-p``, ``--params-file``,
-``parameter_overrides``) with the schema, and returns one dataclass instance per schema. An
+``parameter_overrides``) with the schema, and returns one dataclass instance per schema;
+:func:`read_settings` reads a schema back from a node's parameters. An
 override that is ill-typed, out of range or names no setting raises one error naming the
 parameter and the value, before anything else of the node exists. An integer given for a
 float setting (``-p sigma_a_mps2:=1``) is taken as that float. The schema is the one source
@@ -119,4 +120,18 @@ def declare_settings(node: Node, *schemas: type, error: type[V2xError] = Setting
     return out
 
 
-__all__ = ["ROS_OWN_PARAMETERS", "declare_settings", "descriptor"]
+def read_settings(node: Node, cls: type, *, error: type[V2xError] = SettingError) -> Any:
+    """The schema ``cls`` built from the node's current parameter values (read back), e.g. to
+    report a running node's configuration; settings the node did not declare take the node
+    defaults."""
+    given: dict[str, Any] = {}
+    for item in schema.settings_of(cls).values():
+        if item.spec.ros and node.has_parameter(item.ros_name):
+            try:
+                given[item.name] = schema.check(item, node.get_parameter(item.ros_name).value, source="parameter ")
+            except SettingError as exc:
+                raise error(str(exc)) from None
+    return schema.build(cls, given, node_defaults=True)
+
+
+__all__ = ["ROS_OWN_PARAMETERS", "declare_settings", "descriptor", "read_settings"]

@@ -239,10 +239,10 @@ def run_in_process(
                 break
             if stop_after_s is not None and time.monotonic() - t_start > stop_after_s:
                 raise KeyboardInterrupt
-        # Let the last diagnostics reach the recorder.
-        t_end = time.monotonic() + 0.2
-        while context.ok() and time.monotonic() < t_end:
-            executor.spin_once(timeout_sec=0.01)
+        # Let everything still queued (the last diagnostics: the executor takes one message per
+        # subscription per wait, and /diagnostics has four publishers) reach the recorder: spin
+        # until its counts stop growing for 0.2 s (at most drain_timeout_s).
+        _drain(executor, recorder, context, opts.drain_timeout_s)
     except (KeyboardInterrupt, ExternalShutdownException):
         opts.interrupted = True
         print("v2x-pipeline: interrupted, finishing the bag", file=sys.stderr)
@@ -256,6 +256,18 @@ def run_in_process(
         if context.ok():
             rclpy.shutdown(context=context)
     return counts
+
+
+def _drain(executor: Any, recorder: Any, context: Any, timeout_s: float, quiet_s: float = 0.2) -> None:
+    """Spin until the recorder's counts have not changed for ``quiet_s`` (or ``timeout_s``)."""
+    t_end = time.monotonic() + timeout_s
+    last = dict(recorder.counts)
+    t_change = time.monotonic()
+    while context.ok() and time.monotonic() < t_end and time.monotonic() - t_change < quiet_s:
+        executor.spin_once(timeout_sec=0.01)
+        now = recorder.counts
+        if now != last:
+            last, t_change = dict(now), time.monotonic()
 
 
 # --------------------------------------------------------------------------- one process per node
@@ -286,7 +298,7 @@ def run_processes(opts: RunOptions, *, stop_after_s: float | None = None) -> dic
     context = Context()
     rclpy.init(context=context)
     watcher = Node("pipeline_watch", context=context)
-    seen = {"track": 0, "truth": 0, topics.RSU_PATHS: 0, topics.CRU_PATHS: 0, "tracker_reports": 0}
+    seen = {"track": 0, "truth": 0, topics.RSU_PATHS: 0, topics.CRU_PATHS: 0, "tracker_reports": 0, "diagnostics": 0}
     from diagnostic_msgs.msg import DiagnosticArray
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import PointCloud2
@@ -308,6 +320,8 @@ def run_processes(opts: RunOptions, *, stop_after_s: float | None = None) -> dic
 
     def on_diagnostics(msg: Any) -> None:
         seen["tracker_reports"] += _tracker_exchange_reports(msg)
+        if not any(st.hardware_id == "recorder" for st in msg.status):
+            seen["diagnostics"] += 1  # the nodes' reports; the recorder must have them all before it stops
         _recorder_received(msg, recorded)
 
     watcher.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diagnostics, qos.DATA)
@@ -368,6 +382,7 @@ def run_processes(opts: RunOptions, *, stop_after_s: float | None = None) -> dic
             topics.TRUTH: seen["truth"],
             topics.RSU_PATHS: seen[topics.RSU_PATHS],
             topics.CRU_PATHS: seen[topics.CRU_PATHS],
+            topics.DIAGNOSTICS: seen["diagnostics"],
         }
         _wait_for_recorder(executor, recorded, published, opts.drain_timeout_s, procs.get("recorder"))
     except KeyboardInterrupt:

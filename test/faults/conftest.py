@@ -8,12 +8,28 @@ processed.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import pytest
+
+
+def _bag_helpers() -> Any:
+    """test/bringup/test_bag_helpers.py (shared test helpers), loaded once by path."""
+    import importlib.util
+    import sys
+
+    name = "bag_helpers"
+    if name not in sys.modules:
+        path = Path(__file__).resolve().parents[1] / "bringup" / "test_bag_helpers.py"
+        spec = importlib.util.spec_from_file_location(name, path)
+        assert spec and spec.loader
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+    return sys.modules[name]
 
 
 @dataclass
@@ -27,12 +43,7 @@ class Probe:
     received: dict[str, list[Any]] = field(default_factory=dict)
 
     def spin_until(self, cond: Callable[[], bool], timeout_s: float = 20.0) -> bool:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if cond():
-                return True
-            self.executor.spin_once(timeout_sec=0.02)
-        return cond()
+        return bool(_bag_helpers().spin_until(self.executor, cond, timeout_s))
 
     def listen(self, msg_type: Any, topic: str) -> list[Any]:
         from v2x_msgs_py import qos

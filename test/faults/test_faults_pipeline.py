@@ -35,7 +35,11 @@ _spec.loader.exec_module(bag_helpers)
 
 
 def _pipeline(cwd: Path, *args: str) -> subprocess.Popen[str]:
-    cmd = [sys.executable, "-m", "v2x_bringup.pipeline", "--params", str(PARAMS), "--bag", "run", "--no-score", *args]
+    # A loaded CI machine must not split pairs: a half arriving after its exchange timed out is
+    # (rightly) rejected, and would add to the counts these tests check.
+    params = cwd / "params.yaml"
+    params.write_text(PARAMS.read_text().replace("pairing_timeout_s: 0.5", "pairing_timeout_s: 20.0"))
+    cmd = [sys.executable, "-m", "v2x_bringup.pipeline", "--params", str(params), "--bag", "run", "--no-score", *args]
     return subprocess.Popen(cmd, cwd=cwd, env=dict(os.environ), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
 

@@ -26,9 +26,7 @@ from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
 from v2x_channel_sim.core.scene import Scene, default_scene, load_scene  # noqa: E402
-from v2x_estimator.core.estimator import EstimatorParams  # noqa: E402
 from v2x_msgs_py.startup import ArgumentParser  # noqa: E402
-from v2x_tracker.core.tracker import TrackerParams  # noqa: E402
 
 from . import paramfile  # noqa: E402
 from .cluster import Progress, add_engine_arguments, engine_from_args, engine_name, interrupts  # noqa: E402
@@ -37,6 +35,7 @@ from .core.study import (  # noqa: E402
     IDENTIFICATIONS,
     METHODS,
     SNAPSHOT_SOURCE,
+    STUDY_SETTING_GROUPS,
     StudyConfig,
     run_study,
     without_errors,
@@ -61,10 +60,11 @@ def _load_params(path: Path | None) -> dict[str, Any]:
     the scene) and the tracker's motion model and gate (groups ``motion``, ``gate``); the study
     sets identification, covariance, prior and antenna height per method itself."""
     paramfile.load(path)  # the whole file, one line per problem
-    return {
-        "estimator": paramfile.values(path, "estimator_ul", EstimatorParams, exclude_groups=("geometry",)),
-        "tracker": paramfile.values(path, "tracker", TrackerParams, groups=("motion", "gate")),
-    }
+    out = {}
+    for block, section in (("estimator", "estimator_ul"), ("tracker", "tracker")):
+        cls, groups, excluded = STUDY_SETTING_GROUPS[block]
+        out[block] = paramfile.values(path, section, cls, groups=groups, exclude_groups=excluded)
+    return out
 
 
 def write_outputs(summary: dict[str, Any], out: Path) -> dict[str, Path]:

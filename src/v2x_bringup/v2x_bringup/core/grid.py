@@ -19,14 +19,16 @@ A setting is a dotted path:
   ``scene.rsu.rpy_deg[2]`` (the yaw), ``scene.rsu.array.n_x``, ``scene.radio.tx_power_dbm``,
   ``scene.trajectory.speed_mps``; the scene loader validates the result (its message names
   the scene key);
-- ``estimator.<field>``: an :class:`~v2x_estimator.core.estimator.EstimatorParams` field, for
-  both links (as ``v2x-study --params`` reads the ``estimator_ul`` section), except the heights,
-  which the study takes from the scene;
-- ``tracker.<field>``: a :class:`~v2x_tracker.core.tracker.TrackerParams` field that the study
-  does not set per method (:data:`STUDY_OWNED_TRACKER_FIELDS`).
+- ``estimator.<setting>``: an :class:`~v2x_estimator.core.estimator.EstimatorParams` setting,
+  for both links (as ``v2x-study --params`` reads the ``estimator_ul`` section), except the
+  geometry (heights), which the study takes from the scene;
+- ``tracker.<setting>``: a :class:`~v2x_tracker.core.tracker.TrackerParams` setting of the
+  motion model or the gate (the rest the study sets per method).
 
-:func:`setting_type` is the one place that says which settings exist and of which type.
-Every error is one line naming the grid key, the offending value and what was expected.
+Which settings exist, of which type and range, is the parameter schema's
+(v2x_msgs_py.core.schema, docs/parameters.md); :func:`setting` selects the study's by the groups
+``v2x-study --params`` reads. Every error is one line naming the grid key, the offending value
+and what was expected.
 """
 
 from __future__ import annotations
@@ -37,8 +39,6 @@ import itertools
 import json
 import math
 import re
-import types
-import typing
 from dataclasses import dataclass
 from typing import Any
 
@@ -50,30 +50,14 @@ from v2x_channel_sim.core.scene import (
     WaypointSpec,
     scene_from_dict,
 )
-from v2x_estimator.core.estimator import EstimatorParams
+from v2x_msgs_py.core import schema
+from v2x_msgs_py.core.schema import Setting
 from v2x_msgs_py.errors import V2xError
 from v2x_msgs_py.types import SystemConfig
-from v2x_tracker.core.tracker import TrackerParams
 
 from ..errors import StudyError
-from .study import StudyConfig, estimator_params, prior_for_run, tracker_params
+from .study import STUDY_SETTING_GROUPS, StudyConfig, estimator_params, prior_for_run, tracker_params
 
-#: Tracker fields the study sets itself for each method (and from the scene and the run).
-STUDY_OWNED_TRACKER_FIELDS = frozenset(
-    {
-        "identification",
-        "covariance_mode",
-        "prior",
-        "prior_mean",
-        "prior_covariance",
-        "prior_stamp_ns",
-        "antenna_height_m",
-        "fixed_covariance_m2",
-        "per_exchange_covariance_m2",
-    }
-)
-#: Estimator fields the study takes from the scene.
-SCENE_OWNED_ESTIMATOR_FIELDS = frozenset({"rsu_height_m", "cru_height_m", "ground_z_m"})
 GRID_KEYS = frozenset({"scene", "params", "runs", "seed", "max_exchanges", "grid", "cells", "name", "description"})
 _SCENE_POSE_FIELDS = {"n_z", "n_x", "spacing_z_m", "spacing_x_m", "rsu_position_m", "rsu_rpy_rad"}
 
@@ -87,60 +71,34 @@ def error(key: str, message: str) -> GridError:
 
 
 # --------------------------------------------------------------------------- settings
-def setting_type(key: str) -> Any:
-    """The type a value of setting ``key`` must have (``typing`` form; ``Any`` for a scene
-    path, which the scene loader checks). Raises GridError for an unknown setting."""
+def setting(key: str) -> Setting | None:
+    """The schema setting (docs/parameters.md) a grid key names: None for a scene path (the
+    scene loader checks it); GridError for an unknown setting. The study's settings are those
+    ``v2x-study --params`` reads (:data:`.study.STUDY_SETTING_GROUPS`)."""
     block, _, name = key.partition(".")
     if block == "scene" and name:
-        return Any
-    if block == "estimator":
-        hints = typing.get_type_hints(EstimatorParams)
-        allowed = sorted(set(hints) - SCENE_OWNED_ESTIMATOR_FIELDS)
-    elif block == "tracker":
-        hints = typing.get_type_hints(TrackerParams)
-        allowed = sorted(set(hints) - STUDY_OWNED_TRACKER_FIELDS)
-    else:
+        return None
+    if block not in STUDY_SETTING_GROUPS:
         raise error(key, "not a setting: settings start with scene., estimator. or tracker. (the radio: scene.radio.)")
+    cls, groups, excluded = STUDY_SETTING_GROUPS[block]
+    allowed = {
+        n: item for n, item in schema.settings_of(cls).items()
+        if item.spec.group not in excluded and (groups is None or item.spec.group in groups)
+    }  # fmt: skip
     if name not in allowed:
         raise error(key, f"not {'an' if block == 'estimator' else 'a'} {block} setting (known: {', '.join(allowed)})")
-    return hints[name]
+    return allowed[name]
 
 
-def _describe(hint: Any) -> str:
-    return getattr(hint, "__name__", None) or str(hint).replace("typing.", "")
-
-
-def check_value(key: str, value: Any, hint: Any) -> Any:
-    """``value`` converted to ``hint`` (a YAML list -> tuple); GridError if it has the wrong type."""
-    if hint is Any:
+def check_value(key: str, value: Any, item: Setting | None) -> Any:
+    """The core value of ``value`` for setting ``item`` (schema.check; a scene value as is);
+    GridError naming ``key`` if it has the wrong type or lies out of range."""
+    if item is None:
         return value
-    origin = typing.get_origin(hint)
-    if origin in (typing.Union, types.UnionType):
-        args = typing.get_args(hint)
-        if value is None and type(None) in args:
-            return None
-        inner = [a for a in args if a is not type(None)]
-        if len(inner) == 1:
-            return check_value(key, value, inner[0])
-        return value
-    if origin is tuple:
-        args = typing.get_args(hint)
-        if not isinstance(value, (list, tuple)) or len(value) != len(args):
-            raise error(key, f"{value!r} must be a list of {len(args)} numbers")
-        return tuple(check_value(f"{key}[{i}]", v, a) for i, (v, a) in enumerate(zip(value, args, strict=True)))
-    ok = {
-        bool: isinstance(value, bool),
-        int: isinstance(value, int) and not isinstance(value, bool),
-        float: isinstance(value, (int, float)) and not isinstance(value, bool),
-        str: isinstance(value, str),
-    }.get(hint, True)
-    if not ok:
-        raise error(key, f"{value!r} must be {_describe(hint)}, not {type(value).__name__}")
-    if hint is float:
-        if not math.isfinite(float(value)):
-            raise error(key, f"{value!r} must be a finite number")
-        return float(value)
-    return value
+    try:
+        return schema.check(item, value, source=f"{key}: ")
+    except V2xError as exc:
+        raise GridError(f"grid: {exc}") from None
 
 
 _PATH_TOKEN = re.compile(r"([^.\[\]]+)|\[(\d+)\]")
@@ -308,8 +266,8 @@ def expand(data: Any, base: Base) -> list[Cell]:
             raise error("grid", f"{grid!r} must be a non-empty mapping of setting -> list of values")
         columns: list[list[Any]] = []
         for key, raw in grid.items():
-            hint = setting_type(str(key))
-            columns.append([check_value(f"{key}[{i}]", v, hint) for i, v in enumerate(_values(str(key), raw))])
+            item = setting(str(key))
+            columns.append([check_value(f"{key}[{i}]", v, item) for i, v in enumerate(_values(str(key), raw))])
         rows = [dict(zip(map(str, grid), combo, strict=True)) for combo in itertools.product(*columns)]
         for key, column in zip(map(str, grid), columns, strict=True):
             for i, v in enumerate(column):  # each value alone on the base: the error names it
@@ -323,7 +281,7 @@ def expand(data: Any, base: Base) -> list[Cell]:
                 raise error(f"cells[{n}]", f"{cell!r} must be a non-empty mapping setting -> value")
             row = {}
             for key, v in cell.items():
-                row[str(key)] = check_value(f"cells[{n}].{key}", v, setting_type(str(key)))
+                row[str(key)] = check_value(f"cells[{n}].{key}", v, setting(str(key)))
             rows.append(row)
     out = []
     for index, row in enumerate(rows):

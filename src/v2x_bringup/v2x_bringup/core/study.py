@@ -58,6 +58,15 @@ PRIOR_STREAM = 7919
 PRIOR_COVARIANCE = np.diag([1.0, 1.0, 1.0, 1.0])
 
 
+#: The settings a study takes from a parameter file or a sweep grid, per block: (schema, groups
+#: taken (None: all), groups left out). The estimator's geometry comes from the scene; of the
+#: tracker the study takes the motion model and the gate, and sets the rest per method.
+STUDY_SETTING_GROUPS: dict[str, tuple[type, tuple[str, ...] | None, tuple[str, ...]]] = {
+    "estimator": (EstimatorParams, None, ("geometry",)),
+    "tracker": (TrackerParams, ("motion", "gate"), ()),
+}
+
+
 def los_range_tolerance_m(cfg: SystemConfig) -> float:
     """A fix is a correct LoS identification when its RTT range is within c / (2 W) of the
     true range (half the delay resolution; 8.67 m here), as ``v2x-score`` defines it."""

@@ -238,7 +238,7 @@ def test_bound_map_on_the_cluster_equals_serial(engine: DaskEngine) -> None:
     for k in want:
         np.testing.assert_array_equal(got[k], want[k], err_msg=k)
     np.testing.assert_array_equal(lane["bound_m"], lane_want["bound_m"])
-    assert got["bound_m"].shape == (15, 15, 1) and 0 < np.sum(~got["los"]) < np.sum(~got["inside"])
+    assert got["bound_m"].shape == (15, 15, 2) and 0 < np.sum(~got["los"]) < np.sum(~got["inside"])
 
 
 def test_rmse_interval_is_the_bootstrap_over_runs() -> None:
@@ -290,7 +290,8 @@ def test_a_background_sweep_stops_on_sigint_and_resumes(tmp_path: Path) -> None:
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err.decode()[-2000:]
     assert "interrupted; finished runs are cached" in err.decode()
-    finished = len(list((out / "cache").glob("*.npz")))
+    # results written whole (a write cut by the signal leaves only its temporary file behind)
+    finished = len([f for f in (out / "cache").glob("*.npz") if not f.name.endswith(".tmp.npz")])
     assert 3 <= finished < 24
 
     class Submitted(Exception):  # the graph as a resumed sweep submits it, then stop

@@ -39,6 +39,7 @@ def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         "bad_value": d / "bad_value.yaml",
         "unknown_section": d / "unknown_section.yaml",
         "unknown_key": d / "unknown_key.yaml",
+        "bad_grid": d / "bad_grid.yaml",
     }
     out["garbage"].write_text("tracker:\n  ros__parameters: [1, 2\n")
     out["noros"].write_text("tracker:\n  sigma_a_mps2: 0.1\n")
@@ -46,6 +47,7 @@ def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     out["bad_value"].write_text(CONFIG.read_text().replace("sigma_a_mps2: 0.1 ", "sigma_a_mps2: -1.0"))
     out["unknown_section"].write_text("trackr:\n  ros__parameters:\n    sigma_a_mps2: 0.1\n")
     out["unknown_key"].write_text(CONFIG.read_text().replace("pairing_timeout_s: 0.5", "pairing_timout_s: 0.5"))
+    out["bad_grid"].write_text("grid:\n  tracker.sigma_a_mps2: [-1.0]\n")
     return out
 
 
@@ -153,7 +155,11 @@ CLI: list[tuple[str, str, list[str], tuple[str, ...]]] = [
     ("v2x-study", "malformed-yaml", ["--params", "{garbage}"], ("garbage.yaml", "not valid YAML")),
     ("v2x-study", "bad-value", ["--params", "{bad_value}"], ("tracker.sigma_a_mps2=-1.0",)),
     ("v2x-study", "runs", ["--runs", "0"], ("runs=0",)),
-    ("v2x-study", "workers", ["--workers", "0"], ("--workers=0",)),
+    ("v2x-study", "workers", ["--workers", "-1"], ("--workers=-1",)),  # 0: serial, in this process
+    ("v2x-study", "scheduler", ["--scheduler", "127.0.0.1:8786"], ("--scheduler='127.0.0.1:8786'", "tcp://")),
+    ("v2x-sweep", "missing-grid", ["/nonexistent/grid.yaml"], ("/nonexistent/grid.yaml", "cannot be read")),
+    ("v2x-sweep", "bad-value", ["{bad_grid}"], ("grid: tracker.sigma_a_mps2[0]", "-1.0")),
+    ("v2x-map", "resolution", ["--resolution", "0", "--workers", "0"], ("resolution_m=0.0",)),
     ("v2x-study", "scene", ["--scene", "/nonexistent/scene.yaml"], ("/nonexistent/scene.yaml",)),
     ("v2x-score", "missing-bag", ["/nonexistent/bag"], ("/nonexistent/bag", "no such bag")),
     ("v2x-bag", "info-missing", ["info", "/nonexistent/bag"], ("/nonexistent/bag",)),
@@ -165,6 +171,8 @@ CLI: list[tuple[str, str, list[str], tuple[str, ...]]] = [
 CLI_MAINS = {
     "v2x-pipeline": "v2x_bringup.pipeline",
     "v2x-study": "v2x_bringup.study",
+    "v2x-sweep": "v2x_bringup.sweep",
+    "v2x-map": "v2x_bringup.maps",
     "v2x-score": "v2x_bringup.score",
     "v2x-bag": "v2x_bringup.bagtool",
     "v2x-trace": "v2x_channel_sim.trace_cli",

@@ -33,11 +33,11 @@ def main() -> int:
     scene = default_scene()
     grid = bm.map_grid(scene, resolution_m=1.0)
     ref_before = reference_ms()
-    # CPU per point in this process (one row through the middle and one at the lane's end)
+    # CPU per point in this process (the grid's bounds; one row through the middle, one at the edge)
     rows = [grid.shape[0] // 2, grid.shape[0] - 1]
     t0 = time.process_time()
     for j in rows:
-        bm.map_chunk(scene, grid.row(j))
+        bm.map_chunk(scene, grid.row(j), bm.GRID_BOUNDS)
     cpu_per_point_ms = 1e3 * (time.process_time() - t0) / (len(rows) * grid.shape[1])
     t0 = time.monotonic()
     with open_engine(workers=2, dashboard_address="127.0.0.1:0") as engine:
@@ -53,7 +53,7 @@ def main() -> int:
         "wall_s_cluster_start": round(t_ready - t0, 2),
         "wall_s_map": round(t_done - t_ready, 2),
         "cpu_ms_per_point_serial": round(cpu_per_point_ms, 3),
-        "bounds": list(bm.BOUNDS),
+        "bounds": [str(b) for b in m["bounds"]],
         "reference_ms_before": round(ref_before, 4),
         "reference_ms_after": round(ref_after, 4),
         "machine": platform.machine(),

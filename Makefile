@@ -42,6 +42,8 @@ colcon: $(STAMP)
 
 test: lint colcon
 	$(PY) -m pytest
+	@echo "== the estimator tests again with numba disabled (the numpy path that runs where numba is absent)"
+	NUMBA_DISABLE_JIT=1 $(PY) -m pytest -q test/estimator
 
 bench: $(STAMP)
 	@for b in bench/*.py; do echo "== $$b"; $(PY) $$b || exit 1; done

@@ -383,6 +383,59 @@ def _print_sequences(seq: dict[str, Any]) -> None:
         )
 
 
+def _speed(seeds: tuple[int, ...] = (1, 2), cold_every: int = 4) -> dict[str, Any]:
+    """CPU per exchange on the ray-traced default lane (UL + DL, warm, through
+    SequentialEstimator as the node runs it) and per cold UL call (every ``cold_every``-th
+    exchange, ChannelEstimator.estimate without a warm start), with the reference workload
+    measured before and after. Runs against whatever packages are importable, so that an
+    older tree can be timed with the same code (``PYTHONPATH=<tree>/src/... python
+    bench/estimator.py --speed-only``, alternated with the current tree)."""
+    from v2x_bringup.core.study import estimator_params
+    from v2x_channel_sim.core.scene import default_scene
+    from v2x_channel_sim.core.simulate import RunSimulator, trace_trajectory
+    from v2x_estimator.core.warm import SequentialEstimator
+
+    ref0 = reference_ms()
+    sc = default_scene()
+    traced = trace_trajectory(sc)
+    params = estimator_params(sc, {})
+    ChannelEstimator(sc.system, params).estimate(RunSimulator(sc, seed=0, traced=traced).exchange(0).ul)  # warm-up
+    per_exchange: list[float] = []
+    link_ms: dict[str, list[float]] = {"ul": [], "dl": []}
+    cold: list[float] = []
+    for seed in seeds:
+        sim = RunSimulator(sc, seed=seed, traced=traced)
+        exs = [sim.exchange(k) for k in range(sim.n_exchanges)]
+        seq = {link: SequentialEstimator(ChannelEstimator(sc.system, params)) for link in ("ul", "dl")}
+        for ex in exs:
+            total = 0.0
+            for link in ("ul", "dl"):
+                c0 = time.thread_time()
+                seq[link].process(getattr(ex, link))
+                dt = time.thread_time() - c0
+                link_ms[link].append(1e3 * dt)
+                total += dt
+            per_exchange.append(1e3 * total)
+        est = ChannelEstimator(sc.system, params)
+        for ex in exs[::cold_every]:
+            c0 = time.thread_time()
+            est.estimate(ex.ul)
+            cold.append(1e3 * (time.thread_time() - c0))
+
+    def stats(v: list[float]) -> dict[str, float]:
+        a = np.array(v)
+        return {"median": float(np.median(a)), "mean": float(np.mean(a)), "p90": float(np.percentile(a, 90))}
+
+    return {
+        "seeds": list(seeds),
+        "ul_plus_dl_warm_cpu_ms": stats(per_exchange),
+        "ul_warm_cpu_ms": stats(link_ms["ul"]),
+        "dl_warm_cpu_ms": stats(link_ms["dl"]),
+        "cold_ul_cpu_ms": stats(cold),
+        "reference_workload_ms": {"start": ref0, "end": reference_ms()},
+    }
+
+
 def _print_latency(drive: dict[str, Any], lane: dict[str, Any]) -> None:
     for kind in ("cold", "warm", "warm_extrapolated"):
         dr = drive[kind]
@@ -412,10 +465,14 @@ def main() -> None:
     parser.add_argument("--modes", default=",".join(MODES))
     parser.add_argument("--latency-only", action="store_true", help="rerun the drive and lane sections only")
     parser.add_argument("--sequences-only", action="store_true", help="rerun the input-sequence section only")
+    parser.add_argument("--speed-only", action="store_true", help="print the lane / cold-call CPU times as JSON")
     args = parser.parse_args()
     cfg = SystemConfig()
     t_start = time.perf_counter()
     ref_start = reference_ms()
+    if args.speed_only:
+        print(json.dumps(_speed()))
+        return
     if args.sequences_only:
         previous = json.loads(RESULTS.read_text())
         seq = _sequences(cfg)

@@ -100,6 +100,13 @@ class EstimatorNode(Node):
         self._declare_int("n_x_aug", defaults.n_x_aug, "SA-CPD horizontal augmentation n_x' [1]", 0, 64)
         self._declare_int("als_max_iterations", defaults.als_max_iterations, "CPD iteration cap [1]", 0, 100000)
         self._declare_int("lm_max_iterations", defaults.lm_max_iterations, "ML polish iteration cap [1]", 0, 100000)
+        self._declare_int(
+            "ml_start_als_iterations",
+            defaults.ml_start_als_iterations,
+            "ml: CPD sweep cap of the cold start [1]",
+            0,
+            100000,
+        )
         self._declare_float(
             "lm_tolerance", defaults.lm_tolerance, "ML polish: predicted-decrease convergence [sigma^2]", 1e-12, 1e6
         )
@@ -182,6 +189,7 @@ class EstimatorNode(Node):
                 n_x_aug=int(self._get("n_x_aug")),
                 als_max_iterations=int(self._get("als_max_iterations")),
                 lm_max_iterations=int(self._get("lm_max_iterations")),
+                ml_start_als_iterations=int(self._get("ml_start_als_iterations")),
                 lm_tolerance=float(self._get("lm_tolerance")),
                 lm_stall_tolerance=float(self._get("lm_stall_tolerance")),
                 rsu_height_m=float(self._get("rsu_height_m")),

@@ -25,7 +25,6 @@ from functools import lru_cache
 
 import numpy as np
 import numpy.typing as npt
-from scipy.optimize import minimize_scalar
 
 from .separable import Geometry
 
@@ -56,13 +55,30 @@ def augment(data: ComplexArray, n_z_aug: int, n_x_aug: int) -> ComplexArray:
     return np.asarray(data[zi, xi, kk], dtype=np.complex128)
 
 
-def noise_rank(tensor: ComplexArray, noise_variance_w: float, *, factor: float = 2.0) -> int:
-    """Number of singular values of the frequency unfolding above ``factor`` times the
-    Marchenko-Pastur edge sigma (sqrt(m) + sqrt(n)) of white noise (a starting rank; the
-    GLRT decides the final order)."""
+def frequency_eig(tensor: ComplexArray) -> tuple[FloatArray, ComplexArray]:
+    """Eigenvalues (ascending) and eigenvectors of F F^H, F = tensor.reshape(I J, K) the
+    frequency unfolding: its eigenvalues are the squared singular values that
+    :func:`noise_rank` counts, and its eigenvectors give :func:`gevd_init` the frequency
+    factor's subspace (computed once for both)."""
     i, j, k = tensor.shape
     unfold = tensor.reshape(i * j, k)
-    sv = np.sqrt(np.maximum(np.linalg.eigvalsh(unfold @ unfold.conj().T), 0.0))
+    vals, vecs = np.linalg.eigh(unfold @ unfold.conj().T)
+    return np.asarray(vals, dtype=np.float64), np.asarray(vecs, dtype=np.complex128)
+
+
+def noise_rank(
+    tensor: ComplexArray,
+    noise_variance_w: float,
+    *,
+    factor: float = 2.0,
+    eig: tuple[FloatArray, ComplexArray] | None = None,
+) -> int:
+    """Number of singular values of the frequency unfolding above ``factor`` times the
+    Marchenko-Pastur edge sigma (sqrt(m) + sqrt(n)) of white noise (a starting rank; the
+    GLRT decides the final order). ``eig``: :func:`frequency_eig` of ``tensor`` if known."""
+    i, j, k = tensor.shape
+    vals = (frequency_eig(tensor) if eig is None else eig)[0]
+    sv = np.sqrt(np.maximum(vals, 0.0))
     edge = factor * math.sqrt(noise_variance_w) * (math.sqrt(i * j) + math.sqrt(k))
     return int(np.count_nonzero(sv > edge))
 
@@ -113,16 +129,40 @@ def _error2(t_norm2: float, t: ComplexArray, a: ComplexArray, b: ComplexArray, c
     return float(max(t_norm2 - 2.0 * inner.real + model2, 0.0))
 
 
-def gevd_init(t: ComplexArray, rank: int) -> tuple[ComplexArray, ComplexArray, ComplexArray]:
+def _leading_left(m: ComplexArray, rank: int) -> ComplexArray:
+    """Leading ``rank`` left singular vectors of m [r, c] (an orthonormal basis of its dominant
+    column space) from the eigenvectors of the smaller Gram matrix, m m^H or m^H m: the
+    unfoldings here are 6 x 2280, 8 x 1710 and 285 x 48, and the Gram route is several times
+    cheaper than an SVD. The basis differs from the SVD's by a unitary factor, to which the
+    GEVD start is invariant; singular values below 1e-8 of the largest (none for the signal
+    subspace of a rank chosen above the noise edge) would lose accuracy by the squaring."""
+    r, c = m.shape
+    if r <= c:
+        _, vecs = np.linalg.eigh(m @ m.conj().T)
+        return np.asarray(vecs[:, ::-1][:, :rank], dtype=np.complex128)
+    vals, vecs = np.linalg.eigh(m.conj().T @ m)
+    top = vecs[:, ::-1][:, :rank]
+    sv = np.sqrt(np.maximum(vals[::-1][:rank], 1e-300))
+    return np.asarray((m @ top) / sv[None, :], dtype=np.complex128)
+
+
+def gevd_init(
+    t: ComplexArray, rank: int, *, freq_eig: tuple[FloatArray, ComplexArray] | None = None
+) -> tuple[ComplexArray, ComplexArray, ComplexArray]:
     """Initial factors from the GEVD of two mode-3 mixtures of the HOSVD core (deterministic:
-    the mixing vectors come from a fixed-seed generator)."""
+    the mixing vectors come from a fixed-seed generator). ``freq_eig``: :func:`frequency_eig`
+    of ``t`` if known (the mode-3 basis comes from it)."""
     i, j, k = t.shape
-    u1 = np.linalg.svd(t.reshape(i, j * k), full_matrices=False)[0][:, :rank]
-    u2 = np.linalg.svd(t.transpose(1, 0, 2).reshape(j, i * k), full_matrices=False)[0][:, :rank]
-    u3 = np.linalg.svd(t.transpose(2, 0, 1).reshape(k, i * j), full_matrices=False)[0][:, :rank]
-    core = np.einsum(
-        "ijk,ia,jb,kc->abc", t, u1.conj(), u2.conj(), u3.conj(), optimize=["einsum_path", (0, 3), (0, 2), (0, 1)]
-    )
+    u1 = _leading_left(t.reshape(i, j * k), rank)
+    u2 = _leading_left(t.transpose(1, 0, 2).reshape(j, i * k), rank)
+    # mode 3: T3 = F^T (F the frequency unfolding), T3^H T3 = conj(F F^H): eigenvectors conj
+    vals, vecs = frequency_eig(t) if freq_eig is None else freq_eig
+    top = vecs[:, ::-1][:, :rank].conj()
+    sv3 = np.sqrt(np.maximum(vals[::-1][:rank], 1e-300))
+    u3 = np.asarray((t.reshape(i * j, k).T @ top) / sv3[None, :], dtype=np.complex128)
+    # core[a, b, c] = sum_ijk t_ijk conj(u1_ia u2_jb u3_kc), contracted one mode at a time
+    x = (t.reshape(i * j, k) @ u3.conj()).reshape(i, j, rank)
+    core = np.tensordot(np.tensordot(u1.conj(), x, axes=([0], [0])), u2.conj(), axes=([1], [0])).transpose(0, 2, 1)
     if rank == 1:
         a = u1
         b = u2
@@ -144,12 +184,19 @@ def gevd_init(t: ComplexArray, rank: int) -> tuple[ComplexArray, ComplexArray, C
     return a, b, c
 
 
-def cpd_als(t: ComplexArray, rank: int, *, max_iterations: int, tolerance: float) -> CpdResult:
+def cpd_als(
+    t: ComplexArray,
+    rank: int,
+    *,
+    max_iterations: int,
+    tolerance: float,
+    freq_eig: tuple[FloatArray, ComplexArray] | None = None,
+) -> CpdResult:
     """Complex CPD by ALS from :func:`gevd_init`, with Bro's extrapolation (step n^(1/3),
     kept only when it lowers the error). Stops when the relative change of the squared
     error is below ``tolerance`` or after ``max_iterations`` sweeps."""
     t_norm2 = float(np.vdot(t, t).real)
-    a, b, c = gevd_init(t, rank)
+    a, b, c = gevd_init(t, rank, freq_eig=freq_eig)
     err = _error2(t_norm2, t, a, b, c)
     converged = err <= 1e-28 * t_norm2
     n_iter = 0
@@ -173,6 +220,11 @@ def cpd_als(t: ComplexArray, rank: int, *, max_iterations: int, tolerance: float
     return CpdResult(a, b, c, n_iter, converged, math.sqrt(err / max(t_norm2, 1e-300)))
 
 
+def _delay_head(delay_s: float, geom: Geometry, n_aug: int) -> ComplexArray:
+    """d(tau)[0:n_aug + 1], the delay part of an augmented steering vector."""
+    return np.asarray(np.exp(-2j * math.pi * geom.subcarrier_spacing_hz * delay_s * np.arange(n_aug + 1)))
+
+
 def _sa_z(el: FloatArray, delay_s: float, geom: Geometry, n_z_aug: int) -> ComplexArray:
     """a_z(el) kron d(tau)[0:n_z'+1] for each el [G, N_z (n_z'+1)]."""
     az_ = np.exp(1j * geom.kd_z * np.outer(np.sin(el), np.arange(geom.n_z)))
@@ -187,40 +239,67 @@ def _sa_x(az: FloatArray, el: float, delay_s: float, geom: Geometry, n_x_aug: in
     return np.asarray((ax_[:, :, None] * dd[None, None, :]).reshape(az.shape[0], -1), dtype=np.complex128)
 
 
+#: Zoom levels and points per level of the refinement between the neighbours of the grid maximum.
+_ZOOM_LEVELS = 3
+_ZOOM_POINTS = 21
+_ZOOM_UNIT = np.linspace(0.0, 1.0, _ZOOM_POINTS)
+
+
 def _maximise(objective: object, grid_values: FloatArray) -> float:
-    """Grid maximum, then a bounded Brent refinement between the neighbouring grid points."""
+    """Grid maximum, refined between its neighbouring grid points by three vectorised zooms
+    (21 points each, the bracket shrinking to the best point's neighbours: step
+    2 x 1 deg / 20^3 = 4e-6 rad) and a final parabola through the best point and its two
+    neighbours (vertex error of order step^3). Five calls of the vectorised objective instead
+    of the ~25 scalar calls of a bounded Brent search, to the same maximiser within 1e-9 rad."""
     f = objective  # callable FloatArray -> FloatArray
-    vals = f(_ANGLE_GRID)  # type: ignore[operator]
+    vals = f(grid_values)  # type: ignore[operator]
     i = int(np.argmax(vals))
-    lo = _ANGLE_GRID[max(i - 1, 0)]
-    hi = _ANGLE_GRID[min(i + 1, _ANGLE_GRID.shape[0] - 1)]
-    res = minimize_scalar(
-        lambda x: -float(f(np.array([x]))[0]),  # type: ignore[operator]
-        bounds=(lo, hi),
-        method="bounded",
-        options={"xatol": 1e-11},
-    )
-    best = float(res.x)
-    return best if -float(res.fun) >= float(vals[i]) else float(_ANGLE_GRID[i])
+    lo = float(grid_values[max(i - 1, 0)])
+    hi = float(grid_values[min(i + 1, grid_values.shape[0] - 1)])
+    best_x, best_v = float(grid_values[i]), float(vals[i])
+    step = hi - lo
+    for _ in range(_ZOOM_LEVELS):
+        xs = lo + (hi - lo) * _ZOOM_UNIT
+        v = f(xs)  # type: ignore[operator]
+        j = int(np.argmax(v))
+        if float(v[j]) >= best_v:
+            best_x, best_v = float(xs[j]), float(v[j])
+        step = float(xs[1] - xs[0])
+        lo, hi = max(best_x - step, lo), min(best_x + step, hi)
+    xs = np.array([best_x - step, best_x, best_x + step])
+    v = f(xs)  # type: ignore[operator]
+    curv = float(v[0] - 2.0 * v[1] + v[2])
+    if curv < 0.0:
+        x = best_x + 0.5 * step * float(v[0] - v[2]) / curv
+        if abs(x - best_x) <= step:
+            fx = float(f(np.array([x]))[0])  # type: ignore[operator]
+            if fx >= best_v:
+                return x
+    return best_x
 
 
 def component_parameters(cpd: CpdResult, geom: Geometry, n_z_aug: int, n_x_aug: int) -> FloatArray:
     """theta [R, 3] = (tau, az, el) of each CPD component (paper eq. eq_cpd_sa_est)."""
     rank = cpd.c.shape[1]
     theta = np.zeros((rank, 3))
+    nz_idx = np.arange(geom.n_z, dtype=np.float64)
+    nx_idx = np.arange(geom.n_x, dtype=np.float64)
     for r in range(rank):
         cr = cpd.c[:, r]
         tau = -float(np.angle(np.vdot(cr[:-1], cr[1:]))) / (2 * math.pi * geom.subcarrier_spacing_hz)
-        ar = cpd.a[:, r]
-        br = cpd.b[:, r]
+        # (a_z(el) kron d[0:n_z'+1]) . conj(a_r) = sum_n exp(j kd_z sin(el) n) q_n with
+        # q_n = sum_m d_m conj(a_r[n (n_z' + 1) + m]) (and likewise for the x factor)
+        q = (_delay_head(tau, geom, n_z_aug)[None, :] * cpd.a[:, r].conj().reshape(geom.n_z, n_z_aug + 1)).sum(axis=1)
+        w = (_delay_head(tau, geom, n_x_aug)[None, :] * cpd.b[:, r].conj().reshape(geom.n_x, n_x_aug + 1)).sum(axis=1)
 
-        def f_el(el: FloatArray, ar: ComplexArray = ar, tau: float = tau) -> FloatArray:
-            return np.asarray(np.abs(_sa_z(el, tau, geom, n_z_aug) @ ar.conj()) ** 2, dtype=np.float64)
+        def f_el(el: FloatArray, q: ComplexArray = q) -> FloatArray:
+            return np.asarray(np.abs(np.exp(1j * geom.kd_z * np.outer(np.sin(el), nz_idx)) @ q) ** 2, dtype=np.float64)
 
         el_hat = _maximise(f_el, _ANGLE_GRID)
+        kx = geom.kd_x * math.cos(el_hat)
 
-        def f_az(az: FloatArray, br: ComplexArray = br, tau: float = tau, el: float = el_hat) -> FloatArray:
-            return np.asarray(np.abs(_sa_x(az, el, tau, geom, n_x_aug) @ br.conj()) ** 2, dtype=np.float64)
+        def f_az(az: FloatArray, w: ComplexArray = w, kx: float = kx) -> FloatArray:
+            return np.asarray(np.abs(np.exp(1j * kx * np.outer(np.sin(az), nx_idx)) @ w) ** 2, dtype=np.float64)
 
         az_hat = _maximise(f_az, _ANGLE_GRID)
         theta[r] = (tau, az_hat, el_hat)

@@ -70,6 +70,8 @@ class EstimatorParams:
     direction) from the warm start [resolution cells]; warm_cancellation_max: largest gain
     amplification of an in-cell pair (``core.warm.pair_amplification``) [1]. A warm fit
     failing a test is compared with the cold path on the same observation.
+    ml_start_als_iterations: ALS sweep cap of the ml mode's cold start (its CPD is only the
+    polish's start; the sa-cpd mode, whose result it is, uses als_max_iterations).
     """
 
     mode: str = "ml"
@@ -96,6 +98,7 @@ class EstimatorParams:
     warm_gof_false_alarm: float = 1e-4
     warm_max_los_jump_cells: float = 0.5
     warm_cancellation_max: float = 4.0
+    ml_start_als_iterations: int = 5
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -106,6 +109,7 @@ class EstimatorParams:
             ("n_x_aug", 0),
             ("als_max_iterations", 0),
             ("lm_max_iterations", 0),
+            ("ml_start_als_iterations", 0),
         ):
             value = getattr(self, name)
             if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < low:
@@ -241,10 +245,12 @@ class ChannelEstimator:
             )
             return tau[:, None], 0, True
         tensor = cpd.augment(data, p.n_z_aug, p.n_x_aug)
-        rank = min(cpd.noise_rank(tensor, s2, factor=p.cpd_rank_factor), self._cpd_rank_cap)
+        eig = cpd.frequency_eig(tensor)
+        rank = min(cpd.noise_rank(tensor, s2, factor=p.cpd_rank_factor, eig=eig), self._cpd_rank_cap)
         if rank == 0:
             return np.zeros((0, 3)), 0, True
-        res = cpd.cpd_als(tensor, rank, max_iterations=p.als_max_iterations, tolerance=p.als_tolerance)
+        sweeps = p.als_max_iterations if p.mode == "sa-cpd" else min(p.als_max_iterations, p.ml_start_als_iterations)
+        res = cpd.cpd_als(tensor, rank, max_iterations=sweeps, tolerance=p.als_tolerance, freq_eig=eig)
         tae = cpd.component_parameters(res, geom, p.n_z_aug, p.n_x_aug)
         return from_azel(tae[:, 0], tae[:, 1], tae[:, 2], geom), res.n_iterations, res.converged
 

@@ -20,6 +20,7 @@ false-alarm probability; a path 20 dB above the noise drops the cost by about 10
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -29,8 +30,19 @@ import numpy.typing as npt
 from v2x_msgs_py.core.constants import SPEED_OF_LIGHT_MPS
 from v2x_msgs_py.types import Link
 
+from . import kernels
 from .periodogram import peak_sequential
-from .separable import Evaluation, Fit, Geometry, delay_factors, evaluate, normalise_theta, polish, spatial_factors
+from .separable import (
+    Evaluation,
+    Fit,
+    Geometry,
+    delay_factors,
+    evaluate,
+    kernel_geometry,
+    normalise_theta,
+    polish,
+    spatial_factors,
+)
 
 FloatArray = npt.NDArray[np.float64]
 ComplexArray = npt.NDArray[np.complex128]
@@ -44,6 +56,11 @@ class GroundModel:
     rotation: FloatArray
     rsu_height_m: float
     cru_height_m: float
+
+    @functools.cached_property
+    def rotation_rows(self) -> tuple[tuple[float, float, float], ...]:
+        """The rotation as nested floats (scalar arithmetic in :func:`ground_image`)."""
+        return tuple((float(r[0]), float(r[1]), float(r[2])) for r in np.asarray(self.rotation))
 
 
 @dataclass(frozen=True)
@@ -71,19 +88,22 @@ def ground_image(row: FloatArray, ground: GroundModel) -> FloatArray | None:
     does not look down. The source is put on the plane z = h_CRU along the path's direction
     (front half-space, u_y >= 0; range r = (h_RSU - h_CRU) / -u_z in map), mirrored in the
     ground; tau grows by (|v_image| - r) / c so the clock bias cancels."""
-    u_y2 = 1.0 - row[1] ** 2 - row[2] ** 2
-    u_local = np.array([row[1], math.sqrt(max(u_y2, 0.0)), row[2]])
-    u_local /= float(np.linalg.norm(u_local))
-    u_map = ground.rotation @ u_local
+    ux, uz = float(row[1]), float(row[2])
+    uy = math.sqrt(max(1.0 - ux * ux - uz * uz, 0.0))
+    norm = math.sqrt(ux * ux + uy * uy + uz * uz)
+    ux, uy, uz = ux / norm, uy / norm, uz / norm
+    rot = ground.rotation_rows
+    u_map = [rot[i][0] * ux + rot[i][1] * uy + rot[i][2] * uz for i in range(3)]
     drop_m = ground.rsu_height_m - ground.cru_height_m
     if u_map[2] >= -1e-3 or drop_m <= 0.0:
         return None
     r = drop_m / -u_map[2]
-    v = r * u_map
-    v_img = np.array([v[0], v[1], -(ground.rsu_height_m + ground.cru_height_m)])
-    length = float(np.linalg.norm(v_img))
-    v_loc = ground.rotation.T @ v_img / length
-    return np.array([row[0] + (length - r) / SPEED_OF_LIGHT_MPS, float(v_loc[0]), float(v_loc[2])])
+    v_img = (r * u_map[0], r * u_map[1], -(ground.rsu_height_m + ground.cru_height_m))
+    length = math.sqrt(v_img[0] ** 2 + v_img[1] ** 2 + v_img[2] ** 2)
+    # local = R^T v_img / length: columns of R
+    v_loc_x = (rot[0][0] * v_img[0] + rot[1][0] * v_img[1] + rot[2][0] * v_img[2]) / length
+    v_loc_z = (rot[0][2] * v_img[0] + rot[1][2] * v_img[1] + rot[2][2] * v_img[2]) / length
+    return np.array([float(row[0]) + (length - r) / SPEED_OF_LIGHT_MPS, v_loc_x, v_loc_z])
 
 
 def cell_distance(a: FloatArray, b: FloatArray, geom: Geometry) -> float:
@@ -155,7 +175,15 @@ def reseed_bounces(
 def removal_rises(fit: Fit, geom: Geometry, noise_variance_w: float) -> FloatArray:
     """Cost rise [sigma^2] from removing each path with the others fixed and the gains re-solved:
     |rho_i|^2 / [G^-1]_ii / sigma^2 with G = A^H A the gain normal matrix (the least-squares
-    deletion formula; equal to re-evaluating without the path)."""
+    deletion formula; equal to re-evaluating without the path). Compiled
+    (``core.kernels``) when numba is available, else :func:`removal_rises_numpy`."""
+    if kernels.AVAILABLE and fit.theta.shape[0]:
+        return kernels.removal_rises(fit.theta, fit.gains, kernel_geometry(geom)) / noise_variance_w
+    return removal_rises_numpy(fit, geom, noise_variance_w)
+
+
+def removal_rises_numpy(fit: Fit, geom: Geometry, noise_variance_w: float) -> FloatArray:
+    """:func:`removal_rises` in numpy (the oracle of the compiled kernel)."""
     s0, _, _ = spatial_factors(fit.theta, geom)
     d0, _ = delay_factors(fit.theta[:, 0], geom)
     gram = (s0.conj() @ s0.T) * (d0.conj() @ d0.T)
@@ -260,5 +288,6 @@ __all__ = [
     "grow",
     "prune",
     "removal_rises",
+    "removal_rises_numpy",
     "reseed_bounces",
 ]

@@ -38,6 +38,8 @@ import numpy.typing as npt
 from scipy.linalg import lapack
 from v2x_msgs_py.types import Link, SystemConfig
 
+from . import kernels
+
 FloatArray = npt.NDArray[np.float64]
 ComplexArray = npt.NDArray[np.complex128]
 IntArray = npt.NDArray[np.intp]
@@ -206,8 +208,31 @@ class Evaluation:
     d0: ComplexArray
 
 
+_KERNEL_GEOMETRY: dict[tuple[Any, ...], tuple[Any, ...]] = {}
+
+
+def kernel_geometry(geom: Geometry) -> tuple[Any, ...]:
+    """The geometry's constants as the compiled kernels take them (``core.kernels``), cached."""
+    key = (geom.link, geom.n_z, geom.n_x, geom.n_subcarriers, geom.subcarrier_spacing_hz, geom.kd_x, geom.kd_z)
+    got = _KERNEL_GEOMETRY.get(key)
+    if got is None:
+        got = kernels.geometry_arrays(geom)
+        _KERNEL_GEOMETRY[key] = got
+    return got
+
+
 def evaluate(ymat: ComplexArray, theta: FloatArray, geom: Geometry, noise_variance_w: float) -> Evaluation:
-    """Gains by least squares at ``theta`` and the normalised residual cost."""
+    """Gains by least squares at ``theta`` and the normalised residual cost (compiled kernel
+    when numba is available, else :func:`evaluate_numpy`, its oracle)."""
+    if kernels.AVAILABLE:
+        theta = np.asarray(theta, dtype=np.float64)
+        gains, resid, cost_w, s0, d0 = kernels.evaluate(ymat, theta, kernel_geometry(geom))
+        return Evaluation(theta, gains, resid, float(cost_w) / noise_variance_w, s0, d0)
+    return evaluate_numpy(ymat, theta, geom, noise_variance_w)
+
+
+def evaluate_numpy(ymat: ComplexArray, theta: FloatArray, geom: Geometry, noise_variance_w: float) -> Evaluation:
+    """:func:`evaluate` in numpy (the oracle of the compiled kernel)."""
     s0 = _spatial_atoms(theta, geom)
     d0 = _delay_atoms(theta[:, 0], geom)
     gains = solve_gains(ymat, s0, d0)
@@ -453,7 +478,49 @@ def polish(
     theta = np.array(theta0, dtype=np.float64, copy=True).reshape(-1, geom.n_theta)
     if start is not None and not np.array_equal(start.theta, theta):
         raise ValueError("polish: start.theta differs from theta0")
-    ev = evaluate(ymat, theta, geom, noise_variance_w) if start is None else start
+    if kernels.AVAILABLE:  # the same iterations compiled (core.kernels); start is only a cache
+        out = kernels.polish(
+            ymat,
+            theta,
+            kernel_geometry(geom),
+            noise_variance_w,
+            max_iterations,
+            tolerance,
+            abort_above,
+            stall_tolerance,
+            stall_steps,
+        )
+        return Fit(out[0], out[1], float(out[2]), int(out[4]), bool(out[5]), out[3])
+    return polish_numpy(
+        ymat,
+        theta,
+        geom,
+        noise_variance_w,
+        max_iterations=max_iterations,
+        tolerance=tolerance,
+        abort_above=abort_above,
+        start=start,
+        stall_tolerance=stall_tolerance,
+        stall_steps=stall_steps,
+    )
+
+
+def polish_numpy(
+    ymat: ComplexArray,
+    theta0: FloatArray,
+    geom: Geometry,
+    noise_variance_w: float,
+    *,
+    max_iterations: int,
+    tolerance: float,
+    abort_above: float | None = None,
+    start: Evaluation | None = None,
+    stall_tolerance: float | None = None,
+    stall_steps: int = 3,
+) -> Fit:
+    """:func:`polish` in numpy (the oracle of the compiled kernel; same arguments)."""
+    theta = np.array(theta0, dtype=np.float64, copy=True).reshape(-1, geom.n_theta)
+    ev = evaluate_numpy(ymat, theta, geom, noise_variance_w) if start is None else start
     p = theta.shape[0]
     if p == 0:
         return Fit(theta, ev.gains, ev.cost, 0, True, ev.residual)
@@ -489,7 +556,7 @@ def polish(
             if z is None:
                 lam *= 10.0
                 continue
-            cand = evaluate(ymat, theta + (z / scale).reshape(theta.shape), geom, noise_variance_w)
+            cand = evaluate_numpy(ymat, theta + (z / scale).reshape(theta.shape), geom, noise_variance_w)
             if cand.cost <= ev.cost:
                 recent.append(ev.cost - cand.cost)
                 theta, ev = cand.theta, cand
@@ -521,12 +588,15 @@ __all__ = [
     "Geometry",
     "delay_factors",
     "evaluate",
+    "evaluate_numpy",
     "fisher_information",
     "from_azel",
     "jacobian",
+    "kernel_geometry",
     "normal_equations",
     "normalise_theta",
     "polish",
+    "polish_numpy",
     "solve_gains",
     "spatial_factors",
     "synthesize",

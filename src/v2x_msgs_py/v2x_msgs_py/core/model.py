@@ -114,10 +114,13 @@ def mu(
     cfg: SystemConfig,
     link: Link,
 ) -> ComplexArray:
-    """Noise-free observation mu(xi) [N_z, N_x, S] (or [1, 1, S] on the DL)."""
+    """Noise-free observation mu(xi) [N_z, N_x, S] (or [1, 1, S] on the DL):
+    mu[z, x, k] = sum_p g_p a_z[p, z] a_x[p, x] d[p, k], one [N_z N_x, P] x [P, S] product
+    (an einsum with optimize=True searched its contraction path on every call)."""
     g = np.atleast_1d(np.asarray(gain, dtype=np.complex128))
     a_z, a_x, d = path_factors(delay_s, azimuth_rad, elevation_rad, cfg, link)
-    return np.einsum("p,pz,px,pk->zxk", g, a_z, a_x, d, optimize=True)
+    spatial = (a_z[:, :, None] * a_x[:, None, :]).reshape(a_z.shape[0], -1) * g[:, None]
+    return np.asarray((spatial.T @ d).reshape(a_z.shape[1], a_x.shape[1], d.shape[1]), dtype=np.complex128)
 
 
 def mu_jacobian(

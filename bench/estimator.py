@@ -18,6 +18,8 @@ In one run:
    SequentialEstimator with the warm start on and off; RMSE/CRB of the LoS delay / azimuth /
    elevation (errors normalised per exchange by the CRB of the true model), how often the warm
    start was kept and why (start_reason); then all four back to back through one estimator.
+5. UL latency through ROS (estimator_node as its own process, a probe publishing CSI and
+   timing the paths): the ray-traced lane in order and the independent sequences.
 
 Inputs are v2x_msgs_py.core.model.mu plus noise at the link budget (v2x_estimator.scenarios);
 one BLAS thread. Latency is wall time (perf_counter) and, robust to other jobs on a shared
@@ -436,6 +438,95 @@ def _speed(seeds: tuple[int, ...] = (1, 2), cold_every: int = 4) -> dict[str, An
     }
 
 
+def _ros_latency(n_positions: int = 40, seed: int = 11) -> dict[str, Any]:
+    """Section 5: UL latency through ROS. ``estimator_node`` (UL, default parameters) runs as
+    its own process; a probe in this process publishes each observation on /v2x/rsu/csi and
+    takes the time until the paths with its stamp arrive on /v2x/rsu/paths (the next
+    observation is sent then). Cases: the ray-traced default lane in order (seed 1) and the
+    independent sequences of section 4 (their first ``n_positions``); 10 s of stamp gap
+    between cases (the node starts each case cold). Wall time, median / p90 per case."""
+    import subprocess
+    import sys
+
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import Image, PointCloud2
+    from v2x_channel_sim.core.scene import default_scene
+    from v2x_channel_sim.core.simulate import RunSimulator
+    from v2x_msgs_py.conversions import observation_to_ros, stamp_from_ros
+
+    from v2x_msgs_py import qos
+
+    cfg = SystemConfig()
+    cases: dict[str, list[ChannelObservation]] = {}
+    sim = RunSimulator(default_scene(), seed=1)
+    cases["lane (ray-traced, in order)"] = [sim.exchange(k).ul for k in range(sim.n_exchanges)]
+    for c, case in enumerate(SEQUENCE_CASES):
+        if case == "lane":
+            continue
+        truths = scenarios.sequence(cfg, case, n_positions, np.random.default_rng([seed, c]))
+        rng = np.random.default_rng([seed, c, 1])
+        cases[case] = [scenarios.observe(cfg, t, rng) for t in truths]
+    exe = Path(sys.executable).with_name("estimator_node")
+    node_proc = subprocess.Popen(
+        [str(exe), "--ros-args", "-r", "csi:=/v2x/rsu/csi", "-r", "paths:=/v2x/rsu/paths", "-p", "link:=ul"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    context = Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("bench_estimator_probe", context=context)
+    got: dict[int, float] = {}
+
+    def on_paths(msg: Any) -> None:
+        got[stamp_from_ros(msg.header.stamp)] = time.perf_counter()
+
+    pub = node.create_publisher(Image, "/v2x/rsu/csi", qos.DATA)
+    node.create_subscription(PointCloud2, "/v2x/rsu/paths", on_paths, qos.DATA)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    out: dict[str, Any] = {}
+    try:
+        end = time.monotonic() + 60.0
+        while time.monotonic() < end and (
+            pub.get_subscription_count() < 1 or node.count_publishers("/v2x/rsu/paths") < 1
+        ):
+            executor.spin_once(timeout_sec=0.05)
+
+        def send(obs: ChannelObservation, stamp_ns: int) -> float:
+            msg = observation_to_ros(ChannelObservation(obs.link, stamp_ns, obs.data))
+            t0 = time.perf_counter()
+            pub.publish(msg)
+            deadline = time.monotonic() + 30.0
+            while stamp_ns not in got and time.monotonic() < deadline:
+                executor.spin_once(timeout_sec=0.01)
+            return 1e3 * (got[stamp_ns] - t0) if stamp_ns in got else math.inf
+
+        stamp = 1_000_000_000
+        send(cases["lane (ray-traced, in order)"][0], stamp)  # warm-up: the node loads its compiled kernels
+        for name, observations in cases.items():
+            stamp += 10_000_000_000
+            lat = []
+            for obs in observations:
+                stamp += scenarios.SEQUENCE_STEP_NS
+                lat.append(send(obs, stamp))
+            a = np.array(lat)
+            out[name] = {
+                "exchanges": len(lat),
+                "median_ms": float(np.median(a)),
+                "p90_ms": float(np.percentile(a, 90)),
+                "lost": int(np.sum(~np.isfinite(a))),
+            }
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+        node_proc.terminate()
+        node_proc.wait(timeout=20)
+    return out
+
+
 def _print_latency(drive: dict[str, Any], lane: dict[str, Any]) -> None:
     for kind in ("cold", "warm", "warm_extrapolated"):
         dr = drive[kind]
@@ -466,10 +557,21 @@ def main() -> None:
     parser.add_argument("--latency-only", action="store_true", help="rerun the drive and lane sections only")
     parser.add_argument("--sequences-only", action="store_true", help="rerun the input-sequence section only")
     parser.add_argument("--speed-only", action="store_true", help="print the lane / cold-call CPU times as JSON")
+    parser.add_argument("--ros-only", action="store_true", help="rerun the UL latency through ROS (section 5)")
     args = parser.parse_args()
     cfg = SystemConfig()
     t_start = time.perf_counter()
     ref_start = reference_ms()
+    if args.ros_only:
+        previous = json.loads(RESULTS.read_text())
+        ref0 = reference_ms()
+        ros = _ros_latency()
+        print(json.dumps(ros, indent=1))
+        previous["ros_latency"] = ros
+        previous["ros_latency_reference_workload_ms"] = {"start": ref0, "end": reference_ms()}
+        RESULTS.write_text(json.dumps(previous, indent=1))
+        print(f"updated {RESULTS}")
+        return
     if args.speed_only:
         print(json.dumps(_speed()))
         return

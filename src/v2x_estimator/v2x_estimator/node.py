@@ -141,6 +141,13 @@ class EstimatorNode(Node):
             1.0,
             1e12,
         )
+        self._declare_float(
+            "warm_min_explained",
+            defaults.warm_min_explained,
+            "ml: least share of the signal energy the warm start must explain to be polished [1]",
+            0.0,
+            1.0,
+        )
         self._declare_int("n_z", defaults_cfg.n_z, "array rows N_z [elements]", 1, 256)
         self._declare_int("n_x", defaults_cfg.n_x, "array columns N_x [elements]", 1, 256)
         self._declare_float("carrier_hz", defaults_cfg.carrier_hz, "carrier frequency [Hz]", 1e6, 1e12)
@@ -200,6 +207,7 @@ class EstimatorNode(Node):
                 warm_gof_false_alarm=float(self._get("warm_gof_false_alarm")),
                 warm_max_los_jump_cells=float(self._get("warm_max_los_jump_cells")),
                 warm_cancellation_max=float(self._get("warm_cancellation_max")),
+                warm_min_explained=float(self._get("warm_min_explained")),
             )
             self.estimator = ChannelEstimator(self.cfg, self.params)
         except V2xError as exc:

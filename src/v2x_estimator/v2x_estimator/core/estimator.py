@@ -70,6 +70,9 @@ class EstimatorParams:
     direction) from the warm start [resolution cells]; warm_cancellation_max: largest gain
     amplification of an in-cell pair (``core.warm.pair_amplification``) [1]. A warm fit
     failing a test is compared with the cold path on the same observation.
+    warm_min_explained: a warm start whose paths (least-squares gains, before the polish)
+    explain less than this share of the signal energy is not polished at all: the
+    observation goes straight to the cold path [1].
     ml_start_als_iterations: ALS sweep cap of the ml mode's cold start (its CPD is only the
     polish's start; the sa-cpd mode, whose result it is, uses als_max_iterations).
     """
@@ -99,6 +102,7 @@ class EstimatorParams:
     warm_max_los_jump_cells: float = 0.5
     warm_cancellation_max: float = 4.0
     ml_start_als_iterations: int = 5
+    warm_min_explained: float = 0.5
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -130,6 +134,9 @@ class EstimatorParams:
         stall = self.lm_stall_tolerance
         if isinstance(stall, bool) or not (isinstance(stall, (int, float)) and math.isfinite(stall) and stall >= 0):
             raise EstimatorError(f"lm_stall_tolerance={stall!r} must be a finite number >= 0 (0: off)")
+        wme = self.warm_min_explained
+        if isinstance(wme, bool) or not (isinstance(wme, (int, float)) and 0.0 <= wme <= 1.0):
+            raise EstimatorError(f"warm_min_explained={wme!r} must be a fraction in [0, 1]")
         fa = self.warm_gof_false_alarm
         if isinstance(fa, bool) or not (isinstance(fa, (int, float)) and 0.0 < fa < 1.0):
             raise EstimatorError(f"warm_gof_false_alarm={fa!r} must be a probability in (0, 1)")
@@ -306,6 +313,18 @@ class ChannelEstimator:
             n_iter += n + n2
         return fit, n_iter
 
+    @staticmethod
+    def _explained(ymat: ComplexArray, theta: FloatArray, geom: Geometry, s2: float) -> float:
+        """Share of the signal energy (||Y||^2 / sigma^2 - N, the expected noise part removed)
+        that the paths ``theta`` explain with least-squares gains, before any polish: near 1 for
+        the previous exchange's paths on a smooth sequence, near 0 when the channel changed.
+        1.0 when there is no signal above the noise to explain."""
+        energy = float(np.vdot(ymat, ymat).real) / s2
+        signal = energy - ymat.size
+        if signal <= 3.0 * math.sqrt(ymat.size):
+            return 1.0
+        return (energy - evaluate(ymat, theta, geom, s2).cost) / signal
+
     def _warm_theta(self, warm: PathSet, link: Link) -> FloatArray:
         if Link(warm.link) is not link:
             raise EstimatorError(f"warm_start.link={warm.link.value!r} does not match the observation's {link.value!r}")
@@ -336,7 +355,13 @@ class ChannelEstimator:
         if warm_start is not None:
             theta_w = self._warm_theta(warm_start, obs.link)
             reason = "warm start has no finite path"
-            if theta_w.shape[0]:
+            explained = self._explained(ymat, theta_w, geom, s2) if theta_w.shape[0] else 0.0
+            if theta_w.shape[0] and explained < self.params.warm_min_explained:
+                reason = (
+                    f"warm start explains {100 * explained:.0f} % of the signal energy"
+                    f" (< warm_min_explained {self.params.warm_min_explained:g})"
+                )
+            elif theta_w.shape[0]:
                 fit_w, n_w = self._ml(ymat, theta_w, geom, s2, reseed=False)
                 atoms = evaluate(ymat, fit_w.theta, geom, s2)
                 problem = warm_fit_problem(fit_w, theta_w, geom, ymat.size, self.params, atoms.s0, atoms.d0)

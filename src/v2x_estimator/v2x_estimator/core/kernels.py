@@ -82,8 +82,12 @@ def _atoms(theta, geo_i, geo_f, z_of_sp, x_of_sp):  # type: ignore[no-untyped-de
         else:
             s0[i, 0] = 1.0
         rate = (-2.0 * math.pi * df) * theta[i, 0]
-        for ll in range(_BLOCK):
-            low[ll] = _cexp(rate * float(ll))
+        # low[l] = z^l by repeated products of z = exp(j rate) (16 steps: a few ulp), the
+        # block heads exp(j rate 16 m) from their own exponentials
+        step = _cexp(rate)
+        low[0] = 1.0
+        for ll in range(1, _BLOCK):
+            low[ll] = low[ll - 1] * step
         for m in range(n_blocks):
             high = _cexp(rate * float(_BLOCK * m))
             base = _BLOCK * m
@@ -279,19 +283,10 @@ def _evaluate(ymat, theta, geo_i, geo_f, z_of_sp, x_of_sp):  # type: ignore[no-u
 
 @njit(cache=True, fastmath=_FM)
 def _normal_equations(theta, gains, rr, ri, s0, dr, di, geo_i, geo_f, z_of_sp, x_of_sp):  # type: ignore[no-untyped-def]
-    """Reduced normal matrix and gradient (.separable.normal_equations)."""
+    """Reduced normal matrix and gradient (.separable.normal_equations) from the residual."""
     p = theta.shape[0]
-    n_sp, n_sc, ul = geo_i[0], geo_i[1], geo_i[2]
-    df, kd_x, kd_z = geo_f[0], geo_f[1], geo_f[2]
-    n_t = 3 if ul == 1 else 1
-    n_s = 3 * p if ul == 1 else p
-    sv = np.empty((n_s, n_sp), dtype=np.complex128)
-    for i in range(p):
-        for e in range(n_sp):
-            sv[i, e] = s0[i, e]
-            if ul == 1:
-                sv[p + i, e] = s0[i, e] * complex(0.0, kd_x * x_of_sp[e])
-                sv[2 * p + i, e] = s0[i, e] * complex(0.0, kd_z * z_of_sp[e])
+    n_sc = geo_i[1]
+    df = geo_f[0]
     # delay factors [d; d'] split, d' = d (-j 2 pi df k)
     dvr = np.empty((2 * p, n_sc))
     dvi = np.empty((2 * p, n_sc))
@@ -302,6 +297,27 @@ def _normal_equations(theta, gains, rr, ri, s0, dr, di, geo_i, geo_f, z_of_sp, x
             dvi[i, k] = di[i, k]
             dvr[p + i, k] = -w * di[i, k]
             dvi[p + i, k] = w * dr[i, k]
+    gd = _gram(dvr, dvi)
+    rd = _proj(rr, ri, dvr, dvi)  # r dv^H [N_sp, 2P]
+    return _reduced_system(theta, gains, s0, gd, rd, geo_i, geo_f, z_of_sp, x_of_sp)
+
+
+@njit(cache=True, fastmath=_FM)
+def _reduced_system(theta, gains, s0, gd, rd, geo_i, geo_f, z_of_sp, x_of_sp):  # type: ignore[no-untyped-def]
+    """Schur complement and gradient from the delay Gram gd [2P, 2P] of [d; d'] and
+    rd = R conj([d; d'])^T [N_sp, 2P] (the spatial side is small and formed here)."""
+    p = theta.shape[0]
+    n_sp, ul = geo_i[0], geo_i[2]
+    kd_x, kd_z = geo_f[1], geo_f[2]
+    n_t = 3 if ul == 1 else 1
+    n_s = 3 * p if ul == 1 else p
+    sv = np.empty((n_s, n_sp), dtype=np.complex128)
+    for i in range(p):
+        for e in range(n_sp):
+            sv[i, e] = s0[i, e]
+            if ul == 1:
+                sv[p + i, e] = s0[i, e] * complex(0.0, kd_x * x_of_sp[e])
+                sv[2 * p + i, e] = s0[i, e] * complex(0.0, kd_z * z_of_sp[e])
     gs = np.empty((n_s, n_s), dtype=np.complex128)
     for a in range(n_s):
         for b in range(n_s):
@@ -309,8 +325,6 @@ def _normal_equations(theta, gains, rr, ri, s0, dr, di, geo_i, geo_f, z_of_sp, x
             for e in range(n_sp):
                 acc += sv[a, e].conjugate() * sv[b, e]
             gs[a, b] = acc
-    gd = _gram(dvr, dvi)
-    rd = _proj(rr, ri, dvr, dvi)  # r dv^H [N_sp, 2P]
     # column index (path, spatial row, delay row) of each theta column (.separable._column_index)
     m = n_t * p
     path_t = np.empty(m, dtype=np.int64)
@@ -365,6 +379,118 @@ def _normal_equations(theta, gains, rr, ri, s0, dr, di, geo_i, geo_f, z_of_sp, x
     return out, grad
 
 
+@njit(cache=True, fastmath=_FM)
+def _eval_proj(yr, yi, y_norm2, theta, geo_i, geo_f, z_of_sp, x_of_sp):  # type: ignore[no-untyped-def]
+    """Like :func:`_eval_split` without forming the residual: (gains, ||Y - mu||^2 [W], s0,
+    d0 re, im, yd = Y conj(D)^T [N_sp, P], gd = conj(D) D^T [P, P]). The cost is
+    ||Y||^2 - 2 Re(g^H rhs) + g^H G g (exact for any g), which loses about
+    eps ||Y||^2 / cost of relative accuracy: when the cost is below 1e-6 ||Y||^2 (a
+    near noise-free fit) it is recomputed from the explicit residual."""
+    p = theta.shape[0]
+    n_sp = yr.shape[0]
+    s0, d0 = _atoms(theta, geo_i, geo_f, z_of_sp, x_of_sp)
+    dr, di = _split(d0)
+    yd = _proj(yr, yi, dr, di)
+    gd = _gram(dr, di)
+    gains = np.zeros(p, dtype=np.complex128)
+    gram = np.empty((p, p), dtype=np.complex128)
+    rhs = np.empty((p, 1), dtype=np.complex128)
+    for i in range(p):
+        acc = 0j
+        for e in range(n_sp):
+            acc += s0[i, e].conjugate() * yd[e, i]
+        rhs[i, 0] = acc
+        for j in range(p):
+            gs = 0j
+            for e in range(n_sp):
+                gs += s0[i, e].conjugate() * s0[j, e]
+            gram[i, j] = gs * gd[i, j]
+    if p == 0:
+        return gains, y_norm2, s0, dr, di, yd, gd
+    g0 = gram.copy()
+    tr = 0.0
+    for i in range(p):
+        tr += gram[i, i].real
+    for i in range(p):
+        gram[i, i] += _GAIN_REG * tr / p
+    x, ok = _cholesky_solve(gram, rhs)
+    if not ok:
+        x, ok = _lu_solve(gram, rhs)
+    for i in range(p):
+        gains[i] = x[i, 0]
+    lin = 0.0
+    quad = 0.0
+    for i in range(p):
+        lin += (gains[i].conjugate() * rhs[i, 0]).real
+        acc = 0j
+        for j in range(p):
+            acc += g0[i, j] * gains[j]
+        quad += (gains[i].conjugate() * acc).real
+    cost = y_norm2 - 2.0 * lin + quad
+    if not cost > 1e-6 * y_norm2:
+        rr, ri = _residual(yr, yi, s0, gains, dr, di)
+        cost = 0.0
+        for e in range(n_sp):
+            for k in range(yr.shape[1]):
+                cost += rr[e, k] * rr[e, k] + ri[e, k] * ri[e, k]
+    return gains, cost, s0, dr, di, yd, gd
+
+
+@njit(cache=True, fastmath=_FM)
+def _residual(yr, yi, s0, gains, dr, di):  # type: ignore[no-untyped-def]
+    """R = Y - sum_i rho_i s_i d_i^T, split."""
+    rr = yr.copy()
+    ri = yi.copy()
+    for e in range(yr.shape[0]):
+        for i in range(s0.shape[0]):
+            c = s0[i, e] * gains[i]
+            cr, ci = c.real, c.imag
+            for k in range(yr.shape[1]):
+                rr[e, k] -= cr * dr[i, k] - ci * di[i, k]
+                ri[e, k] -= cr * di[i, k] + ci * dr[i, k]
+    return rr, ri
+
+
+@njit(cache=True, fastmath=_FM)
+def _normal_equations_proj(theta, gains, yr, yi, s0, dr, di, yd, gdd, geo_i, geo_f, z_of_sp, x_of_sp):  # type: ignore[no-untyped-def]
+    """:func:`_normal_equations` from projections instead of the residual: with
+    c_ie = s_ie rho_i, R conj(d_b)^T = Y conj(d_b)^T - sum_i c_i (d_i . conj(d_b)) and the same
+    for the derivative rows d'_b, so that only Y conj(D')^T [N_sp, P] costs a pass over the
+    subcarriers (the residual and its product with all 2P delay rows are not formed)."""
+    p = theta.shape[0]
+    n_sp, n_sc = yr.shape[0], yr.shape[1]
+    df = geo_f[0]
+    dpr = np.empty((p, n_sc))
+    dpi = np.empty((p, n_sc))
+    for i in range(p):
+        for k in range(n_sc):
+            w = -2.0 * math.pi * df * float(k)
+            dpr[i, k] = -w * di[i, k]
+            dpi[i, k] = w * dr[i, k]
+    ydp = _proj(yr, yi, dpr, dpi)  # Y conj(D')^T
+    cross = _proj(dr, di, dpr, dpi)  # [a, b] = d_a . conj(d'_b)
+    gpp = _gram(dpr, dpi)  # [a, b] = conj(d'_a) . d'_b
+    gd = np.empty((2 * p, 2 * p), dtype=np.complex128)
+    for a in range(p):
+        for b in range(p):
+            gd[a, b] = gdd[a, b]
+            gd[a, p + b] = cross[a, b].conjugate()
+            gd[p + b, a] = cross[a, b]
+            gd[p + a, p + b] = gpp[a, b]
+    rd = np.empty((n_sp, 2 * p), dtype=np.complex128)
+    for e in range(n_sp):
+        for b in range(p):
+            acc0 = yd[e, b]
+            acc1 = ydp[e, b]
+            for i in range(p):
+                c = s0[i, e] * gains[i]
+                acc0 -= c * gd[b, i]
+                acc1 -= c * gd[p + b, i]
+            rd[e, b] = acc0
+            rd[e, p + b] = acc1
+    return _reduced_system(theta, gains, s0, gd, rd, geo_i, geo_f, z_of_sp, x_of_sp)
+
+
 @njit(cache=True)
 def _solve_real(a, g):  # type: ignore[no-untyped-def]
     """Cholesky, else the general solver (as .separable.polish); ok False when singular."""
@@ -396,11 +522,15 @@ def _polish(  # type: ignore[no-untyped-def]
     theta = theta0.copy()
     n_entries = ymat.shape[0] * ymat.shape[1]
     yr, yi = _split(ymat)
-    gains, rr, ri, cost_w, s0, dr, di = _eval_split(yr, yi, theta, geo_i, geo_f, z_of_sp, x_of_sp)
+    y_norm2 = 0.0
+    for e in range(yr.shape[0]):
+        for k in range(yr.shape[1]):
+            y_norm2 += yr[e, k] * yr[e, k] + yi[e, k] * yi[e, k]
+    gains, cost_w, s0, dr, di, yd, gd = _eval_proj(yr, yi, y_norm2, theta, geo_i, geo_f, z_of_sp, x_of_sp)
     cost = cost_w / s2
     p = theta.shape[0]
     if p == 0:
-        return theta, gains, cost, rr + 1j * ri, 0, True
+        return theta, gains, cost, ymat.copy(), 0, True
     lam = 1e-5
     n_iter = 0
     converged = False
@@ -408,7 +538,7 @@ def _polish(  # type: ignore[no-untyped-def]
     n_recent = 0
     for it in range(1, max_iterations + 1):
         n_iter = it
-        schur, grad = _normal_equations(theta, gains, rr, ri, s0, dr, di, geo_i, geo_f, z_of_sp, x_of_sp)
+        schur, grad = _normal_equations_proj(theta, gains, yr, yi, s0, dr, di, yd, gd, geo_i, geo_f, z_of_sp, x_of_sp)
         m = schur.shape[0]
         dmax = -np.inf
         for i in range(m):
@@ -460,12 +590,14 @@ def _polish(  # type: ignore[no-untyped-def]
                 for c in range(theta.shape[1]):
                     j = i * theta.shape[1] + c
                     cand[i, c] = theta[i, c] + z[j] / scale[j]
-            c_gains, c_rr, c_ri, c_cost_w, c_s0, c_dr, c_di = _eval_split(yr, yi, cand, geo_i, geo_f, z_of_sp, x_of_sp)
+            c_gains, c_cost_w, c_s0, c_dr, c_di, c_yd, c_gd = _eval_proj(
+                yr, yi, y_norm2, cand, geo_i, geo_f, z_of_sp, x_of_sp
+            )
             c_cost = c_cost_w / s2
             if c_cost <= cost:
                 recent[n_recent] = cost - c_cost
                 n_recent += 1
-                theta, gains, rr, ri, cost, s0, dr, di = cand, c_gains, c_rr, c_ri, c_cost, c_s0, c_dr, c_di
+                theta, gains, cost, s0, dr, di, yd, gd = cand, c_gains, c_cost, c_s0, c_dr, c_di, c_yd, c_gd
                 lam = max(lam / 3.0, 1e-9)
                 accepted = True
                 break
@@ -480,7 +612,13 @@ def _polish(  # type: ignore[no-untyped-def]
         if not accepted:
             converged = pred0 < 1.0
             break
-    return _normalise(theta, geo_i, geo_f), gains, cost, rr + 1j * ri, n_iter, converged
+    # the reported cost and residual from the explicit residual (as the numpy polish)
+    rr, ri = _residual(yr, yi, s0, gains, dr, di)
+    cost_w = 0.0
+    for e in range(yr.shape[0]):
+        for k in range(yr.shape[1]):
+            cost_w += rr[e, k] * rr[e, k] + ri[e, k] * ri[e, k]
+    return _normalise(theta, geo_i, geo_f), gains, cost_w / s2, rr + 1j * ri, n_iter, converged
 
 
 @njit(cache=True)

@@ -111,3 +111,16 @@ def test_disabled_jit_dispatches_to_numpy() -> None:
     env = dict(os.environ, NUMBA_DISABLE_JIT="1")
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
+
+
+@pytest.mark.parametrize("link", list(Link))
+def test_normalise_equals_the_numpy_oracle(link: Link) -> None:
+    """Delays wrapped modulo 1/df and cosines modulo 2, far outside the canonical ranges."""
+    geom = sp.Geometry.from_config(CFG, link)
+    rng = np.random.default_rng(7)
+    theta = np.stack(
+        [rng.uniform(-3, 3, 50) / CFG.subcarrier_spacing_hz, rng.uniform(-5, 5, 50), rng.uniform(-5, 5, 50)], axis=1
+    )[:, : geom.n_theta]
+    fast, ref = sp.normalise_theta(theta, geom), sp.normalise_theta_numpy(theta, geom)
+    scale = np.array([1.0 / CFG.subcarrier_spacing_hz, 1.0, 1.0])[: geom.n_theta]
+    assert np.max(np.abs(fast - ref) / scale) <= TOL

@@ -74,7 +74,9 @@ class EstimatorParams:
     explain less than this share of the signal energy is not polished at all: the
     observation goes straight to the cold path [1].
     ml_start_als_iterations: ALS sweep cap of the ml mode's cold start (its CPD is only the
-    polish's start; the sa-cpd mode, whose result it is, uses als_max_iterations).
+    polish's start; the sa-cpd mode, whose result it is, uses als_max_iterations). 0: the
+    GEVD start alone (exact for noise-free data; from it the polish reaches the same RMSE/CRB
+    as from 5 or 50 sweeps, docs/estimator.md "Speed").
     """
 
     mode: str = "ml"
@@ -101,7 +103,7 @@ class EstimatorParams:
     warm_gof_false_alarm: float = 1e-4
     warm_max_los_jump_cells: float = 0.5
     warm_cancellation_max: float = 4.0
-    ml_start_als_iterations: int = 5
+    ml_start_als_iterations: int = 0
     warm_min_explained: float = 0.5
 
     def __post_init__(self) -> None:

@@ -117,21 +117,35 @@ def cell_distance(a: FloatArray, b: FloatArray, geom: Geometry) -> float:
     return math.sqrt(d2)
 
 
+def cell_distances(a: FloatArray, b: FloatArray, geom: Geometry) -> FloatArray:
+    """:func:`cell_distance` of every row of ``a`` [m, n] to every row of ``b`` [k, n]: [m, k]."""
+    bw = geom.n_subcarriers * geom.subcarrier_spacing_hz
+    d2 = ((a[:, None, 0] - b[None, :, 0]) * bw) ** 2
+    if geom.link is Link.UL:
+        d2 = d2 + ((a[:, None, 1] - b[None, :, 1]) * (geom.kd_x * geom.n_x / (2 * math.pi))) ** 2
+        d2 = d2 + ((a[:, None, 2] - b[None, :, 2]) * (geom.kd_z * geom.n_z / (2 * math.pi))) ** 2
+    return np.asarray(np.sqrt(d2), dtype=np.float64)
+
+
 def _image_proposals(theta: FloatArray, geom: Geometry, ground: GroundModel) -> list[FloatArray]:
+    """Ground images of the paths that have no partner near their image and are not
+    themselves near another path's image ("near": closer to the image than 0.3 times the
+    image's distance from its source)."""
     p = theta.shape[0]
     seeds = [ground_image(theta[i], ground) for i in range(p)]
-
-    def near(seed: FloatArray, src: int, j: int) -> bool:
-        return cell_distance(seed, theta[j], geom) < 0.3 * cell_distance(seed, theta[src], geom)
-
+    have = [i for i in range(p) if seeds[i] is not None]
+    if not have:
+        return []
+    seed_rows = np.array([seeds[i] for i in have])
+    dist = cell_distances(seed_rows, theta, geom)  # [seed of path have[r], path j]
+    own = dist[np.arange(len(have)), have]
+    near = dist < 0.3 * own[:, None]  # near[r, j]: path j near the image of path have[r]
     out: list[FloatArray] = []
-    for i, seed in enumerate(seeds):
-        if seed is None:
-            continue
-        paired = any(near(seed, i, j) for j in range(p) if j != i)
-        is_bounce = any(s is not None and k != i and near(s, k, i) for k, s in enumerate(seeds))
+    for r, i in enumerate(have):
+        paired = any(near[r, j] for j in range(p) if j != i)
+        is_bounce = any(near[q, i] for q, k in enumerate(have) if k != i)
         if not paired and not is_bounce:
-            out.append(normalise_theta(seed[None, :], geom)[0])
+            out.append(normalise_theta(seed_rows[r][None, :], geom)[0])
     return out
 
 
@@ -284,6 +298,7 @@ __all__ = [
     "GroundModel",
     "OrderSettings",
     "cell_distance",
+    "cell_distances",
     "ground_image",
     "grow",
     "prune",

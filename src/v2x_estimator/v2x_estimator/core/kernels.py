@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["AVAILABLE", "evaluate", "polish", "removal_rises"]
+__all__ = ["AVAILABLE", "evaluate", "normalise", "polish", "removal_rises"]
 
 _ENV_DISABLED = os.environ.get("NUMBA_DISABLE_JIT", "0").strip() not in ("", "0")
 
@@ -668,6 +668,11 @@ def evaluate(ymat: np.ndarray, theta: np.ndarray, geom_arrays: tuple[Any, ...]) 
     return _evaluate(
         np.ascontiguousarray(ymat, dtype=np.complex128), np.ascontiguousarray(theta, dtype=np.float64), *geom_arrays
     )
+
+
+def normalise(theta: np.ndarray, geo_i: np.ndarray, geo_f: np.ndarray) -> np.ndarray:
+    """Compiled :func:`.separable.normalise_theta`."""
+    return _normalise(np.ascontiguousarray(theta, dtype=np.float64), geo_i, geo_f)
 
 
 def removal_rises(theta: np.ndarray, gains: np.ndarray, geom_arrays: tuple[Any, ...]) -> np.ndarray:

@@ -10,6 +10,7 @@ steering).
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import numpy as np
 import numpy.typing as npt
@@ -50,6 +51,16 @@ def peak_3d(ymat: ComplexArray, geom: Geometry, *, oversample: tuple[int, int, i
     return np.array([ik / (n_k * geom.subcarrier_spacing_hz), ux, uz])
 
 
+@lru_cache(maxsize=16)
+def _dft_matrix(n_out: int, n_in: int) -> ComplexArray:
+    """F[m, n] = exp(-2 pi j m n / n_out) [n_out, n_in]: the DFT of a length-n_in vector
+    zero-padded to n_out (what numpy.fft.fft(x, n=n_out) computes)."""
+    m = np.arange(n_out)[:, None] * np.arange(n_in)[None, :]
+    f = np.exp(-2j * math.pi * m / n_out)
+    f.setflags(write=False)
+    return f
+
+
 def peak_sequential(ymat: ComplexArray, geom: Geometry, *, oversample: int = 2) -> FloatArray:
     """Cheap proposal: the delay bin with the largest power summed over the antennas (zero-padded
     inverse DFT per antenna), then the spatial peak of that bin (zero-padded 2-D DFT)."""
@@ -61,7 +72,9 @@ def peak_sequential(ymat: ComplexArray, geom: Geometry, *, oversample: int = 2) 
         return np.array([delay_s])
     snap = spec[:, ik].reshape(geom.n_z, geom.n_x)
     n_z, n_x = max(16, 8 * geom.n_z), max(32, 8 * geom.n_x)
-    sp = np.fft.fft(np.fft.fft(snap, n=n_z, axis=0), n=n_x, axis=1)
+    # the zero-padded 2-D DFT of the 2 x 4 snapshot as F_z snap F_x^T (small matrices)
+    f_z, f_x = _dft_matrix(n_z, geom.n_z), _dft_matrix(n_x, geom.n_x)
+    sp = f_z @ snap @ f_x.T
     iz, ix = np.unravel_index(int(np.argmax(np.abs(sp))), sp.shape)
     ux, uz = cosines_from_phases(2 * math.pi * iz / n_z, 2 * math.pi * ix / n_x, geom)
     return np.array([delay_s, ux, uz])

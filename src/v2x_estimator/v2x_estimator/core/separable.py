@@ -418,7 +418,16 @@ def fisher_information(
 def normalise_theta(theta: FloatArray, geom: Geometry) -> FloatArray:
     """Canonical representative of each path's parameters (same model): delays modulo 1/df
     into [-1/(2 df), 1/(2 df)); direction cosines modulo their grating period 2 pi / kd
-    (into [-pi, pi) / kd, i.e. [-1, 1) at lambda/2 spacing)."""
+    (into [-pi, pi) / kd, i.e. [-1, 1) at lambda/2 spacing). Compiled when numba is
+    available (``core.kernels``), else :func:`normalise_theta_numpy`."""
+    if kernels.AVAILABLE:
+        geo_i, geo_f, _, _ = kernel_geometry(geom)
+        return np.asarray(kernels.normalise(theta, geo_i, geo_f))
+    return normalise_theta_numpy(theta, geom)
+
+
+def normalise_theta_numpy(theta: FloatArray, geom: Geometry) -> FloatArray:
+    """:func:`normalise_theta` in numpy (the oracle of the compiled kernel)."""
     out = np.array(theta, dtype=np.float64, copy=True)
     period = geom.delay_period_s
     out[:, 0] = (out[:, 0] + 0.5 * period) % period - 0.5 * period
@@ -595,6 +604,7 @@ __all__ = [
     "kernel_geometry",
     "normal_equations",
     "normalise_theta",
+    "normalise_theta_numpy",
     "polish",
     "polish_numpy",
     "solve_gains",

@@ -385,13 +385,15 @@ def _print_sequences(seq: dict[str, Any]) -> None:
         )
 
 
-def _speed(seeds: tuple[int, ...] = (1, 2), cold_every: int = 4) -> dict[str, Any]:
+def _speed(seeds: tuple[int, ...] = (1, 2), cold_every: int = 4, repeats: int = 3) -> dict[str, Any]:
     """CPU per exchange on the ray-traced default lane (UL + DL, warm, through
     SequentialEstimator as the node runs it) and per cold UL call (every ``cold_every``-th
     exchange, ChannelEstimator.estimate without a warm start), with the reference workload
-    measured before and after. Runs against whatever packages are importable, so that an
-    older tree can be timed with the same code (``PYTHONPATH=<tree>/src/... python
-    bench/estimator.py --speed-only``, alternated with the current tree)."""
+    measured before and after. Each pass is repeated ``repeats`` times and the per-call
+    minimum kept (the estimates are deterministic; the machine is shared). Runs against
+    whatever packages are importable, so that an older tree can be timed with the same code
+    (``PYTHONPATH=<tree>/src/... python bench/estimator.py --speed-only``, alternated with
+    the current tree)."""
     from v2x_bringup.core.study import estimator_params
     from v2x_channel_sim.core.scene import default_scene
     from v2x_channel_sim.core.simulate import RunSimulator, trace_trajectory
@@ -402,34 +404,41 @@ def _speed(seeds: tuple[int, ...] = (1, 2), cold_every: int = 4) -> dict[str, An
     traced = trace_trajectory(sc)
     params = estimator_params(sc, {})
     ChannelEstimator(sc.system, params).estimate(RunSimulator(sc, seed=0, traced=traced).exchange(0).ul)  # warm-up
-    per_exchange: list[float] = []
     link_ms: dict[str, list[float]] = {"ul": [], "dl": []}
     cold: list[float] = []
     for seed in seeds:
         sim = RunSimulator(sc, seed=seed, traced=traced)
         exs = [sim.exchange(k) for k in range(sim.n_exchanges)]
-        seq = {link: SequentialEstimator(ChannelEstimator(sc.system, params)) for link in ("ul", "dl")}
-        for ex in exs:
-            total = 0.0
-            for link in ("ul", "dl"):
-                c0 = time.thread_time()
-                seq[link].process(getattr(ex, link))
-                dt = time.thread_time() - c0
-                link_ms[link].append(1e3 * dt)
-                total += dt
-            per_exchange.append(1e3 * total)
+        for link in ("ul", "dl"):
+            best: list[float] = []
+            for _ in range(repeats):
+                seq = SequentialEstimator(ChannelEstimator(sc.system, params))
+                times = []
+                for ex in exs:
+                    c0 = time.thread_time()
+                    seq.process(getattr(ex, link))
+                    times.append(1e3 * (time.thread_time() - c0))
+                best = times if not best else [min(x, y) for x, y in zip(best, times, strict=True)]
+            link_ms[link].extend(best)
         est = ChannelEstimator(sc.system, params)
-        for ex in exs[::cold_every]:
-            c0 = time.thread_time()
-            est.estimate(ex.ul)
-            cold.append(1e3 * (time.thread_time() - c0))
+        best = []
+        for _ in range(repeats):
+            times = []
+            for ex in exs[::cold_every]:
+                c0 = time.thread_time()
+                est.estimate(ex.ul)
+                times.append(1e3 * (time.thread_time() - c0))
+            best = times if not best else [min(x, y) for x, y in zip(best, times, strict=True)]
+        cold.extend(best)
 
     def stats(v: list[float]) -> dict[str, float]:
         a = np.array(v)
         return {"median": float(np.median(a)), "mean": float(np.mean(a)), "p90": float(np.percentile(a, 90))}
 
+    per_exchange = [u + d for u, d in zip(link_ms["ul"], link_ms["dl"], strict=True)]
     return {
         "seeds": list(seeds),
+        "repeats": repeats,
         "ul_plus_dl_warm_cpu_ms": stats(per_exchange),
         "ul_warm_cpu_ms": stats(link_ms["ul"]),
         "dl_warm_cpu_ms": stats(link_ms["dl"]),

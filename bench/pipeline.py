@@ -145,11 +145,17 @@ def core_floor(n: int = 101) -> dict[str, float]:
 
     from v2x_bringup import paramfile
 
-    sim = RunSimulator(paramfile.scene(PARAMS), seed=1)
+    from v2x_tracker.core.tracker import Tracker
+
+    from v2x_bringup.core.study import METHODS, StudyConfig, prior_for_run, tracker_params
+
+    scene = paramfile.scene(PARAMS)
+    sim = RunSimulator(scene, seed=1)
     t0 = time.process_time()
     exchanges = [sim.exchange(k) for k in range(min(n, sim.n_exchanges))]
     out = {"simulate_ms": 1e3 * (time.process_time() - t0) / len(exchanges)}
     names = {f.name for f in dataclasses.fields(EstimatorParams)}
+    paths: dict[str, list[Any]] = {}
     for link, node in (("ul", "estimator_ul"), ("dl", "estimator_dl")):
         section = paramfile.section(PARAMS, node)
         params = EstimatorParams(**{k: v for k, v in section.items() if k in names})
@@ -157,9 +163,18 @@ def core_floor(n: int = 101) -> dict[str, float]:
             ChannelEstimator(SystemConfig(), params), warm_start=bool(section.get("warm_start", True))
         )
         t0 = time.process_time()
-        for ex in exchanges:
-            seq.process(ex.ul if link == "ul" else ex.dl)
+        paths[link] = [seq.process(ex.ul if link == "ul" else ex.dl).paths for ex in exchanges]
         out[f"estimate_{link}_ms"] = 1e3 * (time.process_time() - t0) / len(exchanges)
+    # the tracker's share (the graph's default, gated EECLB-NLOS, with the study's prior; its
+    # code belongs to the tracker, timed here so that the budget per exchange is complete)
+    t = exchanges[0].truth
+    prior = prior_for_run([t.position_m[0], t.position_m[1], t.velocity_mps[0], t.velocity_mps[1]], 1)
+    tparams = tracker_params(StudyConfig().tracker, scene, METHODS["eeclb-nlos"], "gated", prior)
+    tracker = Tracker(scene.system, tparams)
+    t0 = time.process_time()
+    for k, ex in enumerate(exchanges):
+        tracker.step(int(ex.truth.stamp_ns), paths["dl"][k], paths["ul"][k], exchange_index=k)
+    out["track_eeclb_nlos_gated_ms"] = 1e3 * (time.process_time() - t0) / len(exchanges)
     return out
 
 

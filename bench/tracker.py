@@ -90,18 +90,28 @@ def _lane(rng: np.random.Generator) -> list[tuple[int, PathSet, PathSet]]:
         pos = np.array([1.6, -70.0 + 1.4 * k, 1.5])
         r_los = float(np.linalg.norm(pos - CFG.rsu_position))
         spurious = CFG.rsu_position + (r_los - 10.0) * np.array([0.7, 0.5, -0.5]) / np.linalg.norm([0.7, 0.5, -0.5])
-        dl, ul = synthetic.path_sets(pos, CFG, stamp_ns=stamp, clock_bias_s=3e-7, extra=[
-            synthetic.ExtraPath(synthetic.ground_image(pos), -0.5),
-            synthetic.ExtraPath(tuple(spurious), 0.05),
-        ])
+        dl, ul = synthetic.path_sets(
+            pos,
+            CFG,
+            stamp_ns=stamp,
+            clock_bias_s=3e-7,
+            extra=[
+                synthetic.ExtraPath(synthetic.ground_image(pos), -0.5),
+                synthetic.ExtraPath(tuple(spurious), 0.05),
+            ],
+        )
 
         def jitter(p: PathSet) -> PathSet:
             n = len(p)
             ang = 0.0 if p.link is Link.DL else 1.0
-            return PathSet(p.link, p.stamp_ns, p.delay_s + rng.normal(size=n) * 0.1e-9,
-                           p.azimuth_rad + ang * rng.normal(size=n) * 0.01,
-                           p.elevation_rad + ang * rng.normal(size=n) * 0.01,
-                           p.gain * (1 + 0.05 * rng.normal(size=n)))
+            return PathSet(
+                p.link,
+                p.stamp_ns,
+                p.delay_s + rng.normal(size=n) * 0.1e-9,
+                p.azimuth_rad + ang * rng.normal(size=n) * 0.01,
+                p.elevation_rad + ang * rng.normal(size=n) * 0.01,
+                p.gain * (1 + 0.05 * rng.normal(size=n)),
+            )
 
         out.append((stamp, jitter(dl), jitter(ul)))
     return out
@@ -123,8 +133,9 @@ def _endfire_lane(
         stamp = (k + 1) * PERIOD_NS
         pos = np.array([lateral_m, -70.0 + 1.4 * k, 1.5])
         dl, ul = synthetic.path_sets(pos, CFG, stamp_ns=stamp, clock_bias_s=3e-7)
-        fim_u = E.fisher_information(ul.delay_s, ul.azimuth_rad, ul.elevation_rad, ul.gain, CFG, Link.UL, sigma2,
-                                     angle_jacobian=native)
+        fim_u = E.fisher_information(
+            ul.delay_s, ul.azimuth_rad, ul.elevation_rad, ul.gain, CFG, Link.UL, sigma2, angle_jacobian=native
+        )
         cov_u = np.linalg.inv(fim_u[:3, :3] - fim_u[:3, 3:] @ np.linalg.solve(fim_u[3:, 3:], fim_u[3:, :3]))
         j_dl = E.los_equivalent_fim(float(dl.delay_s[0]), 0.0, 0.0, complex(dl.gain[0]), CFG, Link.DL, sigma2)
         d = rng.multivariate_normal(np.zeros(3), cov_u) * k_crb
@@ -132,8 +143,14 @@ def _endfire_lane(
         el = float(np.arcsin(np.sin(el0) + d[2]))
         az = float(np.arcsin(np.clip((np.cos(el0) * np.sin(az0) + d[1]) / np.cos(el), -1.0, 1.0)))
         ul_hat = PathSet(Link.UL, stamp, ul.delay_s + d[0], [az], [el], ul.gain)
-        dl_hat = PathSet(Link.DL, stamp, dl.delay_s + rng.normal() * k_crb / np.sqrt(j_dl[0, 0]), dl.azimuth_rad,
-                         dl.elevation_rad, dl.gain)
+        dl_hat = PathSet(
+            Link.DL,
+            stamp,
+            dl.delay_s + rng.normal() * k_crb / np.sqrt(j_dl[0, 0]),
+            dl.azimuth_rad,
+            dl.elevation_rad,
+            dl.gain,
+        )
         out.append((stamp, pos, dl_hat, ul_hat))
     return out
 
@@ -151,9 +168,16 @@ def _endfire_quality() -> dict[str, dict[str, float]]:
                 for run, lane in enumerate(lanes):
                     rng = np.random.default_rng(1000 + run)
                     prior_mean = [lateral + rng.normal(), -70.0 + rng.normal(), rng.normal(), 14.0 + rng.normal()]
-                    tracker = Tracker(CFG, TrackerParams(identification="gated", covariance_mode="eeclb-los",
-                                                         prior_stamp_ns=0, prior_mean=prior_mean,
-                                                         prior_covariance=np.eye(4)))
+                    tracker = Tracker(
+                        CFG,
+                        TrackerParams(
+                            identification="gated",
+                            covariance_mode="eeclb-los",
+                            prior_stamp_ns=0,
+                            prior_mean=prior_mean,
+                            prior_covariance=np.eye(4),
+                        ),
+                    )
                     for stamp, pos, dl, ul in lane:
                         step = tracker.step(stamp, dl, ul)
                         assert step.track is not None
@@ -167,10 +191,13 @@ def _endfire_quality() -> dict[str, dict[str, float]]:
                 ea = np.array(err)
                 n = ea.shape[0]
                 out[f"k{k_crb:g}_x{lateral:g}m_{handling}"] = {
-                    "boundary_fraction": n_bnd / n, "information_form_fraction": n_info / n,
-                    "skipped_fraction": n_skip / n, "rmse_x_m": float(np.sqrt(np.mean(ea[:, 0] ** 2))),
+                    "boundary_fraction": n_bnd / n,
+                    "information_form_fraction": n_info / n,
+                    "skipped_fraction": n_skip / n,
+                    "rmse_x_m": float(np.sqrt(np.mean(ea[:, 0] ** 2))),
                     "rmse_y_m": float(np.sqrt(np.mean(ea[:, 1] ** 2))),
-                    "max_error_m": float(np.max(np.hypot(ea[:, 0], ea[:, 1]))), "mean_nees_2d": float(np.mean(nees)),
+                    "max_error_m": float(np.max(np.hypot(ea[:, 0], ea[:, 1]))),
+                    "mean_nees_2d": float(np.mean(nees)),
                 }
     return out
 
@@ -180,8 +207,12 @@ def _stats(samples_ns: list[int], blocks: int = BLOCKS) -> dict[str, float]:
     shared, so a quiet block is the better estimate of the cost itself."""
     us = np.asarray(samples_ns, dtype=np.float64) / 1e3
     block_medians = [float(np.median(b)) for b in np.array_split(us, blocks) if b.size]
-    return {"median_us": float(np.median(us)), "p90_us": float(np.percentile(us, 90)),
-            "best_block_median_us": min(block_medians), "n": int(us.size)}
+    return {
+        "median_us": float(np.median(us)),
+        "p90_us": float(np.percentile(us, 90)),
+        "best_block_median_us": min(block_medians),
+        "n": int(us.size),
+    }
 
 
 def _time_each(fn: Callable[[], Any], repeats: int) -> list[int]:
@@ -216,9 +247,16 @@ def main() -> None:
     for mode in ("eeclb-los", "eeclb-nlos"):
         samples = []
         for _ in range(PASSES * 4):
-            tracker = Tracker(seq["cfg"], TrackerParams(
-                identification="gated", covariance_mode=mode, antenna_height_m=seq["antenna_height_m"],
-                prior_mean=seq["prior_mean"], prior_covariance=seq["prior_covariance"]))
+            tracker = Tracker(
+                seq["cfg"],
+                TrackerParams(
+                    identification="gated",
+                    covariance_mode=mode,
+                    antenna_height_m=seq["antenna_height_m"],
+                    prior_mean=seq["prior_mean"],
+                    prior_covariance=seq["prior_covariance"],
+                ),
+            )
             for k, stamp in enumerate(seq["stamps_ns"]):
                 t0 = time.perf_counter_ns()
                 tracker.step(stamp, seq["dl"][k], seq["ul"][k], exchange_index=k)
@@ -232,8 +270,9 @@ def main() -> None:
     reps = 3000
     z = np.array([1.6, -30.0])
     results["predict_100ms_in_10ms_steps"] = _stats(_time_each(lambda: kalman.predict(m, p, 0.1, 0.1, 0.01), reps))
-    results["gate_identify"] = _stats(_time_each(
-        lambda: identify_los(dl, ul, method="gated", prediction=(m, p), cfg=CFG), reps))
+    results["gate_identify"] = _stats(
+        _time_each(lambda: identify_los(dl, ul, method="gated", prediction=(m, p), cfg=CFG), reps)
+    )
     pos = np.array([m[0], m[1], 1.5])
     results["eeclb_los"] = _stats(_time_each(lambda: E.eeclb_detail(dl, ul, 0, 0, pos, CFG, mode="los"), reps))
     results["eeclb_nlos"] = _stats(_time_each(lambda: E.eeclb_detail(dl, ul, 0, 0, pos, CFG, mode="nlos"), reps))
@@ -253,10 +292,12 @@ def main() -> None:
 
     results["core_predict_gate_eeclb_los_update"] = _stats(_time_each(lambda: core_cycle("los"), reps))
     results["core_predict_gate_eeclb_nlos_update"] = _stats(_time_each(lambda: core_cycle("nlos"), reps))
-    results["reference_eeclb_los_shared_model"] = _stats(_time_each(
-        lambda: E.eeclb_reference(dl, ul, 0, 0, pos, CFG, mode="los"), 500))
-    results["reference_eeclb_nlos_shared_model"] = _stats(_time_each(
-        lambda: E.eeclb_reference(dl, ul, 0, 0, pos, CFG, mode="nlos"), 500))
+    results["reference_eeclb_los_shared_model"] = _stats(
+        _time_each(lambda: E.eeclb_reference(dl, ul, 0, 0, pos, CFG, mode="los"), 500)
+    )
+    results["reference_eeclb_nlos_shared_model"] = _stats(
+        _time_each(lambda: E.eeclb_reference(dl, ul, 0, 0, pos, CFG, mode="nlos"), 500)
+    )
 
     # Near endfire: boundary azimuth (predicted angles), just below (information route), and
     # the information-form update with that Y.
@@ -270,10 +311,12 @@ def main() -> None:
         results[name] = _stats(_time_each(lambda ul_b=ul_b: E.eeclb_detail(dl_e, ul_b, 0, 0, pred_e, CFG), reps))
     y_e = res.information_m2inv
     m_e = np.array([1.9, -59.8, 0.0, 14.0])
-    results["update_information_rank1"] = _stats(_time_each(
-        lambda: kalman.update_information(m_e, p, truth[:2], y_e), reps))
-    results["update_information_full_rank"] = _stats(_time_each(
-        lambda: kalman.update_information(m, p, z, np.linalg.inv(r)), reps))
+    results["update_information_rank1"] = _stats(
+        _time_each(lambda: kalman.update_information(m_e, p, truth[:2], y_e), reps)
+    )
+    results["update_information_full_rank"] = _stats(
+        _time_each(lambda: kalman.update_information(m, p, z, np.linalg.inv(r)), reps)
+    )
 
     f, q = kalman.transition(0.1, 0.1, 0.01)
     kf = KalmanFilter(dim_x=4, dim_z=2)
@@ -310,9 +353,11 @@ def main() -> None:
     print("\nendfire lane (gated EECLB-LOS, 40 runs; CRB errors x k, azimuth clipped at +-pi/2)")
     print(f"{'case':34s} {'bnd':>6s} {'info':>6s} {'skip':>6s} {'rmse_x':>7s} {'rmse_y':>7s} {'max':>6s} {'NEES':>6s}")
     for name, q_ in quality.items():
-        print(f"{name:34s} {q_['boundary_fraction']:6.3f} {q_['information_form_fraction']:6.3f} "
-              f"{q_['skipped_fraction']:6.3f} {q_['rmse_x_m']:7.3f} {q_['rmse_y_m']:7.4f} {q_['max_error_m']:6.2f} "
-              f"{q_['mean_nees_2d']:6.2f}")
+        print(
+            f"{name:34s} {q_['boundary_fraction']:6.3f} {q_['information_form_fraction']:6.3f} "
+            f"{q_['skipped_fraction']:6.3f} {q_['rmse_x_m']:7.3f} {q_['rmse_y_m']:7.4f} {q_['max_error_m']:6.2f} "
+            f"{q_['mean_nees_2d']:6.2f}"
+        )
     print(f"wrote {RESULTS}")
 
 

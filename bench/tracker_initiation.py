@@ -72,8 +72,12 @@ def _configs(section: dict[str, Any]) -> dict[str, dict[str, Any] | None]:
         "first-fix+reinit": {"prior": "first-fix", "reinit_after_misses": reinit},
         "first-fix+std": {"prior": "first-fix", "init_max_std_m": std},
         "first-fix+confirm2": {"prior": "first-fix", "init_confirm_fixes": 2},
-        "first-fix+std+confirm2+reinit": {"prior": "first-fix", "init_max_std_m": std, "init_confirm_fixes": 2,
-                                          "reinit_after_misses": reinit},
+        "first-fix+std+confirm2+reinit": {
+            "prior": "first-fix",
+            "init_max_std_m": std,
+            "init_confirm_fixes": 2,
+            "reinit_after_misses": reinit,
+        },
         "config": {"prior": str(section.get("prior", "first-fix")), **own},
     }
 
@@ -164,16 +168,22 @@ def main() -> None:
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps({"meta": meta, "results": results}, indent=2) + "\n")
     print(f"track initiation on the real chain (core path), seeds 1..{args.runs}, {args.params.name}")
-    print(f"{'start':31s} {'rmse':>7s} {'p68':>6s} {'p90':>7s} {'p95':>7s} {'track':>6s} {'start':>9s} "
-          f"{'>10m':>5s} {'>100m':>5s} {'reinit':>6s} {'NEES0':>6s} {'ref':>6s}")
+    print(
+        f"{'start':31s} {'rmse':>7s} {'p68':>6s} {'p90':>7s} {'p95':>7s} {'track':>6s} {'start':>9s} "
+        f"{'>10m':>5s} {'>100m':>5s} {'reinit':>6s} {'NEES0':>6s} {'ref':>6s}"
+    )
     for name, r in results.items():
-        print(f"{name:31s} {r['rmse_m']:7.3f} {r['p68_m']:6.3f} {r['p90_m']:7.3f} {r['p95_m']:7.3f} "
-              f"{r['track_fraction']:6.3f} {r['start_exchange_median']:4.0f}/{r['start_exchange_max']:<4d} "
-              f"{r['runs_max_error_over_10m']:5d} {r['runs_max_error_over_100m']:5d} {r['reinitialisations']:6d} "
-              f"{r['start_nees_mean']:6.2f} {r['study_prior_rmse_same_exchanges_m']:6.3f}")
-    print("(track: fraction of exchanges with a track; start: median/max exchange of the start; >10m/>100m: runs "
-          "whose track error exceeds that; NEES0: mean position NEES of the start state; ref: study-prior RMSE "
-          "over the same exchanges)")
+        print(
+            f"{name:31s} {r['rmse_m']:7.3f} {r['p68_m']:6.3f} {r['p90_m']:7.3f} {r['p95_m']:7.3f} "
+            f"{r['track_fraction']:6.3f} {r['start_exchange_median']:4.0f}/{r['start_exchange_max']:<4d} "
+            f"{r['runs_max_error_over_10m']:5d} {r['runs_max_error_over_100m']:5d} {r['reinitialisations']:6d} "
+            f"{r['start_nees_mean']:6.2f} {r['study_prior_rmse_same_exchanges_m']:6.3f}"
+        )
+    print(
+        "(track: fraction of exchanges with a track; start: median/max exchange of the start; >10m/>100m: runs "
+        "whose track error exceeds that; NEES0: mean position NEES of the start state; ref: study-prior RMSE "
+        "over the same exchanges)"
+    )
     print(f"wrote {RESULTS}")
 
 

@@ -32,7 +32,7 @@ from v2x_msgs_py.core.geometry import rotation_matrix
 from v2x_msgs_py.types import ChannelObservation, Link, PathSet, SystemConfig
 
 from ..errors import EstimatorError
-from . import cpd, delay, periodogram
+from . import cpd, delay, kernels, periodogram
 from .alias import resolve_aliases
 from .glrt import GroundModel, OrderSettings, cell_distance, grow, prune, reseed_bounces
 from .noise import estimate_noise_variance
@@ -197,6 +197,7 @@ class ChannelEstimator:
                 f"n_subcarriers={cfg.n_subcarriers}"
             )
         self._cpd_rank_cap = min(i_dim, j_dim, p.max_paths)
+        kernels.warm_up()  # the compiled kernels loaded now, not on the first observation
         ground = GroundModel(rotation_matrix(*cfg.rsu_rpy_rad), p.rsu_height_m, p.cru_height_m)
         self._settings = OrderSettings(
             threshold=p.glrt_threshold,

@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["AVAILABLE", "evaluate", "normalise", "polish", "removal_rises"]
+__all__ = ["AVAILABLE", "evaluate", "normalise", "polish", "removal_rises", "warm_up"]
 
 _ENV_DISABLED = os.environ.get("NUMBA_DISABLE_JIT", "0").strip() not in ("", "0")
 
@@ -223,7 +223,7 @@ def _gram(br, bi):  # type: ignore[no-untyped-def]
     return g
 
 
-@njit(cache=True, fastmath=_FM)
+@njit(cache=True)
 def _eval_split(yr, yi, theta, geo_i, geo_f, z_of_sp, x_of_sp):  # type: ignore[no-untyped-def]
     """(gains, residual re, im, ||Y - mu||^2 [W], s0, d0 re, im) at theta."""
     p = theta.shape[0]
@@ -281,28 +281,7 @@ def _evaluate(ymat, theta, geo_i, geo_f, z_of_sp, x_of_sp):  # type: ignore[no-u
     return gains, rr + 1j * ri, cost, s0, dr + 1j * di
 
 
-@njit(cache=True, fastmath=_FM)
-def _normal_equations(theta, gains, rr, ri, s0, dr, di, geo_i, geo_f, z_of_sp, x_of_sp):  # type: ignore[no-untyped-def]
-    """Reduced normal matrix and gradient (.separable.normal_equations) from the residual."""
-    p = theta.shape[0]
-    n_sc = geo_i[1]
-    df = geo_f[0]
-    # delay factors [d; d'] split, d' = d (-j 2 pi df k)
-    dvr = np.empty((2 * p, n_sc))
-    dvi = np.empty((2 * p, n_sc))
-    for i in range(p):
-        for k in range(n_sc):
-            w = -2.0 * math.pi * df * float(k)
-            dvr[i, k] = dr[i, k]
-            dvi[i, k] = di[i, k]
-            dvr[p + i, k] = -w * di[i, k]
-            dvi[p + i, k] = w * dr[i, k]
-    gd = _gram(dvr, dvi)
-    rd = _proj(rr, ri, dvr, dvi)  # r dv^H [N_sp, 2P]
-    return _reduced_system(theta, gains, s0, gd, rd, geo_i, geo_f, z_of_sp, x_of_sp)
-
-
-@njit(cache=True, fastmath=_FM)
+@njit(cache=True)
 def _reduced_system(theta, gains, s0, gd, rd, geo_i, geo_f, z_of_sp, x_of_sp):  # type: ignore[no-untyped-def]
     """Schur complement and gradient from the delay Gram gd [2P, 2P] of [d; d'] and
     rd = R conj([d; d'])^T [N_sp, 2P] (the spatial side is small and formed here)."""
@@ -379,7 +358,7 @@ def _reduced_system(theta, gains, s0, gd, rd, geo_i, geo_f, z_of_sp, x_of_sp):  
     return out, grad
 
 
-@njit(cache=True, fastmath=_FM)
+@njit(cache=True)
 def _eval_proj(yr, yi, y_norm2, theta, geo_i, geo_f, z_of_sp, x_of_sp):  # type: ignore[no-untyped-def]
     """Like :func:`_eval_split` without forming the residual: (gains, ||Y - mu||^2 [W], s0,
     d0 re, im, yd = Y conj(D)^T [N_sp, P], gd = conj(D) D^T [P, P]). The cost is
@@ -451,9 +430,10 @@ def _residual(yr, yi, s0, gains, dr, di):  # type: ignore[no-untyped-def]
     return rr, ri
 
 
-@njit(cache=True, fastmath=_FM)
+@njit(cache=True)
 def _normal_equations_proj(theta, gains, yr, yi, s0, dr, di, yd, gdd, geo_i, geo_f, z_of_sp, x_of_sp):  # type: ignore[no-untyped-def]
-    """:func:`_normal_equations` from projections instead of the residual: with
+    """The reduced normal matrix and gradient of .separable.normal_equations, from projections
+    instead of the residual: with
     c_ie = s_ie rho_i, R conj(d_b)^T = Y conj(d_b)^T - sum_i c_i (d_i . conj(d_b)) and the same
     for the derivative rows d'_b, so that only Y conj(D')^T [N_sp, P] costs a pass over the
     subcarriers (the residual and its product with all 2P delay rows are not formed)."""
@@ -654,32 +634,62 @@ def _removal_rises(theta, gains, geo_i, geo_f, z_of_sp, x_of_sp):  # type: ignor
     return out
 
 
+_WARM = False
+
+
+def warm_up() -> float:
+    """Load (or, the first time on a machine, compile) every kernel now, once per process, so
+    that the first observation does not pay for it; returns the seconds it took (0 when
+    already done or when numba is not used). ``ChannelEstimator`` calls it at construction."""
+    global _WARM
+    if _WARM or not AVAILABLE:
+        return 0.0
+    import time
+
+    t0 = time.perf_counter()
+    for ul in (1, 0):
+        n_sp = 8 if ul else 1
+        geo_i = np.array([n_sp, 32, ul], dtype=np.int64)
+        geo_f = np.array([60e3, math.pi, math.pi])
+        z = np.zeros(n_sp)
+        theta = np.array([[1e-7, 0.1, -0.1]]) if ul else np.array([[1e-7]])
+        ymat = np.ones((n_sp, 32), dtype=np.complex128)
+        _evaluate(ymat, theta, geo_i, geo_f, z, z)
+        _polish(ymat, theta, geo_i, geo_f, z, z, 1.0, 2, 1e-3, math.nan, math.nan, 3)
+        _removal_rises(theta, np.ones(1, dtype=np.complex128), geo_i, geo_f, z, z)
+        _normalise(theta, geo_i, geo_f)
+    _WARM = True
+    return time.perf_counter() - t0
+
+
+def _arg(x: Any, dtype: Any) -> np.ndarray:
+    """A C-contiguous, writeable array of ``dtype`` (copied only if needed): one compiled
+    signature per kernel (numba types a read-only array, e.g. a frozen PathSet field,
+    differently and would compile the kernel again for it)."""
+    return np.require(x, dtype=dtype, requirements=["C", "W"])
+
+
 def geometry_arrays(geom: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(geo_i, geo_f, z_of_sp, x_of_sp) of a :class:`.separable.Geometry` for the kernels."""
     ul = 1 if geom.n_theta == 3 else 0
     geo_i = np.array([geom.n_spatial, geom.n_subcarriers, ul], dtype=np.int64)
     geo_f = np.array([geom.subcarrier_spacing_hz, geom.kd_x, geom.kd_z], dtype=np.float64)
-    z_of_sp = np.ascontiguousarray(geom.z_of_sp, dtype=np.float64)
-    return geo_i, geo_f, z_of_sp, np.ascontiguousarray(geom.x_of_sp, dtype=np.float64)
+    return geo_i, geo_f, _arg(geom.z_of_sp, np.float64), _arg(geom.x_of_sp, np.float64)
 
 
 def evaluate(ymat: np.ndarray, theta: np.ndarray, geom_arrays: tuple[Any, ...]) -> tuple[Any, ...]:
     """Compiled :func:`.separable.evaluate` core: (gains, residual, ||Y - mu||^2 [W], s0, d0)."""
-    return _evaluate(
-        np.ascontiguousarray(ymat, dtype=np.complex128), np.ascontiguousarray(theta, dtype=np.float64), *geom_arrays
-    )
+    return _evaluate(_arg(ymat, np.complex128), _arg(theta, np.float64), *geom_arrays)
 
 
 def normalise(theta: np.ndarray, geo_i: np.ndarray, geo_f: np.ndarray) -> np.ndarray:
     """Compiled :func:`.separable.normalise_theta`."""
-    return _normalise(np.ascontiguousarray(theta, dtype=np.float64), geo_i, geo_f)
+    return _normalise(_arg(theta, np.float64), geo_i, geo_f)
 
 
 def removal_rises(theta: np.ndarray, gains: np.ndarray, geom_arrays: tuple[Any, ...]) -> np.ndarray:
     """Compiled :func:`.glrt.removal_rises` core (not divided by sigma^2)."""
-    return _removal_rises(
-        np.ascontiguousarray(theta, dtype=np.float64), np.ascontiguousarray(gains, dtype=np.complex128), *geom_arrays
-    )
+    return _removal_rises(_arg(theta, np.float64), _arg(gains, np.complex128), *geom_arrays)
 
 
 def polish(
@@ -695,8 +705,8 @@ def polish(
 ) -> tuple[Any, ...]:
     """Compiled :func:`.separable.polish` core: (theta, gains, cost, residual, n_iterations, converged)."""
     return _polish(
-        np.ascontiguousarray(ymat, dtype=np.complex128),
-        np.ascontiguousarray(theta0, dtype=np.float64),
+        _arg(ymat, np.complex128),
+        _arg(theta0, np.float64),
         *geom_arrays,
         float(noise_variance_w),
         int(max_iterations),

@@ -138,16 +138,14 @@ def core_floor(n: int = 101) -> dict[str, float]:
     machine at this moment (the shared machine's speed varied by 2-3x within an hour)."""
     import dataclasses
 
+    from v2x_bringup.core.study import METHODS, StudyConfig, prior_for_run, tracker_params
     from v2x_channel_sim.core.simulate import RunSimulator
     from v2x_estimator.core.estimator import ChannelEstimator, EstimatorParams
     from v2x_estimator.core.warm import SequentialEstimator
     from v2x_msgs_py.types import SystemConfig
-
-    from v2x_bringup import paramfile
-
     from v2x_tracker.core.tracker import Tracker
 
-    from v2x_bringup.core.study import METHODS, StudyConfig, prior_for_run, tracker_params
+    from v2x_bringup import paramfile
 
     scene = paramfile.scene(PARAMS)
     sim = RunSimulator(scene, seed=1)

@@ -559,6 +559,16 @@ def _print_latency(drive: dict[str, Any], lane: dict[str, Any]) -> None:
     )
 
 
+def _update_results(sections: dict[str, Any], name: str, ref_start: float) -> None:
+    """Replace ``sections`` in the existing results file, with the reference workload of this
+    run under ``<name>_reference_workload_ms``."""
+    previous = json.loads(RESULTS.read_text())
+    previous.update(sections)
+    previous[f"{name}_reference_workload_ms"] = {"start": ref_start, "end": reference_ms()}
+    RESULTS.write_text(json.dumps(previous, indent=1))
+    print(f"updated {RESULTS}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--draws", type=int, default=200)
@@ -572,36 +582,24 @@ def main() -> None:
     t_start = time.perf_counter()
     ref_start = reference_ms()
     if args.ros_only:
-        previous = json.loads(RESULTS.read_text())
-        ref0 = reference_ms()
         ros = _ros_latency()
         print(json.dumps(ros, indent=1))
-        previous["ros_latency"] = ros
-        previous["ros_latency_reference_workload_ms"] = {"start": ref0, "end": reference_ms()}
-        RESULTS.write_text(json.dumps(previous, indent=1))
-        print(f"updated {RESULTS}")
+        _update_results({"ros_latency": ros}, "ros_latency", ref_start)
         return
     if args.speed_only:
         print(json.dumps(_speed()))
         return
     if args.sequences_only:
-        previous = json.loads(RESULTS.read_text())
         seq = _sequences(cfg)
         _print_sequences(seq)
-        previous["sequences"] = seq
-        previous["sequences_reference_workload_ms"] = {"start": ref_start, "end": reference_ms()}
-        RESULTS.write_text(json.dumps(previous, indent=1))
-        print(f"updated {RESULTS}")
+        _update_results({"sequences": seq}, "sequences", ref_start)
         return
     if args.latency_only:
-        previous = json.loads(RESULTS.read_text())
         drive, lane = _drive(cfg), _lane()
         _print_latency(drive, lane)
-        previous["drive"], previous["lane"] = drive, lane
-        previous["latency_wall_time_s"] = time.perf_counter() - t_start
-        previous["latency_reference_workload_ms"] = {"start": ref_start, "end": reference_ms()}
-        RESULTS.write_text(json.dumps(previous, indent=1))
-        print(f"updated {RESULTS}")
+        _update_results(
+            {"drive": drive, "lane": lane, "latency_wall_time_s": time.perf_counter() - t_start}, "latency", ref_start
+        )
         return
     records = []
     for mode in args.modes.split(","):

@@ -224,51 +224,55 @@ def _gram(br, bi):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
+def _gains(s0, yd, gd):  # type: ignore[no-untyped-def]
+    """Least-squares gains from the projections yd = Y conj(D)^T [N_sp, P] and the delay Gram
+    gd [P, P]: rhs_i = s_i^H yd[:, i], G_ij = (s_i^H s_j) gd_ij, (G + reg I) g = rhs (reg as
+    .separable.solve_gains). Returns (gains, G without the regularisation, rhs)."""
+    p = s0.shape[0]
+    n_sp = s0.shape[1]
+    gains = np.zeros(p, dtype=np.complex128)
+    gram = np.empty((p, p), dtype=np.complex128)
+    rhs = np.empty((p, 1), dtype=np.complex128)
+    for i in range(p):
+        acc = 0j
+        for e in range(n_sp):
+            acc += s0[i, e].conjugate() * yd[e, i]
+        rhs[i, 0] = acc
+        for j in range(p):
+            gs = 0j
+            for e in range(n_sp):
+                gs += s0[i, e].conjugate() * s0[j, e]
+            gram[i, j] = gs * gd[i, j]
+    if p == 0:
+        return gains, gram, rhs
+    reg = gram.copy()
+    tr = 0.0
+    for i in range(p):
+        tr += gram[i, i].real
+    for i in range(p):
+        reg[i, i] += _GAIN_REG * tr / p
+    x, ok = _cholesky_solve(reg, rhs)
+    if not ok:
+        x, ok = _lu_solve(reg, rhs)
+    for i in range(p):
+        gains[i] = x[i, 0]
+    return gains, gram, rhs
+
+
+@njit(cache=True)
 def _eval_split(yr, yi, theta, geo_i, geo_f, z_of_sp, x_of_sp):  # type: ignore[no-untyped-def]
     """(gains, residual re, im, ||Y - mu||^2 [W], s0, d0 re, im) at theta."""
     p = theta.shape[0]
-    n_sp, n_sc = yr.shape[0], yr.shape[1]
+    n_sp = yr.shape[0]
     s0, d0 = _atoms(theta, geo_i, geo_f, z_of_sp, x_of_sp)
     dr, di = _split(d0)
-    rr = yr.copy()
-    ri = yi.copy()
     gains = np.zeros(p, dtype=np.complex128)
     if p > 0:
-        # rhs_i = s_i^H (Y conj(d_i)); gram_ij = (s_i^H s_j) (d_i^H d_j)
-        yd = _proj(yr, yi, dr, di)
-        gd = _gram(dr, di)
-        gram = np.empty((p, p), dtype=np.complex128)
-        rhs = np.empty((p, 1), dtype=np.complex128)
-        for i in range(p):
-            acc = 0j
-            for e in range(n_sp):
-                acc += s0[i, e].conjugate() * yd[e, i]
-            rhs[i, 0] = acc
-            for j in range(p):
-                gs = 0j
-                for e in range(n_sp):
-                    gs += s0[i, e].conjugate() * s0[j, e]
-                gram[i, j] = gs * gd[i, j]
-        tr = 0.0
-        for i in range(p):
-            tr += gram[i, i].real
-        for i in range(p):
-            gram[i, i] += _GAIN_REG * tr / p
-        x, ok = _cholesky_solve(gram, rhs)
-        if not ok:
-            x, ok = _lu_solve(gram, rhs)
-        for i in range(p):
-            gains[i] = x[i, 0]
-        for e in range(n_sp):
-            for i in range(p):
-                c = s0[i, e] * gains[i]
-                cr, ci = c.real, c.imag
-                for k in range(n_sc):
-                    rr[e, k] -= cr * dr[i, k] - ci * di[i, k]
-                    ri[e, k] -= cr * di[i, k] + ci * dr[i, k]
+        gains = _gains(s0, _proj(yr, yi, dr, di), _gram(dr, di))[0]
+    rr, ri = _residual(yr, yi, s0, gains, dr, di)
     cost = 0.0
     for e in range(n_sp):
-        for k in range(n_sc):
+        for k in range(yr.shape[1]):
             cost += rr[e, k] * rr[e, k] + ri[e, k] * ri[e, k]
     return gains, rr, ri, cost, s0, dr, di
 
@@ -366,50 +370,26 @@ def _eval_proj(yr, yi, y_norm2, theta, geo_i, geo_f, z_of_sp, x_of_sp):  # type:
     eps ||Y||^2 / cost of relative accuracy: when the cost is below 1e-6 ||Y||^2 (a
     near noise-free fit) it is recomputed from the explicit residual."""
     p = theta.shape[0]
-    n_sp = yr.shape[0]
     s0, d0 = _atoms(theta, geo_i, geo_f, z_of_sp, x_of_sp)
     dr, di = _split(d0)
     yd = _proj(yr, yi, dr, di)
     gd = _gram(dr, di)
-    gains = np.zeros(p, dtype=np.complex128)
-    gram = np.empty((p, p), dtype=np.complex128)
-    rhs = np.empty((p, 1), dtype=np.complex128)
-    for i in range(p):
-        acc = 0j
-        for e in range(n_sp):
-            acc += s0[i, e].conjugate() * yd[e, i]
-        rhs[i, 0] = acc
-        for j in range(p):
-            gs = 0j
-            for e in range(n_sp):
-                gs += s0[i, e].conjugate() * s0[j, e]
-            gram[i, j] = gs * gd[i, j]
+    gains, gram, rhs = _gains(s0, yd, gd)
     if p == 0:
         return gains, y_norm2, s0, dr, di, yd, gd
-    g0 = gram.copy()
-    tr = 0.0
-    for i in range(p):
-        tr += gram[i, i].real
-    for i in range(p):
-        gram[i, i] += _GAIN_REG * tr / p
-    x, ok = _cholesky_solve(gram, rhs)
-    if not ok:
-        x, ok = _lu_solve(gram, rhs)
-    for i in range(p):
-        gains[i] = x[i, 0]
     lin = 0.0
     quad = 0.0
     for i in range(p):
         lin += (gains[i].conjugate() * rhs[i, 0]).real
         acc = 0j
         for j in range(p):
-            acc += g0[i, j] * gains[j]
+            acc += gram[i, j] * gains[j]
         quad += (gains[i].conjugate() * acc).real
     cost = y_norm2 - 2.0 * lin + quad
     if not cost > 1e-6 * y_norm2:
         rr, ri = _residual(yr, yi, s0, gains, dr, di)
         cost = 0.0
-        for e in range(n_sp):
+        for e in range(yr.shape[0]):
             for k in range(yr.shape[1]):
                 cost += rr[e, k] * rr[e, k] + ri[e, k] * ri[e, k]
     return gains, cost, s0, dr, di, yd, gd

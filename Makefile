@@ -27,7 +27,10 @@ $(STAMP): requirements.txt $(foreach p,$(PACKAGES),src/$(p)/setup.py) | $(PY)
 
 DEMO_BAG ?= demo
 DEMO_RATE ?= 5.0
+KERNELS := $(PY) -c "from v2x_estimator.core import kernels; t = kernels.warm_up(); print(f'== estimator kernels (numba) ready: {t:.1f} s (compiled once per checkout, then loaded from the cache)' if kernels.AVAILABLE else '== numba not used: the estimator runs its numpy code')"
+
 demo: $(STAMP)
+	@$(KERNELS)
 	@echo "== v2x-pipeline: the default lane pass (config/intersection.yaml), $(DEMO_RATE)x real time on simulated time"
 	$(VENV)/bin/v2x-pipeline --params config/intersection.yaml --bag $(DEMO_BAG) --rate-factor $(DEMO_RATE) --force
 	@echo "== the bag and its score: bags/$(DEMO_BAG)/ (score in bags/$(DEMO_BAG)/score/)"
@@ -41,6 +44,7 @@ colcon: $(STAMP)
 	source $(VENV)/bin/activate && colcon --log-base log build --base-paths src --build-base build --install-base install
 
 test: lint colcon
+	@$(KERNELS)
 	$(PY) -m pytest
 	@echo "== the estimator tests again with numba disabled (the numpy path that runs where numba is absent)"
 	NUMBA_DISABLE_JIT=1 $(PY) -m pytest -q test/estimator

@@ -458,12 +458,13 @@ def _ros_latency(n_positions: int = 40, seed: int = 11) -> dict[str, Any]:
     import sys
 
     import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import Image, PointCloud2
     from v2x_channel_sim.core.scene import default_scene
     from v2x_channel_sim.core.simulate import RunSimulator
-    from v2x_msgs_py.conversions import observation_to_ros, stamp_from_ros
+    from v2x_msgs_py.conversions import diagnostics_from_ros, observation_to_ros, stamp_from_ros
 
     from v2x_msgs_py import qos
 
@@ -487,12 +488,20 @@ def _ros_latency(n_positions: int = 40, seed: int = 11) -> dict[str, Any]:
     rclpy.init(context=context)
     node = rclpy.create_node("bench_estimator_probe", context=context)
     got: dict[int, float] = {}
+    inside: dict[int, float] = {}
 
     def on_paths(msg: Any) -> None:
         got[stamp_from_ros(msg.header.stamp)] = time.perf_counter()
 
+    def on_diag(msg: Any) -> None:
+        stamp, reports = diagnostics_from_ros(msg)
+        for r in reports:
+            if r.name.startswith("estimator") and r.value("latency_ms"):
+                inside[stamp] = float(r.value("latency_ms") or "nan")
+
     pub = node.create_publisher(Image, "/v2x/rsu/csi", qos.DATA)
     node.create_subscription(PointCloud2, "/v2x/rsu/paths", on_paths, qos.DATA)
+    node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, qos.DATA)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     out: dict[str, Any] = {}
@@ -508,7 +517,7 @@ def _ros_latency(n_positions: int = 40, seed: int = 11) -> dict[str, Any]:
             t0 = time.perf_counter()
             pub.publish(msg)
             deadline = time.monotonic() + 30.0
-            while stamp_ns not in got and time.monotonic() < deadline:
+            while (stamp_ns not in got or stamp_ns not in inside) and time.monotonic() < deadline:
                 executor.spin_once(timeout_sec=0.01)
             return 1e3 * (got[stamp_ns] - t0) if stamp_ns in got else math.inf
 
@@ -517,15 +526,19 @@ def _ros_latency(n_positions: int = 40, seed: int = 11) -> dict[str, Any]:
         for name, observations in cases.items():
             stamp += 10_000_000_000
             lat = []
+            node_ms = []
             for obs in observations:
                 stamp += scenarios.SEQUENCE_STEP_NS
                 lat.append(send(obs, stamp))
+                node_ms.append(inside.get(stamp, math.nan))
             a = np.array(lat)
             out[name] = {
                 "exchanges": len(lat),
                 "median_ms": float(np.median(a)),
                 "p90_ms": float(np.percentile(a, 90)),
                 "lost": int(np.sum(~np.isfinite(a))),
+                # the node's own latency_ms diagnostic: its callback, conversion to publish
+                "node_callback_median_ms": float(np.nanmedian(node_ms)),
             }
     finally:
         executor.shutdown()

@@ -43,9 +43,13 @@ colcon: $(STAMP)
 	rm -rf build install log
 	source $(VENV)/bin/activate && colcon --log-base log build --base-paths src --build-base build --install-base install
 
+# The numeric reference tests (marker numeric_reference: they compare with recorded numbers)
+# run a second time under another OpenBLAS kernel (SSE3, no FMA): their tolerances must follow
+# from the conditioning of what they compare, not from the machine that recorded them.
 test: lint colcon
 	@$(KERNELS)
 	$(PY) -m pytest
+	OPENBLAS_CORETYPE=Prescott $(PY) -m pytest -m numeric_reference -q
 	@echo "== the estimator tests again with numba disabled (the numpy path that runs where numba is absent)"
 	NUMBA_DISABLE_JIT=1 $(PY) -m pytest -q test/estimator
 

@@ -76,7 +76,8 @@ class EstimatorParams:
     ml_start_als_iterations: ALS sweep cap of the ml mode's cold start (its CPD is only the
     polish's start; the sa-cpd mode, whose result it is, uses als_max_iterations). 0: the
     GEVD start alone (exact for noise-free data; from it the polish reaches the same RMSE/CRB
-    as from 5 or 50 sweeps, docs/estimator.md "Speed").
+    as from 5 or 50 sweeps, docs/estimator.md, "Speed (issue 11): where the time went, what
+    changed").
     """
 
     mode: str = "ml"

@@ -2,10 +2,15 @@
 
 The ML polish spends its time in many small array operations on a 2 x 4 x 288 model (the
 atoms, the least-squares gains, the residual, the variable-projection normal equations, a few
-damped Levenberg-Marquardt steps per iteration; docs/estimator.md, "Where the time goes").
-These kernels do exactly the same arithmetic (same formulas, same decisions, same order of
-the Levenberg-Marquardt loop) in compiled loops, so that the per-call overhead of numpy
-disappears; they agree with the numpy functions to rounding (tests: 1e-10 relative).
+damped Levenberg-Marquardt steps per iteration; docs/estimator.md, "Speed (issue 11): where the
+time went, what changed"; the model itself: docs/conventions.md, "Channel-parameter estimation").
+These kernels compute the same quantities with the same Levenberg-Marquardt loop (same
+steps, damping and decisions) in compiled loops, so that the per-call overhead of numpy
+disappears. Inside the polish the residual matrix is not formed: the cost is
+||Y||^2 - 2 Re g^H r + g^H G g and the gradient comes from the projections of Y on the delay
+atoms (:func:`_eval_proj`, :func:`_normal_equations_proj`), algebraically equal to the numpy
+code's residual-based formulas. They agree with the numpy functions to rounding (tests:
+1e-10 relative).
 
 ``AVAILABLE`` is False when numba cannot be imported or ``NUMBA_DISABLE_JIT`` is set: the
 callers (:func:`.separable.evaluate`, :func:`.separable.polish`) then run the numpy code (the

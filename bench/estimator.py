@@ -279,9 +279,6 @@ def _lane(seeds: tuple[int, ...] = (1, 2, 3), repeats: int = 3) -> dict[str, Any
     return out
 
 
-SEQUENCE_CASES = scenarios.SEQUENCE_CASES
-
-
 def _reason_kind(reason: str) -> str:
     """A start reason without its numbers (for counting)."""
     return re.sub(r"\s+", " ", re.sub(r"[-+]?[0-9][0-9.e+-]*|\([^)]*\)", "", reason)).strip()
@@ -353,17 +350,17 @@ def _sequences(cfg: SystemConfig, n_positions: int = 120, seed: int = 11) -> dic
     one estimator (a node serving mixed traffic), per segment."""
     truths = {
         case: scenarios.sequence(cfg, case, n_positions, np.random.default_rng([seed, c]))
-        for c, case in enumerate(SEQUENCE_CASES)
+        for c, case in enumerate(scenarios.SEQUENCE_CASES)
     }
     out: dict[str, Any] = {"n_positions": n_positions, "seed": seed, "cases": {}}
-    for c, case in enumerate(SEQUENCE_CASES):
+    for c, case in enumerate(scenarios.SEQUENCE_CASES):
         out["cases"][case] = {
             label: _sequence_run(cfg, truths[case], np.random.default_rng([seed, c, 1]), warm_start=on)["all"]
             for label, on in (("warm", True), ("cold", False))
         }
     chained: list[PathSet] = []
     segments: dict[str, slice] = {}
-    for case in SEQUENCE_CASES:
+    for case in scenarios.SEQUENCE_CASES:
         segments[case] = slice(len(chained), len(chained) + len(truths[case]))
         chained.extend(truths[case])
     out["chained_warm"] = _sequence_run(
@@ -472,7 +469,7 @@ def _ros_latency(n_positions: int = 40, seed: int = 11) -> dict[str, Any]:
     cases: dict[str, list[ChannelObservation]] = {}
     sim = RunSimulator(default_scene(), seed=1)
     cases["lane (ray-traced, in order)"] = [sim.exchange(k).ul for k in range(sim.n_exchanges)]
-    for c, case in enumerate(SEQUENCE_CASES):
+    for c, case in enumerate(scenarios.SEQUENCE_CASES):
         if case == "lane":
             continue
         truths = scenarios.sequence(cfg, case, n_positions, np.random.default_rng([seed, c]))

@@ -367,8 +367,7 @@ class ChannelEstimator:
                 )
             elif theta_w.shape[0]:
                 fit_w, n_w = self._ml(ymat, theta_w, geom, s2, reseed=False)
-                atoms = evaluate(ymat, fit_w.theta, geom, s2)
-                problem = warm_fit_problem(fit_w, theta_w, geom, ymat.size, self.params, atoms.s0, atoms.d0)
+                problem = warm_fit_problem(fit_w, theta_w, geom, ymat.size, self.params)
                 if not problem:
                     return self._result(obs, s2, fit_w, n_w, fit_w.converged, True, "warm fit passed")
                 theta0, n_als, _ = self._start(ymat, obs.data, geom, s2)
@@ -378,8 +377,7 @@ class ChannelEstimator:
                 # (the GLRT threshold) to be kept; otherwise the lower penalised cost wins.
                 margin = 0.0
                 if problem.startswith("degenerate"):
-                    cold_atoms = evaluate(ymat, fit_c.theta, geom, s2)
-                    if not degenerate_pair(fit_c, geom, self.params, cold_atoms.s0, cold_atoms.d0):
+                    if not degenerate_pair(fit_c, geom, self.params):
                         margin = thr
                 pen_w = fit_w.cost + thr * fit_w.theta.shape[0] + margin
                 pen_c = fit_c.cost + thr * fit_c.theta.shape[0]

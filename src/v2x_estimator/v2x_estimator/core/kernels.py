@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["AVAILABLE", "evaluate", "normalise", "polish", "removal_rises", "warm_up"]
+__all__ = ["AVAILABLE", "atoms", "evaluate", "normalise", "polish", "removal_rises", "warm_up"]
 
 _ENV_DISABLED = os.environ.get("NUMBA_DISABLE_JIT", "0").strip() not in ("", "0")
 
@@ -665,6 +665,11 @@ def geometry_arrays(geom: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.n
 def evaluate(ymat: np.ndarray, theta: np.ndarray, geom_arrays: tuple[Any, ...]) -> tuple[Any, ...]:
     """Compiled :func:`.separable.evaluate` core: (gains, residual, ||Y - mu||^2 [W], s0, d0)."""
     return _evaluate(_arg(ymat, np.complex128), _arg(theta, np.float64), *geom_arrays)
+
+
+def atoms(theta: np.ndarray, geom_arrays: tuple[Any, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """Compiled atoms (s0 [P, N_sp], d0 [P, S]) of theta."""
+    return _atoms(_arg(theta, np.float64), *geom_arrays)
 
 
 def normalise(theta: np.ndarray, geo_i: np.ndarray, geo_f: np.ndarray) -> np.ndarray:

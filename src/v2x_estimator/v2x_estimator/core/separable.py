@@ -136,6 +136,15 @@ def _spatial_atoms(theta: FloatArray, geom: Geometry) -> ComplexArray:
     return np.asarray(np.exp(1j * phase), dtype=np.complex128)
 
 
+def atoms(theta: FloatArray, geom: Geometry) -> tuple[ComplexArray, ComplexArray]:
+    """(s [P, N_z N_x], d [P, S]): the spatial and delay atoms of theta (compiled when numba is
+    available, as in :func:`evaluate`)."""
+    if kernels.AVAILABLE:
+        geo = kernel_geometry(geom)
+        return kernels.atoms(theta, geo)
+    return _spatial_atoms(theta, geom), _delay_atoms(theta[:, 0], geom)
+
+
 def spatial_factors(theta: FloatArray, geom: Geometry) -> tuple[ComplexArray, ComplexArray, ComplexArray]:
     """s, ds/du_x, ds/du_z [P, N_z N_x] (paper eq. steering; DL: s = 1, derivatives 0)."""
     s0 = _spatial_atoms(theta, geom)
@@ -595,6 +604,7 @@ __all__ = [
     "Evaluation",
     "Fit",
     "Geometry",
+    "atoms",
     "delay_factors",
     "evaluate",
     "evaluate_numpy",

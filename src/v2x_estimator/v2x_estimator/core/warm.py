@@ -38,7 +38,7 @@ from scipy.stats import chi2
 from v2x_msgs_py.core.model import mirror_alias_threshold
 from v2x_msgs_py.types import Link, PathSet
 
-from .separable import Fit, Geometry
+from .separable import Fit, Geometry, atoms
 
 FloatArray = npt.NDArray[np.float64]
 ComplexArray = npt.NDArray[np.complex128]
@@ -132,7 +132,7 @@ def pair_amplification(gains: ComplexArray, s0: ComplexArray, d0: ComplexArray, 
     return math.inf if joint2 <= 1e-300 * max(total * total, 1e-300) else total / math.sqrt(joint2)
 
 
-def degenerate_pair(fit: Fit, geom: Geometry, params: Any, s0: ComplexArray, d0: ComplexArray) -> str:
+def degenerate_pair(fit: Fit, geom: Geometry, params: Any) -> str:
     """A pair of the fit's paths within one resolution cell (:func:`cell_separation`, cosines
     modulo 2) that is not physical: on both mirror sides of the horizontal endfire edge
     (|u_x| past ``mirror_alias_threshold`` with opposite signs), or whose gains cancel
@@ -140,6 +140,7 @@ def degenerate_pair(fit: Fit, geom: Geometry, params: Any, s0: ComplexArray, d0:
     default lane the true paths stay below 2.5). '' when there is none."""
     p = fit.theta.shape[0]
     thr_x = mirror_alias_threshold(geom.n_x, geom.kd_x) if geom.link is Link.UL else math.inf
+    factors: tuple[ComplexArray, ComplexArray] | None = None  # the atoms, formed when needed
     for i in range(p):
         for j in range(i + 1, p):
             if cell_separation(fit.theta[i], fit.theta[j], geom) >= 1.0:
@@ -148,25 +149,18 @@ def degenerate_pair(fit: Fit, geom: Geometry, params: Any, s0: ComplexArray, d0:
                 ux_i, ux_j = float(fit.theta[i, 1]), float(fit.theta[j, 1])
                 if min(abs(ux_i), abs(ux_j)) > thr_x and ux_i * ux_j < 0:
                     return f"degenerate pair: paths {i} and {j} on both mirror sides (u_x {ux_i:.3f}, {ux_j:.3f})"
-            amp = pair_amplification(fit.gains, s0, d0, i, j)
+            if factors is None:
+                factors = atoms(fit.theta, geom)
+            amp = pair_amplification(fit.gains, factors[0], factors[1], i, j)
             if amp > float(params.warm_cancellation_max):
                 return f"degenerate pair: paths {i} and {j} in one cell cancel (gains x{amp:.1f} their joint amplitude)"
     return ""
 
 
-def warm_fit_problem(
-    fit: Fit,
-    start_theta: FloatArray,
-    geom: Geometry,
-    n_entries: int,
-    params: Any,
-    s0: ComplexArray,
-    d0: ComplexArray,
-) -> str:
+def warm_fit_problem(fit: Fit, start_theta: FloatArray, geom: Geometry, n_entries: int, params: Any) -> str:
     """Why a polished warm fit must be checked against the cold path ('' when it need not).
 
-    ``start_theta``: the warm start it was polished from; ``s0``, ``d0``: the fit's spatial and
-    delay atoms; ``params``: the EstimatorParams (warm_gof_false_alarm,
+    ``start_theta``: the warm start it was polished from; ``params``: the EstimatorParams (warm_gof_false_alarm,
     warm_max_los_jump_cells, warm_cancellation_max). Tests, in order (module doc): goodness
     of fit (:func:`gof_threshold`); the earliest path of the fit against the earliest of the
     start in resolution cells of delay and direction, the cosines NOT taken modulo 2 here (a
@@ -183,7 +177,7 @@ def warm_fit_problem(
         jump = _plain_separation(a, b, geom)
         if jump > float(params.warm_max_los_jump_cells):
             return f"LoS jumped {jump:.2f} resolution cells from the warm start"
-    return degenerate_pair(fit, geom, params, s0, d0)
+    return degenerate_pair(fit, geom, params)
 
 
 # --------------------------------------------------------------------------- the sequence

@@ -181,9 +181,17 @@ def test_player_timer_keeps_the_recorded_timing_scaled(ros_context: Any, bag: An
     got = listener.got[TRUTH_T]
     # start_offset 0.2 s skips exchanges 0 and 1 of the truth (log times T0 + 2 ms, +102 ms).
     assert [b for _, b in got] == [b for _, b in written[TRUTH_T][2:]]
-    gaps = np.diff([t for t, _ in got])
-    # 100 ms of bag time at 4x = 25 ms; the 2 ms tick and a loaded 2-core machine: +-12 ms.
-    np.testing.assert_allclose(gaps, PERIOD_NS / 1e9 / rate, atol=0.012)
+    # Receipt times against recorded times: a straight line of slope 1 / rate (100 ms of bag
+    # time at 4x = 25 ms). Scheduling jitter on a loaded 2-core machine delays single messages
+    # by tens of ms, so the slope is the Theil-Sen estimate (median of the pairwise slopes: one
+    # late message does not move it) and single deviations are only bounded loosely.
+    from scipy.stats import theilslopes
+
+    t_rx = np.array([t for t, _ in got])
+    t_bag = np.arange(t_rx.shape[0]) * PERIOD_NS / 1e9
+    slope, offset, _, _ = theilslopes(t_rx, t_bag)
+    assert abs(slope * rate - 1.0) < 0.15, f"replay ran at {1.0 / slope:.2f}x, asked {rate}x"
+    assert np.max(np.abs(t_rx - (slope * t_bag + offset))) < 0.1
 
 
 def test_player_qos_follows_the_recording() -> None:

@@ -13,7 +13,7 @@ In one run:
    1-3, the study's estimator parameters), each link through
    v2x_estimator.core.warm.SequentialEstimator exactly as estimator_node runs it; UL and DL
    CPU time per call (median, mean, p90, max), model orders and the LoS errors vs the truth.
-4. Input sequences (v2x_estimator.scenarios.sequence, 120 positions each): independent
+4. Input sequences (test/support/scenarios.py.sequence, 120 positions each): independent
    positions (LoS; LoS + a far echo; LoS + ground bounce) and the lane in order, UL through
    SequentialEstimator with the warm start on and off; RMSE/CRB of the LoS delay / azimuth /
    elevation (errors normalised per exchange by the CRB of the true model), how often the warm
@@ -21,7 +21,7 @@ In one run:
 5. UL latency through ROS (estimator_node as its own process, a probe publishing CSI and
    timing the paths): the ray-traced lane in order and the independent sequences.
 
-Inputs are v2x_msgs_py.core.model.mu plus noise at the link budget (v2x_estimator.scenarios);
+Inputs are v2x_msgs_py.core.model.mu plus noise at the link budget (test/support/scenarios.py);
 one BLAS thread. Latency is wall time (perf_counter) and, robust to other jobs on a shared
 machine, the thread's CPU time (thread_time). Writes bench/results/estimator.json and prints
 tables. Takes a few minutes.
@@ -38,6 +38,7 @@ import math
 import os
 import platform
 import re
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -55,7 +56,8 @@ from v2x_estimator.core.warm import extrapolate
 from v2x_msgs_py.core import model
 from v2x_msgs_py.types import ChannelObservation, Link, PathSet, SystemConfig
 
-from v2x_estimator import scenarios
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "test"))  # the synthetic scenes (test fixtures)
+from support import scenarios
 
 RESULTS = Path(__file__).resolve().parent / "results" / "estimator.json"
 DISTANCES_M = (10.0, 30.0, 70.0)

@@ -6,12 +6,11 @@ import math
 
 import numpy as np
 import pytest
+from support import scenarios
 from v2x_estimator.core import separable as sp
 from v2x_estimator.core.estimator import ChannelEstimator, EstimatorParams
 from v2x_estimator.core.glrt import GroundModel, ground_image
 from v2x_msgs_py.types import ChannelObservation, Link, PathSet, SystemConfig
-
-from v2x_estimator import scenarios
 
 CFG = SystemConfig()
 SIGMA2 = CFG.noise_variance_w

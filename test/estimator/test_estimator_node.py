@@ -8,12 +8,12 @@ from typing import Any
 
 import numpy as np
 import pytest
+from support import scenarios
 from v2x_estimator.core.estimator import ChannelEstimator
 from v2x_estimator.errors import EstimatorError
 from v2x_msgs_py.conversions import diagnostics_from_ros, observation_to_ros, paths_from_ros, stamp_from_ros
 from v2x_msgs_py.types import DiagnosticLevel, Link, SystemConfig
 
-from v2x_estimator import scenarios
 from v2x_msgs_py import qos
 
 CFG = SystemConfig()

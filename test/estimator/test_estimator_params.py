@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from support import scenarios
 from v2x_estimator.core.estimator import ChannelEstimator, EstimatorParams
 from v2x_estimator.core.warm import extrapolate
 from v2x_estimator.errors import EstimatorError
 from v2x_msgs_py.types import ChannelObservation, Link, PathSet, SystemConfig
-
-from v2x_estimator import scenarios
 
 CFG = SystemConfig()
 

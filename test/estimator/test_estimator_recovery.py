@@ -6,12 +6,11 @@ import math
 
 import numpy as np
 import pytest
+from support import scenarios
 from v2x_estimator.core import cpd
 from v2x_estimator.core.estimator import ChannelEstimator, EstimatorParams
 from v2x_estimator.errors import EstimatorError
 from v2x_msgs_py.types import Link, PathSet, SystemConfig
-
-from v2x_estimator import scenarios
 
 CFG = SystemConfig()
 REL = 1e-6

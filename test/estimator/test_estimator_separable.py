@@ -6,11 +6,10 @@ import math
 
 import numpy as np
 import pytest
+from support import scenarios
 from v2x_estimator.core import separable as sp
 from v2x_msgs_py.core import model
 from v2x_msgs_py.types import Link, SystemConfig
-
-from v2x_estimator import scenarios
 
 CFG = SystemConfig()
 SIGMA2 = CFG.noise_variance_w
@@ -27,26 +26,21 @@ def _theta(link: Link, tau: np.ndarray, az: np.ndarray, el: np.ndarray) -> np.nd
 
 
 @pytest.mark.parametrize("link", list(Link))
-def test_structured_model_and_jacobian_equal_the_shared_ones(link: Link) -> None:
+def test_structured_model_equals_the_shared_one(link: Link) -> None:
     tau, az, el, g = _paths(link)
     geom = sp.Geometry.from_config(CFG, link)
-    th = _theta(link, tau, az, el)
     ref = model.mu(tau, az, el, g, CFG, link)
     got = sp.synthesize(sp.from_azel(tau, az, el, geom), g, geom).reshape(ref.shape)
     assert np.max(np.abs(got - ref)) <= 1e-12 * np.max(np.abs(ref))
-    j_ref = model.mu_jacobian(tau, az, el, g, CFG, link)
-    j_got = sp.jacobian(th, g, geom)
-    assert j_got.shape == j_ref.shape
-    assert np.max(np.abs(j_got - j_ref)) <= 1e-12 * np.max(np.abs(j_ref))
 
 
 @pytest.mark.parametrize("link", list(Link))
-def test_structured_fisher_information_equals_shared_and_finite_differences(link: Link) -> None:
+def test_shared_fisher_information_equals_finite_differences(link: Link) -> None:
+    """The estimator's bound (bench/estimator.py) is the shared model's Fisher information:
+    checked here against central differences of the shared mu, column by column, on the
+    estimator's three-path scene, relative to sqrt(Xi_ii Xi_jj)."""
     tau, az, el, g = _paths(link)
-    geom = sp.Geometry.from_config(CFG, link)
     fim_ref = model.fisher_information(tau, az, el, g, CFG, link, SIGMA2)
-    fim = sp.fisher_information(_theta(link, tau, az, el), g, geom, SIGMA2)
-    assert np.max(np.abs(fim - fim_ref)) <= 1e-12 * np.max(np.abs(fim_ref))
     # Independent reference: central differences of the shared mu, column by column.
     n = 5 if link is Link.UL else 3
     cols = []
@@ -65,7 +59,7 @@ def test_structured_fisher_information_equals_shared_and_finite_differences(link
     j_fd = np.stack(cols, axis=1)
     fim_fd = (2.0 / SIGMA2) * np.real(j_fd.conj().T @ j_fd)
     scale = np.sqrt(np.outer(np.diag(fim_ref), np.diag(fim_ref)))
-    assert np.max(np.abs(fim_fd - fim_ref) / scale) < 1e-5
+    assert np.max(np.abs(fim_fd - fim_ref) / scale) < 1e-5  # measured 3e-9: step truncation
 
 
 @pytest.mark.parametrize("link", list(Link))

@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 from scipy.stats import chi2
+from support import scenarios
 from v2x_estimator.core import separable as sp
 from v2x_estimator.core.estimator import ChannelEstimator, EstimatorParams
 from v2x_estimator.core.glrt import cell_distance
@@ -20,8 +21,6 @@ from v2x_estimator.core.warm import (
 )
 from v2x_msgs_py.core import model
 from v2x_msgs_py.types import ChannelObservation, Link, PathSet, SystemConfig
-
-from v2x_estimator import scenarios
 
 CFG = SystemConfig()
 GEOM = sp.Geometry.from_config(CFG, Link.UL)

@@ -39,15 +39,6 @@ FRAME_CRU = "cru"
 LINK_FRAMES: dict[Link, str] = {Link.UL: FRAME_RSU_ARRAY, Link.DL: FRAME_CRU_ANTENNA}
 
 
-def link_from_frame(frame_id: str) -> Link:
-    for link, frame in LINK_FRAMES.items():
-        if frame == frame_id:
-            return link
-    raise ValueCheckError(
-        f"header.frame_id={frame_id!r} names no link (expected {FRAME_RSU_ARRAY!r} or {FRAME_CRU_ANTENNA!r})"
-    )
-
-
 def _frozen_array(name: str, value: Any, dtype: Any, shape: tuple[int | None, ...]) -> Any:
     arr = np.array(value, dtype=dtype, copy=True)
     if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape, strict=True)):

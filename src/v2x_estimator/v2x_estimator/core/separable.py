@@ -12,11 +12,11 @@ Azimuth and elevation are mapped in and out at the edges (:func:`from_azel`, :fu
 
 Every Jacobian column is again a single Kronecker product (d/dtau: s kron d', d/du_x:
 s_ux kron d, d/du_z: s_uz kron d), so the Gram matrix J^H J of the whole Jacobian is the
-Hadamard product of
-a small spatial Gram (3P x 3P, vectors of length N_z N_x) and a small delay Gram (2P x 2P,
-vectors of length S), and J^H r is read off the [3P, 2P] matrix conj(S) R conj(D)^T. The
-2304 x 5P Jacobian is never formed inside the estimator (:func:`jacobian` forms it only so that
-the tests can compare it with the shared ``mu_jacobian``).
+Hadamard product of a small spatial Gram (3P x 3P, vectors of length N_z N_x) and a small delay
+Gram (2P x 2P, vectors of length S), and J^H r is read off the [3P, 2P] matrix
+conj(S) R conj(D)^T. The 2304 x 5P Jacobian is never formed. The Fisher information of the same
+model is the shared ``v2x_msgs_py.core.model.fisher_information``; the tests check the reduced
+normal matrix of :func:`normal_equations` against its Schur complement.
 
 Parameters: ``theta`` [P, n] real, n = 3 on the UL (delay [s], u_x [1], u_z [1]) and n = 1 on
 the DL (delay [s]); complex gains [P] in sqrt(W). Observations are handled as the
@@ -326,26 +326,6 @@ def _derivative_factors(
     return sv, dv
 
 
-def _stacked(theta: FloatArray, geom: Geometry) -> tuple[ComplexArray, ComplexArray]:
-    return _derivative_factors(theta, _spatial_atoms(theta, geom), _delay_atoms(theta[:, 0], geom), geom)
-
-
-def _stacked_azel(theta_azel: FloatArray, geom: Geometry) -> tuple[ComplexArray, ComplexArray]:
-    """Like :func:`_stacked` but with d/daz, d/del (chain rule through u_x, u_z) for the
-    (tau, az, el) parameters of the shared model."""
-    if geom.link is Link.DL:
-        return _stacked(theta_azel, geom)
-    az, el = theta_azel[:, 1], theta_azel[:, 2]
-    theta = from_azel(theta_azel[:, 0], az, el, geom)
-    sv, dv = _stacked(theta, geom)
-    p = theta.shape[0]
-    s0, s_ux, s_uz = sv[:p], sv[p : 2 * p], sv[2 * p :]
-    ce, se, ca, sa = np.cos(el), np.sin(el), np.cos(az), np.sin(az)
-    s_az = (ce * ca)[:, None] * s_ux
-    s_el = (-se * sa)[:, None] * s_ux + ce[:, None] * s_uz
-    return np.concatenate([s0, s_az, s_el], axis=0), dv
-
-
 def normal_equations(ev: Evaluation, geom: Geometry) -> tuple[FloatArray, FloatArray]:
     """Reduced normal matrix and gradient of the variable-projection problem.
 
@@ -372,56 +352,6 @@ def normal_equations(ev: Evaluation, geom: Geometry) -> tuple[FloatArray, FloatA
     x = _solve_pd(g_aa, g_at)
     schur = np.real(g_tt - g_ta @ (np.linalg.solve(g_aa, g_at) if x is None else x))
     return 0.5 * (schur + schur.T), grad
-
-
-def jacobian(theta_azel: FloatArray, gains: ComplexArray, geom: Geometry) -> ComplexArray:
-    """Full Jacobian [N_z N_x S, n P] at ``theta_azel`` = (tau, az, el) per path (UL) in the
-    column order of ``v2x_msgs_py.core.model.mu_jacobian`` (per path (tau, az, el, Re rho,
-    Im rho) on the UL, (tau, Re rho, Im rho) on the DL)."""
-    theta = theta_azel
-    p = theta.shape[0]
-    sv, dv = _stacked_azel(theta, geom)
-    path_t, si_t, di_t, _, _ = _column_index(p, geom)
-    n = geom.n_theta
-    cols: list[ComplexArray] = []
-    for i in range(p):
-        for c in range(n):
-            j = i * n + c
-            cols.append(gains[path_t[j]] * np.kron(sv[si_t[j]], dv[di_t[j]]))
-        atom = np.kron(sv[i], dv[i])
-        cols.extend([atom, 1j * atom])
-    if not cols:
-        return np.zeros((geom.n_spatial * geom.n_subcarriers, 0), dtype=np.complex128)
-    return np.stack(cols, axis=1)
-
-
-def fisher_information(
-    theta_azel: FloatArray, gains: ComplexArray, geom: Geometry, noise_variance_w: float
-) -> FloatArray:
-    """Xi = 2 / sigma^2 Re{J^H J} (paper eq. FIM_compute) from the Kronecker Grams, at
-    (tau, az, el) per path, in the parameter order of :func:`jacobian`."""
-    theta = theta_azel
-    p = theta.shape[0]
-    sv, dv = _stacked_azel(theta, geom)
-    gs = sv.conj() @ sv.T
-    gd = dv.conj() @ dv.T
-    path_t, si_t, di_t, _, _ = _column_index(p, geom)
-    n = geom.n_theta
-    # Column list in mu_jacobian order: per path n theta columns then Re, Im of the gain.
-    si = np.empty(p * (n + 2), dtype=np.intp)
-    di = np.empty_like(si)
-    w = np.empty(p * (n + 2), dtype=np.complex128)
-    for i in range(p):
-        base = i * (n + 2)
-        si[base : base + n] = si_t[i * n : (i + 1) * n]
-        di[base : base + n] = di_t[i * n : (i + 1) * n]
-        w[base : base + n] = gains[path_t[i * n : (i + 1) * n]]
-        si[base + n : base + n + 2] = i
-        di[base + n : base + n + 2] = i
-        w[base + n] = 1.0
-        w[base + n + 1] = 1j
-    gram = np.outer(w.conj(), w) * gs[np.ix_(si, si)] * gd[np.ix_(di, di)]
-    return np.asarray((2.0 / noise_variance_w) * np.real(gram), dtype=np.float64)
 
 
 def normalise_theta(theta: FloatArray, geom: Geometry) -> FloatArray:
@@ -608,9 +538,7 @@ __all__ = [
     "delay_factors",
     "evaluate",
     "evaluate_numpy",
-    "fisher_information",
     "from_azel",
-    "jacobian",
     "kernel_geometry",
     "normal_equations",
     "normalise_theta",

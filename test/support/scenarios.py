@@ -1,9 +1,9 @@
-"""Synthetic multipath scenes for tests and benchmarks (no ROS; not used by the estimator).
+"""Synthetic multipath scenes for the estimator tests and bench/estimator.py (a test fixture).
 
-Until the ray tracer of v2x_channel_sim is available, realistic inputs are built here by the
-image method of SPEC section 3 on the default intersection: a CRU antenna at (1.6, y, 1.5) m,
-the RSU reference at (0, 0, 10) m with yaw -90 deg, the ground plane z = 0 and the building
-faces x = +20 m and x = -20 m (treated as infinite mirrors; the wall echoes here are meant as
+Realistic inputs without the ray tracer: the image method (docs/conventions.md, "Propagation
+and signals") on the default intersection: a CRU antenna at (1.6, y, 1.5) m, the RSU
+reference at (0, 0, 10) m with yaw -90 deg, the ground plane z = 0 and the building faces
+x = +20 m and x = -20 m (treated as infinite mirrors; the wall echoes here are meant as
 plausible, resolvable extra paths, not as the ray tracer's visibility). Each path has
 |rho| = sqrt(P_T / S) |Gamma| lambda / (4 pi L), phase -2 pi L / lambda + arg Gamma, delay
 L / c (+ a clock bias), and the arrival angles of the image point seen from the array.

@@ -13,13 +13,15 @@ In one run:
    1-3, the study's estimator parameters), each link through
    v2x_estimator.core.warm.SequentialEstimator exactly as estimator_node runs it; UL and DL
    CPU time per call (median, mean, p90, max), model orders and the LoS errors vs the truth.
-4. Input sequences (v2x_estimator.scenarios.sequence, 120 positions each): independent
+4. Input sequences (test/support/scenarios.py.sequence, 120 positions each): independent
    positions (LoS; LoS + a far echo; LoS + ground bounce) and the lane in order, UL through
    SequentialEstimator with the warm start on and off; RMSE/CRB of the LoS delay / azimuth /
    elevation (errors normalised per exchange by the CRB of the true model), how often the warm
    start was kept and why (start_reason); then all four back to back through one estimator.
+5. UL latency through ROS (estimator_node as its own process, a probe publishing CSI and
+   timing the paths): the ray-traced lane in order and the independent sequences.
 
-Inputs are v2x_msgs_py.core.model.mu plus noise at the link budget (v2x_estimator.scenarios);
+Inputs are v2x_msgs_py.core.model.mu plus noise at the link budget (test/support/scenarios.py);
 one BLAS thread. Latency is wall time (perf_counter) and, robust to other jobs on a shared
 machine, the thread's CPU time (thread_time). Writes bench/results/estimator.json and prints
 tables. Takes a few minutes.
@@ -36,6 +38,7 @@ import math
 import os
 import platform
 import re
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -53,7 +56,8 @@ from v2x_estimator.core.warm import extrapolate
 from v2x_msgs_py.core import model
 from v2x_msgs_py.types import ChannelObservation, Link, PathSet, SystemConfig
 
-from v2x_estimator import scenarios
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "test"))  # the synthetic scenes (test fixtures)
+from support import scenarios
 
 RESULTS = Path(__file__).resolve().parent / "results" / "estimator.json"
 DISTANCES_M = (10.0, 30.0, 70.0)
@@ -277,9 +281,6 @@ def _lane(seeds: tuple[int, ...] = (1, 2, 3), repeats: int = 3) -> dict[str, Any
     return out
 
 
-SEQUENCE_CASES = scenarios.SEQUENCE_CASES
-
-
 def _reason_kind(reason: str) -> str:
     """A start reason without its numbers (for counting)."""
     return re.sub(r"\s+", " ", re.sub(r"[-+]?[0-9][0-9.e+-]*|\([^)]*\)", "", reason)).strip()
@@ -351,17 +352,17 @@ def _sequences(cfg: SystemConfig, n_positions: int = 120, seed: int = 11) -> dic
     one estimator (a node serving mixed traffic), per segment."""
     truths = {
         case: scenarios.sequence(cfg, case, n_positions, np.random.default_rng([seed, c]))
-        for c, case in enumerate(SEQUENCE_CASES)
+        for c, case in enumerate(scenarios.SEQUENCE_CASES)
     }
     out: dict[str, Any] = {"n_positions": n_positions, "seed": seed, "cases": {}}
-    for c, case in enumerate(SEQUENCE_CASES):
+    for c, case in enumerate(scenarios.SEQUENCE_CASES):
         out["cases"][case] = {
             label: _sequence_run(cfg, truths[case], np.random.default_rng([seed, c, 1]), warm_start=on)["all"]
             for label, on in (("warm", True), ("cold", False))
         }
     chained: list[PathSet] = []
     segments: dict[str, slice] = {}
-    for case in SEQUENCE_CASES:
+    for case in scenarios.SEQUENCE_CASES:
         segments[case] = slice(len(chained), len(chained) + len(truths[case]))
         chained.extend(truths[case])
     out["chained_warm"] = _sequence_run(
@@ -381,6 +382,170 @@ def _print_sequences(seq: dict[str, Any]) -> None:
             f"  CPU {r['cpu_ms']['median']:6.2f}/{r['cpu_ms']['mean']:6.2f} ms  {r['start_reasons']}",
             flush=True,
         )
+
+
+def _speed(seeds: tuple[int, ...] = (1, 2), cold_every: int = 4, repeats: int = 3) -> dict[str, Any]:
+    """CPU per exchange on the ray-traced default lane (UL + DL, warm, through
+    SequentialEstimator as the node runs it) and per cold UL call (every ``cold_every``-th
+    exchange, ChannelEstimator.estimate without a warm start), with the reference workload
+    measured before and after. Each pass is repeated ``repeats`` times and the per-call
+    minimum kept (the estimates are deterministic; the machine is shared). Runs against
+    whatever packages are importable, so that an older tree can be timed with the same code
+    (``PYTHONPATH=<tree>/src/... python bench/estimator.py --speed-only``, alternated with
+    the current tree)."""
+    from v2x_bringup.core.study import estimator_params
+    from v2x_channel_sim.core.scene import default_scene
+    from v2x_channel_sim.core.simulate import RunSimulator, trace_trajectory
+    from v2x_estimator.core.warm import SequentialEstimator
+
+    ref0 = reference_ms()
+    sc = default_scene()
+    traced = trace_trajectory(sc)
+    params = estimator_params(sc, {})
+    ChannelEstimator(sc.system, params).estimate(RunSimulator(sc, seed=0, traced=traced).exchange(0).ul)  # warm-up
+    link_ms: dict[str, list[float]] = {"ul": [], "dl": []}
+    cold: list[float] = []
+    for seed in seeds:
+        sim = RunSimulator(sc, seed=seed, traced=traced)
+        exs = [sim.exchange(k) for k in range(sim.n_exchanges)]
+        for link in ("ul", "dl"):
+            best: list[float] = []
+            for _ in range(repeats):
+                seq = SequentialEstimator(ChannelEstimator(sc.system, params))
+                times = []
+                for ex in exs:
+                    c0 = time.thread_time()
+                    seq.process(getattr(ex, link))
+                    times.append(1e3 * (time.thread_time() - c0))
+                best = times if not best else [min(x, y) for x, y in zip(best, times, strict=True)]
+            link_ms[link].extend(best)
+        est = ChannelEstimator(sc.system, params)
+        best = []
+        for _ in range(repeats):
+            times = []
+            for ex in exs[::cold_every]:
+                c0 = time.thread_time()
+                est.estimate(ex.ul)
+                times.append(1e3 * (time.thread_time() - c0))
+            best = times if not best else [min(x, y) for x, y in zip(best, times, strict=True)]
+        cold.extend(best)
+
+    def stats(v: list[float]) -> dict[str, float]:
+        a = np.array(v)
+        return {"median": float(np.median(a)), "mean": float(np.mean(a)), "p90": float(np.percentile(a, 90))}
+
+    per_exchange = [u + d for u, d in zip(link_ms["ul"], link_ms["dl"], strict=True)]
+    return {
+        "seeds": list(seeds),
+        "repeats": repeats,
+        "ul_plus_dl_warm_cpu_ms": stats(per_exchange),
+        "ul_warm_cpu_ms": stats(link_ms["ul"]),
+        "dl_warm_cpu_ms": stats(link_ms["dl"]),
+        "cold_ul_cpu_ms": stats(cold),
+        "reference_workload_ms": {"start": ref0, "end": reference_ms()},
+    }
+
+
+def _ros_latency(n_positions: int = 40, seed: int = 11) -> dict[str, Any]:
+    """Section 5: UL latency through ROS. ``estimator_node`` (UL, default parameters) runs as
+    its own process; a probe in this process publishes each observation on /v2x/rsu/csi and
+    takes the time until the paths with its stamp arrive on /v2x/rsu/paths (the next
+    observation is sent then). Cases: the ray-traced default lane in order (seed 1) and the
+    independent sequences of section 4 (their first ``n_positions``); 10 s of stamp gap
+    between cases (the node starts each case cold). Wall time, median / p90 per case."""
+    import subprocess
+    import sys
+
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import Image, PointCloud2
+    from v2x_channel_sim.core.scene import default_scene
+    from v2x_channel_sim.core.simulate import RunSimulator
+    from v2x_msgs_py.conversions import diagnostics_from_ros, observation_to_ros, stamp_from_ros
+
+    from v2x_msgs_py import qos
+
+    cfg = SystemConfig()
+    cases: dict[str, list[ChannelObservation]] = {}
+    sim = RunSimulator(default_scene(), seed=1)
+    cases["lane (ray-traced, in order)"] = [sim.exchange(k).ul for k in range(sim.n_exchanges)]
+    for c, case in enumerate(scenarios.SEQUENCE_CASES):
+        if case == "lane":
+            continue
+        truths = scenarios.sequence(cfg, case, n_positions, np.random.default_rng([seed, c]))
+        rng = np.random.default_rng([seed, c, 1])
+        cases[case] = [scenarios.observe(cfg, t, rng) for t in truths]
+    exe = Path(sys.executable).with_name("estimator_node")
+    node_proc = subprocess.Popen(
+        [str(exe), "--ros-args", "-r", "csi:=/v2x/rsu/csi", "-r", "paths:=/v2x/rsu/paths", "-p", "link:=ul"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    context = Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("bench_estimator_probe", context=context)
+    got: dict[int, float] = {}
+    inside: dict[int, float] = {}
+
+    def on_paths(msg: Any) -> None:
+        got[stamp_from_ros(msg.header.stamp)] = time.perf_counter()
+
+    def on_diag(msg: Any) -> None:
+        stamp, reports = diagnostics_from_ros(msg)
+        for r in reports:
+            if r.name.startswith("estimator") and r.value("latency_ms"):
+                inside[stamp] = float(r.value("latency_ms") or "nan")
+
+    pub = node.create_publisher(Image, "/v2x/rsu/csi", qos.DATA)
+    node.create_subscription(PointCloud2, "/v2x/rsu/paths", on_paths, qos.DATA)
+    node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, qos.DATA)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    out: dict[str, Any] = {}
+    try:
+        end = time.monotonic() + 60.0
+        while time.monotonic() < end and (
+            pub.get_subscription_count() < 1 or node.count_publishers("/v2x/rsu/paths") < 1
+        ):
+            executor.spin_once(timeout_sec=0.05)
+
+        def send(obs: ChannelObservation, stamp_ns: int) -> float:
+            msg = observation_to_ros(ChannelObservation(obs.link, stamp_ns, obs.data))
+            t0 = time.perf_counter()
+            pub.publish(msg)
+            deadline = time.monotonic() + 30.0
+            while (stamp_ns not in got or stamp_ns not in inside) and time.monotonic() < deadline:
+                executor.spin_once(timeout_sec=0.01)
+            return 1e3 * (got[stamp_ns] - t0) if stamp_ns in got else math.inf
+
+        stamp = 1_000_000_000
+        send(cases["lane (ray-traced, in order)"][0], stamp)  # warm-up: the node loads its compiled kernels
+        for name, observations in cases.items():
+            stamp += 10_000_000_000
+            lat = []
+            node_ms = []
+            for obs in observations:
+                stamp += scenarios.SEQUENCE_STEP_NS
+                lat.append(send(obs, stamp))
+                node_ms.append(inside.get(stamp, math.nan))
+            a = np.array(lat)
+            out[name] = {
+                "exchanges": len(lat),
+                "median_ms": float(np.median(a)),
+                "p90_ms": float(np.percentile(a, 90)),
+                "lost": int(np.sum(~np.isfinite(a))),
+                # the node's own latency_ms diagnostic: its callback, conversion to publish
+                "node_callback_median_ms": float(np.nanmedian(node_ms)),
+            }
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+        node_proc.terminate()
+        node_proc.wait(timeout=20)
+    return out
 
 
 def _print_latency(drive: dict[str, Any], lane: dict[str, Any]) -> None:
@@ -406,34 +571,47 @@ def _print_latency(drive: dict[str, Any], lane: dict[str, Any]) -> None:
     )
 
 
+def _update_results(sections: dict[str, Any], name: str, ref_start: float) -> None:
+    """Replace ``sections`` in the existing results file, with the reference workload of this
+    run under ``<name>_reference_workload_ms``."""
+    previous = json.loads(RESULTS.read_text())
+    previous.update(sections)
+    previous[f"{name}_reference_workload_ms"] = {"start": ref_start, "end": reference_ms()}
+    RESULTS.write_text(json.dumps(previous, indent=1))
+    print(f"updated {RESULTS}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--draws", type=int, default=200)
     parser.add_argument("--modes", default=",".join(MODES))
     parser.add_argument("--latency-only", action="store_true", help="rerun the drive and lane sections only")
     parser.add_argument("--sequences-only", action="store_true", help="rerun the input-sequence section only")
+    parser.add_argument("--speed-only", action="store_true", help="print the lane / cold-call CPU times as JSON")
+    parser.add_argument("--ros-only", action="store_true", help="rerun the UL latency through ROS (section 5)")
     args = parser.parse_args()
     cfg = SystemConfig()
     t_start = time.perf_counter()
     ref_start = reference_ms()
+    if args.ros_only:
+        ros = _ros_latency()
+        print(json.dumps(ros, indent=1))
+        _update_results({"ros_latency": ros}, "ros_latency", ref_start)
+        return
+    if args.speed_only:
+        print(json.dumps(_speed()))
+        return
     if args.sequences_only:
-        previous = json.loads(RESULTS.read_text())
         seq = _sequences(cfg)
         _print_sequences(seq)
-        previous["sequences"] = seq
-        previous["sequences_reference_workload_ms"] = {"start": ref_start, "end": reference_ms()}
-        RESULTS.write_text(json.dumps(previous, indent=1))
-        print(f"updated {RESULTS}")
+        _update_results({"sequences": seq}, "sequences", ref_start)
         return
     if args.latency_only:
-        previous = json.loads(RESULTS.read_text())
         drive, lane = _drive(cfg), _lane()
         _print_latency(drive, lane)
-        previous["drive"], previous["lane"] = drive, lane
-        previous["latency_wall_time_s"] = time.perf_counter() - t_start
-        previous["latency_reference_workload_ms"] = {"start": ref_start, "end": reference_ms()}
-        RESULTS.write_text(json.dumps(previous, indent=1))
-        print(f"updated {RESULTS}")
+        _update_results(
+            {"drive": drive, "lane": lane, "latency_wall_time_s": time.perf_counter() - t_start}, "latency", ref_start
+        )
         return
     records = []
     for mode in args.modes.split(","):

@@ -33,15 +33,14 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from v2x_channel_sim.core.antenna import gain_lin
 from v2x_channel_sim.core.raytrace import RayPath, scene_faces, trace
 from v2x_channel_sim.core.scene import Scene
-from v2x_channel_sim.core.simulate import RunSimulator
+from v2x_channel_sim.core.simulate import RunSimulator, path_sets
 from v2x_estimator.core.estimator import ChannelEstimator, EstimatorParams
 from v2x_estimator.core.warm import SequentialEstimator
 from v2x_msgs_py.core import schema
 from v2x_msgs_py.core.constants import SPEED_OF_LIGHT_MPS
-from v2x_msgs_py.core.geometry import azel_from_local, rotation_matrix, rtt_range_m
+from v2x_msgs_py.core.geometry import rotation_matrix, rtt_range_m
 from v2x_msgs_py.types import Link, PathSet, SystemConfig
 from v2x_tracker.core import pcrb as bounds
 from v2x_tracker.core.tracker import Tracker, TrackerParams
@@ -115,14 +114,8 @@ def bound_paths(scene: Scene, ray_paths: list[RayPath], *, cru_heading_rad: floa
     geometry = tuple(bounds.PathGeometry.from_reflections(faces.normal[list(p.faces[::-1])],
                                                            faces.offset[list(p.faces[::-1])])
                      if p.faces else bounds.PathGeometry.los() for p in ray_paths)
-    dep = np.array([p.departure_dir for p in ray_paths])
-    arr = np.array([p.arrival_dir for p in ray_paths])
-    az, el = azel_from_local(dep @ scene.rotation)
-    az_c, el_c = azel_from_local(arr @ rotation_matrix(0.0, 0.0, cru_heading_rad - math.pi / 2))
-    g = np.array([p.gain for p in ray_paths], dtype=np.complex128)
-    rho = math.sqrt(scene.system.tx_power_per_subcarrier_w) * g * np.sqrt(
-        gain_lin(scene.rsu_pattern, az, el) * gain_lin(scene.cru_pattern, az_c, el_c))
-    return geometry, rho
+    _, ul = path_sets(scene, ray_paths, 0, cru_rotation=rotation_matrix(0.0, 0.0, cru_heading_rad - math.pi / 2))
+    return geometry, np.asarray(ul.gain, dtype=np.complex128)
 
 
 def position_bound_information(scene: Scene, position_m: npt.ArrayLike, *, variant: str = "scene",

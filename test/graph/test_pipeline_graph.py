@@ -62,7 +62,7 @@ def test_sigint_leaves_a_readable_bag(tmp_path: Path) -> None:
         "--bag",
         "cut",
         "--rate-factor",
-        "1.0",
+        "0.5",  # 20 s for the pass: the SIGINT after 3 s lands mid-run however loaded the machine
         "--no-score",
     ]
     proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
@@ -70,7 +70,7 @@ def test_sigint_leaves_a_readable_bag(tmp_path: Path) -> None:
     t_end = time.monotonic() + 60
     while time.monotonic() < t_end and not list(bag.glob("*.mcap")):
         time.sleep(0.2)
-    time.sleep(3.0)  # about 20 exchanges in real time
+    time.sleep(3.0)  # about 15 exchanges at half real time
     proc.send_signal(signal.SIGINT)
     out, _ = proc.communicate(timeout=60)
     assert proc.returncode == 0, out.decode()[-2000:]

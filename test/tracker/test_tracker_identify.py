@@ -38,13 +38,14 @@ def test_spurious_path_10_m_earlier_earliest_takes_it_gated_does_not(y_m: float)
     # LoS/bounce pairs (the bounce is 0.5 m longer at 60 m); the rule is nearest range.
     m = np.array([pos[0] + 0.1, pos[1] + 0.1, 0.0, 14.0])
     p = np.diag([1.0, 1.0, 1.0, 1.0])
-    gated = identify_los(dl, ul, method="gated", prediction=(m, p), cfg=CFG)
-    assert (gated.dl_index, gated.ul_index) == (0, 0)
-    assert gated.in_gate and gated.gate_d2 <= chi2.ppf(0.99, 3)
-    # LoS-LoS, LoS-bounce, bounce-LoS and bounce-bounce pairs are all near the prediction;
-    # every pair with the spurious path is 5-10 m off in range and out of the gate.
-    assert gated.n_candidates == 4
-    assert "nearest predicted range" in gated.reason
+    for selection, reason in (("nearest-range", "nearest predicted range"), ("earliest", "earliest")):
+        gated = identify_los(dl, ul, method="gated", prediction=(m, p), cfg=CFG, selection=selection)  # type: ignore[arg-type]
+        assert (gated.dl_index, gated.ul_index) == (0, 0)
+        assert gated.in_gate and gated.gate_d2 <= chi2.ppf(0.99, 3)
+        # LoS-LoS, LoS-bounce, bounce-LoS and bounce-bounce pairs are all near the prediction;
+        # every pair with the spurious path is 5-10 m off in range and out of the gate.
+        assert gated.n_candidates == 4
+        assert reason in gated.reason
     # earliest with a prediction reports (but does not act on) the gate: the spurious pair is out.
     earliest_p = identify_los(dl, ul, method="earliest", prediction=(m, p), cfg=CFG)
     assert (earliest_p.dl_index, earliest_p.ul_index) == (2, 2) and not earliest_p.in_gate
@@ -103,3 +104,28 @@ def test_edge_cases() -> None:
         identify_los(dl, ul, method="nearest", prediction=None, cfg=CFG)  # type: ignore[arg-type]
     with pytest.raises(TrackerError, match="gate_probability="):
         identify_los(dl, ul, method="gated", prediction=None, cfg=CFG, gate_probability=1.0)
+
+
+def test_los_first_takes_the_los_pair_where_nearest_range_takes_a_mixed_one() -> None:
+    """The study's lock loss (mechanism A): the prediction 2.7 m short of the truth at the lane
+    start, a DL wall echo 5 m longer than the LoS. Both the LoS pair (range 2.7 m beyond the
+    prediction) and the mixed pair DL echo / UL LoS (5 m longer still, but in range space the
+    prediction's spread and the floor let it in) are in the gate; the paper's nearest-range rule
+    takes whichever range is nearer the prediction, the LoS-first rule the shorter one."""
+    pos = np.array([1.6, -70.0, 1.5])
+    echo = syn.ExtraPath((40.0, -70.0, 1.5), 0.6, extra_length_m=0.0)
+    dl, ul = syn.path_sets(pos, CFG, clock_bias_s=2e-7, extra=[echo])
+    ul = ul.subset([0])  # the UL resolves the echo in angle; keep its LoS only
+    r_los = float(np.linalg.norm(pos - CFG.rsu_position))
+    r_echo = geometry.rtt_range_m(float(dl.delay_s[1]), float(ul.delay_s[0]))
+    # a prediction nearer the mixed pair's range than the LoS's, both in the gate
+    d_pred = 0.55 * (r_echo - r_los)
+    m = np.array([pos[0], pos[1] - d_pred, 0.0, 14.0])
+    p = np.diag([9.0, 9.0, 1.0, 1.0])
+    near = identify_los(dl, ul, method="gated", prediction=(m, p), cfg=CFG, selection="nearest-range")
+    first = identify_los(dl, ul, method="gated", prediction=(m, p), cfg=CFG, selection="earliest")
+    assert near.n_candidates == first.n_candidates == 2
+    assert (near.dl_index, near.ul_index) == (1, 0)
+    assert (first.dl_index, first.ul_index) == (0, 0)
+    with pytest.raises(TrackerError, match="selection"):
+        identify_los(dl, ul, method="gated", prediction=(m, p), cfg=CFG, selection="closest")  # type: ignore[arg-type]

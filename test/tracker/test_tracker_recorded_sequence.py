@@ -57,8 +57,9 @@ def test_same_quantities_as_recorded(replayed: tuple[Any, Any, Any], case: str) 
     assert rec.report({case: now[case]}, {case: ref[case]}, {case: tol[case]}, lines.append), lines[0]
 
 
-def test_trusted_results_equal_validated_ones() -> None:
-    """The hot path builds PositionFix / TrackEstimate without re-validating (core._trusted):
+def test_unchecked_results_equal_validated_ones() -> None:
+    """The hot path builds PositionFix / TrackEstimate without re-validating (their
+    ``unchecked`` constructors):
     they must equal (bit-exact ==) the validating constructors' results and be read-only."""
     from v2x_msgs_py.types import PositionFix, TrackEstimate
     from v2x_tracker.core.tracker import Tracker

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, fields
 from enum import IntEnum, StrEnum
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -20,6 +20,7 @@ from .errors import ValueCheckError
 
 FloatArray = npt.NDArray[np.float64]
 ComplexArray = npt.NDArray[np.complex128]
+_T = TypeVar("_T")
 
 
 class Link(StrEnum):
@@ -64,6 +65,15 @@ def _check_finite(name: str, arr: Any) -> None:
 def _check_stamp(stamp_ns: int) -> None:
     if not isinstance(stamp_ns, (int, np.integer)) or isinstance(stamp_ns, bool) or stamp_ns < 0:
         raise ValueCheckError(f"stamp_ns={stamp_ns!r} must be a non-negative int of nanoseconds")
+
+
+def _unchecked(cls: type[_T], values: dict[str, Any]) -> _T:
+    """An instance of the frozen dataclass ``cls`` with ``values`` as its fields, without
+    ``__post_init__``: for the ``unchecked`` constructors of trusted callers."""
+    obj = object.__new__(cls)
+    for name, value in values.items():
+        object.__setattr__(obj, name, value)
+    return obj
 
 
 class _ArrayEq:
@@ -288,6 +298,15 @@ class PositionFix(_ArrayEq):
         object.__setattr__(self, "position_m", pos)
         object.__setattr__(self, "covariance_m2", cov)
 
+    @classmethod
+    def unchecked(cls, stamp_ns: int, position_m: FloatArray, covariance_m2: FloatArray, dl_index: int = -1,
+                  ul_index: int = -1, covariance_mode: str = "") -> PositionFix:
+        """The fix without validation, for a trusted caller that guarantees what the constructor
+        checks: an int stamp >= 0, read-only float64 arrays [3] and [2, 2], finite, the covariance
+        exactly symmetric (the tracker's hot path; the validation costs tens of microseconds)."""
+        return _unchecked(cls, {"stamp_ns": stamp_ns, "position_m": position_m, "covariance_m2": covariance_m2,
+                                "dl_index": dl_index, "ul_index": ul_index, "covariance_mode": covariance_mode})
+
 
 @dataclass(frozen=True, eq=False)
 class TrackEstimate(_ArrayEq):
@@ -315,6 +334,15 @@ class TrackEstimate(_ArrayEq):
         object.__setattr__(self, "state", st)
         object.__setattr__(self, "covariance", cov)
         object.__setattr__(self, "height_m", float(self.height_m))
+
+    @classmethod
+    def unchecked(cls, stamp_ns: int, state: FloatArray, covariance: FloatArray, height_m: float = 0.0,
+                  updated: bool = True) -> TrackEstimate:
+        """The estimate without validation, for a trusted caller that guarantees what the
+        constructor checks: an int stamp >= 0, read-only float64 arrays [4] and [4, 4], finite,
+        the covariance symmetric, a float height."""
+        return _unchecked(cls, {"stamp_ns": stamp_ns, "state": state, "covariance": covariance,
+                                "height_m": height_m, "updated": updated})
 
 
 @dataclass(frozen=True, eq=False)

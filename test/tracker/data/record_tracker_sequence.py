@@ -82,7 +82,10 @@ TOL_FLOOR = 1e-10
 #: [1/m^2] information below this is "unobserved" (the tracker's variance cap, 1 km^2).
 INFORMATION_FLOOR_M2INV = 1.0 / SINGULAR_COVARIANCE_M2
 
-#: (name, covariance_mode, identification, prior) of the replayed configurations.
+#: (name, covariance_mode, identification, prior) of the replayed configurations: the study's
+#: paper methods (gated with the paper's nearest-range rule), a first-fix start, the NaN-path
+#: drop, and the shipped default composition ("default": EECLB-NLOS with the joint UL/DL cell,
+#: LoS-first gate).
 CASES: tuple[tuple[str, str, str, str], ...] = (
     ("eeclb-los/earliest", "eeclb-los", "earliest", "parameters"),
     ("eeclb-los/gated", "eeclb-los", "gated", "parameters"),
@@ -94,6 +97,7 @@ CASES: tuple[tuple[str, str, str, str], ...] = (
     ("per-exchange/gated", "per-exchange", "gated", "parameters"),
     ("eeclb-los/gated/first-fix", "eeclb-los", "gated", "first-fix"),
     ("eeclb-nlos/gated/nan-paths", "eeclb-nlos", "gated", "parameters"),
+    ("default", "eeclb-joint", "gated", "parameters"),
 )
 
 #: (name, size, metric) of every compared quantity; metric "mean:<cov>" compares a mean by its
@@ -291,7 +295,8 @@ def _with_nan_paths(paths: PathSet, k: int) -> PathSet:
 def case_params(seq: dict[str, Any], mode: str, identification: str, prior: str) -> TrackerParams:
     n = len(seq["stamps_ns"])
     kw: dict[str, Any] = {"identification": identification, "covariance_mode": mode,
-                          "antenna_height_m": seq["antenna_height_m"], "prior": prior}
+                          "antenna_height_m": seq["antenna_height_m"], "prior": prior,
+                          "gate_selection": "earliest" if mode == "eeclb-joint" else "nearest-range"}
     if prior == "parameters":
         kw.update(prior_mean=seq["prior_mean"], prior_covariance=seq["prior_covariance"])
     if mode == "fixed":

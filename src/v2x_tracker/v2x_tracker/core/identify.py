@@ -8,8 +8,18 @@ known antenna height) the predicted q = geometry.range_azel(...). The gate (pape
 
     H_k = { q : (q - q_pred)^T U_k^-1 (q - q_pred) <= beta },   beta = chi2.ppf(p_G, 3),
 
-and among the pairs inside it the one whose r is closest to the predicted range is taken
-(the paper: the closest ToA). No pair inside: no LoS, the update is skipped.
+and among the pairs inside it one is taken by the selection rule (``selection``):
+
+- ``earliest`` (LoS first, the default): the pair with the shortest RTT range inside the gate.
+  The LoS is the shortest path on both links, so whenever the LoS pair is in the gate it is
+  chosen, whatever the prediction's error. Measured on the study's paths: with a prior 2.6-2.8 m
+  short, "nearest predicted range" took a DL wall echo with the UL LoS (range 5 m long) over the
+  LoS pair 0.02-0.4 m farther from the prediction, and the track followed that mixed pair for
+  20 exchanges (2 of 100 runs lost lock that way; docs/tracker.md, "Lock");
+- ``nearest-range`` (the paper): the pair whose r is closest to the predicted range (the
+  closest ToA).
+
+No pair inside: no LoS, the update is skipped.
 
 U_k conditioning (a choice, the paper is silent). With the height known, the position
 covariance is P_pos = [[P_xy, 0], [0, 0]] (3 x 3), so M P_pos M^T (M =
@@ -43,11 +53,12 @@ from v2x_msgs_py.core.constants import SPEED_OF_LIGHT_MPS
 from v2x_msgs_py.types import PathSet, SystemConfig
 
 from ..errors import TrackerError
-from ._trusted import trusted
 from .fix import rsu_rotation
 
 FloatArray = npt.NDArray[np.float64]
 Method = Literal["earliest", "gated"]
+Selection = Literal["earliest", "nearest-range"]
+SELECTIONS: tuple[str, ...] = ("earliest", "nearest-range")
 
 #: Default floor of the gate covariance, std of [range m, azimuth rad, elevation rad].
 DEFAULT_GATE_FLOOR_STD: tuple[float, float, float] = (0.5, math.radians(2.0), math.radians(5.0))
@@ -146,8 +157,10 @@ def identify_los(
     gate_probability: float = 0.99,
     antenna_height_m: float = 1.5,
     gate_floor_std: tuple[float, float, float] = DEFAULT_GATE_FLOOR_STD,
+    selection: Selection = "earliest",
 ) -> Identification:
-    """Choose the LoS (DL, UL) pair (module docstring).
+    """Choose the LoS (DL, UL) pair (module docstring); ``selection`` is the rule among the
+    pairs in the gate (``earliest`` | ``nearest-range``).
 
     prediction: (m_{k|k-1} [4], P_{k|k-1} [4, 4]) or None. ``gated`` without a prediction
     (a first-fix prior before the first fix) falls back to ``earliest`` and says so.
@@ -156,6 +169,8 @@ def identify_los(
     """
     if method not in ("earliest", "gated"):
         raise TrackerError(f"method={method!r} must be 'earliest' or 'gated'")
+    if selection not in SELECTIONS:
+        raise TrackerError(f"selection={selection!r} must be one of {list(SELECTIONS)}")
     if not 0.0 < gate_probability < 1.0:
         raise TrackerError(f"gate_probability={gate_probability!r} must be in (0, 1)")
     beta = gate_threshold(gate_probability)
@@ -181,11 +196,13 @@ def identify_los(
             return Identification(None, None, 0, d2_min, False,
                                   f"no pair in gate (smallest d2 = {d2_min:.3g} > beta = {beta:.3g})",
                                   method, q_pred, beta)
-        cost = np.where(inside, np.abs(rng - q_pred[0]), np.inf)
+        if selection == "earliest":
+            cost, rule = np.where(inside, rng, np.inf), "earliest"
+        else:
+            cost, rule = np.where(inside, np.abs(rng - q_pred[0]), np.inf), "nearest predicted range"
         i_c, j_c = divmod(int(np.argmin(cost)), n_ul)
-        return trusted(Identification, dl_index=i_c, ul_index=j_c, n_candidates=n_cand, gate_d2=float(d2[i_c, j_c]),
-                       in_gate=True, reason=f"gated: nearest predicted range among {n_cand} in gate", method=method,
-                       predicted_q=q_pred, threshold=beta)
+        return Identification(i_c, j_c, n_cand, float(d2[i_c, j_c]), True, f"gated: {rule} among {n_cand} in gate",
+                              method, q_pred, beta)
 
     i = int(np.argmin(dl.delay_s))
     j = int(np.argmin(ul.delay_s))
@@ -193,5 +210,4 @@ def identify_los(
         reason = "earliest" if method == "earliest" else "earliest (gated without a prediction)"
         return Identification(i, j, 0, math.nan, False, reason, method, None, beta)
     d2_ij = float(d2[i, j])
-    return trusted(Identification, dl_index=i, ul_index=j, n_candidates=n_cand, gate_d2=d2_ij, in_gate=d2_ij <= beta,
-                   reason="earliest", method=method, predicted_q=q_pred, threshold=beta)
+    return Identification(i, j, n_cand, d2_ij, d2_ij <= beta, "earliest", method, q_pred, beta)

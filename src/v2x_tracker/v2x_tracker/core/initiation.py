@@ -40,6 +40,8 @@ from scipy.stats import chi2
 
 from . import kalman
 from .eeclb import SINGULAR_COVARIANCE_M2, EeclbResult
+from .filters import Posterior, state_from_fix
+from .measurement import Measurement
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -97,14 +99,6 @@ class ConfirmResult:
     form: str
 
 
-def seed_state(z_m: FloatArray, r_m2: FloatArray, velocity_cov_m2ps2: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """[z, 0, 0] with diag(R, V): the start from one fix (the tracker's first-fix state)."""
-    m = np.zeros(4)
-    m[:2] = z_m
-    p = np.zeros((4, 4))
-    p[:2, :2] = r_m2
-    p[2:, 2:] = velocity_cov_m2ps2
-    return m, 0.5 * (p + p.T)
 
 
 def confirm(
@@ -127,7 +121,7 @@ def confirm(
     """
     z = np.asarray(z_m, dtype=np.float64)
     if tentative is None:
-        m, p = seed_state(z, r_m2, velocity_cov_m2ps2)
+        m, p = state_from_fix(z, r_m2, velocity_cov_m2ps2)
         return ConfirmResult(Tentative(int(stamp_ns), m, p, 1), False, None, None, math.nan, "")
     dt_s = (int(stamp_ns) - tentative.stamp_ns) / 1e9
     m_pred, p_pred = kalman.predict(tentative.mean, tentative.covariance, dt_s, sigma_a_mps2, predict_step_s)
@@ -143,7 +137,66 @@ def confirm(
         return ConfirmResult(tentative, False, None, None, math.nan, form)
     beta = consistency_threshold(float(gate_probability), int(dof))
     if not nis <= beta:
-        m, p = seed_state(z, r_m2, velocity_cov_m2ps2)
+        m, p = state_from_fix(z, r_m2, velocity_cov_m2ps2)
         return ConfirmResult(Tentative(int(stamp_ns), m, p, 1), True, float(nis), int(dof), beta, form)
     return ConfirmResult(Tentative(int(stamp_ns), m_post, p_post, tentative.n_fixes + 1), False, float(nis), int(dof),
                          beta, form)
+
+
+@dataclass(frozen=True, eq=False)
+class Start:
+    """One initiation step: ``posterior`` when the track starts (form ``first-fix``; NIS of the
+    last fix against the tentative track after a confirmation), the tentative track carried to
+    the next exchange, and why the track did not start ("" when it did)."""
+
+    posterior: Posterior | None
+    tentative: Tentative | None
+    reason: str
+
+
+@dataclass(frozen=True, eq=False)
+class FixInitiator:
+    """Starts a track from fixes (module docstring): the observability test when ``max_std_m``
+    is set, the constant-velocity confirmation when ``n_fixes`` > 1; with neither, the plain
+    first-fix start [z, 0, 0], diag(R_k, V)."""
+
+    velocity_cov_m2ps2: FloatArray
+    max_std_m: float | None = None
+    n_fixes: int = 1
+    sigma_a_mps2: float = 0.1
+    predict_step_s: float = kalman.DEFAULT_STEP_S
+    gate_probability: float = 0.99
+
+    @property
+    def tests(self) -> bool:
+        return self.max_std_m is not None or self.n_fixes > 1
+
+    def start(self, tentative: Tentative | None, stamp_ns: int, z_m: FloatArray, measurement: Measurement) -> Start:
+        r_k = np.array(measurement.covariance_m2)
+        plain = Posterior(*state_from_fix(z_m, r_k, self.velocity_cov_m2ps2), form="first-fix")
+        if not self.tests:
+            return Start(plain, None, "")
+        ok, why = observable(r_k, measurement.eeclb, self.max_std_m)
+        if not ok:
+            return Start(None, tentative, f"initialising: {why}")
+        if self.n_fixes == 1:
+            return Start(plain, None, "")
+        y_inf = np.array(measurement.information_m2inv) if measurement.information_form else None
+        try:
+            res = confirm(tentative, stamp_ns, z_m, r_k, y_inf, self.velocity_cov_m2ps2, sigma_a_mps2=self.sigma_a_mps2,
+                          predict_step_s=self.predict_step_s, gate_probability=self.gate_probability)
+        except np.linalg.LinAlgError as exc:
+            return Start(None, None, f"initialising: tentative update failed ({exc}); tentative track dropped")
+        n_ok, need = res.tentative.n_fixes, self.n_fixes
+        if res.restarted:
+            return Start(None, res.tentative, (
+                f"initialising: fix inconsistent with the tentative track (NIS {res.nis:.3g} > {res.threshold:.3g}, "
+                f"{res.nis_dof} dof); restarted from this fix, 1 of {need}"))
+        if n_ok >= need:
+            t = res.tentative
+            return Start(Posterior(t.mean, t.covariance, "first-fix", nis=res.nis, nis_dof=res.nis_dof), None, "")
+        if res.form and res.nis is None:  # Y observes no direction: not counted
+            return Start(None, res.tentative,
+                         f"initialising: fix observes no direction, {n_ok} of {need} consistent fixes")
+        return Start(None, res.tentative, f"initialising: {n_ok} of {need} consistent fixes" + (
+            f" (NIS {res.nis:.3g} <= {res.threshold:.3g})" if res.nis is not None else ""))

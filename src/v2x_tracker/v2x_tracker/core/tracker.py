@@ -46,6 +46,7 @@ counted. The same inputs give bit-identical outputs (no randomness, no clock).
 
 from __future__ import annotations
 
+import cmath
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -56,16 +57,18 @@ from v2x_msgs_py.types import Link, PathSet, PositionFix, SystemConfig, TrackEst
 
 from ..errors import StampError, TrackerError
 from . import kalman
-from ._trusted import all_finite, frozen, trusted
-from .eeclb import SINGULAR_COVARIANCE_M2, EeclbMode, EeclbResult, eeclb_detail
+from .deletion import MissCounter
+from .eeclb import EeclbMode, EeclbResult
+from .filters import DeadReckoning, KalmanFilter, Posterior, PreviousFix, SnapshotFilter, StateUpdater
 from .fix import position_fix
-from .identify import DEFAULT_GATE_FLOOR_STD, Identification, identify_los
-from .initiation import Tentative, confirm, observable
+from .identify import DEFAULT_GATE_FLOOR_STD, SELECTIONS, Identification, identify_los
+from .initiation import FixInitiator, Tentative
+from .measurement import CovarianceSource, EeclbCovariance, FixedCovariance, Measurement, PerExchangeCovariance
 
 FloatArray = npt.NDArray[np.float64]
 
 IDENTIFICATIONS = ("earliest", "gated")
-COVARIANCE_MODES = ("eeclb-los", "eeclb-nlos", "fixed", "per-exchange", "snapshot", "dead-reckoning")
+COVARIANCE_MODES = ("eeclb-los", "eeclb-nlos", "eeclb-joint", "fixed", "per-exchange", "snapshot", "dead-reckoning")
 PRIORS = ("parameters", "first-fix")
 NS_PER_S = 1_000_000_000
 
@@ -98,7 +101,9 @@ class TrackerParams:
     identification: ``earliest`` | ``gated``; covariance_mode: see module docstring;
     sigma_a_mps2 [m/s^2]: acceleration noise std; predict_step_s [s]: the maximum prediction
     step T; gate_probability: p_G of beta = chi2.ppf(p_G, 3); gate_floor_std: (range m, az rad,
-    el rad) floor of the gate covariance (identify module); fixed_covariance_m2 [2, 2] [m^2];
+    el rad) floor of the gate covariance (identify module); gate_selection: the rule among the
+    pairs in the gate, ``earliest`` (LoS first, the default) | ``nearest-range`` (the paper);
+    fixed_covariance_m2 [2, 2] [m^2];
     per_exchange_covariance_m2 [K, 2, 2] [m^2]; antenna_height_m [m]: the known height;
     prior: ``parameters`` | ``first-fix``; prior_mean [4] [m, m, m/s, m/s]; prior_covariance
     [4, 4]; prior_stamp_ns: stamp of the prior (None = the first step's stamp);
@@ -121,6 +126,7 @@ class TrackerParams:
     predict_step_s: float = 0.01
     gate_probability: float = 0.99
     gate_floor_std: tuple[float, float, float] = DEFAULT_GATE_FLOOR_STD
+    gate_selection: str = "earliest"
     fixed_covariance_m2: Any = None
     per_exchange_covariance_m2: Any = None
     antenna_height_m: float = 1.5
@@ -146,6 +152,7 @@ class TrackerParams:
             object.__setattr__(self, name, float(v))
 
         choice("identification", IDENTIFICATIONS)
+        choice("gate_selection", SELECTIONS)
         choice("covariance_mode", COVARIANCE_MODES)
         choice("prior", PRIORS)
         positive("sigma_a_mps2")
@@ -284,13 +291,26 @@ class TrackStep:
         return self.skipped_reason == ""
 
 
+def _frozen(arr: npt.ArrayLike) -> FloatArray:
+    """A read-only float64 copy (what the shared types store)."""
+    out = np.array(arr, dtype=np.float64)
+    out.setflags(write=False)
+    return out
+
+
+def _all_finite(*arrays: npt.NDArray[Any]) -> bool:
+    """Every entry of every array finite: a finite sum implies finite entries (a non-finite or
+    overflowing sum returns False and sends the caller to the validating path, which decides).
+    For small arrays the Python sum of the entries is cheaper than any numpy reduction."""
+    return all(cmath.isfinite(sum(a.ravel().tolist())) for a in arrays)
+
+
 def _track_estimate(stamp_ns: int, m: FloatArray, p: FloatArray, height_m: float, updated: bool) -> TrackEstimate:
     """TrackEstimate of the tracker's own (m, P): P is exactly symmetric by construction
     (every producer symmetrises it, 0.5 (P + P^T)); finiteness is checked, and anything
     unusual goes through the validating constructor (which raises as before)."""
-    if m.shape == (4,) and p.shape == (4, 4) and all_finite(m, p):
-        return trusted(TrackEstimate, stamp_ns=stamp_ns, state=frozen(m), covariance=frozen(p),
-                        height_m=float(height_m), updated=updated)
+    if m.shape == (4,) and p.shape == (4, 4) and _all_finite(m, p):
+        return TrackEstimate.unchecked(stamp_ns, _frozen(m), _frozen(p), float(height_m), updated)
     return TrackEstimate(stamp_ns, m, p, height_m, updated)
 
 
@@ -299,9 +319,8 @@ def _position_fix(stamp_ns: int, position_m: FloatArray, cov_m2: FloatArray, dl_
     """PositionFix of the tracker's own fix and R_k (R_k symmetric by construction: the EECLB
     builds it from one off-diagonal value, the fixed / per-exchange R were symmetrised by
     TrackerParams); non-finite values go through the validating constructor."""
-    if cov_m2.shape == (2, 2) and all_finite(position_m, cov_m2) and cov_m2[0, 1] == cov_m2[1, 0]:
-        return trusted(PositionFix, stamp_ns=stamp_ns, position_m=frozen(position_m), covariance_m2=frozen(cov_m2),
-                        dl_index=dl_index, ul_index=ul_index, covariance_mode=label)
+    if cov_m2.shape == (2, 2) and _all_finite(position_m, cov_m2) and cov_m2[0, 1] == cov_m2[1, 0]:
+        return PositionFix.unchecked(stamp_ns, _frozen(position_m), _frozen(cov_m2), dl_index, ul_index, label)
     return PositionFix(stamp_ns, position_m, cov_m2, dl_index, ul_index, label)
 
 
@@ -309,7 +328,7 @@ def _drop_nonfinite(paths: PathSet | None) -> tuple[PathSet | None, int, npt.NDA
     """(finite paths, number dropped, original index of each kept path or None if none dropped)."""
     if paths is None:
         return None, 0, None
-    if all_finite(paths.delay_s, paths.azimuth_rad, paths.elevation_rad, paths.gain):  # no NaN path (common)
+    if _all_finite(paths.delay_s, paths.azimuth_rad, paths.elevation_rad, paths.gain):  # no NaN path (common)
         return paths, 0, None
     mask = paths.finite_mask()
     n_bad = int(mask.shape[0] - np.count_nonzero(mask))
@@ -319,8 +338,53 @@ def _drop_nonfinite(paths: PathSet | None) -> tuple[PathSet | None, int, npt.NDA
     return paths.subset(keep), n_bad, keep
 
 
+@dataclass(frozen=True, eq=False)
+class Components:
+    """The tracker as a composition (docs/tracker.md, "Composition"): the predictor's motion
+    model (sigma_a, T), the LoS identification (method, gate, selection rule), the covariance
+    source (:mod:`.measurement`), the state updater (:mod:`.filters`), the initiator
+    (:mod:`.initiation`) and the re-initialisation policy (:mod:`.deletion`)."""
+
+    sigma_a_mps2: float
+    predict_step_s: float
+    identification: str
+    gate_probability: float
+    gate_floor_std: tuple[float, float, float]
+    selection: str
+    covariance: CovarianceSource
+    updater: StateUpdater
+    initiator: FixInitiator
+    deletion: MissCounter
+
+
+def build_components(cfg: SystemConfig, params: TrackerParams) -> Components:
+    """The components of ``params`` (module docstring: which covariance mode is which)."""
+    mode = params.covariance_mode
+    covariance: CovarianceSource
+    if mode == "fixed":
+        covariance = FixedCovariance(np.array(params.fixed_covariance_m2))
+    elif mode == "per-exchange":
+        covariance = PerExchangeCovariance(np.array(params.per_exchange_covariance_m2))
+    else:
+        eeclb_mode: EeclbMode = {"eeclb-nlos": "nlos", "eeclb-joint": "joint"}.get(mode, "los")  # type: ignore[assignment]
+        covariance = EeclbCovariance(cfg, eeclb_mode, params.noise_variance_w)
+    updater: StateUpdater
+    if mode == "snapshot":
+        updater = SnapshotFilter(params.velocity_prior_m2ps2())
+    elif mode == "dead-reckoning":
+        updater = DeadReckoning()
+    else:
+        updater = KalmanFilter()
+    initiator = FixInitiator(params.initiation_velocity_m2ps2(), params.init_max_std_m, params.init_confirm_fixes,
+                             params.sigma_a_mps2, params.predict_step_s, params.gate_probability)
+    return Components(params.sigma_a_mps2, params.predict_step_s, params.identification, params.gate_probability,
+                      params.gate_floor_std, params.gate_selection, covariance, updater, initiator,
+                      MissCounter(params.reinit_after_misses))
+
+
 class Tracker:
-    """Composition of identify -> fix -> covariance -> Kalman filter (module docstring)."""
+    """Predict -> identify -> fix -> covariance -> update, with initiation and re-initialisation,
+    as a composition of components (:func:`build_components`; module docstring)."""
 
     def __init__(self, cfg: SystemConfig, params: TrackerParams) -> None:
         if not isinstance(cfg, SystemConfig):
@@ -329,10 +393,11 @@ class Tracker:
             raise TrackerError(f"params={params!r} must be TrackerParams")
         self.cfg = cfg
         self.params = params
+        self.components = build_components(cfg, params)
         self._stamp: int | None = None
         self._m: FloatArray | None = None
         self._p: FloatArray | None = None
-        self._prev_fix: tuple[int, FloatArray, FloatArray] | None = None
+        self._prev_fix: PreviousFix | None = None
         self._tentative: Tentative | None = None
         self._misses = 0
         self._dropped = False  # the track was dropped (re-initialisation), no state since
@@ -365,7 +430,8 @@ class Tracker:
         if self._stamp is None:
             return self._m.copy(), self._p.copy()
         dt_s = (int(stamp_ns) - self._stamp) / NS_PER_S
-        return kalman.predict(self._m, self._p, dt_s, self.params.sigma_a_mps2, self.params.predict_step_s)
+        c = self.components
+        return kalman.predict(self._m, self._p, dt_s, c.sigma_a_mps2, c.predict_step_s)
 
     def predict_to(self, stamp_ns: int) -> TrackEstimate:
         """The prediction at ``stamp_ns`` (>= the last stamp) from the last estimate; no state
@@ -380,28 +446,7 @@ class Tracker:
         return TrackEstimate(int(stamp_ns), pred[0], pred[1], self.params.antenna_height_m, False)
 
     # ------------------------------------------------------------------ step
-    def _covariance(
-        self, dl: PathSet, ul: PathSet, ident: Identification, at_position: FloatArray, exchange_index: int
-    ) -> tuple[FloatArray, EeclbResult | None, str]:
-        mode = self.params.covariance_mode
-        if mode == "fixed":
-            return np.array(self.params.fixed_covariance_m2), None, mode
-        if mode == "per-exchange":
-            return np.array(self.params.per_exchange_covariance_m2[exchange_index]), None, mode
-        eeclb_mode: EeclbMode = "nlos" if mode == "eeclb-nlos" else "los"
-        assert ident.dl_index is not None and ident.ul_index is not None
-        res = eeclb_detail(dl, ul, ident.dl_index, ident.ul_index, at_position, self.cfg, mode=eeclb_mode,
-                           noise_variance_w=self.params.noise_variance_w)
-        return np.array(res.covariance_m2), res, ("eeclb-nlos" if eeclb_mode == "nlos" else "eeclb-los")
-
-    def step(
-        self, stamp_ns: int, dl: PathSet | None, ul: PathSet | None, *, exchange_index: int = -1
-    ) -> TrackStep:
-        """Process one exchange (module docstring). ``dl``/``ul`` may be None (link missing:
-        skipped update, the track is the prediction)."""
-        self._check_stamp(stamp_ns)
-        stamp_ns = int(stamp_ns)
-        prm = self.params
+    def _check_inputs(self, stamp_ns: int, dl: PathSet | None, ul: PathSet | None, exchange_index: int) -> None:
         for name, paths, link in (("dl", dl, Link.DL), ("ul", ul, Link.UL)):
             if paths is None:
                 continue
@@ -410,161 +455,90 @@ class Tracker:
                 raise TrackerError(f"{name} must be a {link.value!r} PathSet, got {got!r}")
             if paths.stamp_ns != stamp_ns:
                 raise TrackerError(f"{name}.stamp_ns={paths.stamp_ns} differs from stamp_ns={stamp_ns}")
-        if prm.covariance_mode == "per-exchange":
-            k = prm.per_exchange_covariance_m2.shape[0]
+        if self.params.covariance_mode == "per-exchange":
+            k = self.params.per_exchange_covariance_m2.shape[0]
             if isinstance(exchange_index, bool) or not 0 <= exchange_index < k:
                 raise TrackerError(f"exchange_index={exchange_index!r} outside [0, {k}) of per_exchange_covariance_m2")
 
+    def step(
+        self, stamp_ns: int, dl: PathSet | None, ul: PathSet | None, *, exchange_index: int = -1
+    ) -> TrackStep:
+        """Process one exchange (module docstring). ``dl``/``ul`` may be None (link missing:
+        skipped update, the track is the prediction)."""
+        self._check_stamp(stamp_ns)
+        stamp_ns = int(stamp_ns)
+        self._check_inputs(stamp_ns, dl, ul, exchange_index)
+        c, h = self.components, self.params.antenna_height_m
+        snapshot = isinstance(c.updater, SnapshotFilter)
+
+        # Predict, identify, fix and covariance.
         dl_f, n_bad_dl, dl_keep = _drop_nonfinite(dl)
         ul_f, n_bad_ul, ul_keep = _drop_nonfinite(ul)
         predicted = self._predict(stamp_ns)
-        h = prm.antenna_height_m
-
         if dl_f is None or ul_f is None:
             which = "DL" if dl_f is None else "UL"
-            ident = Identification(None, None, 0, math.nan, False, f"{which} link missing", prm.identification)
+            ident = Identification(None, None, 0, math.nan, False, f"{which} link missing", c.identification)
         else:
-            ident = identify_los(dl_f, ul_f, method=prm.identification, prediction=predicted, cfg=self.cfg,  # type: ignore[arg-type]
-                                 gate_probability=prm.gate_probability, antenna_height_m=h,
-                                 gate_floor_std=prm.gate_floor_std)
-
+            ident = identify_los(dl_f, ul_f, method=c.identification, prediction=predicted, cfg=self.cfg,  # type: ignore[arg-type]
+                                 gate_probability=c.gate_probability, antenna_height_m=h,
+                                 gate_floor_std=c.gate_floor_std, selection=c.selection)  # type: ignore[arg-type]
         fix: PositionFix | None = None
-        eeclb_res: EeclbResult | None = None
+        meas: Measurement | None = None
         fix3: FloatArray | None = None
-        no_fix_reason = ident.reason
         if ident.found and dl_f is not None and ul_f is not None:
             assert ident.dl_index is not None and ident.ul_index is not None
             fix3 = position_fix(dl_f.delay_s[ident.dl_index], ul_f.delay_s[ident.ul_index],
                                 ul_f.azimuth_rad[ident.ul_index], ul_f.elevation_rad[ident.ul_index], self.cfg)
-            if prm.covariance_mode == "snapshot" or predicted is None:
-                at = np.array([fix3[0], fix3[1], h])  # no prediction: evaluate at the fix itself
-            else:
-                at = np.array([predicted[0][0], predicted[0][1], h])
-            r_k, eeclb_res, label = self._covariance(dl_f, ul_f, ident, at, exchange_index)
-            if eeclb_res is not None and not eeclb_res.well_posed:
-                no_fix_reason = f"EECLB ill-posed: {eeclb_res.reason}"
+            at_m = fix3 if snapshot or predicted is None else predicted[0]  # no prediction: at the fix
+            meas = c.covariance.measure(dl_f, ul_f, ident, np.array([at_m[0], at_m[1], h]), exchange_index)
             # Map the original (pre-drop) indices back for the published fix.
             dl_idx = ident.dl_index if dl_keep is None else int(dl_keep[ident.dl_index])
             ul_idx = ident.ul_index if ul_keep is None else int(ul_keep[ident.ul_index])
-            fix = _position_fix(stamp_ns, np.array([fix3[0], fix3[1], h]), r_k, dl_idx, ul_idx, label)
+            fix = _position_fix(stamp_ns, np.array([fix3[0], fix3[1], h]), meas.covariance_m2, dl_idx, ul_idx,
+                                meas.label)
+        usable = fix is not None and meas is not None and meas.usable
 
-        usable = fix is not None and (eeclb_res is None or eeclb_res.well_posed)
-        new_m, new_p = (predicted if predicted is not None else (None, None))
-        updated = False
-        nis: float | None = None
-        nu: FloatArray | None = None
-        s_mat: FloatArray | None = None
+        # Update: initiation without a state, the updater with one.
+        post: Posterior | None = None
         reason = ""
-        new_prev_fix = self._prev_fix
-        mode = prm.covariance_mode
-        form = ""
-        info: FloatArray | None = None
-        dof: int | None = None
         new_tentative = self._tentative
-        start_from_fix = predicted is None  # the plain first-fix start (no initiation tests)
-        started_confirmed = False
-
-        if predicted is None and mode != "snapshot" and prm.initiation_tests and usable and fix is not None:
-            # Track initiation (module docstring, .initiation): observable and confirmed fixes only.
-            r_k = np.array(fix.covariance_m2)
-            ok, why = observable(r_k, eeclb_res, prm.init_max_std_m)
-            start_from_fix = False
-            if not ok:
-                reason = f"initialising: {why}"
-            elif prm.init_confirm_fixes == 1:
-                start_from_fix = True
-            else:
-                y_inf = (np.array(eeclb_res.information_m2inv)
-                         if eeclb_res is not None and eeclb_res.information_form else None)
-                try:
-                    res = confirm(self._tentative, stamp_ns, fix.position_m[:2], r_k, y_inf,
-                                  prm.initiation_velocity_m2ps2(), sigma_a_mps2=prm.sigma_a_mps2,
-                                  predict_step_s=prm.predict_step_s, gate_probability=prm.gate_probability)
-                except np.linalg.LinAlgError as exc:
-                    new_tentative = None
-                    reason = f"initialising: tentative update failed ({exc}); tentative track dropped"
-                else:
-                    new_tentative = res.tentative
-                    n_ok, need = res.tentative.n_fixes, prm.init_confirm_fixes
-                    if res.restarted:
-                        reason = (f"initialising: fix inconsistent with the tentative track (NIS {res.nis:.3g} > "
-                                  f"{res.threshold:.3g}, {res.nis_dof} dof); restarted from this fix, 1 of {need}")
-                    elif n_ok >= need:
-                        started_confirmed = True
-                        new_m, new_p = res.tentative.mean, res.tentative.covariance
-                        nis, dof, info = res.nis, res.nis_dof, _information_of(r_k, eeclb_res)
-                        new_tentative = None
-                        updated = True
-                        form = "first-fix"
-                    elif res.form and res.nis is None:  # Y observes no direction: not counted
-                        reason = f"initialising: fix observes no direction, {n_ok} of {need} consistent fixes"
-                    else:
-                        reason = f"initialising: {n_ok} of {need} consistent fixes" + (
-                            f" (NIS {res.nis:.3g} <= {res.threshold:.3g})" if res.nis is not None else "")
-
-        if started_confirmed or reason:
-            pass  # initiation decided this exchange (started, or still initialising)
-        elif mode == "dead-reckoning" and predicted is not None:
-            reason = "dead reckoning (measurements not used)"
-        elif not usable:
-            reason = no_fix_reason or "no fix"
-        elif fix is not None and (mode == "snapshot" or start_from_fix):
+        new_prev_fix = self._prev_fix
+        if not usable:
+            reason = ("dead reckoning (measurements not used)" if predicted is not None and not c.updater.uses_fixes
+                      else (meas.reason if meas is not None and meas.reason else ident.reason) or "no fix")
+        else:
+            assert fix is not None and meas is not None
             z = fix.position_m[:2]
-            r_k = np.array(fix.covariance_m2)
-            new_m = np.zeros(4)
-            new_m[:2] = z
-            new_p = np.zeros((4, 4))
-            new_p[:2, :2] = r_k
-            if mode == "snapshot" and self._prev_fix is not None:
-                t_prev, z_prev, r_prev = self._prev_fix
-                dt = (stamp_ns - t_prev) / NS_PER_S
-                new_m[2:] = (z - z_prev) / dt
-                new_p[:2, 2:] = r_k / dt
-                new_p[2:, :2] = r_k / dt
-                new_p[2:, 2:] = (r_k + r_prev) / (dt * dt)
+            if predicted is None and not snapshot:
+                start = c.initiator.start(self._tentative, stamp_ns, z, meas)
+                post, new_tentative, reason = start.posterior, start.tentative, start.reason
+            elif not c.updater.uses_fixes:
+                reason = "dead reckoning (measurements not used)"
+            elif snapshot:
+                post = c.updater.update(predicted, stamp_ns, z, meas, self._prev_fix)  # type: ignore[arg-type]
+                new_prev_fix = post.previous_fix
             else:
-                new_p[2:, 2:] = prm.velocity_prior_m2ps2() if mode == "snapshot" else prm.initiation_velocity_m2ps2()
-            new_p = 0.5 * (new_p + new_p.T)
-            new_prev_fix = (stamp_ns, z.copy(), r_k)
-            updated = True
-            form = "snapshot" if mode == "snapshot" else "first-fix"
-            info = _information_of(r_k, eeclb_res)
-        elif fix is not None and predicted is not None:
-            r_k = np.array(fix.covariance_m2)
-            try:
-                if eeclb_res is not None and eeclb_res.information_form:
-                    # R_k ill-conditioned: update with the information Y (eeclb_detail, kalman).
-                    info = np.array(eeclb_res.information_m2inv)
-                    new_m, new_p, nu, nis, dof = kalman.update_information(
-                        predicted[0], predicted[1], fix.position_m[:2], info,
-                        observed_variance_max_m2=SINGULAR_COVARIANCE_M2)
-                    form = "information"  # no innovation covariance: Y^-1 does not exist
-                else:
-                    new_m, new_p, nu, s_mat, nis = kalman.update(predicted[0], predicted[1], fix.position_m[:2], r_k)
-                    info, dof, form = _information_of(r_k, eeclb_res), 2, "joseph"
-                updated = True
-            except np.linalg.LinAlgError as exc:
-                reason = f"update failed: {exc}"
-                info, dof, form = None, None, ""
+                assert predicted is not None
+                try:
+                    post = c.updater.update(predicted, stamp_ns, z, meas, self._prev_fix)
+                except np.linalg.LinAlgError as exc:
+                    reason = f"update failed: {exc}"
+        updated = post is not None
+        new_m, new_p = (post.mean, post.covariance) if post is not None else (
+            predicted if predicted is not None else (None, None))
 
-        # Lost gate (re-initialisation): misses counted on a filter's track only.
-        misses = self._misses
-        reinitialised = False
-        if updated:
+        # Re-initialisation: misses counted on a filter's track only.
+        counted = predicted is not None and not snapshot and c.updater.uses_fixes and (
+            (ident.method == "gated" and ident.predicted_q is not None and not ident.found)
+            or (fix is not None and meas is not None and meas.eeclb is not None and not meas.usable))
+        misses, drop = c.deletion.review(self._misses, updated=updated, missed=counted)
+        if drop:
+            reason = (f"track dropped after {misses} consecutive exchanges without an update "
+                      f"(reinit_after_misses={c.deletion.after_misses}; last: {reason}); "
+                      "re-initialising from the next observable, consistent fixes")
+            new_m = new_p = None
+            new_tentative = None
             misses = 0
-        elif predicted is not None and mode not in ("snapshot", "dead-reckoning"):
-            gate_miss = ident.method == "gated" and ident.predicted_q is not None and not ident.found
-            ill_posed = fix is not None and eeclb_res is not None and not eeclb_res.well_posed
-            if gate_miss or ill_posed:
-                misses += 1
-                if 0 < prm.reinit_after_misses <= misses:
-                    reinitialised = True
-                    reason = (f"track dropped after {misses} consecutive exchanges without an update "
-                              f"(reinit_after_misses={prm.reinit_after_misses}; last: {reason}); "
-                              "re-initialising from the next observable, consistent fixes")
-                    new_m = new_p = None
-                    new_tentative = None
-                    misses = 0
         if new_m is not None and predicted is not None:
             new_tentative = None  # a track exists: no tentative one
 
@@ -573,7 +547,7 @@ class Tracker:
             track = _track_estimate(stamp_ns, new_m, new_p, h, updated)
         elif not reason:
             reason = "no state yet (first-fix prior)"
-        if new_m is None and reason and "first-fix" not in reason and not reinitialised:
+        if new_m is None and reason and "first-fix" not in reason and not drop:
             reason = f"{reason}; " + ("no state since the track was dropped (re-initialising)" if self._dropped
                                       else "no state yet (first-fix prior)")
 
@@ -582,44 +556,31 @@ class Tracker:
         if track is not None:  # its arrays are read-only copies of (new_m, new_p)
             self._m, self._p = track.state, track.covariance
             self._dropped = False
-        elif new_m is not None and new_p is not None:
-            self._m, self._p = np.array(new_m), np.array(new_p)
-        elif reinitialised:
+        elif drop:
             self._m = self._p = None
             self._dropped = True
         self._prev_fix = new_prev_fix
         self._tentative = new_tentative
         self._misses = misses
-        return trusted(
-            TrackStep,
+        return TrackStep(
             stamp_ns=stamp_ns,
             fix=fix,
             track=track,
             identification=ident,
-            nis=nis,
+            nis=None if post is None else post.nis,
             skipped_reason="" if updated else reason,
             predicted=predicted,
             n_dropped_dl=n_bad_dl,
             n_dropped_ul=n_bad_ul,
-            innovation=nu,
-            innovation_covariance=s_mat,
-            eeclb=eeclb_res,
+            innovation=None if post is None else post.innovation,
+            innovation_covariance=None if post is None else post.innovation_covariance,
+            eeclb=None if meas is None else meas.eeclb,
             fix_position_3d_m=fix3,
             exchange_index=exchange_index,
-            update_form=form,
-            information_m2inv=info,
-            nis_dof=dof if nis is not None else None,
-            reinitialised=reinitialised,
-            consecutive_misses=misses if not reinitialised else prm.reinit_after_misses,
+            update_form="" if post is None else post.form,
+            information_m2inv=None if post is None or meas is None else np.array(meas.information_m2inv),
+            nis_dof=None if post is None or post.nis is None else post.nis_dof,
+            reinitialised=drop,
+            consecutive_misses=misses if not drop else c.deletion.after_misses,
             init_fixes=new_tentative.n_fixes if new_tentative is not None and track is None else 0,
-            extra={},
         )
-
-
-def _information_of(r_k: FloatArray, eeclb_res: EeclbResult | None) -> FloatArray:
-    """The measurement information used: the EECLB's Y, or R_k^-1 (fixed, per-exchange modes)."""
-    if eeclb_res is not None:
-        return np.array(eeclb_res.information_m2inv)
-    (a, b), (c, d) = r_k.tolist()
-    det = a * d - b * c  # R_k was validated SPD (TrackerParams)
-    return np.array([[d / det, -b / det], [-c / det, a / det]])

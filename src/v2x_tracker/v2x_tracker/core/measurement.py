@@ -1,0 +1,108 @@
+"""Measurement-covariance sources: the R_k of a position fix, or its information Y_k (docs/tracker.md,
+"Composition"; docs/conventions.md, "Position fix, EECLB and gating").
+
+A source is a component with one method, ``measure(dl, ul, identification, at_position_m,
+exchange_index) -> Measurement``: the covariance R_k [m^2] published with the fix (capped at
+SINGULAR_COVARIANCE_M2 along a direction the fix does not observe), the information
+Y_k = R_k^-1 [1/m^2] the filter uses, and whether the fix is usable at all. Sources:
+
+- :class:`EeclbCovariance`: the EECLB of the identified pair (``los``, ``nlos``, ``joint``;
+  v2x_tracker.core.eeclb), evaluated at ``at_position_m`` (the prediction, or the fix itself
+  without one);
+- :class:`FixedCovariance`: one given R (the paper's BM2, stationary MSE);
+- :class:`PerExchangeCovariance`: a given R_k per exchange index (BM1, non-stationary MSE).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+import numpy.typing as npt
+from v2x_msgs_py.types import PathSet, SystemConfig
+
+from .eeclb import EeclbMode, EeclbResult, eeclb_detail
+from .identify import Identification
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True, eq=False)
+class Measurement:
+    """What a covariance source says about one fix: covariance_m2 [2, 2] (published; capped
+    in information form), information_m2inv [2, 2] (Y, what the filter uses), information_form
+    (R_k is ill-conditioned: update with Y), usable (False: skip the update, ``reason`` says
+    why), label (the fix's covariance_mode), eeclb (the EECLB details or None)."""
+
+    covariance_m2: FloatArray
+    information_m2inv: FloatArray
+    information_form: bool
+    usable: bool
+    reason: str
+    label: str
+    eeclb: EeclbResult | None = None
+
+
+class CovarianceSource(Protocol):
+    """R_k of a fix: ``measure(dl, ul, identification, at_position_m [3], exchange_index)``."""
+
+    @property
+    def label(self) -> str: ...
+
+    def measure(self, dl: PathSet, ul: PathSet, ident: Identification, at_position_m: FloatArray,
+                exchange_index: int) -> Measurement: ...
+
+
+def _inverse2(r: FloatArray) -> FloatArray:
+    (a, b), (c, d) = r.tolist()
+    det = a * d - b * c  # R was validated SPD (TrackerParams)
+    return np.array([[d / det, -b / det], [-c / det, a / det]])
+
+
+@dataclass(frozen=True, eq=False)
+class EeclbCovariance:
+    """The EECLB of the identified pair (v2x_tracker.core.eeclb.eeclb_detail)."""
+
+    cfg: SystemConfig
+    mode: EeclbMode = "los"
+    noise_variance_w: float | None = None
+
+    @property
+    def label(self) -> str:
+        return f"eeclb-{self.mode}"
+
+    def measure(self, dl: PathSet, ul: PathSet, ident: Identification, at_position_m: FloatArray,
+                exchange_index: int) -> Measurement:
+        assert ident.dl_index is not None and ident.ul_index is not None
+        res = eeclb_detail(dl, ul, ident.dl_index, ident.ul_index, at_position_m, self.cfg, mode=self.mode,
+                           noise_variance_w=self.noise_variance_w)
+        reason = "" if res.well_posed else f"EECLB ill-posed: {res.reason}"
+        return Measurement(np.array(res.covariance_m2), np.array(res.information_m2inv), res.information_form,
+                           res.well_posed, reason, self.label, res)
+
+
+@dataclass(frozen=True, eq=False)
+class FixedCovariance:
+    """One given R [2, 2] for every fix (BM2)."""
+
+    covariance_m2: FloatArray
+    label: str = "fixed"
+
+    def measure(self, dl: PathSet, ul: PathSet, ident: Identification, at_position_m: FloatArray,
+                exchange_index: int) -> Measurement:
+        r = np.array(self.covariance_m2)
+        return Measurement(r, _inverse2(r), False, True, "", self.label)
+
+
+@dataclass(frozen=True, eq=False)
+class PerExchangeCovariance:
+    """R_k [K, 2, 2] indexed by the exchange index (BM1)."""
+
+    covariance_m2: FloatArray
+    label: str = "per-exchange"
+
+    def measure(self, dl: PathSet, ul: PathSet, ident: Identification, at_position_m: FloatArray,
+                exchange_index: int) -> Measurement:
+        r = np.array(self.covariance_m2[exchange_index])
+        return Measurement(r, _inverse2(r), False, True, "", self.label)

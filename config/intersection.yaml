@@ -46,11 +46,15 @@ estimator_dl:                      # estimator_node -r csi:=/v2x/cru/csi -r path
 tracker:
   ros__parameters:
     identification: gated          # earliest | gated (paper eq. gate)
-    # eeclb-los | eeclb-nlos | fixed | snapshot | dead-reckoning. EECLB-NLOS is the default:
-    # the estimator resolves the ground bounce inside the LoS cell, and only the bound that
-    # includes it is consistent with the fix errors (median fix NEES ~2 against 7-285 for
-    # EECLB-LOS along the lane; docs/tracker.md, docs/pipeline.md).
-    covariance_mode: eeclb-nlos
+    # earliest (LoS first: the shortest pair in the gate) | nearest-range (the paper). With the
+    # paper's rule a prior 2.7 m short took a DL wall echo with the UL LoS and lost lock
+    # (docs/tracker.md, "Lock").
+    gate_selection: earliest
+    # eeclb-los | eeclb-nlos | eeclb-joint | fixed | snapshot | dead-reckoning. eeclb-joint is
+    # EECLB-NLOS whose DL resolution cell also holds the UL's in-cell paths the DL estimate
+    # merged (the same physical paths, shifted by twice the clock bias): where the DL saw one
+    # path and the UL two the NLOS fix NEES was 36, with the joint cell 1.9 (docs/tracker.md).
+    covariance_mode: eeclb-joint
     sigma_a_mps2: 0.1              # acceleration noise std [m/s^2]
     predict_step_s: 0.01           # T [s]
     gate_probability: 0.99         # beta = chi2.ppf(p, 3)

@@ -38,9 +38,15 @@ def test_three_run_study_writes_every_output_and_resumes(tmp_path: Path, capsys:
         for ident in ("earliest", "gated"):
             assert f"{m}/{ident}" in summary["methods"]
     header = (out / "rmse_methods.csv").read_text().splitlines()[0].split(",")
-    assert header == ["y_m", *METHODS]
+    assert header == ["y_m", *METHODS, "default", "pcrb_los", "pcrb_scene", "pcrb_free"]
     report = (out / "report.md").read_text()
-    assert "| EECLB-LOS | gated |" in report
+    assert "| EECLB-LOS | gated |" in report and "| default (shipped) | gated |" in report
+    assert "RMSE / PCRB" in report
+    # the default row has the keys of every other method and is named in summary.json
+    assert summary["default_method"] == "default"
+    assert set(summary["methods"]["default"]) == set(summary["methods"]["eeclb-nlos/gated"])
+    assert summary["snapshot_keys"]["gated"] == "default"
+    assert set(summary["pcrb_m"]) == {"los", "scene", "free"} and len(summary["pcrb_m"]["scene"]) == 12
     cached = sorted((out / "cache").glob("*.npz"))
     assert len(cached) == 3
     capsys.readouterr()
@@ -93,7 +99,28 @@ def test_study_takes_every_estimator_setting_but_the_heights_from_a_parameter_fi
     got = _load_params(f)
     assert got["estimator"] == {"mode": "sa-cpd", "lm_stall_tolerance": 0.0}
     assert got["tracker"] == {"sigma_a_mps2": 2.5, "gate_floor_std": (1.0, 0.1, 0.2)}
-    assert _load_params(None) == {"estimator": {}, "tracker": {}}
+    # the default row takes the whole tracker section but the node-only settings
+    assert got["default_tracker"] == {"sigma_a_mps2": 2.5, "gate_floor_std": (1.0, 0.1, 0.2),
+                                      "covariance_mode": "fixed"}
+    assert _load_params(None) == {"estimator": {}, "tracker": {}, "default_tracker": {}}
+
+
+def test_default_row_runs_the_shipped_tracker_section_with_the_study_prior() -> None:
+    """config/intersection.yaml's tracker section -> the default row's TrackerParams: its
+    covariance mode, gate rule and re-initialisation, the study's prior instead of first-fix."""
+    from v2x_bringup.core.study import StudyConfig, default_params
+    from v2x_bringup.study import _load_params
+    from v2x_channel_sim.core.scene import default_scene
+
+    params = _load_params(Path(__file__).resolve().parents[2] / "config" / "intersection.yaml")
+    cfg = StudyConfig(runs=1, **params)
+    prior = prior_for_run([1.6, -70.0, 0.0, 14.0], 1)
+    p = default_params(cfg, default_scene(), prior)
+    sec = params["default_tracker"]
+    assert (p.covariance_mode, p.identification, p.gate_selection) == (
+        sec["covariance_mode"], sec["identification"], sec["gate_selection"])
+    assert p.reinit_after_misses == sec["reinit_after_misses"] and p.prior == "parameters"
+    np.testing.assert_array_equal(p.prior_mean, prior[0])
 
 
 def test_bound_paths_reproduce_the_ray_tracer_and_the_simulator() -> None:

@@ -16,6 +16,7 @@ from rosbags.highlevel import AnyReader
 from v2x_bringup.core.study import StudyConfig, pass1
 from v2x_bringup.pipeline import RunOptions, run_in_process, run_processes, study_prior_params
 from v2x_bringup.score import score_bag
+from v2x_bringup.study import _load_params
 from v2x_channel_sim.core.scene import default_scene
 from v2x_channel_sim.core.simulate import trace_trajectory
 
@@ -94,9 +95,9 @@ def test_batch_and_graph_give_identical_fixes_and_tracks(tmp_path: Path) -> None
     opts.extra["tracker"] = study_prior_params(opts)
     opts.extra["tracker"]["pairing_timeout_s"] = 20.0
     run_in_process(opts)
-    batch = pass1(scene, StudyConfig(runs=1, seed=seed, max_exchanges=n), 0, trace_trajectory(scene))
-    tracker = yaml.safe_load(PARAMS.read_text())["tracker"]["ros__parameters"]
-    ref = batch[f"{tracker['covariance_mode']}/{tracker['identification']}"]  # what the graph's tracker runs
+    batch = pass1(scene, StudyConfig(runs=1, seed=seed, max_exchanges=n, **_load_params(PARAMS)), 0,
+                  trace_trajectory(scene))
+    ref = batch["default"]  # the study's row of the shipped tracker section: what the graph's tracker runs
     tracks = [cv.track_from_ros(m) for m in _read(bag, topics.TRACK)]
     assert len(tracks) == n
     np.testing.assert_array_equal(np.array([t.state for t in tracks]), ref.track_state)

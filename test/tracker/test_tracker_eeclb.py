@@ -205,3 +205,61 @@ def test_fixes_from_crb_distributed_channel_errors_have_covariance_r() -> None:
     # compare in the whitened frame: R^-1/2 C R^-1/2 ~ I
     l_inv = np.linalg.inv(np.linalg.cholesky(r))
     np.testing.assert_allclose(l_inv @ sample @ l_inv.T, np.eye(2), atol=0.08)
+
+
+def _at_u(ul: PathSet, u_x: list[float]) -> PathSet:
+    """The UL paths with their direction cosines u_x replaced (elevations kept)."""
+    el = np.asarray(ul.elevation_rad)
+    az = np.arcsin(np.asarray(u_x) / np.cos(el))
+    return PathSet(Link.UL, ul.stamp_ns, ul.delay_s, az, el, ul.gain)
+
+
+def test_resolution_cell_compares_direction_cosines_modulo_their_period() -> None:
+    """A mirror component at -u_x of an endfire LoS (u_x = 0.98) is 0.04 away modulo the period 2,
+    inside the Rayleigh cell 2 / N_x = 0.5: it is in the cell (it was not without the period)."""
+    pos = np.array([1.6, -60.0, 1.5])
+    _, ul = syn.path_sets(pos, CFG, extra=[syn.ExtraPath(tuple(pos), 0.7)])  # a second path, same delay
+    el0 = float(ul.elevation_rad[0])
+    ul = _at_u(ul, [0.98 * np.cos(el0), -0.98 * np.cos(el0)])
+    assert N.resolution_cell(ul, 0, CFG).tolist() == [0, 1]
+    ul_far = _at_u(ul, [0.98 * np.cos(el0), 0.2])  # 0.78 away: resolvable
+    assert N.resolution_cell(ul_far, 0, CFG).tolist() == [0]
+
+
+def test_joint_dl_paths_add_the_paths_the_dl_merged() -> None:
+    """The UL resolves the ground bounce, the DL estimate has one path: the joint DL set gets the
+    bounce at tau_DL,LoS + (tau_UL,b - tau_UL,LoS) with the UL gain times the LoS gain ratio; a DL
+    that resolved it gets nothing; a UL component at the LoS delay (an alias of the LoS) adds
+    nothing; two UL paths near one DL path add the weaker one."""
+    pos = np.array([1.6, -30.0, 1.5])
+    bias = 1.3e-7
+    dl, ul = syn.path_sets(pos, CFG, clock_bias_s=bias, extra=[syn.ExtraPath(syn.ground_image(pos), -0.5)])
+    dl_one = PathSet(Link.DL, 0, dl.delay_s[:1], [0.0], [0.0], dl.gain[:1] * 1.1)  # merged: one path
+    cell = N.resolution_cell(ul, 0, CFG)
+    joint, n = N.joint_dl_paths(dl_one, 0, ul, 0, CFG, cell)
+    assert n == 1 and len(joint) == 2
+    assert joint.delay_s[1] == pytest.approx(dl_one.delay_s[0] + ul.delay_s[1] - ul.delay_s[0], rel=1e-15)
+    assert joint.gain[1] == pytest.approx(ul.gain[1] * dl_one.gain[0] / ul.gain[0], rel=1e-14)
+    assert N.joint_dl_paths(dl, 0, ul, 0, CFG, cell)[1] == 0  # the DL resolved the bounce
+    alias = PathSet(Link.UL, 0, np.r_[ul.delay_s, ul.delay_s[0]], np.r_[ul.azimuth_rad, -ul.azimuth_rad[0]],
+                    np.r_[ul.elevation_rad, ul.elevation_rad[0]], np.r_[ul.gain, 0.5 * ul.gain[0]])
+    j2, n2 = N.joint_dl_paths(dl_one, 0, alias, 0, CFG, N.resolution_cell(alias, 0, CFG))
+    assert n2 == 1 and np.array_equal(j2.delay_s, joint.delay_s)
+    # two UL echoes 9.6 and 9.9 m longer (one strong, one weak), one DL echo 9.7 m longer: the DL
+    # path stands for the strong one, the weak one is appended
+    c = SPEED_OF_LIGHT_MPS
+    t_ul = ul.delay_s[0] + np.array([0.0, 9.6, 9.9]) / c
+    ul3 = PathSet(Link.UL, 0, t_ul, [ul.azimuth_rad[0]] * 3, [ul.elevation_rad[0], 0.2, -0.3],
+                  ul.gain[0] * np.array([1.0, 2.0, 0.3]))
+    dl2 = PathSet(Link.DL, 0, dl.delay_s[0] + np.array([0.0, 9.7]) / c, [0.0, 0.0], [0.0, 0.0],
+                  dl.gain[0] * np.array([1.0, 2.0]))
+    j3, n3 = N.joint_dl_paths(dl2, 0, ul3, 0, CFG, np.arange(3))
+    assert n3 == 1 and (j3.delay_s[2] - dl2.delay_s[0]) * c == pytest.approx(9.9, rel=1e-9)
+    # the joint EECLB is the NLOS EECLB of the completed DL set, looser than the DL's own
+    nlos = E.eeclb_detail(dl_one, ul, 0, 0, pos, CFG, mode="nlos")
+    res = E.eeclb_detail(dl_one, ul, 0, 0, pos, CFG, mode="joint")
+    assert res.n_dl_in_cell == 2 and nlos.n_dl_in_cell == 1
+    np.testing.assert_allclose(res.covariance_m2, E.eeclb(joint, ul, 0, 0, pos, CFG, mode="nlos"), rtol=1e-12)
+    np.testing.assert_allclose(res.covariance_m2, eeclb_reference(dl_one, ul, 0, 0, pos, CFG, mode="joint"),
+                               rtol=1e-8)
+    assert np.linalg.eigvalsh(res.covariance_m2 - nlos.covariance_m2)[0] >= -1e-12 * np.max(nlos.covariance_m2)

@@ -1,9 +1,10 @@
 """``v2x-study``: the paper's Monte Carlo study (Section V) with the core code.
 
 Writes into ``--out`` (default ``study/``): ``fig_rmse_methods.png`` (RMSE along the lane,
-six methods, no gating), ``fig_range_rmse_gating.png`` (LoS-range RMSE with and without
-gating), ``fig_cdf_gating.png`` (error CDFs with and without gating), the numbers behind
-each as CSV, ``summary.json`` and ``report.md``. Runs go in parallel over processes with
+six methods, no gating, the shipped default and the posterior CRB in its three variants),
+``fig_range_rmse_gating.png`` (LoS-range RMSE with and without gating), ``fig_cdf_gating.png``
+(error CDFs with and without gating), the numbers behind each as CSV, ``summary.json`` and
+``report.md`` (with the RMSE/PCRB table per method). Runs go in parallel over processes with
 BLAS pinned to one thread each; per-run results are cached in ``<out>/cache`` so an
 interrupted study resumes where it stopped.
 """
@@ -19,6 +20,7 @@ import argparse  # noqa: E402
 import csv  # noqa: E402
 import dataclasses  # noqa: E402
 import json  # noqa: E402
+import math  # noqa: E402
 import multiprocessing  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
@@ -34,7 +36,19 @@ from v2x_estimator.core.estimator import EstimatorParams  # noqa: E402
 
 from . import paramfile  # noqa: E402
 from .core import metrics  # noqa: E402
-from .core.study import IDENTIFICATIONS, METHODS, SNAPSHOT_SOURCE, StudyConfig, run_study  # noqa: E402
+from .core.study import (  # noqa: E402
+    BOUND_VARIANTS,
+    DEFAULT_METHOD,
+    IDENTIFICATIONS,
+    LOCK_ERROR_M,
+    LOCK_EXCHANGES,
+    METHODS,
+    SNAPSHOT_SOURCE,
+    WITHIN_FACTOR,
+    StudyConfig,
+    default_tracker_settings,
+    run_study,
+)
 from .errors import StudyError  # noqa: E402
 from .score import jsonable  # noqa: E402
 
@@ -45,7 +59,9 @@ LABELS = {
     "bm2-stationary-mse": "BM2 tracking, stat. MSE",
     "bm3-snapshot": "BM3 snapshot",
     "bm4-dead-reckoning": "BM4 dead reckoning",
+    DEFAULT_METHOD: "default (shipped)",
 }
+BOUND_LABELS = {"los": "PCRB, LoS only", "scene": "PCRB, all paths (scene)", "free": "PCRB, all paths (free nuisance)"}
 
 
 class Progress:
@@ -92,7 +108,9 @@ def _ordered_map(
 
 def _load_params(path: Path | None) -> dict[str, Any]:
     """Estimator and tracker settings from a ROS parameter file (the estimator_ul and tracker
-    sections), so that the study and the graph run the same configuration."""
+    sections), so that the study and the graph run the same configuration: the paper's rows take
+    the tracker's motion and gate settings, the default row the whole tracker section
+    (core.study.default_tracker_settings)."""
     est = paramfile.section(path, "estimator_ul")
     trk = paramfile.section(path, "tracker")
     # Every estimator setting except the heights, which the study takes from the scene.
@@ -101,6 +119,7 @@ def _load_params(path: Path | None) -> dict[str, Any]:
     return {
         "estimator": {k: v for k, v in est.items() if k in est_keys},
         "tracker": {k: tuple(v) if isinstance(v, list) else v for k, v in trk.items() if k in trk_keys},
+        "default_tracker": default_tracker_settings(trk),
     }
 
 
@@ -116,18 +135,28 @@ def write_outputs(summary: dict[str, Any], out: Path) -> dict[str, Path]:
     methods = summary["methods"]
     files: dict[str, Path] = {}
 
-    # Figure 1: RMSE along the lane, six methods, no gating (paper Fig. "Withoutgating").
-    fig, ax = plt.subplots(figsize=(8, 4))
+    # Figure 1: RMSE along the lane, six methods, no gating (paper Fig. "Withoutgating"), with the
+    # shipped default (gated) and the posterior CRB of the pass in its three variants.
+    fig, ax = plt.subplots(figsize=(8, 4.5))
     rows: dict[str, Any] = {"y_m": y}
     for m in METHODS:
         r = np.asarray(methods[f"{m}/earliest"]["rmse_along_lane_m"])
         ax.semilogy(y, r, label=LABELS[m])
         rows[m] = r
+    if DEFAULT_METHOD in methods:
+        r = np.asarray(methods[DEFAULT_METHOD]["rmse_along_lane_m"])
+        ax.semilogy(y, r, "k-", lw=1.8, label=LABELS[DEFAULT_METHOD])
+        rows[DEFAULT_METHOD] = r
+    for variant, style in zip(BOUND_VARIANTS, ("k:", "k--", "k-."), strict=True):
+        if variant in summary.get("pcrb_m", {}):
+            b = np.asarray(summary["pcrb_m"][variant])
+            ax.semilogy(y, b, style, lw=1.0, label=BOUND_LABELS[variant])
+            rows[f"pcrb_{variant}"] = b
     ax.set_xlabel("Position of the vehicle on the y-axis [m]")
     ax.set_ylabel("Position RMSE [m]")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7)
-    ax.set_title(f"Tracking without gating ({summary['runs']} runs)")
+    ax.legend(fontsize=6, ncol=2)
+    ax.set_title(f"Tracking without gating, the default and the posterior CRB ({summary['runs']} runs)")
     files["fig_rmse_methods"] = _save(fig, out / "fig_rmse_methods.png")
     files["rmse_methods_csv"] = _csv(out / "rmse_methods.csv", rows)
 
@@ -177,6 +206,15 @@ def write_outputs(summary: dict[str, Any], out: Path) -> dict[str, Path]:
     return files
 
 
+def _rows(summary: dict[str, Any]) -> list[tuple[str, str, str]]:
+    """(key, method label, identification) of every row of the report, the default first."""
+    rows = []
+    if DEFAULT_METHOD in summary["methods"]:
+        rows.append((DEFAULT_METHOD, LABELS[DEFAULT_METHOD], "gated"))
+    rows += [(f"{m}/{ident}", LABELS[m], ident) for ident in IDENTIFICATIONS for m in METHODS]
+    return rows
+
+
 def report_markdown(summary: dict[str, Any]) -> str:
     lo, hi = metrics.chi2_band(2, int(summary["runs"]))
     lines = [
@@ -184,20 +222,36 @@ def report_markdown(summary: dict[str, Any]) -> str:
         "",
         f"Position error of the track against the truth (horizontal, m). NEES: average position "
         f"NEES (2 dof); 95 % band of an average over {summary['runs']} runs: [{lo:.2f}, {hi:.2f}] "
-        f"per exchange.",
+        f"per exchange. Worst run: the largest error of any run (its seed); lost: runs with an error "
+        f"above {LOCK_ERROR_M:g} m after exchange {LOCK_EXCHANGES}. The default row is the shipped "
+        f"configuration (the parameter file's tracker section, the study's prior).",
         "",
-        "| method | LoS identification | RMSE | p68 | p90 | p95 | LoS id. rate | no update | NEES |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| method | LoS identification | RMSE | p68 | p90 | p95 | LoS id. rate | no update | NEES | worst run | lost |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for ident in IDENTIFICATIONS:
-        for m in METHODS:
-            e = summary["methods"][f"{m}/{ident}"]
-            s = e["summary"]
-            lines.append(
-                f"| {LABELS[m]} | {ident} | {s['rmse_m']:.3f} | {s['p68_m']:.3f} | {s['p90_m']:.3f} | "
-                f"{s['p95_m']:.3f} | {e['los_identification_rate']:.3f} | {e['fraction_without_update']:.3f} | "
-                f"{e['average_nees']:.2f} |"
-            )
+    for key, label, ident in _rows(summary):
+        e = summary["methods"][key]
+        s = e["summary"]
+        w = e.get("worst_run", {"max_error_m": math.nan, "seed": -1})
+        lines.append(
+            f"| {label} | {ident} | {s['rmse_m']:.3f} | {s['p68_m']:.3f} | {s['p90_m']:.3f} | "
+            f"{s['p95_m']:.3f} | {e['los_identification_rate']:.3f} | {e['fraction_without_update']:.3f} | "
+            f"{e['average_nees']:.2f} | {w['max_error_m']:.2f} (seed {w['seed']}) | {len(e.get('runs_lost', []))} |"
+        )
+    if "pcrb_m" in summary:
+        lines += ["", f"RMSE / PCRB along the lane (median and p90 over the positions; within: fraction of "
+                  f"positions with RMSE <= {WITHIN_FACTOR:g} x PCRB), per PCRB variant:", "",
+                  "| method | LoS identification | " + " | ".join(
+                      f"{v}: median | {v}: p90 | {v}: within" for v in BOUND_VARIANTS) + " |",
+                  "|---|---|" + "---|---|---|" * len(BOUND_VARIANTS)]
+        for key, label, ident in _rows(summary):
+            ratios = summary["methods"][key].get("rmse_over_pcrb", {})
+            cells = [f"{ratios[v]['median']:.2f} | {ratios[v]['p90']:.2f} | {ratios[v]['within']:.2f}"
+                     if v in ratios else "- | - | -" for v in BOUND_VARIANTS]
+            lines.append(f"| {label} | {ident} | " + " | ".join(cells) + " |")
+    if "default_vs_bm1" in summary:
+        lines += ["", "Default within " f"{WITHIN_FACTOR:g} x BM1 (fraction of lane positions): " + ", ".join(
+            f"BM1 {ident} {v:.2f}" for ident, v in summary["default_vs_bm1"].items())]
     lines += ["", "Orderings (paper Section V-B):", ""]
     lines += [f"- {text}: {'yes' if ok else 'NO'}" for text, ok in orderings(summary)]
     return "\n".join(lines) + "\n"

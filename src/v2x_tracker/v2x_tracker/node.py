@@ -46,6 +46,7 @@ from v2x_msgs_py.types import DiagnosticLevel, DiagnosticReport, Link, PathSet, 
 
 from v2x_msgs_py import qos, topics
 
+from .core.identify import SELECTIONS
 from .core.tracker import IDENTIFICATIONS, PRIORS, Tracker, TrackerParams, TrackStep
 from .errors import StampError, TrackerError
 
@@ -94,8 +95,11 @@ _DEFAULT_CFG = SystemConfig()
 PARAMETERS: dict[str, tuple[Any, ParameterDescriptor]] = {
     "identification": ("gated", _describe(f"LoS identification, one of {list(IDENTIFICATIONS)}", _S)),
     "covariance_mode": ("eeclb-los", _describe(
-        "measurement covariance: eeclb-los | eeclb-nlos | fixed | snapshot | dead-reckoning "
+        "measurement covariance: eeclb-los | eeclb-nlos | eeclb-joint | fixed | snapshot | dead-reckoning "
         "(per-exchange needs offline R_k and is refused here)", _S)),
+    "gate_selection": ("earliest", _describe(
+        f"rule among the pairs in the gate, one of {list(SELECTIONS)}: earliest = LoS first, nearest-range = "
+        "the paper's", _S)),
     "sigma_a_mps2": (0.1, _describe("acceleration noise std sigma_a [m/s^2]", _D, lo=1e-6, hi=100.0)),
     "predict_step_s": (0.01, _describe("maximum prediction step T [s]", _D, lo=1e-4, hi=1.0)),
     "gate_probability": (0.99, _describe("gate probability p_G, beta = chi2.ppf(p_G, 3) [1]", _D, lo=0.5,
@@ -206,7 +210,8 @@ class TrackerNode(Node):
             raise TrackerError(f"invalid radio parameter: {exc}") from exc
         if p["covariance_mode"] == "per-exchange":
             raise TrackerError("parameter covariance_mode='per-exchange' needs offline per-exchange R_k; "
-                               "the live node accepts eeclb-los, eeclb-nlos, fixed, snapshot, dead-reckoning")
+                               "the live node accepts eeclb-los, eeclb-nlos, eeclb-joint, fixed, snapshot, "
+                               "dead-reckoning")
         diag = _array("prior_covariance_diag", p["prior_covariance_diag"], 4)
         if not all(v > 0 for v in diag):
             raise TrackerError(f"parameter prior_covariance_diag={diag!r} must be positive")
@@ -219,6 +224,7 @@ class TrackerNode(Node):
             predict_step_s=float(p["predict_step_s"]),
             gate_probability=float(p["gate_probability"]),
             gate_floor_std=tuple(_array("gate_floor_std", p["gate_floor_std"], 3)),  # type: ignore[arg-type]
+            gate_selection=str(p["gate_selection"]),
             fixed_covariance_m2=fixed if p["covariance_mode"] == "fixed" else None,
             antenna_height_m=float(p["antenna_height_m"]),
             prior=str(p["prior"]),

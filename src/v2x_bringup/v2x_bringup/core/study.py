@@ -8,9 +8,13 @@ drawn from ``default_rng([seed_i, PRIOR_STREAM])``.
 
 Per run, pass 1 simulates every exchange, estimates both links once (the estimate does not
 depend on the tracker) and runs the trackers whose covariance comes from the data:
-EECLB-LOS and EECLB-NLOS, each with ``earliest`` and ``gated`` LoS identification. The fixes
-that feed the MSE benchmarks are the ``earliest`` snapshot fixes (no gating) and the fixes
-chosen by the gated EECLB-NLOS tracker, the graph's default (gating; :data:`SNAPSHOT_SOURCE`).
+EECLB-LOS and EECLB-NLOS, each with ``earliest`` and ``gated`` LoS identification (the paper's
+methods: the gate takes the pair nearest the predicted range), and the shipped configuration
+as its own row ``default`` (:data:`DEFAULT_METHOD`: the tracker section of the parameter file,
+``StudyConfig.default_tracker``, with the study's prior in place of its first-fix start so that
+every row starts from the same prior). The fixes that feed the MSE benchmarks are the
+``earliest`` snapshot fixes (no gating) and the fixes chosen by the default tracker (gating;
+:data:`SNAPSHOT_SOURCE`).
 Between the passes the per-exchange error
 second moment E[e e^T] over the runs gives BM1's R_k (non-stationary MSE) and its average over
 exchanges and runs BM2's R (stationary MSE). Pass 2 runs BM1 and BM2; BM3 (snapshot) is the
@@ -36,7 +40,7 @@ import numpy.typing as npt
 from v2x_channel_sim.core.antenna import gain_lin
 from v2x_channel_sim.core.raytrace import RayPath, scene_faces, trace
 from v2x_channel_sim.core.scene import Scene
-from v2x_channel_sim.core.simulate import RunSimulator
+from v2x_channel_sim.core.simulate import RunSimulator, trace_trajectory
 from v2x_estimator.core.estimator import ChannelEstimator, EstimatorParams
 from v2x_estimator.core.warm import SequentialEstimator
 from v2x_msgs_py.core.constants import SPEED_OF_LIGHT_MPS
@@ -72,10 +76,36 @@ METHODS: dict[str, str] = {
     "bm4-dead-reckoning": "dead-reckoning",
 }
 IDENTIFICATIONS: tuple[str, ...] = ("earliest", "gated")
+#: The shipped configuration's row (summary.json names it under "default_method").
+DEFAULT_METHOD = "default"
+#: The paper's rule among the pairs in the gate (its methods and benchmarks keep it).
+PAPER_GATE_SELECTION = "nearest-range"
 #: Whose fixes are "the" fixes of an identification (BM1/BM2's MSE, BM3, the LoS-range RMSE):
-#: without gating the earliest pair (no tracker involved); with gating, the pairs the gated
-#: tracker of the graph's default configuration (EECLB-NLOS, config/intersection.yaml) chose.
-SNAPSHOT_SOURCE: dict[str, str] = {"earliest": "bm3-snapshot/earliest", "gated": "eeclb-nlos/gated"}
+#: without gating the earliest pair (no tracker involved); with gating, the pairs the default
+#: tracker (the shipped configuration, config/intersection.yaml) chose.
+SNAPSHOT_SOURCE: dict[str, str] = {"earliest": "bm3-snapshot/earliest", "gated": DEFAULT_METHOD}
+#: Settings of a tracker section that are not TrackerParams of the default row: the node's
+#: transport settings, the radio (the scene's), and the prior (the study's).
+NODE_ONLY_TRACKER_KEYS = frozenset({
+    "pairing_timeout_s", "buffer_size", "publish_predictions", "prior", "prior_mean", "prior_covariance_diag",
+    "prior_covariance", "prior_stamp_ns", "n_z", "n_x", "carrier_hz", "subcarrier_spacing_hz", "n_subcarriers",
+    "n_symbols", "tx_power_dbm", "noise_psd_dbm_hz", "noise_figure_db", "rsu_position_m", "rsu_rpy_rad",
+    "antenna_height_m",
+})
+
+
+def default_tracker_settings(section: dict[str, Any]) -> dict[str, Any]:
+    """The TrackerParams of the default row from a parameter file's tracker section: every
+    tracker setting but the node-only ones (:data:`NODE_ONLY_TRACKER_KEYS`), lists as tuples,
+    ``init_max_std_m: 0`` as off (None), as tracker_node reads them."""
+    out: dict[str, Any] = {}
+    for key, value in section.items():
+        if key in NODE_ONLY_TRACKER_KEYS:
+            continue
+        out[key] = tuple(value) if isinstance(value, list) else value
+    if out.get("init_max_std_m") in (0, 0.0):
+        out["init_max_std_m"] = None
+    return out
 
 
 def prior_for_run(initial_state: npt.ArrayLike, run_seed: int) -> tuple[FloatArray, FloatArray]:
@@ -251,6 +281,9 @@ class StudyConfig:
     max_exchanges: int | None = None
     estimator: dict[str, Any] = field(default_factory=dict)
     tracker: dict[str, Any] = field(default_factory=dict)
+    #: The default row's TrackerParams (:func:`default_tracker_settings`); empty = the
+    #: TrackerParams defaults with gated identification and the joint EECLB.
+    default_tracker: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if int(self.runs) != self.runs or self.runs < 1:
@@ -266,7 +299,8 @@ class StudyConfig:
                 "max_exchanges": self.max_exchanges,
                 "estimator": self.estimator,
                 "tracker": self.tracker,
-                "version": 1,
+                "default_tracker": self.default_tracker,
+                "version": 2,
             },
             sort_keys=True,
             default=str,
@@ -322,6 +356,18 @@ PASS1 = (
 )
 
 
+PASS1_KEYS = (*(f"{m}/{i}" for m, i in PASS1), DEFAULT_METHOD)
+
+
+def default_params(cfg: StudyConfig, scene: Scene, prior: tuple[FloatArray, FloatArray]) -> TrackerParams:
+    """The default row's tracker: the shipped settings (``cfg.default_tracker``) with the study's
+    prior and the scene's antenna height."""
+    kw: dict[str, Any] = {"identification": "gated", "covariance_mode": "eeclb-joint"}
+    kw.update(cfg.default_tracker)
+    mode, ident = kw.pop("covariance_mode"), kw.pop("identification")
+    return tracker_params(kw, scene, mode, ident, prior)
+
+
 def pass1(scene: Scene, cfg: StudyConfig, run_index: int, traced: Any) -> dict[str, Any]:
     """Estimate one run and run the data-driven trackers; returns plain arrays (cacheable)."""
     seed = cfg.seed + run_index
@@ -330,8 +376,9 @@ def pass1(scene: Scene, cfg: StudyConfig, run_index: int, traced: Any) -> dict[s
     prior = prior_for_run(run.truth_state[0], seed)
     out: dict[str, Any] = {"run": run}
     for method, ident in PASS1:
-        params = tracker_params(cfg.tracker, scene, METHODS[method], ident, prior)
+        params = tracker_params(cfg.tracker, scene, METHODS[method], ident, prior, gate_selection=PAPER_GATE_SELECTION)
         out[f"{method}/{ident}"] = track_run(scene.system, params, run)
+    out[DEFAULT_METHOD] = track_run(scene.system, default_params(cfg, scene, prior), run)
     return out
 
 
@@ -345,18 +392,11 @@ def pass2(
     prior = prior_for_run(run.truth_state[0], run.seed)
     out: dict[str, TrackOutcome] = {}
     for ident in IDENTIFICATIONS:
-        p1 = tracker_params(
-            cfg.tracker, scene, "per-exchange", ident, prior, per_exchange_covariance_m2=r_per_exchange[ident]
-        )
+        p1 = tracker_params(cfg.tracker, scene, "per-exchange", ident, prior,
+                            per_exchange_covariance_m2=r_per_exchange[ident], gate_selection=PAPER_GATE_SELECTION)
         out[f"bm1-nonstationary-mse/{ident}"] = track_run(scene.system, p1, run)
-        p2 = tracker_params(
-            cfg.tracker,
-            scene,
-            "fixed",
-            ident,
-            prior,
-            fixed_covariance_m2=r_fixed[ident],
-        )
+        p2 = tracker_params(cfg.tracker, scene, "fixed", ident, prior, fixed_covariance_m2=r_fixed[ident],
+                            gate_selection=PAPER_GATE_SELECTION)
         out[f"bm2-stationary-mse/{ident}"] = track_run(scene.system, p2, run)
     return out
 
@@ -379,14 +419,36 @@ def mse_covariances(fix_xy: FloatArray, truth_xy: FloatArray) -> tuple[FloatArra
 
 
 # --------------------------------------------------------------------------- aggregation
+#: "Lost lock": a run whose error exceeds this after LOCK_EXCHANGES exchanges [m].
+LOCK_ERROR_M = 5.0
+LOCK_EXCHANGES = 10
+#: The RMSE/PCRB ratio summarised per method, and the factor of the "within" fraction.
+WITHIN_FACTOR = 1.5
+
+
+def bound_ratios(rmse_k: FloatArray, pcrb_m: dict[str, FloatArray]) -> dict[str, dict[str, float]]:
+    """Per PCRB variant: median and p90 over the lane of RMSE_k / PCRB_k, and the fraction of
+    positions with RMSE_k <= WITHIN_FACTOR x PCRB_k."""
+    out = {}
+    for variant, bound in pcrb_m.items():
+        ratio = np.asarray(rmse_k) / np.asarray(bound)
+        ok = np.isfinite(ratio)
+        out[variant] = {"median": float(np.median(ratio[ok])) if ok.any() else math.nan,
+                        "p90": float(np.percentile(ratio[ok], 90)) if ok.any() else math.nan,
+                        "within": float(np.mean(np.where(ok, ratio, np.inf) <= WITHIN_FACTOR))}
+    return out
+
+
 def aggregate(
     runs: list[RunEstimates],
     outcomes: list[dict[str, TrackOutcome]],
     *,
     snapshot_keys: dict[str, str],
     los_tolerance_m: float,
+    pcrb_m: dict[str, FloatArray] | None = None,
 ) -> dict[str, Any]:
-    """Per-method, per-identification statistics (SPEC section 7)."""
+    """Per-method, per-identification statistics (docs/conventions.md, "Evaluation"), with the
+    worst run, the runs that lost lock and the RMSE / PCRB ratios (``pcrb_m``: variant -> [K])."""
     truth = np.stack([r.truth_state for r in runs])  # [M, K, 4]
     true_range = np.stack([r.true_range_m for r in runs])  # [M, K]
     m_runs, k_n = true_range.shape
@@ -414,7 +476,13 @@ def aggregate(
         with np.errstate(invalid="ignore"):
             rmse_k = np.sqrt(np.nanmean(err**2, axis=0))
             range_rmse_k = np.sqrt(np.nanmean(range_err**2, axis=0))
+        with np.errstate(invalid="ignore"):
+            worst = np.nanmax(np.where(np.isfinite(err), err, -np.inf), axis=1)  # [M]
+            late = np.nanmax(np.where(np.isfinite(err[:, LOCK_EXCHANGES:]), err[:, LOCK_EXCHANGES:], -np.inf), axis=1)
+        i_worst = int(np.argmax(worst))
         entry = {
+            "worst_run": {"seed": int(runs[i_worst].seed), "max_error_m": float(worst[i_worst])},
+            "runs_lost": [int(runs[i].seed) for i in np.flatnonzero(late > LOCK_ERROR_M)],
             "rmse_along_lane_m": rmse_k,
             "range_rmse_along_lane_m": range_rmse_k,
             "nees_along_lane": nees_k,
@@ -427,8 +495,19 @@ def aggregate(
             "average_nis": float(np.nanmean(nis)) if np.any(np.isfinite(nis)) else float("nan"),
             "nees_band_95": metrics.chi2_band(2, m_runs),
         }
+        if pcrb_m is not None:
+            entry["rmse_over_pcrb"] = bound_ratios(rmse_k, pcrb_m)
         result["methods"][key] = entry
     result["snapshot_keys"] = snapshot_keys
+    if pcrb_m is not None:
+        result["pcrb_m"] = {k: np.asarray(v) for k, v in pcrb_m.items()}
+    if DEFAULT_METHOD in result["methods"]:
+        result["default_method"] = DEFAULT_METHOD
+        d = np.asarray(result["methods"][DEFAULT_METHOD]["rmse_along_lane_m"])
+        result["default_vs_bm1"] = {
+            ident: float(np.mean(d <= WITHIN_FACTOR * np.asarray(
+                result["methods"][f"bm1-nonstationary-mse/{ident}"]["rmse_along_lane_m"])))
+            for ident in IDENTIFICATIONS if f"bm1-nonstationary-mse/{ident}" in result["methods"]}
     return result
 
 
@@ -462,9 +541,11 @@ def run_study(
         merged["bm3-snapshot/gated"] = _snapshot_from_fixes(gated_fix)
         merged["bm4-dead-reckoning/gated"] = merged["bm4-dead-reckoning/earliest"]
         outcomes.append(merged)
-    summary = aggregate(
-        runs, outcomes, snapshot_keys=snapshot_source, los_tolerance_m=los_range_tolerance_m(scene.system)
-    )
+    motion = {k: cfg.tracker[k] for k in ("sigma_a_mps2", "predict_step_s") if k in cfg.tracker}
+    paths = trace_trajectory(scene) if traced is None else traced
+    pcrb_m = {v: lane_pcrb(scene, paths, variant=v, **motion)[: runs[0].n_exchanges] for v in BOUND_VARIANTS}
+    summary = aggregate(runs, outcomes, snapshot_keys=snapshot_source,
+                        los_tolerance_m=los_range_tolerance_m(scene.system), pcrb_m=pcrb_m)
     summary["r_stationary_m2"] = {k: v.tolist() for k, v in r_fixed.items()}
     return runs, outcomes, summary
 
@@ -570,7 +651,6 @@ def load_pass1(path: Path) -> dict[str, Any]:
             _unpack_paths(Link.UL, data, "ul_"),
         )
         out: dict[str, Any] = {"run": run}
-        for method, ident in PASS1:
-            key = f"{method}/{ident}"
+        for key in PASS1_KEYS:
             out[key] = TrackOutcome(**{n: data[f"{key}:{n}"] for n in TrackOutcome.__dataclass_fields__})
     return out

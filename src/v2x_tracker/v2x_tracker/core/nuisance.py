@@ -85,19 +85,27 @@ def joint_dl_paths(dl: PathSet, dl_index: int, ul: PathSet, ul_index: int, cfg: 
     docstring). A UL in-cell path j maps to the DL delay tau_DL,LoS + (tau_UL,j - tau_UL,LoS) with
     the gain rho_UL,j rho_DL,LoS / rho_UL,LoS; it is dropped when it lies within
     SAME_DELAY_FRACTION / W of the DL LoS (a component of the LoS itself) or of a path already
-    appended (the same delay: one DL path, gains summed), and when a DL in-cell path other than
-    the LoS lies within MATCH_DELAY_FRACTION / W of it (the DL resolved it)."""
+    appended (the same delay: one DL path, gains summed), and when an unmatched DL in-cell path
+    other than the LoS lies within MATCH_DELAY_FRACTION / W of it (the DL resolved it). Each DL
+    path stands for one UL path (the strongest first): where the DL merged two paths the UL
+    resolved, the weaker one is appended."""
     width = cfg.bandwidth_hz
     t_dl, t_ul = float(dl.delay_s[dl_index]), float(ul.delay_s[ul_index])
     g_ul0 = complex(ul.gain[ul_index])
     ratio = complex(dl.gain[dl_index]) / g_ul0 if g_ul0 != 0 else 0.0
     dl_cell = resolution_cell(dl, dl_index, cfg)
-    resolved = dl.delay_s[dl_cell[1:]]
+    free = [float(v) for v in dl.delay_s[dl_cell[1:]]]  # DL paths not matched yet (one UL path each)
+    mapped = [(t_dl + (float(ul.delay_s[j]) - t_ul), int(j)) for j in ul_cell[1:]]
+    # strongest UL paths first: a DL path that merged several takes the one that dominates it
+    mapped.sort(key=lambda dj: -abs(complex(ul.gain[dj[1]])))
     delays: list[float] = []
     gains: list[complex] = []
-    for j in ul_cell[1:]:
-        d = t_dl + (float(ul.delay_s[j]) - t_ul)
-        if abs(d - t_dl) * width < SAME_DELAY_FRACTION or np.any(np.abs(resolved - d) * width < MATCH_DELAY_FRACTION):
+    for d, j in mapped:
+        if abs(d - t_dl) * width < SAME_DELAY_FRACTION:
+            continue
+        near = [n for n, v in enumerate(free) if abs(v - d) * width < MATCH_DELAY_FRACTION]
+        if near:
+            free.pop(min(near, key=lambda n: abs(free[n] - d)))
             continue
         same = [n for n, v in enumerate(delays) if abs(v - d) * width < SAME_DELAY_FRACTION]
         g = complex(ul.gain[j]) * ratio

@@ -50,6 +50,10 @@ tracker:
     # paper's rule a prior 2.7 m short took a DL wall echo with the UL LoS and lost lock
     # (docs/tracker.md, "Lock").
     gate_selection: earliest
+    # Fold the UL directions modulo their grating period toward the prediction: a mirror
+    # estimate of the LoS near endfire (u_x of the wrong sign, 0.03 away modulo 2) is used for
+    # its range, without lateral information (docs/tracker.md, "Lock").
+    gate_aliases: true
     # eeclb-los | eeclb-nlos | eeclb-joint | fixed | snapshot | dead-reckoning. eeclb-joint is
     # EECLB-NLOS whose DL resolution cell also holds the UL's in-cell paths the DL estimate
     # merged (the same physical paths, shifted by twice the clock bias): where the DL saw one

@@ -305,3 +305,27 @@ def test_bag_with_fixes_only_scores_the_fixes(tmp_path: Path) -> None:
     paths = write_outputs(s, r.per_exchange, tmp_path / "out", scene=r.scene)
     summary = json.loads(paths[0].read_text())
     assert summary["track"]["rmse_m"] is None  # NaN -> null in the JSON
+
+
+def test_score_draws_the_posterior_crb_of_the_recorded_pass(tmp_path: Path) -> None:
+    """The bag shows the built-in intersection: the PCRB columns are the study's PCRB along the
+    recorded truth (same trajectory_pcrb, the bag's stamps); --no-bound leaves them out; a
+    scene the markers do not match gets no bound and says so."""
+    from v2x_bringup.core.study import trajectory_pcrb
+    from v2x_bringup.score import score_run
+    from v2x_channel_sim.core.scene import default_scene
+
+    bag = tmp_path / "b"
+    _write(bag)
+    r = score_run(bag)
+    truth = np.array([_truth_pos(k) for k in range(N)])
+    stamps = 10**9 + np.arange(N) * 10**8
+    ref = trajectory_pcrb(default_scene(), truth, stamps, variant="scene")
+    np.testing.assert_array_equal(r.per_exchange["pcrb_scene_m"], ref)
+    assert np.all(r.per_exchange["pcrb_los_m"] > 0) and "built-in" in r.summary["pcrb_scene"]
+    assert r.summary["track_rmse_over_pcrb"]["median"] > 0
+    assert "pcrb_scene_m" not in score_run(bag, with_bound=False).per_exchange
+    other = tmp_path / "nosc"
+    _write(other, with_scene=False)
+    s = score_run(other)
+    assert "pcrb_scene_m" not in s.per_exchange and "no /v2x/scene" in s.summary["pcrb_scene"]

@@ -129,3 +129,59 @@ def test_los_first_takes_the_los_pair_where_nearest_range_takes_a_mixed_one() ->
     assert (first.dl_index, first.ul_index) == (0, 0)
     with pytest.raises(TrackerError, match="selection"):
         identify_los(dl, ul, method="gated", prediction=(m, p), cfg=CFG, selection="closest")  # type: ignore[arg-type]
+
+
+def _mirrored(ul: PathSet, j: int = 0) -> PathSet:
+    """The UL with path j replaced by its mirror estimate: u_x of the other sign, 0.03 nearer
+    broadside (the visible representative of the grating alias at endfire)."""
+    el = ul.elevation_rad.copy()
+    ux = np.cos(el) * np.sin(ul.azimuth_rad)
+    ux[j] = -np.sign(ux[j]) * (abs(ux[j]) - 0.03)
+    return PathSet(Link.UL, ul.stamp_ns, ul.delay_s, np.arcsin(ux / np.cos(el)), el, ul.gain)
+
+
+def test_folding_takes_a_mirror_estimate_to_the_predicted_side_and_keeps_other_paths() -> None:
+    from v2x_tracker.core.identify import fold_directions
+
+    pos = np.array([1.6, -60.0, 1.5])
+    dl, ul = syn.path_sets(pos, CFG, extra=[syn.ExtraPath(syn.ground_image(pos), -0.5)])
+    rot = rsu_rotation(CFG)
+    _, az_p, el_p = geometry.range_azel(pos, CFG.rsu_position, rot)
+    az_f, _, ax, az_ = fold_directions(ul, az_p, el_p, CFG)
+    assert not ax.any() and not az_.any()
+    np.testing.assert_array_equal(az_f, ul.azimuth_rad)  # not an alias: exactly its own angles
+    mir = _mirrored(ul)
+    az_f, _, ax, _ = fold_directions(mir, az_p, el_p, CFG)
+    assert ax.tolist() == [True, False] and np.sign(az_f[0]) == np.sign(az_p)
+    # u_x + 2 k nearest the prediction lies beyond the visible disk: projected onto its edge
+    assert abs(az_f[0]) == pytest.approx(np.pi / 2)
+    # gated: without folding the mirror LoS is out of the gate, with it in and flagged
+    m = np.array([pos[0] + 0.2, pos[1] - 0.3, 0.0, 14.0])
+    p = np.diag([1.0, 1.0, 1.0, 1.0])
+    plain = identify_los(dl, mir.subset([0]), method="gated", prediction=(m, p), cfg=CFG)
+    folded = identify_los(dl, mir.subset([0]), method="gated", prediction=(m, p), cfg=CFG, fold_aliases=True)
+    assert not plain.found and folded.found and folded.aliased_x and not folded.aliased_z
+    assert "alias" in folded.reason and folded.folded_azimuth_rad == pytest.approx(az_f[0])
+
+
+def test_an_aliased_fix_informs_the_range_only() -> None:
+    """The tracker takes the mirror estimate with its folded direction (the fix on the predicted
+    side of the array, not 120 m away) and its EECLB without the azimuth information: the update
+    is in information form, Y has no lateral information, and the range is used."""
+    from v2x_tracker.core.tracker import Tracker, TrackerParams
+
+    pos = np.array([1.6, -60.0, 1.5])
+    stamp = 100_000_000
+    dl, ul = syn.path_sets(pos, CFG, stamp_ns=stamp, clock_bias_s=2e-7)
+    mir = _mirrored(ul)
+    prior = dict(prior_mean=[pos[0] + 0.3, pos[1] - 0.8, 0.0, 14.0], prior_covariance=np.eye(4))
+    step = Tracker(CFG, TrackerParams(identification="gated", **prior)).step(stamp, dl, mir)  # type: ignore[arg-type]
+    assert step.updated and step.identification.aliased_x and step.update_form == "information"
+    assert step.fix is not None and np.linalg.norm(step.fix.position_m[:2] - pos[:2]) < 3.0
+    lam, vec = np.linalg.eigh(step.information_m2inv)
+    assert lam[0] <= 1e-9 * lam[1]
+    los = (pos - CFG.rsu_position)[:2] / np.linalg.norm((pos - CFG.rsu_position)[:2])
+    assert abs(vec[:, 1] @ los) > 0.99  # the observed direction is the range
+    assert abs(step.track.state[1] - pos[1]) < 0.2 < 0.7 < abs(step.predicted[0][1] - pos[1])  # type: ignore[index, union-attr]
+    off = Tracker(CFG, TrackerParams(identification="gated", gate_aliases=False, **prior)).step(stamp, dl, mir)  # type: ignore[arg-type]
+    assert not off.updated and "no pair in gate" in off.skipped_reason

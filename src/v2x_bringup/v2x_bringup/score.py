@@ -23,6 +23,14 @@ SPEC section 8) and computes, per exchange and over the run:
   band (values taken as independent over time); where the tracker reports its own NIS on
   /diagnostics (value ``nis`` next to ``updated``), that is summarised too (``nis_reported``).
 
+- the posterior CRB of the recorded pass (v2x_tracker.core.pcrb; variants ``los`` and ``scene``):
+  the ray-traced paths of the scene at every true position, the Fisher information of both
+  links, the tracker's motion model (sigma_a 0.1 m/s^2, T = 10 ms) and the study's prior
+  covariance P_0 = I at the first truth stamp; column ``pcrb_<variant>_m`` and drawn in
+  ``error_along_lane.png``. The scene is ``--scene FILE``, else the built-in intersection when
+  the bag's /v2x/scene markers are those of it (buildings, RSU, lane); otherwise the bound is
+  left out and the summary says why (the markers carry no materials or RSU orientation).
+
 A bag without /v2x/truth is scored for consistency only (NIS, fix-to-track residuals, update
 fraction) and the summary says so. Outputs (default ``<bag>/score/``): ``summary.json``,
 ``per_exchange.csv``, ``trajectory.png``, ``error_along_lane.png``, ``error_cdf.png``; nothing
@@ -160,8 +168,55 @@ def _nan(n: int, *shape: int) -> FloatArray:
     return np.full((n, *shape), np.nan)
 
 
-def score_run(bag_path: Path | str, *, los_tolerance_m: float | None = None) -> ScoreResult:
-    """Score a bag: the summary dict, per-exchange columns and the scene (if recorded)."""
+#: PCRB variants drawn by v2x-score (v2x_tracker.core.pcrb).
+SCORE_BOUND_VARIANTS = ("los", "scene")
+
+
+def _bound_scene(markers: SceneMarkers | None, scene_file: Path | None) -> tuple[Any, str]:
+    """(Scene or None, why) of the PCRB: ``scene_file``, else the built-in scene when the bag's
+    markers are its markers."""
+    from v2x_channel_sim.core.scene import default_scene, load_scene, scene_markers
+
+    if scene_file is not None:
+        return load_scene(scene_file), f"scene file {scene_file}"
+    if markers is None:
+        return None, "no /v2x/scene in the bag and no --scene: no bound"
+    scene = default_scene()
+    ref = scene_markers(scene)
+    def boxes(m: SceneMarkers) -> FloatArray:  # the buildings as a set (rows sorted)
+        rows = np.concatenate([m.centres_m, m.sizes_m], axis=1)
+        return rows[np.lexsort(rows.T[::-1])]
+
+    a, b = boxes(markers), boxes(ref)
+    same = a.shape == b.shape and np.allclose(a, b, atol=1e-9) and np.allclose(
+        markers.rsu_position_m, ref.rsu_position_m, atol=1e-9)
+    if not same:
+        return None, "the bag's /v2x/scene is not the built-in intersection; pass --scene FILE for the bound"
+    return scene, "built-in intersection (the bag's /v2x/scene markers match it)"
+
+
+def _pcrb_columns(cols: dict[str, FloatArray], stamps: Sequence[int], scene: Any) -> dict[str, FloatArray]:
+    from v2x_channel_sim.core.raytrace import trace
+
+    from .core.study import trajectory_pcrb
+
+    truth = np.stack([cols["truth_x_m"], cols["truth_y_m"], cols["truth_z_m"]], axis=1)
+    ok = np.all(np.isfinite(truth), axis=1)
+    traced = [trace(scene, scene.rsu_position, x) for x in truth[ok]]
+    out = {}
+    for variant in SCORE_BOUND_VARIANTS:
+        b = np.full(truth.shape[0], np.nan)
+        if np.any(ok):
+            b[ok] = trajectory_pcrb(scene, truth[ok], np.asarray(stamps, dtype=np.int64)[ok], variant=variant,
+                                    traced=traced)
+        out[f"pcrb_{variant}_m"] = b
+    return out
+
+
+def score_run(bag_path: Path | str, *, los_tolerance_m: float | None = None, bound_scene: Path | None = None,
+              with_bound: bool = True) -> ScoreResult:
+    """Score a bag: the summary dict, per-exchange columns and the scene (if recorded).
+    ``bound_scene``: the scene file of the PCRB (module docstring); ``with_bound=False`` skips it."""
     run = load_run(bag_path)
     tol = default_los_tolerance_m() if los_tolerance_m is None else float(los_tolerance_m)
     if not (math.isfinite(tol) and tol > 0):
@@ -268,6 +323,16 @@ def score_run(bag_path: Path | str, *, los_tolerance_m: float | None = None) -> 
             track_nees=metrics.consistency_summary(track_nees, dof=2),
             fix_nees=metrics.consistency_summary(fix_nees, dof=2),
         )
+        if with_bound:
+            scene, why = _bound_scene(run.scene, bound_scene)
+            summary["pcrb_scene"] = why
+            if scene is not None:
+                cols.update(_pcrb_columns(cols, stamps, scene))
+                ratio = track_err / cols["pcrb_scene_m"]
+                fin = np.isfinite(ratio)
+                summary["track_rmse_over_pcrb"] = {
+                    "median": float(np.median(ratio[fin])) if fin.any() else float("nan"),
+                    "definition": "per exchange |track error| / PCRB (scene: all paths from the position)"}
     return ScoreResult(summary, cols, run.scene)
 
 
@@ -392,6 +457,10 @@ def _figures(
         y = cols["truth_y_m"]
         ax.plot(y, cols["fix_err_m"], ".", color="tab:orange", label="fix")
         ax.plot(y, cols["track_err_m"], "-", color="tab:blue", label="track")
+        for variant, style in zip(SCORE_BOUND_VARIANTS, (":", "--"), strict=True):
+            if f"pcrb_{variant}_m" in cols:
+                ax.plot(y, cols[f"pcrb_{variant}_m"], style, color="k", lw=1.0,
+                        label=f"PCRB ({'LoS only' if variant == 'los' else 'all paths, scene'})")
         ax.set_ylabel("position error [m]")
     else:
         y = cols["track_y_m"]
@@ -483,6 +552,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--los-tolerance-m", type=float, default=None, help="LoS identification tolerance [m] (default c/(2W) = 8.67 m)"
     )
+    parser.add_argument("--scene", type=Path, default=None,
+                        help="scene YAML of the posterior CRB (default: the built-in one if the bag shows it)")
+    parser.add_argument("--no-bound", action="store_true", help="skip the posterior CRB")
     args = parser.parse_args(argv)
     out = args.out if args.out is not None else args.bag / "score"
     try:
@@ -490,9 +562,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             existing = [out / n for n in OUTPUT_FILES if (out / n).exists()]
             if existing:
                 raise OutputExistsError(f"{existing[0]} exists; use --force to overwrite")
-        result = score_run(args.bag, los_tolerance_m=args.los_tolerance_m)
+        result = score_run(args.bag, los_tolerance_m=args.los_tolerance_m, bound_scene=args.scene,
+                           with_bound=not args.no_bound)
         write_outputs(result.summary, result.per_exchange, out, force=args.force, scene=result.scene)
-    except (BagError, OutputExistsError) as exc:
+    except (BagError, OutputExistsError, OSError, ValueError) as exc:
         print(f"v2x-score: error: {exc}", file=sys.stderr)
         return 2
     print(format_table(result.summary))

@@ -97,6 +97,9 @@ PARAMETERS: dict[str, tuple[Any, ParameterDescriptor]] = {
     "covariance_mode": ("eeclb-los", _describe(
         "measurement covariance: eeclb-los | eeclb-nlos | eeclb-joint | fixed | snapshot | dead-reckoning "
         "(per-exchange needs offline R_k and is refused here)", _S)),
+    "gate_aliases": (True, _describe(
+        "fold the UL directions modulo their grating period toward the prediction in the gate; an aliased "
+        "candidate gives its range only (docs/tracker.md, Lock)", _B)),
     "gate_selection": ("earliest", _describe(
         f"rule among the pairs in the gate, one of {list(SELECTIONS)}: earliest = LoS first, nearest-range = "
         "the paper's", _S)),
@@ -225,6 +228,7 @@ class TrackerNode(Node):
             gate_probability=float(p["gate_probability"]),
             gate_floor_std=tuple(_array("gate_floor_std", p["gate_floor_std"], 3)),  # type: ignore[arg-type]
             gate_selection=str(p["gate_selection"]),
+            gate_aliases=bool(p["gate_aliases"]),
             fixed_covariance_m2=fixed if p["covariance_mode"] == "fixed" else None,
             antenna_height_m=float(p["antenna_height_m"]),
             prior=str(p["prior"]),

@@ -185,12 +185,12 @@ def step_quantities(step: TrackStep) -> dict[str, npt.NDArray[np.float64] | None
     return {name: _arr(out[name], n) for name, n, _ in QUANTITIES}
 
 
-_NUMBER = re.compile(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:e[-+]?\d+)?", re.IGNORECASE)
+_NUMBER = re.compile(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:e[-+]?\d+)?|\b(?:inf|nan)\b", re.IGNORECASE)
 
 
 def step_strings(step: TrackStep) -> list[str]:
-    """The text fields of a TrackStep, every number replaced by '#' (the numbers they print are
-    compared as quantities, in their own metric)."""
+    """The text fields of a TrackStep, every number (inf and nan included) replaced by '#' (the
+    numbers they print are compared as quantities, in their own metric)."""
     texts = [
         step.skipped_reason, step.update_form, step.identification.reason, step.identification.method,
         "" if step.fix is None else step.fix.covariance_mode, "" if step.eeclb is None else step.eeclb.reason,
@@ -296,7 +296,8 @@ def case_params(seq: dict[str, Any], mode: str, identification: str, prior: str)
     n = len(seq["stamps_ns"])
     kw: dict[str, Any] = {"identification": identification, "covariance_mode": mode,
                           "antenna_height_m": seq["antenna_height_m"], "prior": prior,
-                          "gate_selection": "earliest" if mode == "eeclb-joint" else "nearest-range"}
+                          "gate_selection": "earliest" if mode == "eeclb-joint" else "nearest-range",
+                          "gate_aliases": mode == "eeclb-joint"}
     if prior == "parameters":
         kw.update(prior_mean=seq["prior_mean"], prior_covariance=seq["prior_covariance"])
     if mode == "fixed":

@@ -78,8 +78,9 @@ METHODS: dict[str, str] = {
 IDENTIFICATIONS: tuple[str, ...] = ("earliest", "gated")
 #: The shipped configuration's row (summary.json names it under "default_method").
 DEFAULT_METHOD = "default"
-#: The paper's rule among the pairs in the gate (its methods and benchmarks keep it).
-PAPER_GATE_SELECTION = "nearest-range"
+#: The paper's gate (its methods and benchmarks keep it): the pair nearest the predicted range,
+#: the UL directions not folded modulo their period.
+PAPER_GATE: dict[str, Any] = {"gate_selection": "nearest-range", "gate_aliases": False}
 #: Whose fixes are "the" fixes of an identification (BM1/BM2's MSE, BM3, the LoS-range RMSE):
 #: without gating the earliest pair (no tracker involved); with gating, the pairs the default
 #: tracker (the shipped configuration, config/intersection.yaml) chose.
@@ -158,23 +159,38 @@ def position_bound_information(scene: Scene, position_m: npt.ArrayLike, *, varia
                                        variant=variant, height_known=height_known)  # type: ignore[arg-type]
 
 
+def trajectory_pcrb(scene: Scene, positions_m: npt.ArrayLike, stamps_ns: npt.ArrayLike, *, variant: str,
+                    traced: list[list[RayPath]] | None = None, headings_rad: npt.ArrayLike | None = None,
+                    sigma_a_mps2: float = 0.1, predict_step_s: float = 0.01,
+                    prior_covariance: npt.ArrayLike | None = None) -> FloatArray:
+    """sqrt(trace) of the position block of the PCRB [K] [m] along CRU positions [K, 3] at
+    ``stamps_ns`` [K] (v2x_tracker.core.pcrb.pcrb, the study's prior covariance P_0 at the first
+    stamp unless given): the ray-traced paths at each position (``traced``, or traced here), the
+    per-position information of both links (:func:`position_bound_information`); a position
+    without a LoS path adds no information."""
+    pos = np.asarray(positions_m, dtype=np.float64)
+    heading = np.full(pos.shape[0], math.pi / 2) if headings_rad is None else np.asarray(headings_rad, float)
+    info = np.zeros((pos.shape[0], 2, 2))
+    for k in range(pos.shape[0]):
+        paths = trace(scene, scene.rsu_position, pos[k]) if traced is None else traced[k]
+        if paths and not paths[0].faces:
+            info[k] = position_bound_information(scene, pos[k], variant=variant, ray_paths=paths,
+                                                 cru_heading_rad=float(heading[k]))
+    p0 = PRIOR_COVARIANCE if prior_covariance is None else np.asarray(prior_covariance, dtype=np.float64)
+    p = bounds.pcrb(info, stamps_ns, p0, sigma_a_mps2=sigma_a_mps2, predict_step_s=predict_step_s)
+    return np.sqrt(np.trace(p[:, :2, :2], axis1=1, axis2=2))
+
+
 def lane_pcrb(scene: Scene, traced: list[list[RayPath]], *, variant: str, sigma_a_mps2: float = 0.1,
               predict_step_s: float = 0.01, prior_covariance: npt.ArrayLike | None = None) -> FloatArray:
-    """sqrt(trace) of the position block of the PCRB [K] [m] along the scene's trajectory (the
-    study's prior covariance P_0 at the first exchange; v2x_tracker.core.pcrb.pcrb); exchanges
-    without a LoS path add no information."""
+    """:func:`trajectory_pcrb` along the scene's own trajectory (``traced``: its ray-traced paths)."""
     traj = scene.build_trajectory()
-    info = np.zeros((traj.n_exchanges, 2, 2))
-    for k in range(traj.n_exchanges):
-        v = traj.velocity_mps(k)
-        heading = math.atan2(v[1], v[0]) if math.hypot(v[0], v[1]) > 0 else math.pi / 2
-        if traced[k] and not traced[k][0].faces:
-            info[k] = position_bound_information(scene, traj.position_m(k), variant=variant, ray_paths=traced[k],
-                                                 cru_heading_rad=heading)
-    p0 = PRIOR_COVARIANCE if prior_covariance is None else np.asarray(prior_covariance, dtype=np.float64)
+    vel = traj.velocities_mps
+    heading = np.where(np.hypot(vel[:, 0], vel[:, 1]) > 0, np.arctan2(vel[:, 1], vel[:, 0]), math.pi / 2)
     stamps = np.array([traj.stamp_offset_ns(k) for k in range(traj.n_exchanges)], dtype=np.int64)
-    p = bounds.pcrb(info, stamps, p0, sigma_a_mps2=sigma_a_mps2, predict_step_s=predict_step_s)
-    return np.sqrt(np.trace(p[:, :2, :2], axis1=1, axis2=2))
+    return trajectory_pcrb(scene, traj.positions_m, stamps, variant=variant, traced=traced, headings_rad=heading,
+                           sigma_a_mps2=sigma_a_mps2, predict_step_s=predict_step_s,
+                           prior_covariance=prior_covariance)
 
 
 # --------------------------------------------------------------------------- pass 1 data
@@ -376,7 +392,7 @@ def pass1(scene: Scene, cfg: StudyConfig, run_index: int, traced: Any) -> dict[s
     prior = prior_for_run(run.truth_state[0], seed)
     out: dict[str, Any] = {"run": run}
     for method, ident in PASS1:
-        params = tracker_params(cfg.tracker, scene, METHODS[method], ident, prior, gate_selection=PAPER_GATE_SELECTION)
+        params = tracker_params(cfg.tracker, scene, METHODS[method], ident, prior, **PAPER_GATE)
         out[f"{method}/{ident}"] = track_run(scene.system, params, run)
     out[DEFAULT_METHOD] = track_run(scene.system, default_params(cfg, scene, prior), run)
     return out
@@ -393,10 +409,10 @@ def pass2(
     out: dict[str, TrackOutcome] = {}
     for ident in IDENTIFICATIONS:
         p1 = tracker_params(cfg.tracker, scene, "per-exchange", ident, prior,
-                            per_exchange_covariance_m2=r_per_exchange[ident], gate_selection=PAPER_GATE_SELECTION)
+                            per_exchange_covariance_m2=r_per_exchange[ident], **PAPER_GATE)
         out[f"bm1-nonstationary-mse/{ident}"] = track_run(scene.system, p1, run)
         p2 = tracker_params(cfg.tracker, scene, "fixed", ident, prior, fixed_covariance_m2=r_fixed[ident],
-                            gate_selection=PAPER_GATE_SELECTION)
+                            **PAPER_GATE)
         out[f"bm2-stationary-mse/{ident}"] = track_run(scene.system, p2, run)
     return out
 

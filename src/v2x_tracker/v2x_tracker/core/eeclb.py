@@ -128,6 +128,17 @@ def channel_fim_in_length_units(f_eta_s: FloatArray) -> FloatArray:
     return np.asarray(f_eta_s * np.outer(_TAU_PER_LENGTH, _TAU_PER_LENGTH))
 
 
+def _without_axes(j_ul: FloatArray, aliased_axes: tuple[bool, bool]) -> FloatArray:
+    """The UL information of (tau, az, el) [3, 3] with az (x aliased) and/or el (z aliased)
+    unknown: each removed by a Schur complement, its row and column then zero."""
+    out = np.array(j_ul, dtype=np.float64)
+    for axis, aliased in ((1, aliased_axes[0]), (2, aliased_axes[1])):
+        if aliased and out[axis, axis] > 0.0:
+            out = out - np.outer(out[:, axis], out[axis, :]) / out[axis, axis]
+            out[axis, :] = out[:, axis] = 0.0
+    return out
+
+
 def _ill_posed(reason: str, n_dl: int, n_ul: int, f_eta: FloatArray | None = None) -> EeclbResult:
     cov = SINGULAR_COVARIANCE_M2 * np.eye(2)
     fim = np.full((4, 4), np.nan) if f_eta is None else channel_fim_in_length_units(f_eta)
@@ -228,8 +239,14 @@ def eeclb_detail(
     *,
     mode: EeclbMode = "los",
     noise_variance_w: float | None = None,
+    aliased_axes: tuple[bool, bool] = (False, False),
 ) -> EeclbResult:
     """EECLB with diagnostics (module docstring); see :func:`eeclb`.
+
+    ``aliased_axes`` (x, z): the UL path is an alias of the LoS on that axis of the array
+    (v2x_tracker.core.identify, "Aliases"): its azimuth (x) or elevation (z) information is
+    removed (Schur complement: the direction cosine of that axis unknown), so the fix informs its
+    range and the other axis only (information form).
 
     Covariance route (the common case): R_k = [D Sigma_q D^T]_{0:2, 0:2}, Sigma_q = L F_eta^{-1}
     L^T the bound on q = [r, az, el] (L = d q / d eta, r = c (tau_DL + tau_UL) / 2) and
@@ -327,6 +344,7 @@ def eeclb_detail(
                                                    sigma2)[0, 0])
         j_ul = model.single_path_information(float(ul.delay_s[ul_index]), az_g, el_g, complex(ul.gain[ul_index]),
                                              cfg, Link.UL, sigma2)
+        j_ul = _without_axes(j_ul, aliased_axes)
         f_tau, a_, b_, c_ = float(j_ul[0, 0]), float(j_ul[1, 1]), float(j_ul[1, 2]), float(j_ul[2, 2])
     else:
         assert idx_dl is not None and idx_ul is not None
@@ -336,7 +354,7 @@ def eeclb_detail(
         except np.linalg.LinAlgError as exc:
             return _ill_posed(f"singular nuisance information ({exc})", n_dl, n_ul)
         f_dl = float(j_dl[0, 0])
-        j_ul = 0.5 * (j_ul + j_ul.T)
+        j_ul = _without_axes(0.5 * (j_ul + j_ul.T), aliased_axes)
         f_tau = float(j_ul[0, 0])
     if not (f_dl > 0.0 and f_tau > 0.0 and math.isfinite(f_dl) and math.isfinite(f_tau)):
         return _ill_posed(f"no delay information (DL {f_dl!r}, UL {f_tau!r})", n_dl, n_ul)

@@ -37,6 +37,24 @@ Defaults: sigma_r = 0.5 m (about 3x the 17 cm bounce bias), sigma_az = 2 deg, si
 downwards). The gate is therefore never narrower than about 3.4 sigma of the floor in each
 coordinate; a path 10 m shorter than the LoS is 20 floor sigmas away.
 Azimuth differences are wrapped to (-pi, pi].
+
+Aliases (``fold_aliases``, on in the default configuration, off for the paper's rows). The
+array measures direction cosines modulo their grating period (2 at lambda/2; v2x_msgs_py.core.model
+.wrap_direction_cosine): near endfire the estimator often returns the LoS as its mirror
+component, u_x of the wrong sign, 2 - 2 |u_x| from the truth modulo the period (0.03-0.04 at the
+lane ends, where the azimuth differs by ~170 deg). Every UL candidate's direction is therefore
+taken on the branch of the direction cosines nearest the prediction,
+u_f = u_pred + wrap(u - u_pred) per axis, when that lands within half a Rayleigh cell (1 / N)
+of the visible region (an estimate constrained to the visible region represents a direction
+just beyond its edge, not one a cell or more away), projected onto the
+visible region (|u_x| <= cos el), and the gate compares that folded direction with the
+prediction (:func:`fold_directions`; for a candidate that is not an alias, u_f = u exactly).
+A candidate in the gate only through its fold is an alias (``Identification.aliased_x`` /
+``aliased_z``): the fix takes its folded direction, and its EECLB treats the direction cosine
+of the aliased axis as unknown (the estimate is the visible representative of a grating
+ambiguity, not a measurement of it), so the fix gives its range (and the other axis) only. An
+aliased update counts as a miss for the re-initialisation (v2x_tracker.core.deletion): a run of
+them says the track itself may be on the mirror side.
 """
 
 from __future__ import annotations
@@ -49,6 +67,7 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 from scipy.stats import chi2
+from v2x_msgs_py.core import geometry, model
 from v2x_msgs_py.core.constants import SPEED_OF_LIGHT_MPS
 from v2x_msgs_py.types import PathSet, SystemConfig
 
@@ -73,7 +92,8 @@ class Identification:
     the chosen pair (nan without a prediction); in_gate: the chosen pair is inside the gate;
     reason: why (e.g. "gated: nearest predicted range among 2 in gate", "no pair in gate");
     method: the method asked for; predicted_q: [r m, az rad, el rad] of the prediction or None;
-    threshold: beta.
+    threshold: beta; aliased_x / aliased_z: the chosen UL path was folded on that axis (module
+    docstring), and folded_azimuth_rad / folded_elevation_rad its folded direction (nan if not).
     """
 
     dl_index: int | None
@@ -85,6 +105,15 @@ class Identification:
     method: str = "earliest"
     predicted_q: FloatArray | None = None
     threshold: float = math.nan
+    aliased_x: bool = False
+    aliased_z: bool = False
+    folded_azimuth_rad: float = math.nan
+    folded_elevation_rad: float = math.nan
+
+    @property
+    def aliased(self) -> bool:
+        """The chosen UL path is an alias of a direction near the prediction (module docstring)."""
+        return self.aliased_x or self.aliased_z
 
     @property
     def found(self) -> bool:
@@ -101,6 +130,32 @@ def _wrap(angle: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
     return np.asarray((angle + np.pi) % (2.0 * np.pi) - np.pi)
 
 
+def fold_directions(ul: PathSet, azimuth_rad: float, elevation_rad: float, cfg: SystemConfig
+                    ) -> tuple[FloatArray, FloatArray, npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
+    """(az_f [P], el_f [P], aliased_x [P], aliased_z [P]): every UL path's direction on the
+    branch of the direction cosines nearest (azimuth_rad, elevation_rad), projected onto the
+    visible region (module docstring); a path that is not an alias keeps its angles exactly."""
+    kd_x = 2.0 * math.pi * cfg.d_x_m / cfg.wavelength_m
+    kd_z = 2.0 * math.pi * cfg.d_z_m / cfg.wavelength_m
+    az, el = ul.azimuth_rad, ul.elevation_rad
+    # a fold counts only if it lands within half a Rayleigh cell (1 / N in the normalised cosine)
+    # of the visible region: the estimate constrained to the visible region is the visible
+    # representative of a direction just beyond its edge, not of one a cell or more away
+    cell_x, cell_z = (1.0 / cfg.n_x) * (math.pi / kd_x), (1.0 / cfg.n_z) * (math.pi / kd_z)
+    uz, uz_p = np.sin(el), math.sin(elevation_rad)
+    uz_f = uz_p + model.wrap_direction_cosine(uz - uz_p, kd_z)
+    alias_z = (np.abs(uz_f - uz) > 1e-9) & (np.abs(uz_f) - 1.0 < cell_z)
+    uz_f = np.where(alias_z, uz_f, uz)
+    el_f = np.where(alias_z, np.arcsin(np.clip(uz_f, -1.0, 1.0)), el)
+    ux, ux_p = np.cos(el) * np.sin(az), math.cos(elevation_rad) * math.sin(azimuth_rad)
+    ux_f = ux_p + model.wrap_direction_cosine(ux - ux_p, kd_x)
+    alias_x = (np.abs(ux_f - ux) > 1e-9) & (np.abs(ux_f) - np.cos(el_f) < cell_x)
+    ux_f = np.where(alias_x, ux_f, ux)
+    folded = alias_x | alias_z
+    az_f = np.where(folded, np.arcsin(np.clip(ux_f / np.cos(el_f), -1.0, 1.0)), az)
+    return az_f, el_f, alias_x, alias_z
+
+
 def gate_distances(
     dl: PathSet,
     ul: PathSet,
@@ -110,8 +165,11 @@ def gate_distances(
     *,
     antenna_height_m: float = 1.5,
     gate_floor_std: tuple[float, float, float] = DEFAULT_GATE_FLOOR_STD,
+    folded: tuple[FloatArray, FloatArray] | None = None,
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """(d2 [P_DL, P_UL], range_m [P_DL, P_UL], predicted q [3]) of every pair (module doc)."""
+    """(d2 [P_DL, P_UL], range_m [P_DL, P_UL], predicted q [3]) of every pair (module doc);
+    ``folded``: (az [P_UL], el [P_UL]) to gate instead of the paths' own angles
+    (:func:`fold_directions`)."""
     rot = rsu_rotation(cfg)
     # geometry.range_azel and geometry.range_azel_jacobian unrolled on one v = R^T (x - x_RSU)
     # (the tests compare with them); at this size numpy's per-call overhead dominates.
@@ -141,8 +199,9 @@ def gate_distances(
     rng = (0.5 * SPEED_OF_LIGHT_MPS) * np.add.outer(dl.delay_s, ul.delay_s)
     dq = np.empty((len(dl), len(ul), 3))
     dq[:, :, 0] = rng - q_pred[0]
-    dq[:, :, 1] = _wrap(ul.azimuth_rad - q_pred[1])
-    dq[:, :, 2] = ul.elevation_rad - q_pred[2]
+    az_c, el_c = (ul.azimuth_rad, ul.elevation_rad) if folded is None else folded
+    dq[:, :, 1] = _wrap(az_c - q_pred[1])
+    dq[:, :, 2] = el_c - q_pred[2]
     d2 = ((dq @ w) * dq).sum(axis=-1)
     return d2, rng, q_pred
 
@@ -158,6 +217,7 @@ def identify_los(
     antenna_height_m: float = 1.5,
     gate_floor_std: tuple[float, float, float] = DEFAULT_GATE_FLOOR_STD,
     selection: Selection = "earliest",
+    fold_aliases: bool = False,
 ) -> Identification:
     """Choose the LoS (DL, UL) pair (module docstring); ``selection`` is the rule among the
     pairs in the gate (``earliest`` | ``nearest-range``).
@@ -181,10 +241,17 @@ def identify_los(
     d2: FloatArray | None = None
     rng: FloatArray | None = None
     q_pred: FloatArray | None = None
+    fold: tuple[FloatArray, FloatArray, npt.NDArray[np.bool_], npt.NDArray[np.bool_]] | None = None
     if prediction is not None:
         mean, cov = prediction
+        if fold_aliases and method == "gated":
+            _, az_p, el_p = geometry.range_azel(np.array([mean[0], mean[1], antenna_height_m]), cfg.rsu_position,
+                                                rsu_rotation(cfg)).tolist()
+            fold = fold_directions(ul, az_p, el_p, cfg)
         d2, rng, q_pred = gate_distances(dl, ul, np.asarray(mean), np.asarray(cov), cfg,
-                                         antenna_height_m=antenna_height_m, gate_floor_std=gate_floor_std)
+                                         antenna_height_m=antenna_height_m, gate_floor_std=gate_floor_std,
+                                         folded=None if fold is None or not np.any(fold[2] | fold[3])
+                                         else (fold[0], fold[1]))
     inside = d2 <= beta if d2 is not None else None
     n_cand = int(np.count_nonzero(inside)) if inside is not None else 0
     n_ul = len(ul)
@@ -201,6 +268,11 @@ def identify_los(
         else:
             cost, rule = np.where(inside, np.abs(rng - q_pred[0]), np.inf), "nearest predicted range"
         i_c, j_c = divmod(int(np.argmin(cost)), n_ul)
+        if fold is not None and (fold[2][j_c] or fold[3][j_c]):
+            return Identification(i_c, j_c, n_cand, float(d2[i_c, j_c]), True,
+                                  f"gated: {rule} among {n_cand} in gate (UL path an alias, folded)", method, q_pred,
+                                  beta, bool(fold[2][j_c]), bool(fold[3][j_c]), float(fold[0][j_c]),
+                                  float(fold[1][j_c]))
         return Identification(i_c, j_c, n_cand, float(d2[i_c, j_c]), True, f"gated: {rule} among {n_cand} in gate",
                               method, q_pred, beta)
 

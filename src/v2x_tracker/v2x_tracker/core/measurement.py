@@ -76,7 +76,7 @@ class EeclbCovariance:
                 exchange_index: int) -> Measurement:
         assert ident.dl_index is not None and ident.ul_index is not None
         res = eeclb_detail(dl, ul, ident.dl_index, ident.ul_index, at_position_m, self.cfg, mode=self.mode,
-                           noise_variance_w=self.noise_variance_w)
+                           noise_variance_w=self.noise_variance_w, aliased_axes=(ident.aliased_x, ident.aliased_z))
         reason = "" if res.well_posed else f"EECLB ill-posed: {res.reason}"
         return Measurement(np.array(res.covariance_m2), np.array(res.information_m2inv), res.information_form,
                            res.well_posed, reason, self.label, res)

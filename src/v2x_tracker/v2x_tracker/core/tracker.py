@@ -103,6 +103,9 @@ class TrackerParams:
     step T; gate_probability: p_G of beta = chi2.ppf(p_G, 3); gate_floor_std: (range m, az rad,
     el rad) floor of the gate covariance (identify module); gate_selection: the rule among the
     pairs in the gate, ``earliest`` (LoS first, the default) | ``nearest-range`` (the paper);
+    gate_aliases: UL directions folded modulo the grating period toward the prediction in the
+    gate, an aliased candidate used with its folded direction and no information across the
+    aliased axis (identify module, "Aliases"; False: the paper's gate);
     fixed_covariance_m2 [2, 2] [m^2];
     per_exchange_covariance_m2 [K, 2, 2] [m^2]; antenna_height_m [m]: the known height;
     prior: ``parameters`` | ``first-fix``; prior_mean [4] [m, m, m/s, m/s]; prior_covariance
@@ -127,6 +130,7 @@ class TrackerParams:
     gate_probability: float = 0.99
     gate_floor_std: tuple[float, float, float] = DEFAULT_GATE_FLOOR_STD
     gate_selection: str = "earliest"
+    gate_aliases: bool = True
     fixed_covariance_m2: Any = None
     per_exchange_covariance_m2: Any = None
     antenna_height_m: float = 1.5
@@ -153,6 +157,9 @@ class TrackerParams:
 
         choice("identification", IDENTIFICATIONS)
         choice("gate_selection", SELECTIONS)
+        if not isinstance(self.gate_aliases, (bool, np.bool_)):
+            raise TrackerError(f"gate_aliases={self.gate_aliases!r} must be a bool")
+        object.__setattr__(self, "gate_aliases", bool(self.gate_aliases))
         choice("covariance_mode", COVARIANCE_MODES)
         choice("prior", PRIORS)
         positive("sigma_a_mps2")
@@ -259,9 +266,10 @@ class TrackStep:
     ``skipped_reason`` starts with "initialising:" and names the test that failed and its value;
     the step that starts the track has ``update_form="first-fix"`` and, after a confirmation,
     the NIS of the last fix against the tentative track. ``consecutive_misses``: exchanges in a
-    row without an update because no pair was in the gate or the EECLB was ill-posed (0 after an
-    update); ``reinitialised``: this step dropped the track after ``reinit_after_misses`` such
-    misses (``track`` None; initiation starts again with the next exchange).
+    row without an update because no pair was in the gate or the EECLB was ill-posed, or with an
+    aliased pair (0 after a plain update); ``reinitialised``: this step dropped the track after
+    ``reinit_after_misses`` such misses (``track`` None; initiation starts again with the next
+    exchange).
     """
 
     stamp_ns: int
@@ -351,6 +359,7 @@ class Components:
     gate_probability: float
     gate_floor_std: tuple[float, float, float]
     selection: str
+    fold_aliases: bool
     covariance: CovarianceSource
     updater: StateUpdater
     initiator: FixInitiator
@@ -378,7 +387,8 @@ def build_components(cfg: SystemConfig, params: TrackerParams) -> Components:
     initiator = FixInitiator(params.initiation_velocity_m2ps2(), params.init_max_std_m, params.init_confirm_fixes,
                              params.sigma_a_mps2, params.predict_step_s, params.gate_probability)
     return Components(params.sigma_a_mps2, params.predict_step_s, params.identification, params.gate_probability,
-                      params.gate_floor_std, params.gate_selection, covariance, updater, initiator,
+                      params.gate_floor_std, params.gate_selection, params.gate_aliases, covariance, updater,
+                      initiator,
                       MissCounter(params.reinit_after_misses))
 
 
@@ -481,14 +491,16 @@ class Tracker:
         else:
             ident = identify_los(dl_f, ul_f, method=c.identification, prediction=predicted, cfg=self.cfg,  # type: ignore[arg-type]
                                  gate_probability=c.gate_probability, antenna_height_m=h,
-                                 gate_floor_std=c.gate_floor_std, selection=c.selection)  # type: ignore[arg-type]
+                                 gate_floor_std=c.gate_floor_std, selection=c.selection,  # type: ignore[arg-type]
+                                 fold_aliases=c.fold_aliases)
         fix: PositionFix | None = None
         meas: Measurement | None = None
         fix3: FloatArray | None = None
         if ident.found and dl_f is not None and ul_f is not None:
             assert ident.dl_index is not None and ident.ul_index is not None
-            fix3 = position_fix(dl_f.delay_s[ident.dl_index], ul_f.delay_s[ident.ul_index],
-                                ul_f.azimuth_rad[ident.ul_index], ul_f.elevation_rad[ident.ul_index], self.cfg)
+            az, el = ((ident.folded_azimuth_rad, ident.folded_elevation_rad) if ident.aliased
+                      else (ul_f.azimuth_rad[ident.ul_index], ul_f.elevation_rad[ident.ul_index]))
+            fix3 = position_fix(dl_f.delay_s[ident.dl_index], ul_f.delay_s[ident.ul_index], az, el, self.cfg)
             at_m = fix3 if snapshot or predicted is None else predicted[0]  # no prediction: at the fix
             meas = c.covariance.measure(dl_f, ul_f, ident, np.array([at_m[0], at_m[1], h]), exchange_index)
             # Map the original (pre-drop) indices back for the published fix.
@@ -528,17 +540,22 @@ class Tracker:
             predicted if predicted is not None else (None, None))
 
         # Re-initialisation: misses counted on a filter's track only.
+        # An aliased pair (identify, "Aliases") updates the range but counts as a miss: a run of
+        # them says the track may be on the mirror side of the array, which only a restart fixes.
+        aliased = updated and predicted is not None and ident.aliased
         counted = predicted is not None and not snapshot and c.updater.uses_fixes and (
             (ident.method == "gated" and ident.predicted_q is not None and not ident.found)
-            or (fix is not None and meas is not None and meas.eeclb is not None and not meas.usable))
-        misses, drop = c.deletion.review(self._misses, updated=updated, missed=counted)
+            or (fix is not None and meas is not None and meas.eeclb is not None and not meas.usable) or aliased)
+        misses, drop = c.deletion.review(self._misses, updated=updated and not aliased, missed=counted)
         if drop:
+            last = reason or "the pair was an alias (UL direction folded)"
             reason = (f"track dropped after {misses} consecutive exchanges without an update "
-                      f"(reinit_after_misses={c.deletion.after_misses}; last: {reason}); "
+                      f"(reinit_after_misses={c.deletion.after_misses}; last: {last}); "
                       "re-initialising from the next observable, consistent fixes")
             new_m = new_p = None
             new_tentative = None
             misses = 0
+            post, updated = None, False
         if new_m is not None and predicted is not None:
             new_tentative = None  # a track exists: no tentative one
 

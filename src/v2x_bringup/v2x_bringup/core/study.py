@@ -405,14 +405,21 @@ def pass2(
     r_per_exchange: dict[str, FloatArray],
     r_fixed: dict[str, FloatArray],
 ) -> dict[str, TrackOutcome]:
+    """BM1 and BM2 for both identifications. Gated, they learn R from the default row's fixes
+    and take the default row's gate (its selection rule and alias fold), so that the oracle R
+    rides on the same pairs: with the paper's nearest-range rule BM1 itself lost lock in 2 of 100
+    runs (the mixed pair at the lane start) and was no yardstick."""
     prior = prior_for_run(run.truth_state[0], run.seed)
+    dflt = default_params(cfg, scene, prior)
+    gates = {"earliest": PAPER_GATE,
+             "gated": {"gate_selection": dflt.gate_selection, "gate_aliases": dflt.gate_aliases}}
     out: dict[str, TrackOutcome] = {}
     for ident in IDENTIFICATIONS:
         p1 = tracker_params(cfg.tracker, scene, "per-exchange", ident, prior,
-                            per_exchange_covariance_m2=r_per_exchange[ident], **PAPER_GATE)
+                            per_exchange_covariance_m2=r_per_exchange[ident], **gates[ident])
         out[f"bm1-nonstationary-mse/{ident}"] = track_run(scene.system, p1, run)
         p2 = tracker_params(cfg.tracker, scene, "fixed", ident, prior, fixed_covariance_m2=r_fixed[ident],
-                            **PAPER_GATE)
+                            **gates[ident])
         out[f"bm2-stationary-mse/{ident}"] = track_run(scene.system, p2, run)
     return out
 

@@ -54,10 +54,12 @@ class CovarianceSource(Protocol):
                 exchange_index: int) -> Measurement: ...
 
 
-def _inverse2(r: FloatArray) -> FloatArray:
+def _given(r_m2: FloatArray, label: str) -> Measurement:
+    """The Measurement of a given SPD R [2, 2] (validated by TrackerParams): Y = R^-1."""
+    r = np.array(r_m2)
     (a, b), (c, d) = r.tolist()
-    det = a * d - b * c  # R was validated SPD (TrackerParams)
-    return np.array([[d / det, -b / det], [-c / det, a / det]])
+    det = a * d - b * c
+    return Measurement(r, np.array([[d / det, -b / det], [-c / det, a / det]]), False, True, "", label)
 
 
 @dataclass(frozen=True, eq=False)
@@ -91,8 +93,7 @@ class FixedCovariance:
 
     def measure(self, dl: PathSet, ul: PathSet, ident: Identification, at_position_m: FloatArray,
                 exchange_index: int) -> Measurement:
-        r = np.array(self.covariance_m2)
-        return Measurement(r, _inverse2(r), False, True, "", self.label)
+        return _given(self.covariance_m2, self.label)
 
 
 @dataclass(frozen=True, eq=False)
@@ -104,5 +105,4 @@ class PerExchangeCovariance:
 
     def measure(self, dl: PathSet, ul: PathSet, ident: Identification, at_position_m: FloatArray,
                 exchange_index: int) -> Measurement:
-        r = np.array(self.covariance_m2[exchange_index])
-        return Measurement(r, _inverse2(r), False, True, "", self.label)
+        return _given(self.covariance_m2[exchange_index], self.label)

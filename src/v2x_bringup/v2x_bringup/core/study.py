@@ -43,6 +43,7 @@ from v2x_channel_sim.core.scene import Scene
 from v2x_channel_sim.core.simulate import RunSimulator, trace_trajectory
 from v2x_estimator.core.estimator import ChannelEstimator, EstimatorParams
 from v2x_estimator.core.warm import SequentialEstimator
+from v2x_msgs_py.core import schema
 from v2x_msgs_py.core.constants import SPEED_OF_LIGHT_MPS
 from v2x_msgs_py.core.geometry import azel_from_local, rotation_matrix, rtt_range_m
 from v2x_msgs_py.types import Link, PathSet, SystemConfig
@@ -85,28 +86,6 @@ PAPER_GATE: dict[str, Any] = {"gate_selection": "nearest-range", "gate_aliases":
 #: without gating the earliest pair (no tracker involved); with gating, the pairs the default
 #: tracker (the shipped configuration, config/intersection.yaml) chose.
 SNAPSHOT_SOURCE: dict[str, str] = {"earliest": "bm3-snapshot/earliest", "gated": DEFAULT_METHOD}
-#: Settings of a tracker section that are not TrackerParams of the default row: the node's
-#: transport settings, the radio (the scene's), and the prior (the study's).
-NODE_ONLY_TRACKER_KEYS = frozenset({
-    "pairing_timeout_s", "buffer_size", "publish_predictions", "prior", "prior_mean", "prior_covariance_diag",
-    "prior_covariance", "prior_stamp_ns", "n_z", "n_x", "carrier_hz", "subcarrier_spacing_hz", "n_subcarriers",
-    "n_symbols", "tx_power_dbm", "noise_psd_dbm_hz", "noise_figure_db", "rsu_position_m", "rsu_rpy_rad",
-    "antenna_height_m",
-})
-
-
-def default_tracker_settings(section: dict[str, Any]) -> dict[str, Any]:
-    """The TrackerParams of the default row from a parameter file's tracker section: every
-    tracker setting but the node-only ones (:data:`NODE_ONLY_TRACKER_KEYS`), lists as tuples,
-    ``init_max_std_m: 0`` as off (None), as tracker_node reads them."""
-    out: dict[str, Any] = {}
-    for key, value in section.items():
-        if key in NODE_ONLY_TRACKER_KEYS:
-            continue
-        out[key] = tuple(value) if isinstance(value, list) else value
-    if out.get("init_max_std_m") in (0, 0.0):
-        out["init_max_std_m"] = None
-    return out
 
 
 def prior_for_run(initial_state: npt.ArrayLike, run_seed: int) -> tuple[FloatArray, FloatArray]:
@@ -297,8 +276,9 @@ class StudyConfig:
     max_exchanges: int | None = None
     estimator: dict[str, Any] = field(default_factory=dict)
     tracker: dict[str, Any] = field(default_factory=dict)
-    #: The default row's TrackerParams (:func:`default_tracker_settings`); empty = the
-    #: TrackerParams defaults with gated identification and the joint EECLB.
+    #: The default row's TrackerParams (a parameter file's tracker section without its prior and
+    #: antenna height, v2x-study); empty = the TrackerParams defaults with gated identification and
+    #: the joint EECLB.
     default_tracker: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -348,8 +328,7 @@ def tracker_params(
     prior: tuple[FloatArray, FloatArray],
     **extra: Any,
 ) -> TrackerParams:
-    kw = dict(base)
-    kw.update(
+    fixed: dict[str, Any] = dict(
         identification=identification,
         covariance_mode=mode,
         prior="parameters",
@@ -357,8 +336,8 @@ def tracker_params(
         prior_covariance=tuple(tuple(float(v) for v in row) for row in prior[1]),
         antenna_height_m=antenna_height_m(scene),
     )
-    kw.update(extra)
-    return TrackerParams(**kw)
+    fixed.update(extra)
+    return schema.build(TrackerParams, {k: v for k, v in base.items() if k not in fixed}, **fixed)
 
 
 # --------------------------------------------------------------------------- pass 1 / pass 2 per run

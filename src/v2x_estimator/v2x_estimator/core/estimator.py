@@ -29,10 +29,11 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 from v2x_msgs_py.core.geometry import rotation_matrix
+from v2x_msgs_py.core.schema import setting
 from v2x_msgs_py.types import ChannelObservation, Link, PathSet, SystemConfig
 
 from ..errors import EstimatorError
-from . import cpd, delay, periodogram
+from . import cpd, delay, kernels, periodogram
 from .alias import resolve_aliases
 from .glrt import GroundModel, OrderSettings, cell_distance, grow, prune, reseed_bounces
 from .noise import estimate_noise_variance
@@ -70,32 +71,79 @@ class EstimatorParams:
     direction) from the warm start [resolution cells]; warm_cancellation_max: largest gain
     amplification of an in-cell pair (``core.warm.pair_amplification``) [1]. A warm fit
     failing a test is compared with the cold path on the same observation.
+    warm_min_explained: a warm start whose paths (least-squares gains, before the polish)
+    explain less than this share of the signal energy is not polished at all: the
+    observation goes straight to the cold path [1].
+    ml_start_als_iterations: ALS sweep cap of the ml mode's cold start (its CPD is only the
+    polish's start; the sa-cpd mode, whose result it is, uses als_max_iterations). 0: the
+    GEVD start alone (exact for noise-free data; from it the polish reaches the same RMSE/CRB
+    as from 5 or 50 sweeps, docs/estimator.md, "Speed (issue 11): where the time went, what
+    changed").
+    The field metadata (unit, range, description) is the schema of estimator_node's
+    parameters and of the parameter file's estimator sections (docs/parameters.md); a
+    noise_variance_w of 0.0 there stands for None.
     """
 
-    mode: str = "ml"
-    max_paths: int = 6
-    glrt_threshold: float = 25.0
-    noise_variance_w: float | None = None
-    n_z_aug: int = 2
-    n_x_aug: int = 1
-    als_max_iterations: int = 50
-    als_tolerance: float = 1e-8
-    lm_max_iterations: int = 50
-    lm_tolerance: float = 1e-3
-    lm_stall_tolerance: float = 0.0
-    seed_ground_bounce: bool = True
-    rsu_height_m: float = 10.0
-    cru_height_m: float = 1.5
-    ground_z_m: float = 0.0
-    split_delay_s: float = 10e-9
-    cpd_rank_factor: float = 2.0
-    cell_merge: float = 0.7
-    estimate_noise: bool = False
-    endfire_mirror: bool = False
-    warm_max_gap_s: float = 0.5
-    warm_gof_false_alarm: float = 1e-4
-    warm_max_los_jump_cells: float = 0.5
-    warm_cancellation_max: float = 4.0
+    mode: str = setting("ml", "estimator: ml (at the CRB) | sa-cpd (the paper) | periodogram", choices=MODES)
+    max_paths: int = setting(6, "model-order cap", unit="paths", lo=1, hi=32)
+    glrt_threshold: float = setting(25.0, "GLRT cost drop per added path", unit="sigma^2", lo=1e-3, hi=1e9)
+    noise_variance_w: float | None = setting(
+        None, "per-entry noise variance; 0 = the link budget's (SystemConfig)", unit="W", lo=0.0, lo_open=True,
+        hi=1.0, none_as=0.0,
+    )
+    n_z_aug: int = setting(2, "SA-CPD vertical augmentation n_z'", unit="1", lo=0, hi=64, group="sa-cpd")
+    n_x_aug: int = setting(1, "SA-CPD horizontal augmentation n_x'", unit="1", lo=0, hi=64, group="sa-cpd")
+    als_max_iterations: int = setting(50, "CPD iteration cap", unit="1", lo=0, hi=100000, group="sa-cpd")
+    als_tolerance: float = setting(1e-8, "CPD relative tolerance", unit="1", lo=0.0, lo_open=True, hi=1.0,
+                                   group="sa-cpd")
+    lm_max_iterations: int = setting(50, "ML polish iteration cap", unit="1", lo=0, hi=100000, group="ml")
+    lm_tolerance: float = setting(1e-3, "ML polish: predicted-decrease convergence", unit="sigma^2", lo=1e-12,
+                                  hi=1e6, group="ml")
+    lm_stall_tolerance: float = setting(
+        0.0, "ML polish: stop when 3 accepted steps lower the cost by less than this (0: off)", unit="sigma^2",
+        lo=0.0, hi=1e6, group="ml",
+    )
+    seed_ground_bounce: bool = setting(True, "propose ground-bounce images (image method)", group="ml")
+    rsu_height_m: float = setting(10.0, "RSU reference height above the ground plane", unit="m", lo=0.01,
+                                  hi=1e3, group="geometry")
+    cru_height_m: float = setting(1.5, "CRU antenna height above the ground plane", unit="m", lo=0.01, hi=1e3,
+                                  group="geometry")
+    ground_z_m: float = setting(0.0, "map z of the ground plane", unit="m", lo=-1e4, hi=1e4, group="geometry")
+    split_delay_s: float = setting(10e-9, "offset of the DL split proposal", unit="s", lo=-1e-5, hi=1e-5,
+                                   group="ml")
+    cpd_rank_factor: float = setting(2.0, "noise-edge factor of the starting rank", unit="1", lo=0.0,
+                                     lo_open=True, hi=100.0, group="sa-cpd")
+    cell_merge: float = setting(0.7, "merge proposals closer than this many resolution cells", unit="1",
+                                lo=0.0, lo_open=True, hi=10.0, group="ml")
+    estimate_noise: bool = setting(
+        False, "estimate the noise variance from each observation instead of the link budget"
+    )
+    endfire_mirror: bool = setting(
+        False, "also polish from the mirrored endfire side of near-endfire UL paths", group="ml"
+    )
+    warm_max_gap_s: float = setting(
+        0.5, "longest stamp gap after which the previous exchange still seeds the next", unit="s", lo=1e-6,
+        hi=1e9, group="warm",
+    )
+    warm_gof_false_alarm: float = setting(
+        1e-4, "false-alarm probability of the chi-square goodness-of-fit test of a warm fit", unit="1", lo=1e-300,
+        hi=0.999999, group="warm",
+    )
+    warm_max_los_jump_cells: float = setting(
+        0.5, "largest move of the earliest path from the warm start", unit="resolution cells", lo=1e-6,
+        hi=1e6, group="warm",
+    )
+    warm_cancellation_max: float = setting(
+        4.0, "largest gain amplification of an in-cell pair in a kept warm fit (core.warm.pair_amplification)",
+        unit="1", lo=1.0, hi=1e12, group="warm",
+    )
+    ml_start_als_iterations: int = setting(
+        0, "ml: ALS sweeps of the cold start's CPD (0: the GEVD start alone)", unit="1", lo=0, hi=100000, group="ml"
+    )
+    warm_min_explained: float = setting(
+        0.5, "least share of the signal energy the warm start must explain to be polished", unit="1", lo=0.0,
+        hi=1.0, group="warm",
+    )
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -106,6 +154,7 @@ class EstimatorParams:
             ("n_x_aug", 0),
             ("als_max_iterations", 0),
             ("lm_max_iterations", 0),
+            ("ml_start_als_iterations", 0),
         ):
             value = getattr(self, name)
             if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < low:
@@ -126,6 +175,9 @@ class EstimatorParams:
         stall = self.lm_stall_tolerance
         if isinstance(stall, bool) or not (isinstance(stall, (int, float)) and math.isfinite(stall) and stall >= 0):
             raise EstimatorError(f"lm_stall_tolerance={stall!r} must be a finite number >= 0 (0: off)")
+        wme = self.warm_min_explained
+        if isinstance(wme, bool) or not (isinstance(wme, (int, float)) and 0.0 <= wme <= 1.0):
+            raise EstimatorError(f"warm_min_explained={wme!r} must be a fraction in [0, 1]")
         fa = self.warm_gof_false_alarm
         if isinstance(fa, bool) or not (isinstance(fa, (int, float)) and 0.0 < fa < 1.0):
             raise EstimatorError(f"warm_gof_false_alarm={fa!r} must be a probability in (0, 1)")
@@ -184,6 +236,7 @@ class ChannelEstimator:
                 f"n_subcarriers={cfg.n_subcarriers}"
             )
         self._cpd_rank_cap = min(i_dim, j_dim, p.max_paths)
+        kernels.warm_up()  # the compiled kernels loaded now, not on the first observation
         ground = GroundModel(rotation_matrix(*cfg.rsu_rpy_rad), p.rsu_height_m, p.cru_height_m)
         self._settings = OrderSettings(
             threshold=p.glrt_threshold,
@@ -241,10 +294,12 @@ class ChannelEstimator:
             )
             return tau[:, None], 0, True
         tensor = cpd.augment(data, p.n_z_aug, p.n_x_aug)
-        rank = min(cpd.noise_rank(tensor, s2, factor=p.cpd_rank_factor), self._cpd_rank_cap)
+        eig = cpd.frequency_eig(tensor)
+        rank = min(cpd.noise_rank(tensor, s2, factor=p.cpd_rank_factor, eig=eig), self._cpd_rank_cap)
         if rank == 0:
             return np.zeros((0, 3)), 0, True
-        res = cpd.cpd_als(tensor, rank, max_iterations=p.als_max_iterations, tolerance=p.als_tolerance)
+        sweeps = p.als_max_iterations if p.mode == "sa-cpd" else min(p.als_max_iterations, p.ml_start_als_iterations)
+        res = cpd.cpd_als(tensor, rank, max_iterations=sweeps, tolerance=p.als_tolerance, freq_eig=eig)
         tae = cpd.component_parameters(res, geom, p.n_z_aug, p.n_x_aug)
         return from_azel(tae[:, 0], tae[:, 1], tae[:, 2], geom), res.n_iterations, res.converged
 
@@ -300,6 +355,18 @@ class ChannelEstimator:
             n_iter += n + n2
         return fit, n_iter
 
+    @staticmethod
+    def _explained(ymat: ComplexArray, theta: FloatArray, geom: Geometry, s2: float) -> float:
+        """Share of the signal energy (||Y||^2 / sigma^2 - N, the expected noise part removed)
+        that the paths ``theta`` explain with least-squares gains, before any polish: near 1 for
+        the previous exchange's paths on a smooth sequence, near 0 when the channel changed.
+        1.0 when there is no signal above the noise to explain."""
+        energy = float(np.vdot(ymat, ymat).real) / s2
+        signal = energy - ymat.size
+        if signal <= 3.0 * math.sqrt(ymat.size):
+            return 1.0
+        return (energy - evaluate(ymat, theta, geom, s2).cost) / signal
+
     def _warm_theta(self, warm: PathSet, link: Link) -> FloatArray:
         if Link(warm.link) is not link:
             raise EstimatorError(f"warm_start.link={warm.link.value!r} does not match the observation's {link.value!r}")
@@ -330,10 +397,15 @@ class ChannelEstimator:
         if warm_start is not None:
             theta_w = self._warm_theta(warm_start, obs.link)
             reason = "warm start has no finite path"
-            if theta_w.shape[0]:
+            explained = self._explained(ymat, theta_w, geom, s2) if theta_w.shape[0] else 0.0
+            if theta_w.shape[0] and explained < self.params.warm_min_explained:
+                reason = (
+                    f"warm start explains {100 * explained:.0f} % of the signal energy"
+                    f" (< warm_min_explained {self.params.warm_min_explained:g})"
+                )
+            elif theta_w.shape[0]:
                 fit_w, n_w = self._ml(ymat, theta_w, geom, s2, reseed=False)
-                atoms = evaluate(ymat, fit_w.theta, geom, s2)
-                problem = warm_fit_problem(fit_w, theta_w, geom, ymat.size, self.params, atoms.s0, atoms.d0)
+                problem = warm_fit_problem(fit_w, theta_w, geom, ymat.size, self.params)
                 if not problem:
                     return self._result(obs, s2, fit_w, n_w, fit_w.converged, True, "warm fit passed")
                 theta0, n_als, _ = self._start(ymat, obs.data, geom, s2)
@@ -343,8 +415,7 @@ class ChannelEstimator:
                 # (the GLRT threshold) to be kept; otherwise the lower penalised cost wins.
                 margin = 0.0
                 if problem.startswith("degenerate"):
-                    cold_atoms = evaluate(ymat, fit_c.theta, geom, s2)
-                    if not degenerate_pair(fit_c, geom, self.params, cold_atoms.s0, cold_atoms.d0):
+                    if not degenerate_pair(fit_c, geom, self.params):
                         margin = thr
                 pen_w = fit_w.cost + thr * fit_w.theta.shape[0] + margin
                 pen_c = fit_c.cost + thr * fit_c.theta.shape[0]

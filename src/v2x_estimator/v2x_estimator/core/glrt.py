@@ -20,6 +20,7 @@ false-alarm probability; a path 20 dB above the noise drops the cost by about 10
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -29,8 +30,19 @@ import numpy.typing as npt
 from v2x_msgs_py.core.constants import SPEED_OF_LIGHT_MPS
 from v2x_msgs_py.types import Link
 
+from . import kernels
 from .periodogram import peak_sequential
-from .separable import Evaluation, Fit, Geometry, delay_factors, evaluate, normalise_theta, polish, spatial_factors
+from .separable import (
+    Evaluation,
+    Fit,
+    Geometry,
+    delay_factors,
+    evaluate,
+    kernel_geometry,
+    normalise_theta,
+    polish,
+    spatial_factors,
+)
 
 FloatArray = npt.NDArray[np.float64]
 ComplexArray = npt.NDArray[np.complex128]
@@ -44,6 +56,11 @@ class GroundModel:
     rotation: FloatArray
     rsu_height_m: float
     cru_height_m: float
+
+    @functools.cached_property
+    def rotation_rows(self) -> tuple[tuple[float, float, float], ...]:
+        """The rotation as nested floats (scalar arithmetic in :func:`ground_image`)."""
+        return tuple((float(r[0]), float(r[1]), float(r[2])) for r in np.asarray(self.rotation))
 
 
 @dataclass(frozen=True)
@@ -71,19 +88,22 @@ def ground_image(row: FloatArray, ground: GroundModel) -> FloatArray | None:
     does not look down. The source is put on the plane z = h_CRU along the path's direction
     (front half-space, u_y >= 0; range r = (h_RSU - h_CRU) / -u_z in map), mirrored in the
     ground; tau grows by (|v_image| - r) / c so the clock bias cancels."""
-    u_y2 = 1.0 - row[1] ** 2 - row[2] ** 2
-    u_local = np.array([row[1], math.sqrt(max(u_y2, 0.0)), row[2]])
-    u_local /= float(np.linalg.norm(u_local))
-    u_map = ground.rotation @ u_local
+    ux, uz = float(row[1]), float(row[2])
+    uy = math.sqrt(max(1.0 - ux * ux - uz * uz, 0.0))
+    norm = math.sqrt(ux * ux + uy * uy + uz * uz)
+    ux, uy, uz = ux / norm, uy / norm, uz / norm
+    rot = ground.rotation_rows
+    u_map = [rot[i][0] * ux + rot[i][1] * uy + rot[i][2] * uz for i in range(3)]
     drop_m = ground.rsu_height_m - ground.cru_height_m
     if u_map[2] >= -1e-3 or drop_m <= 0.0:
         return None
     r = drop_m / -u_map[2]
-    v = r * u_map
-    v_img = np.array([v[0], v[1], -(ground.rsu_height_m + ground.cru_height_m)])
-    length = float(np.linalg.norm(v_img))
-    v_loc = ground.rotation.T @ v_img / length
-    return np.array([row[0] + (length - r) / SPEED_OF_LIGHT_MPS, float(v_loc[0]), float(v_loc[2])])
+    v_img = (r * u_map[0], r * u_map[1], -(ground.rsu_height_m + ground.cru_height_m))
+    length = math.sqrt(v_img[0] ** 2 + v_img[1] ** 2 + v_img[2] ** 2)
+    # local = R^T v_img / length: columns of R
+    v_loc_x = (rot[0][0] * v_img[0] + rot[1][0] * v_img[1] + rot[2][0] * v_img[2]) / length
+    v_loc_z = (rot[0][2] * v_img[0] + rot[1][2] * v_img[1] + rot[2][2] * v_img[2]) / length
+    return np.array([float(row[0]) + (length - r) / SPEED_OF_LIGHT_MPS, v_loc_x, v_loc_z])
 
 
 def cell_distance(a: FloatArray, b: FloatArray, geom: Geometry) -> float:
@@ -97,21 +117,35 @@ def cell_distance(a: FloatArray, b: FloatArray, geom: Geometry) -> float:
     return math.sqrt(d2)
 
 
+def cell_distances(a: FloatArray, b: FloatArray, geom: Geometry) -> FloatArray:
+    """:func:`cell_distance` of every row of ``a`` [m, n] to every row of ``b`` [k, n]: [m, k]."""
+    bw = geom.n_subcarriers * geom.subcarrier_spacing_hz
+    d2 = ((a[:, None, 0] - b[None, :, 0]) * bw) ** 2
+    if geom.link is Link.UL:
+        d2 = d2 + ((a[:, None, 1] - b[None, :, 1]) * (geom.kd_x * geom.n_x / (2 * math.pi))) ** 2
+        d2 = d2 + ((a[:, None, 2] - b[None, :, 2]) * (geom.kd_z * geom.n_z / (2 * math.pi))) ** 2
+    return np.asarray(np.sqrt(d2), dtype=np.float64)
+
+
 def _image_proposals(theta: FloatArray, geom: Geometry, ground: GroundModel) -> list[FloatArray]:
+    """Ground images of the paths that have no partner near their image and are not
+    themselves near another path's image ("near": closer to the image than 0.3 times the
+    image's distance from its source)."""
     p = theta.shape[0]
     seeds = [ground_image(theta[i], ground) for i in range(p)]
-
-    def near(seed: FloatArray, src: int, j: int) -> bool:
-        return cell_distance(seed, theta[j], geom) < 0.3 * cell_distance(seed, theta[src], geom)
-
+    have = [i for i in range(p) if seeds[i] is not None]
+    if not have:
+        return []
+    seed_rows = np.array([seeds[i] for i in have])
+    dist = cell_distances(seed_rows, theta, geom)  # [seed of path have[r], path j]
+    own = dist[np.arange(len(have)), have]
+    near = dist < 0.3 * own[:, None]  # near[r, j]: path j near the image of path have[r]
     out: list[FloatArray] = []
-    for i, seed in enumerate(seeds):
-        if seed is None:
-            continue
-        paired = any(near(seed, i, j) for j in range(p) if j != i)
-        is_bounce = any(s is not None and k != i and near(s, k, i) for k, s in enumerate(seeds))
+    for r, i in enumerate(have):
+        paired = any(near[r, j] for j in range(p) if j != i)
+        is_bounce = any(near[q, i] for q, k in enumerate(have) if k != i)
         if not paired and not is_bounce:
-            out.append(normalise_theta(seed[None, :], geom)[0])
+            out.append(normalise_theta(seed_rows[r][None, :], geom)[0])
     return out
 
 
@@ -155,7 +189,15 @@ def reseed_bounces(
 def removal_rises(fit: Fit, geom: Geometry, noise_variance_w: float) -> FloatArray:
     """Cost rise [sigma^2] from removing each path with the others fixed and the gains re-solved:
     |rho_i|^2 / [G^-1]_ii / sigma^2 with G = A^H A the gain normal matrix (the least-squares
-    deletion formula; equal to re-evaluating without the path)."""
+    deletion formula; equal to re-evaluating without the path). Compiled
+    (``core.kernels``) when numba is available, else :func:`removal_rises_numpy`."""
+    if kernels.AVAILABLE and fit.theta.shape[0]:
+        return kernels.removal_rises(fit.theta, fit.gains, kernel_geometry(geom)) / noise_variance_w
+    return removal_rises_numpy(fit, geom, noise_variance_w)
+
+
+def removal_rises_numpy(fit: Fit, geom: Geometry, noise_variance_w: float) -> FloatArray:
+    """:func:`removal_rises` in numpy (the oracle of the compiled kernel)."""
     s0, _, _ = spatial_factors(fit.theta, geom)
     d0, _ = delay_factors(fit.theta[:, 0], geom)
     gram = (s0.conj() @ s0.T) * (d0.conj() @ d0.T)
@@ -256,9 +298,11 @@ __all__ = [
     "GroundModel",
     "OrderSettings",
     "cell_distance",
+    "cell_distances",
     "ground_image",
     "grow",
     "prune",
     "removal_rises",
+    "removal_rises_numpy",
     "reseed_bounces",
 ]

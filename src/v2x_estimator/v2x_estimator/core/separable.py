@@ -12,11 +12,11 @@ Azimuth and elevation are mapped in and out at the edges (:func:`from_azel`, :fu
 
 Every Jacobian column is again a single Kronecker product (d/dtau: s kron d', d/du_x:
 s_ux kron d, d/du_z: s_uz kron d), so the Gram matrix J^H J of the whole Jacobian is the
-Hadamard product of
-a small spatial Gram (3P x 3P, vectors of length N_z N_x) and a small delay Gram (2P x 2P,
-vectors of length S), and J^H r is read off the [3P, 2P] matrix conj(S) R conj(D)^T. The
-2304 x 5P Jacobian is never formed inside the estimator (:func:`jacobian` forms it only so that
-the tests can compare it with the shared ``mu_jacobian``).
+Hadamard product of a small spatial Gram (3P x 3P, vectors of length N_z N_x) and a small delay
+Gram (2P x 2P, vectors of length S), and J^H r is read off the [3P, 2P] matrix
+conj(S) R conj(D)^T. The 2304 x 5P Jacobian is never formed. The Fisher information of the same
+model is the shared ``v2x_msgs_py.core.model.fisher_information``; the tests check the reduced
+normal matrix of :func:`normal_equations` against its Schur complement.
 
 Parameters: ``theta`` [P, n] real, n = 3 on the UL (delay [s], u_x [1], u_z [1]) and n = 1 on
 the DL (delay [s]); complex gains [P] in sqrt(W). Observations are handled as the
@@ -37,6 +37,8 @@ import numpy as np
 import numpy.typing as npt
 from scipy.linalg import lapack
 from v2x_msgs_py.types import Link, SystemConfig
+
+from . import kernels
 
 FloatArray = npt.NDArray[np.float64]
 ComplexArray = npt.NDArray[np.complex128]
@@ -134,6 +136,15 @@ def _spatial_atoms(theta: FloatArray, geom: Geometry) -> ComplexArray:
     return np.asarray(np.exp(1j * phase), dtype=np.complex128)
 
 
+def atoms(theta: FloatArray, geom: Geometry) -> tuple[ComplexArray, ComplexArray]:
+    """(s [P, N_z N_x], d [P, S]): the spatial and delay atoms of theta (compiled when numba is
+    available, as in :func:`evaluate`)."""
+    if kernels.AVAILABLE:
+        geo = kernel_geometry(geom)
+        return kernels.atoms(theta, geo)
+    return _spatial_atoms(theta, geom), _delay_atoms(theta[:, 0], geom)
+
+
 def spatial_factors(theta: FloatArray, geom: Geometry) -> tuple[ComplexArray, ComplexArray, ComplexArray]:
     """s, ds/du_x, ds/du_z [P, N_z N_x] (paper eq. steering; DL: s = 1, derivatives 0)."""
     s0 = _spatial_atoms(theta, geom)
@@ -206,8 +217,31 @@ class Evaluation:
     d0: ComplexArray
 
 
+_KERNEL_GEOMETRY: dict[tuple[Any, ...], tuple[Any, ...]] = {}
+
+
+def kernel_geometry(geom: Geometry) -> tuple[Any, ...]:
+    """The geometry's constants as the compiled kernels take them (``core.kernels``), cached."""
+    key = (geom.link, geom.n_z, geom.n_x, geom.n_subcarriers, geom.subcarrier_spacing_hz, geom.kd_x, geom.kd_z)
+    got = _KERNEL_GEOMETRY.get(key)
+    if got is None:
+        got = kernels.geometry_arrays(geom)
+        _KERNEL_GEOMETRY[key] = got
+    return got
+
+
 def evaluate(ymat: ComplexArray, theta: FloatArray, geom: Geometry, noise_variance_w: float) -> Evaluation:
-    """Gains by least squares at ``theta`` and the normalised residual cost."""
+    """Gains by least squares at ``theta`` and the normalised residual cost (compiled kernel
+    when numba is available, else :func:`evaluate_numpy`, its oracle)."""
+    if kernels.AVAILABLE:
+        theta = np.asarray(theta, dtype=np.float64)
+        gains, resid, cost_w, s0, d0 = kernels.evaluate(ymat, theta, kernel_geometry(geom))
+        return Evaluation(theta, gains, resid, float(cost_w) / noise_variance_w, s0, d0)
+    return evaluate_numpy(ymat, theta, geom, noise_variance_w)
+
+
+def evaluate_numpy(ymat: ComplexArray, theta: FloatArray, geom: Geometry, noise_variance_w: float) -> Evaluation:
+    """:func:`evaluate` in numpy (the oracle of the compiled kernel)."""
     s0 = _spatial_atoms(theta, geom)
     d0 = _delay_atoms(theta[:, 0], geom)
     gains = solve_gains(ymat, s0, d0)
@@ -292,26 +326,6 @@ def _derivative_factors(
     return sv, dv
 
 
-def _stacked(theta: FloatArray, geom: Geometry) -> tuple[ComplexArray, ComplexArray]:
-    return _derivative_factors(theta, _spatial_atoms(theta, geom), _delay_atoms(theta[:, 0], geom), geom)
-
-
-def _stacked_azel(theta_azel: FloatArray, geom: Geometry) -> tuple[ComplexArray, ComplexArray]:
-    """Like :func:`_stacked` but with d/daz, d/del (chain rule through u_x, u_z) for the
-    (tau, az, el) parameters of the shared model."""
-    if geom.link is Link.DL:
-        return _stacked(theta_azel, geom)
-    az, el = theta_azel[:, 1], theta_azel[:, 2]
-    theta = from_azel(theta_azel[:, 0], az, el, geom)
-    sv, dv = _stacked(theta, geom)
-    p = theta.shape[0]
-    s0, s_ux, s_uz = sv[:p], sv[p : 2 * p], sv[2 * p :]
-    ce, se, ca, sa = np.cos(el), np.sin(el), np.cos(az), np.sin(az)
-    s_az = (ce * ca)[:, None] * s_ux
-    s_el = (-se * sa)[:, None] * s_ux + ce[:, None] * s_uz
-    return np.concatenate([s0, s_az, s_el], axis=0), dv
-
-
 def normal_equations(ev: Evaluation, geom: Geometry) -> tuple[FloatArray, FloatArray]:
     """Reduced normal matrix and gradient of the variable-projection problem.
 
@@ -340,60 +354,19 @@ def normal_equations(ev: Evaluation, geom: Geometry) -> tuple[FloatArray, FloatA
     return 0.5 * (schur + schur.T), grad
 
 
-def jacobian(theta_azel: FloatArray, gains: ComplexArray, geom: Geometry) -> ComplexArray:
-    """Full Jacobian [N_z N_x S, n P] at ``theta_azel`` = (tau, az, el) per path (UL) in the
-    column order of ``v2x_msgs_py.core.model.mu_jacobian`` (per path (tau, az, el, Re rho,
-    Im rho) on the UL, (tau, Re rho, Im rho) on the DL)."""
-    theta = theta_azel
-    p = theta.shape[0]
-    sv, dv = _stacked_azel(theta, geom)
-    path_t, si_t, di_t, _, _ = _column_index(p, geom)
-    n = geom.n_theta
-    cols: list[ComplexArray] = []
-    for i in range(p):
-        for c in range(n):
-            j = i * n + c
-            cols.append(gains[path_t[j]] * np.kron(sv[si_t[j]], dv[di_t[j]]))
-        atom = np.kron(sv[i], dv[i])
-        cols.extend([atom, 1j * atom])
-    if not cols:
-        return np.zeros((geom.n_spatial * geom.n_subcarriers, 0), dtype=np.complex128)
-    return np.stack(cols, axis=1)
-
-
-def fisher_information(
-    theta_azel: FloatArray, gains: ComplexArray, geom: Geometry, noise_variance_w: float
-) -> FloatArray:
-    """Xi = 2 / sigma^2 Re{J^H J} (paper eq. FIM_compute) from the Kronecker Grams, at
-    (tau, az, el) per path, in the parameter order of :func:`jacobian`."""
-    theta = theta_azel
-    p = theta.shape[0]
-    sv, dv = _stacked_azel(theta, geom)
-    gs = sv.conj() @ sv.T
-    gd = dv.conj() @ dv.T
-    path_t, si_t, di_t, _, _ = _column_index(p, geom)
-    n = geom.n_theta
-    # Column list in mu_jacobian order: per path n theta columns then Re, Im of the gain.
-    si = np.empty(p * (n + 2), dtype=np.intp)
-    di = np.empty_like(si)
-    w = np.empty(p * (n + 2), dtype=np.complex128)
-    for i in range(p):
-        base = i * (n + 2)
-        si[base : base + n] = si_t[i * n : (i + 1) * n]
-        di[base : base + n] = di_t[i * n : (i + 1) * n]
-        w[base : base + n] = gains[path_t[i * n : (i + 1) * n]]
-        si[base + n : base + n + 2] = i
-        di[base + n : base + n + 2] = i
-        w[base + n] = 1.0
-        w[base + n + 1] = 1j
-    gram = np.outer(w.conj(), w) * gs[np.ix_(si, si)] * gd[np.ix_(di, di)]
-    return np.asarray((2.0 / noise_variance_w) * np.real(gram), dtype=np.float64)
-
-
 def normalise_theta(theta: FloatArray, geom: Geometry) -> FloatArray:
     """Canonical representative of each path's parameters (same model): delays modulo 1/df
     into [-1/(2 df), 1/(2 df)); direction cosines modulo their grating period 2 pi / kd
-    (into [-pi, pi) / kd, i.e. [-1, 1) at lambda/2 spacing)."""
+    (into [-pi, pi) / kd, i.e. [-1, 1) at lambda/2 spacing). Compiled when numba is
+    available (``core.kernels``), else :func:`normalise_theta_numpy`."""
+    if kernels.AVAILABLE:
+        geo_i, geo_f, _, _ = kernel_geometry(geom)
+        return np.asarray(kernels.normalise(theta, geo_i, geo_f))
+    return normalise_theta_numpy(theta, geom)
+
+
+def normalise_theta_numpy(theta: FloatArray, geom: Geometry) -> FloatArray:
+    """:func:`normalise_theta` in numpy (the oracle of the compiled kernel)."""
     out = np.array(theta, dtype=np.float64, copy=True)
     period = geom.delay_period_s
     out[:, 0] = (out[:, 0] + 0.5 * period) % period - 0.5 * period
@@ -453,7 +426,49 @@ def polish(
     theta = np.array(theta0, dtype=np.float64, copy=True).reshape(-1, geom.n_theta)
     if start is not None and not np.array_equal(start.theta, theta):
         raise ValueError("polish: start.theta differs from theta0")
-    ev = evaluate(ymat, theta, geom, noise_variance_w) if start is None else start
+    if kernels.AVAILABLE:  # the same iterations compiled (core.kernels); start is only a cache
+        out = kernels.polish(
+            ymat,
+            theta,
+            kernel_geometry(geom),
+            noise_variance_w,
+            max_iterations,
+            tolerance,
+            abort_above,
+            stall_tolerance,
+            stall_steps,
+        )
+        return Fit(out[0], out[1], float(out[2]), int(out[4]), bool(out[5]), out[3])
+    return polish_numpy(
+        ymat,
+        theta,
+        geom,
+        noise_variance_w,
+        max_iterations=max_iterations,
+        tolerance=tolerance,
+        abort_above=abort_above,
+        start=start,
+        stall_tolerance=stall_tolerance,
+        stall_steps=stall_steps,
+    )
+
+
+def polish_numpy(
+    ymat: ComplexArray,
+    theta0: FloatArray,
+    geom: Geometry,
+    noise_variance_w: float,
+    *,
+    max_iterations: int,
+    tolerance: float,
+    abort_above: float | None = None,
+    start: Evaluation | None = None,
+    stall_tolerance: float | None = None,
+    stall_steps: int = 3,
+) -> Fit:
+    """:func:`polish` in numpy (the oracle of the compiled kernel; same arguments)."""
+    theta = np.array(theta0, dtype=np.float64, copy=True).reshape(-1, geom.n_theta)
+    ev = evaluate_numpy(ymat, theta, geom, noise_variance_w) if start is None else start
     p = theta.shape[0]
     if p == 0:
         return Fit(theta, ev.gains, ev.cost, 0, True, ev.residual)
@@ -489,7 +504,7 @@ def polish(
             if z is None:
                 lam *= 10.0
                 continue
-            cand = evaluate(ymat, theta + (z / scale).reshape(theta.shape), geom, noise_variance_w)
+            cand = evaluate_numpy(ymat, theta + (z / scale).reshape(theta.shape), geom, noise_variance_w)
             if cand.cost <= ev.cost:
                 recent.append(ev.cost - cand.cost)
                 theta, ev = cand.theta, cand
@@ -519,14 +534,17 @@ __all__ = [
     "Evaluation",
     "Fit",
     "Geometry",
+    "atoms",
     "delay_factors",
     "evaluate",
-    "fisher_information",
+    "evaluate_numpy",
     "from_azel",
-    "jacobian",
+    "kernel_geometry",
     "normal_equations",
     "normalise_theta",
+    "normalise_theta_numpy",
     "polish",
+    "polish_numpy",
     "solve_gains",
     "spatial_factors",
     "synthesize",

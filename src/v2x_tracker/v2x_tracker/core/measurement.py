@@ -9,8 +9,8 @@ Y_k = R_k^-1 [1/m^2] the filter uses, and whether the fix is usable at all. Sour
 - :class:`EeclbCovariance`: the EECLB of the identified pair (``los``, ``nlos``, ``joint``;
   v2x_tracker.core.eeclb), evaluated at ``at_position_m`` (the prediction, or the fix itself
   without one);
-- :class:`FixedCovariance`: one given R (the paper's BM2, stationary MSE);
-- :class:`PerExchangeCovariance`: a given R_k per exchange index (BM1, non-stationary MSE).
+- :class:`GivenCovariance`: one given R (the paper's BM2, stationary MSE) or a given R_k per
+  exchange index (BM1, non-stationary MSE).
 """
 
 from __future__ import annotations
@@ -85,24 +85,14 @@ class EeclbCovariance:
 
 
 @dataclass(frozen=True, eq=False)
-class FixedCovariance:
-    """One given R [2, 2] for every fix (BM2)."""
+class GivenCovariance:
+    """A given R: one [2, 2] for every fix (``fixed``, BM2) or R_k [K, 2, 2] indexed by the
+    exchange index (``per-exchange``, BM1)."""
 
     covariance_m2: FloatArray
     label: str = "fixed"
 
     def measure(self, dl: PathSet, ul: PathSet, ident: Identification, at_position_m: FloatArray,
                 exchange_index: int) -> Measurement:
-        return _given(self.covariance_m2, self.label)
-
-
-@dataclass(frozen=True, eq=False)
-class PerExchangeCovariance:
-    """R_k [K, 2, 2] indexed by the exchange index (BM1)."""
-
-    covariance_m2: FloatArray
-    label: str = "per-exchange"
-
-    def measure(self, dl: PathSet, ul: PathSet, ident: Identification, at_position_m: FloatArray,
-                exchange_index: int) -> Measurement:
-        return _given(self.covariance_m2[exchange_index], self.label)
+        r = self.covariance_m2 if self.covariance_m2.ndim == 2 else self.covariance_m2[exchange_index]
+        return _given(r, self.label)

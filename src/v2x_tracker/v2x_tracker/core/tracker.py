@@ -64,7 +64,7 @@ from .filters import DeadReckoning, KalmanFilter, Posterior, PreviousFix, Snapsh
 from .fix import position_fix
 from .identify import DEFAULT_GATE_FLOOR_STD, SELECTIONS, Identification, identify_los
 from .initiation import FixInitiator, Tentative
-from .measurement import CovarianceSource, EeclbCovariance, FixedCovariance, Measurement, PerExchangeCovariance
+from .measurement import CovarianceSource, EeclbCovariance, GivenCovariance, Measurement
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -422,9 +422,9 @@ def build_components(cfg: SystemConfig, params: TrackerParams) -> Components:
     mode = params.covariance_mode
     covariance: CovarianceSource
     if mode == "fixed":
-        covariance = FixedCovariance(np.array(params.fixed_covariance_m2))
+        covariance = GivenCovariance(np.array(params.fixed_covariance_m2), "fixed")
     elif mode == "per-exchange":
-        covariance = PerExchangeCovariance(np.array(params.per_exchange_covariance_m2))
+        covariance = GivenCovariance(np.array(params.per_exchange_covariance_m2), "per-exchange")
     else:
         eeclb_mode: EeclbMode = {"eeclb-nlos": "nlos", "eeclb-joint": "joint"}.get(mode, "los")  # type: ignore[assignment]
         covariance = EeclbCovariance(cfg, eeclb_mode, params.noise_variance_w)

@@ -8,9 +8,13 @@ drawn from ``default_rng([seed_i, PRIOR_STREAM])``.
 
 Per run, pass 1 simulates every exchange, estimates both links once (the estimate does not
 depend on the tracker) and runs the trackers whose covariance comes from the data:
-EECLB-LOS and EECLB-NLOS, each with ``earliest`` and ``gated`` LoS identification. The fixes
-that feed the MSE benchmarks are the ``earliest`` snapshot fixes (no gating) and the fixes
-chosen by the gated EECLB-NLOS tracker, the graph's default (gating; :data:`SNAPSHOT_SOURCE`).
+EECLB-LOS and EECLB-NLOS, each with ``earliest`` and ``gated`` LoS identification (the paper's
+methods: the gate takes the pair nearest the predicted range), and the shipped configuration
+as its own row ``default`` (:data:`DEFAULT_METHOD`: the tracker section of the parameter file,
+``StudyConfig.default_tracker``, with the study's prior in place of its first-fix start so that
+every row starts from the same prior). The fixes that feed the MSE benchmarks are the
+``earliest`` snapshot fixes (no gating) and the fixes chosen by the default tracker (gating;
+:data:`SNAPSHOT_SOURCE`).
 Between the passes the per-exchange error
 second moment E[e e^T] over the runs gives BM1's R_k (non-stationary MSE) and its average over
 exchanges and runs BM2's R (stationary MSE). Pass 2 runs BM1 and BM2; BM3 (snapshot) is the
@@ -36,7 +40,7 @@ import numpy.typing as npt
 from v2x_channel_sim.core.antenna import gain_lin
 from v2x_channel_sim.core.raytrace import RayPath, scene_faces, trace
 from v2x_channel_sim.core.scene import Scene
-from v2x_channel_sim.core.simulate import RunSimulator
+from v2x_channel_sim.core.simulate import RunSimulator, trace_trajectory
 from v2x_estimator.core.estimator import ChannelEstimator, EstimatorParams
 from v2x_estimator.core.warm import SequentialEstimator
 from v2x_msgs_py.core import schema
@@ -73,10 +77,15 @@ METHODS: dict[str, str] = {
     "bm4-dead-reckoning": "dead-reckoning",
 }
 IDENTIFICATIONS: tuple[str, ...] = ("earliest", "gated")
+#: The shipped configuration's row (summary.json names it under "default_method").
+DEFAULT_METHOD = "default"
+#: The paper's gate (its methods and benchmarks keep it): the pair nearest the predicted range,
+#: the UL directions not folded modulo their period.
+PAPER_GATE: dict[str, Any] = {"gate_selection": "nearest-range", "gate_aliases": False}
 #: Whose fixes are "the" fixes of an identification (BM1/BM2's MSE, BM3, the LoS-range RMSE):
-#: without gating the earliest pair (no tracker involved); with gating, the pairs the gated
-#: tracker of the graph's default configuration (EECLB-NLOS, config/intersection.yaml) chose.
-SNAPSHOT_SOURCE: dict[str, str] = {"earliest": "bm3-snapshot/earliest", "gated": "eeclb-nlos/gated"}
+#: without gating the earliest pair (no tracker involved); with gating, the pairs the default
+#: tracker (the shipped configuration, config/intersection.yaml) chose.
+SNAPSHOT_SOURCE: dict[str, str] = {"earliest": "bm3-snapshot/earliest", "gated": DEFAULT_METHOD}
 
 
 def prior_for_run(initial_state: npt.ArrayLike, run_seed: int) -> tuple[FloatArray, FloatArray]:
@@ -129,23 +138,38 @@ def position_bound_information(scene: Scene, position_m: npt.ArrayLike, *, varia
                                        variant=variant, height_known=height_known)  # type: ignore[arg-type]
 
 
+def trajectory_pcrb(scene: Scene, positions_m: npt.ArrayLike, stamps_ns: npt.ArrayLike, *, variant: str,
+                    traced: list[list[RayPath]] | None = None, headings_rad: npt.ArrayLike | None = None,
+                    sigma_a_mps2: float = 0.1, predict_step_s: float = 0.01,
+                    prior_covariance: npt.ArrayLike | None = None) -> FloatArray:
+    """sqrt(trace) of the position block of the PCRB [K] [m] along CRU positions [K, 3] at
+    ``stamps_ns`` [K] (v2x_tracker.core.pcrb.pcrb, the study's prior covariance P_0 at the first
+    stamp unless given): the ray-traced paths at each position (``traced``, or traced here), the
+    per-position information of both links (:func:`position_bound_information`); a position
+    without a LoS path adds no information."""
+    pos = np.asarray(positions_m, dtype=np.float64)
+    heading = np.full(pos.shape[0], math.pi / 2) if headings_rad is None else np.asarray(headings_rad, float)
+    info = np.zeros((pos.shape[0], 2, 2))
+    for k in range(pos.shape[0]):
+        paths = trace(scene, scene.rsu_position, pos[k]) if traced is None else traced[k]
+        if paths and not paths[0].faces:
+            info[k] = position_bound_information(scene, pos[k], variant=variant, ray_paths=paths,
+                                                 cru_heading_rad=float(heading[k]))
+    p0 = PRIOR_COVARIANCE if prior_covariance is None else np.asarray(prior_covariance, dtype=np.float64)
+    p = bounds.pcrb(info, stamps_ns, p0, sigma_a_mps2=sigma_a_mps2, predict_step_s=predict_step_s)
+    return np.sqrt(np.trace(p[:, :2, :2], axis1=1, axis2=2))
+
+
 def lane_pcrb(scene: Scene, traced: list[list[RayPath]], *, variant: str, sigma_a_mps2: float = 0.1,
               predict_step_s: float = 0.01, prior_covariance: npt.ArrayLike | None = None) -> FloatArray:
-    """sqrt(trace) of the position block of the PCRB [K] [m] along the scene's trajectory (the
-    study's prior covariance P_0 at the first exchange; v2x_tracker.core.pcrb.pcrb); exchanges
-    without a LoS path add no information."""
+    """:func:`trajectory_pcrb` along the scene's own trajectory (``traced``: its ray-traced paths)."""
     traj = scene.build_trajectory()
-    info = np.zeros((traj.n_exchanges, 2, 2))
-    for k in range(traj.n_exchanges):
-        v = traj.velocity_mps(k)
-        heading = math.atan2(v[1], v[0]) if math.hypot(v[0], v[1]) > 0 else math.pi / 2
-        if traced[k] and not traced[k][0].faces:
-            info[k] = position_bound_information(scene, traj.position_m(k), variant=variant, ray_paths=traced[k],
-                                                 cru_heading_rad=heading)
-    p0 = PRIOR_COVARIANCE if prior_covariance is None else np.asarray(prior_covariance, dtype=np.float64)
+    vel = traj.velocities_mps
+    heading = np.where(np.hypot(vel[:, 0], vel[:, 1]) > 0, np.arctan2(vel[:, 1], vel[:, 0]), math.pi / 2)
     stamps = np.array([traj.stamp_offset_ns(k) for k in range(traj.n_exchanges)], dtype=np.int64)
-    p = bounds.pcrb(info, stamps, p0, sigma_a_mps2=sigma_a_mps2, predict_step_s=predict_step_s)
-    return np.sqrt(np.trace(p[:, :2, :2], axis1=1, axis2=2))
+    return trajectory_pcrb(scene, traj.positions_m, stamps, variant=variant, traced=traced, headings_rad=heading,
+                           sigma_a_mps2=sigma_a_mps2, predict_step_s=predict_step_s,
+                           prior_covariance=prior_covariance)
 
 
 # --------------------------------------------------------------------------- pass 1 data
@@ -252,6 +276,10 @@ class StudyConfig:
     max_exchanges: int | None = None
     estimator: dict[str, Any] = field(default_factory=dict)
     tracker: dict[str, Any] = field(default_factory=dict)
+    #: The default row's TrackerParams (a parameter file's tracker section without its prior and
+    #: antenna height, v2x-study); empty = the TrackerParams defaults with gated identification and
+    #: the joint EECLB.
+    default_tracker: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if int(self.runs) != self.runs or self.runs < 1:
@@ -267,7 +295,8 @@ class StudyConfig:
                 "max_exchanges": self.max_exchanges,
                 "estimator": self.estimator,
                 "tracker": self.tracker,
-                "version": 1,
+                "default_tracker": self.default_tracker,
+                "version": 2,
             },
             sort_keys=True,
             default=str,
@@ -322,6 +351,18 @@ PASS1 = (
 )
 
 
+PASS1_KEYS = (*(f"{m}/{i}" for m, i in PASS1), DEFAULT_METHOD)
+
+
+def default_params(cfg: StudyConfig, scene: Scene, prior: tuple[FloatArray, FloatArray]) -> TrackerParams:
+    """The default row's tracker: the shipped settings (``cfg.default_tracker``) with the study's
+    prior and the scene's antenna height."""
+    kw: dict[str, Any] = {"identification": "gated", "covariance_mode": "eeclb-joint"}
+    kw.update(cfg.default_tracker)
+    mode, ident = kw.pop("covariance_mode"), kw.pop("identification")
+    return tracker_params(kw, scene, mode, ident, prior)
+
+
 def pass1(scene: Scene, cfg: StudyConfig, run_index: int, traced: Any) -> dict[str, Any]:
     """Estimate one run and run the data-driven trackers; returns plain arrays (cacheable)."""
     seed = cfg.seed + run_index
@@ -330,8 +371,9 @@ def pass1(scene: Scene, cfg: StudyConfig, run_index: int, traced: Any) -> dict[s
     prior = prior_for_run(run.truth_state[0], seed)
     out: dict[str, Any] = {"run": run}
     for method, ident in PASS1:
-        params = tracker_params(cfg.tracker, scene, METHODS[method], ident, prior)
+        params = tracker_params(cfg.tracker, scene, METHODS[method], ident, prior, **PAPER_GATE)
         out[f"{method}/{ident}"] = track_run(scene.system, params, run)
+    out[DEFAULT_METHOD] = track_run(scene.system, default_params(cfg, scene, prior), run)
     return out
 
 
@@ -342,21 +384,21 @@ def pass2(
     r_per_exchange: dict[str, FloatArray],
     r_fixed: dict[str, FloatArray],
 ) -> dict[str, TrackOutcome]:
+    """BM1 and BM2 for both identifications. Gated, they learn R from the default row's fixes
+    and take the default row's gate (its selection rule and alias fold), so that the oracle R
+    rides on the same pairs: with the paper's nearest-range rule BM1 itself lost lock in 2 of 100
+    runs (the mixed pair at the lane start) and was no yardstick."""
     prior = prior_for_run(run.truth_state[0], run.seed)
+    dflt = default_params(cfg, scene, prior)
+    gates = {"earliest": PAPER_GATE,
+             "gated": {"gate_selection": dflt.gate_selection, "gate_aliases": dflt.gate_aliases}}
     out: dict[str, TrackOutcome] = {}
     for ident in IDENTIFICATIONS:
-        p1 = tracker_params(
-            cfg.tracker, scene, "per-exchange", ident, prior, per_exchange_covariance_m2=r_per_exchange[ident]
-        )
+        p1 = tracker_params(cfg.tracker, scene, "per-exchange", ident, prior,
+                            per_exchange_covariance_m2=r_per_exchange[ident], **gates[ident])
         out[f"bm1-nonstationary-mse/{ident}"] = track_run(scene.system, p1, run)
-        p2 = tracker_params(
-            cfg.tracker,
-            scene,
-            "fixed",
-            ident,
-            prior,
-            fixed_covariance_m2=r_fixed[ident],
-        )
+        p2 = tracker_params(cfg.tracker, scene, "fixed", ident, prior, fixed_covariance_m2=r_fixed[ident],
+                            **gates[ident])
         out[f"bm2-stationary-mse/{ident}"] = track_run(scene.system, p2, run)
     return out
 
@@ -379,14 +421,36 @@ def mse_covariances(fix_xy: FloatArray, truth_xy: FloatArray) -> tuple[FloatArra
 
 
 # --------------------------------------------------------------------------- aggregation
+#: "Lost lock": a run whose error exceeds this after LOCK_EXCHANGES exchanges [m].
+LOCK_ERROR_M = 5.0
+LOCK_EXCHANGES = 10
+#: The RMSE/PCRB ratio summarised per method, and the factor of the "within" fraction.
+WITHIN_FACTOR = 1.5
+
+
+def bound_ratios(rmse_k: FloatArray, pcrb_m: dict[str, FloatArray]) -> dict[str, dict[str, float]]:
+    """Per PCRB variant: median and p90 over the lane of RMSE_k / PCRB_k, and the fraction of
+    positions with RMSE_k <= WITHIN_FACTOR x PCRB_k."""
+    out = {}
+    for variant, bound in pcrb_m.items():
+        ratio = np.asarray(rmse_k) / np.asarray(bound)
+        ok = np.isfinite(ratio)
+        out[variant] = {"median": float(np.median(ratio[ok])) if ok.any() else math.nan,
+                        "p90": float(np.percentile(ratio[ok], 90)) if ok.any() else math.nan,
+                        "within": float(np.mean(np.where(ok, ratio, np.inf) <= WITHIN_FACTOR))}
+    return out
+
+
 def aggregate(
     runs: list[RunEstimates],
     outcomes: list[dict[str, TrackOutcome]],
     *,
     snapshot_keys: dict[str, str],
     los_tolerance_m: float,
+    pcrb_m: dict[str, FloatArray] | None = None,
 ) -> dict[str, Any]:
-    """Per-method, per-identification statistics (SPEC section 7)."""
+    """Per-method, per-identification statistics (docs/conventions.md, "Evaluation"), with the
+    worst run, the runs that lost lock and the RMSE / PCRB ratios (``pcrb_m``: variant -> [K])."""
     truth = np.stack([r.truth_state for r in runs])  # [M, K, 4]
     true_range = np.stack([r.true_range_m for r in runs])  # [M, K]
     m_runs, k_n = true_range.shape
@@ -414,7 +478,13 @@ def aggregate(
         with np.errstate(invalid="ignore"):
             rmse_k = np.sqrt(np.nanmean(err**2, axis=0))
             range_rmse_k = np.sqrt(np.nanmean(range_err**2, axis=0))
+        with np.errstate(invalid="ignore"):
+            worst = np.nanmax(np.where(np.isfinite(err), err, -np.inf), axis=1)  # [M]
+            late = np.nanmax(np.where(np.isfinite(err[:, LOCK_EXCHANGES:]), err[:, LOCK_EXCHANGES:], -np.inf), axis=1)
+        i_worst = int(np.argmax(worst))
         entry = {
+            "worst_run": {"seed": int(runs[i_worst].seed), "max_error_m": float(worst[i_worst])},
+            "runs_lost": [int(runs[i].seed) for i in np.flatnonzero(late > LOCK_ERROR_M)],
             "rmse_along_lane_m": rmse_k,
             "range_rmse_along_lane_m": range_rmse_k,
             "nees_along_lane": nees_k,
@@ -427,8 +497,19 @@ def aggregate(
             "average_nis": float(np.nanmean(nis)) if np.any(np.isfinite(nis)) else float("nan"),
             "nees_band_95": metrics.chi2_band(2, m_runs),
         }
+        if pcrb_m is not None:
+            entry["rmse_over_pcrb"] = bound_ratios(rmse_k, pcrb_m)
         result["methods"][key] = entry
     result["snapshot_keys"] = snapshot_keys
+    if pcrb_m is not None:
+        result["pcrb_m"] = {k: np.asarray(v) for k, v in pcrb_m.items()}
+    if DEFAULT_METHOD in result["methods"]:
+        result["default_method"] = DEFAULT_METHOD
+        d = np.asarray(result["methods"][DEFAULT_METHOD]["rmse_along_lane_m"])
+        result["default_vs_bm1"] = {
+            ident: float(np.mean(d <= WITHIN_FACTOR * np.asarray(
+                result["methods"][f"bm1-nonstationary-mse/{ident}"]["rmse_along_lane_m"])))
+            for ident in IDENTIFICATIONS if f"bm1-nonstationary-mse/{ident}" in result["methods"]}
     return result
 
 
@@ -462,9 +543,11 @@ def run_study(
         merged["bm3-snapshot/gated"] = _snapshot_from_fixes(gated_fix)
         merged["bm4-dead-reckoning/gated"] = merged["bm4-dead-reckoning/earliest"]
         outcomes.append(merged)
-    summary = aggregate(
-        runs, outcomes, snapshot_keys=snapshot_source, los_tolerance_m=los_range_tolerance_m(scene.system)
-    )
+    motion = {k: cfg.tracker[k] for k in ("sigma_a_mps2", "predict_step_s") if k in cfg.tracker}
+    paths = trace_trajectory(scene) if traced is None else traced
+    pcrb_m = {v: lane_pcrb(scene, paths, variant=v, **motion)[: runs[0].n_exchanges] for v in BOUND_VARIANTS}
+    summary = aggregate(runs, outcomes, snapshot_keys=snapshot_source,
+                        los_tolerance_m=los_range_tolerance_m(scene.system), pcrb_m=pcrb_m)
     summary["r_stationary_m2"] = {k: v.tolist() for k, v in r_fixed.items()}
     return runs, outcomes, summary
 
@@ -570,7 +653,6 @@ def load_pass1(path: Path) -> dict[str, Any]:
             _unpack_paths(Link.UL, data, "ul_"),
         )
         out: dict[str, Any] = {"run": run}
-        for method, ident in PASS1:
-            key = f"{method}/{ident}"
+        for key in PASS1_KEYS:
             out[key] = TrackOutcome(**{n: data[f"{key}:{n}"] for n in TrackOutcome.__dataclass_fields__})
     return out

@@ -8,8 +8,18 @@ known antenna height) the predicted q = geometry.range_azel(...). The gate (pape
 
     H_k = { q : (q - q_pred)^T U_k^-1 (q - q_pred) <= beta },   beta = chi2.ppf(p_G, 3),
 
-and among the pairs inside it the one whose r is closest to the predicted range is taken
-(the paper: the closest ToA). No pair inside: no LoS, the update is skipped.
+and among the pairs inside it one is taken by the selection rule (``selection``):
+
+- ``earliest`` (LoS first, the default): the pair with the shortest RTT range inside the gate.
+  The LoS is the shortest path on both links, so whenever the LoS pair is in the gate it is
+  chosen, whatever the prediction's error. Measured on the study's paths: with a prior 2.6-2.8 m
+  short, "nearest predicted range" took a DL wall echo with the UL LoS (range 5 m long) over the
+  LoS pair 0.02-0.4 m farther from the prediction, and the track followed that mixed pair for
+  20 exchanges (2 of 100 runs lost lock that way; docs/tracker.md, "Lock");
+- ``nearest-range`` (the paper): the pair whose r is closest to the predicted range (the
+  closest ToA).
+
+No pair inside: no LoS, the update is skipped.
 
 U_k conditioning (a choice, the paper is silent). With the height known, the position
 covariance is P_pos = [[P_xy, 0], [0, 0]] (3 x 3), so M P_pos M^T (M =
@@ -27,6 +37,24 @@ Defaults: sigma_r = 0.5 m (about 3x the 17 cm bounce bias), sigma_az = 2 deg, si
 downwards). The gate is therefore never narrower than about 3.4 sigma of the floor in each
 coordinate; a path 10 m shorter than the LoS is 20 floor sigmas away.
 Azimuth differences are wrapped to (-pi, pi].
+
+Aliases (``fold_aliases``, on in the default configuration, off for the paper's rows). The
+array measures direction cosines modulo their grating period (2 at lambda/2; v2x_msgs_py.core.model
+.wrap_direction_cosine): near endfire the estimator often returns the LoS as its mirror
+component, u_x of the wrong sign, 2 - 2 |u_x| from the truth modulo the period (0.03-0.04 at the
+lane ends, where the azimuth differs by ~170 deg). Every UL candidate's direction is therefore
+taken on the branch of the direction cosines nearest the prediction,
+u_f = u_pred + wrap(u - u_pred) per axis, when that lands within half a Rayleigh cell (1 / N)
+of the visible region (an estimate constrained to the visible region represents a direction
+just beyond its edge, not one a cell or more away), projected onto the
+visible region (|u_x| <= cos el), and the gate compares that folded direction with the
+prediction (:func:`fold_directions`; for a candidate that is not an alias, u_f = u exactly).
+A candidate in the gate only through its fold is an alias (``Identification.aliased_x`` /
+``aliased_z``): the fix takes its folded direction, and its EECLB treats the direction cosine
+of the aliased axis as unknown (the estimate is the visible representative of a grating
+ambiguity, not a measurement of it), so the fix gives its range (and the other axis) only. An
+aliased update counts as a miss for the re-initialisation (v2x_tracker.core.deletion): a run of
+them says the track itself may be on the mirror side.
 """
 
 from __future__ import annotations
@@ -39,15 +67,17 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 from scipy.stats import chi2
+from v2x_msgs_py.core import geometry, model
 from v2x_msgs_py.core.constants import SPEED_OF_LIGHT_MPS
 from v2x_msgs_py.types import PathSet, SystemConfig
 
 from ..errors import TrackerError
-from ._trusted import trusted
 from .fix import rsu_rotation
 
 FloatArray = npt.NDArray[np.float64]
 Method = Literal["earliest", "gated"]
+Selection = Literal["earliest", "nearest-range"]
+SELECTIONS: tuple[str, ...] = ("earliest", "nearest-range")
 
 #: Default floor of the gate covariance, std of [range m, azimuth rad, elevation rad].
 DEFAULT_GATE_FLOOR_STD: tuple[float, float, float] = (0.5, math.radians(2.0), math.radians(5.0))
@@ -62,7 +92,8 @@ class Identification:
     the chosen pair (nan without a prediction); in_gate: the chosen pair is inside the gate;
     reason: why (e.g. "gated: nearest predicted range among 2 in gate", "no pair in gate");
     method: the method asked for; predicted_q: [r m, az rad, el rad] of the prediction or None;
-    threshold: beta.
+    threshold: beta; aliased_x / aliased_z: the chosen UL path was folded on that axis (module
+    docstring), and folded_azimuth_rad / folded_elevation_rad its folded direction (nan if not).
     """
 
     dl_index: int | None
@@ -74,6 +105,15 @@ class Identification:
     method: str = "earliest"
     predicted_q: FloatArray | None = None
     threshold: float = math.nan
+    aliased_x: bool = False
+    aliased_z: bool = False
+    folded_azimuth_rad: float = math.nan
+    folded_elevation_rad: float = math.nan
+
+    @property
+    def aliased(self) -> bool:
+        """The chosen UL path is an alias of a direction near the prediction (module docstring)."""
+        return self.aliased_x or self.aliased_z
 
     @property
     def found(self) -> bool:
@@ -90,6 +130,32 @@ def _wrap(angle: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
     return np.asarray((angle + np.pi) % (2.0 * np.pi) - np.pi)
 
 
+def fold_directions(ul: PathSet, azimuth_rad: float, elevation_rad: float, cfg: SystemConfig
+                    ) -> tuple[FloatArray, FloatArray, npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
+    """(az_f [P], el_f [P], aliased_x [P], aliased_z [P]): every UL path's direction on the
+    branch of the direction cosines nearest (azimuth_rad, elevation_rad), projected onto the
+    visible region (module docstring); a path that is not an alias keeps its angles exactly."""
+    kd_x = 2.0 * math.pi * cfg.d_x_m / cfg.wavelength_m
+    kd_z = 2.0 * math.pi * cfg.d_z_m / cfg.wavelength_m
+    az, el = ul.azimuth_rad, ul.elevation_rad
+    # a fold counts only if it lands within half a Rayleigh cell (1 / N in the normalised cosine)
+    # of the visible region: the estimate constrained to the visible region is the visible
+    # representative of a direction just beyond its edge, not of one a cell or more away
+    cell_x, cell_z = (1.0 / cfg.n_x) * (math.pi / kd_x), (1.0 / cfg.n_z) * (math.pi / kd_z)
+    uz, uz_p = np.sin(el), math.sin(elevation_rad)
+    uz_f = uz_p + model.wrap_direction_cosine(uz - uz_p, kd_z)
+    alias_z = (np.abs(uz_f - uz) > 1e-9) & (np.abs(uz_f) - 1.0 < cell_z)
+    uz_f = np.where(alias_z, uz_f, uz)
+    el_f = np.where(alias_z, np.arcsin(np.clip(uz_f, -1.0, 1.0)), el)
+    ux, ux_p = np.cos(el) * np.sin(az), math.cos(elevation_rad) * math.sin(azimuth_rad)
+    ux_f = ux_p + model.wrap_direction_cosine(ux - ux_p, kd_x)
+    alias_x = (np.abs(ux_f - ux) > 1e-9) & (np.abs(ux_f) - np.cos(el_f) < cell_x)
+    ux_f = np.where(alias_x, ux_f, ux)
+    folded = alias_x | alias_z
+    az_f = np.where(folded, np.arcsin(np.clip(ux_f / np.cos(el_f), -1.0, 1.0)), az)
+    return az_f, el_f, alias_x, alias_z
+
+
 def gate_distances(
     dl: PathSet,
     ul: PathSet,
@@ -99,8 +165,11 @@ def gate_distances(
     *,
     antenna_height_m: float = 1.5,
     gate_floor_std: tuple[float, float, float] = DEFAULT_GATE_FLOOR_STD,
+    folded: tuple[FloatArray, FloatArray] | None = None,
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """(d2 [P_DL, P_UL], range_m [P_DL, P_UL], predicted q [3]) of every pair (module doc)."""
+    """(d2 [P_DL, P_UL], range_m [P_DL, P_UL], predicted q [3]) of every pair (module doc);
+    ``folded``: (az [P_UL], el [P_UL]) to gate instead of the paths' own angles
+    (:func:`fold_directions`)."""
     rot = rsu_rotation(cfg)
     # geometry.range_azel and geometry.range_azel_jacobian unrolled on one v = R^T (x - x_RSU)
     # (the tests compare with them); at this size numpy's per-call overhead dominates.
@@ -130,8 +199,9 @@ def gate_distances(
     rng = (0.5 * SPEED_OF_LIGHT_MPS) * np.add.outer(dl.delay_s, ul.delay_s)
     dq = np.empty((len(dl), len(ul), 3))
     dq[:, :, 0] = rng - q_pred[0]
-    dq[:, :, 1] = _wrap(ul.azimuth_rad - q_pred[1])
-    dq[:, :, 2] = ul.elevation_rad - q_pred[2]
+    az_c, el_c = (ul.azimuth_rad, ul.elevation_rad) if folded is None else folded
+    dq[:, :, 1] = _wrap(az_c - q_pred[1])
+    dq[:, :, 2] = el_c - q_pred[2]
     d2 = ((dq @ w) * dq).sum(axis=-1)
     return d2, rng, q_pred
 
@@ -146,8 +216,11 @@ def identify_los(
     gate_probability: float = 0.99,
     antenna_height_m: float = 1.5,
     gate_floor_std: tuple[float, float, float] = DEFAULT_GATE_FLOOR_STD,
+    selection: Selection = "earliest",
+    fold_aliases: bool = False,
 ) -> Identification:
-    """Choose the LoS (DL, UL) pair (module docstring).
+    """Choose the LoS (DL, UL) pair (module docstring); ``selection`` is the rule among the
+    pairs in the gate (``earliest`` | ``nearest-range``).
 
     prediction: (m_{k|k-1} [4], P_{k|k-1} [4, 4]) or None. ``gated`` without a prediction
     (a first-fix prior before the first fix) falls back to ``earliest`` and says so.
@@ -156,6 +229,8 @@ def identify_los(
     """
     if method not in ("earliest", "gated"):
         raise TrackerError(f"method={method!r} must be 'earliest' or 'gated'")
+    if selection not in SELECTIONS:
+        raise TrackerError(f"selection={selection!r} must be one of {list(SELECTIONS)}")
     if not 0.0 < gate_probability < 1.0:
         raise TrackerError(f"gate_probability={gate_probability!r} must be in (0, 1)")
     beta = gate_threshold(gate_probability)
@@ -166,10 +241,17 @@ def identify_los(
     d2: FloatArray | None = None
     rng: FloatArray | None = None
     q_pred: FloatArray | None = None
+    fold: tuple[FloatArray, FloatArray, npt.NDArray[np.bool_], npt.NDArray[np.bool_]] | None = None
     if prediction is not None:
         mean, cov = prediction
+        if fold_aliases and method == "gated":
+            _, az_p, el_p = geometry.range_azel(np.array([mean[0], mean[1], antenna_height_m]), cfg.rsu_position,
+                                                rsu_rotation(cfg)).tolist()
+            fold = fold_directions(ul, az_p, el_p, cfg)
         d2, rng, q_pred = gate_distances(dl, ul, np.asarray(mean), np.asarray(cov), cfg,
-                                         antenna_height_m=antenna_height_m, gate_floor_std=gate_floor_std)
+                                         antenna_height_m=antenna_height_m, gate_floor_std=gate_floor_std,
+                                         folded=None if fold is None or not np.any(fold[2] | fold[3])
+                                         else (fold[0], fold[1]))
     inside = d2 <= beta if d2 is not None else None
     n_cand = int(np.count_nonzero(inside)) if inside is not None else 0
     n_ul = len(ul)
@@ -181,11 +263,18 @@ def identify_los(
             return Identification(None, None, 0, d2_min, False,
                                   f"no pair in gate (smallest d2 = {d2_min:.3g} > beta = {beta:.3g})",
                                   method, q_pred, beta)
-        cost = np.where(inside, np.abs(rng - q_pred[0]), np.inf)
+        if selection == "earliest":
+            cost, rule = np.where(inside, rng, np.inf), "earliest"
+        else:
+            cost, rule = np.where(inside, np.abs(rng - q_pred[0]), np.inf), "nearest predicted range"
         i_c, j_c = divmod(int(np.argmin(cost)), n_ul)
-        return trusted(Identification, dl_index=i_c, ul_index=j_c, n_candidates=n_cand, gate_d2=float(d2[i_c, j_c]),
-                       in_gate=True, reason=f"gated: nearest predicted range among {n_cand} in gate", method=method,
-                       predicted_q=q_pred, threshold=beta)
+        if fold is not None and (fold[2][j_c] or fold[3][j_c]):
+            return Identification(i_c, j_c, n_cand, float(d2[i_c, j_c]), True,
+                                  f"gated: {rule} among {n_cand} in gate (UL path an alias, folded)", method, q_pred,
+                                  beta, bool(fold[2][j_c]), bool(fold[3][j_c]), float(fold[0][j_c]),
+                                  float(fold[1][j_c]))
+        return Identification(i_c, j_c, n_cand, float(d2[i_c, j_c]), True, f"gated: {rule} among {n_cand} in gate",
+                              method, q_pred, beta)
 
     i = int(np.argmin(dl.delay_s))
     j = int(np.argmin(ul.delay_s))
@@ -193,5 +282,4 @@ def identify_los(
         reason = "earliest" if method == "earliest" else "earliest (gated without a prediction)"
         return Identification(i, j, 0, math.nan, False, reason, method, None, beta)
     d2_ij = float(d2[i, j])
-    return trusted(Identification, dl_index=i, ul_index=j, n_candidates=n_cand, gate_d2=d2_ij, in_gate=d2_ij <= beta,
-                   reason="earliest", method=method, predicted_q=q_pred, threshold=beta)
+    return Identification(i, j, n_cand, d2_ij, d2_ij <= beta, "earliest", method, q_pred, beta)

@@ -76,7 +76,8 @@ def test_the_shipped_parameter_file_is_valid_and_read_as_before() -> None:
     est = paramfile.values(CONFIG, "estimator_ul", EstimatorParams, exclude_groups=("geometry",))
     assert est == {"mode": "ml", "max_paths": 6, "glrt_threshold": 25.0}
     trk = paramfile.values(CONFIG, "tracker", TrackerParams, groups=("motion", "gate"))
-    assert trk == {"sigma_a_mps2": 0.1, "predict_step_s": 0.01, "gate_probability": 0.99}
+    assert trk == {"sigma_a_mps2": 0.1, "predict_step_s": 0.01, "gate_probability": 0.99, "gate_selection": "earliest",
+                   "gate_aliases": True}
 
 
 @pytest.mark.parametrize(

@@ -16,6 +16,7 @@ from rosbags.highlevel import AnyReader
 from v2x_bringup.core.study import StudyConfig, pass1
 from v2x_bringup.pipeline import RunOptions, run_in_process, run_processes, study_prior_params
 from v2x_bringup.score import score_bag
+from v2x_bringup.study import _load_params
 from v2x_channel_sim.core.scene import default_scene
 from v2x_channel_sim.core.simulate import trace_trajectory
 
@@ -62,7 +63,7 @@ def test_sigint_leaves_a_readable_bag(tmp_path: Path) -> None:
         "--bag",
         "cut",
         "--rate-factor",
-        "1.0",
+        "0.5",  # 20 s for the pass: the SIGINT after 3 s lands mid-run however loaded the machine
         "--no-score",
     ]
     proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
@@ -70,7 +71,7 @@ def test_sigint_leaves_a_readable_bag(tmp_path: Path) -> None:
     t_end = time.monotonic() + 60
     while time.monotonic() < t_end and not list(bag.glob("*.mcap")):
         time.sleep(0.2)
-    time.sleep(3.0)  # about 20 exchanges in real time
+    time.sleep(3.0)  # about 15 exchanges at half real time
     proc.send_signal(signal.SIGINT)
     out, _ = proc.communicate(timeout=60)
     assert proc.returncode == 0, out.decode()[-2000:]
@@ -94,9 +95,9 @@ def test_batch_and_graph_give_identical_fixes_and_tracks(tmp_path: Path) -> None
     opts.extra["tracker"] = study_prior_params(opts)
     opts.extra["tracker"]["pairing_timeout_s"] = 20.0
     run_in_process(opts)
-    batch = pass1(scene, StudyConfig(runs=1, seed=seed, max_exchanges=n), 0, trace_trajectory(scene))
-    tracker = yaml.safe_load(PARAMS.read_text())["tracker"]["ros__parameters"]
-    ref = batch[f"{tracker['covariance_mode']}/{tracker['identification']}"]  # what the graph's tracker runs
+    batch = pass1(scene, StudyConfig(runs=1, seed=seed, max_exchanges=n, **_load_params(PARAMS)), 0,
+                  trace_trajectory(scene))
+    ref = batch["default"]  # the study's row of the shipped tracker section: what the graph's tracker runs
     tracks = [cv.track_from_ros(m) for m in _read(bag, topics.TRACK)]
     assert len(tracks) == n
     np.testing.assert_array_equal(np.array([t.state for t in tracks]), ref.track_state)

@@ -87,6 +87,7 @@ def load_grid(
         scene=scene_data,
         estimator=params["estimator"],
         tracker=params["tracker"],
+        default_tracker=params.get("default_tracker", {}),
         runs=runs if runs is not None else int(_int_field(data, "runs", 100, 1) or 100),
         seed=seed if seed is not None else int(_int_field(data, "seed", 1, 0) or 0),
         max_exchanges=max_exchanges if max_exchanges is not None else _int_field(data, "max_exchanges", None, 2),

@@ -82,7 +82,10 @@ TOL_FLOOR = 1e-10
 #: [1/m^2] information below this is "unobserved" (the tracker's variance cap, 1 km^2).
 INFORMATION_FLOOR_M2INV = 1.0 / SINGULAR_COVARIANCE_M2
 
-#: (name, covariance_mode, identification, prior) of the replayed configurations.
+#: (name, covariance_mode, identification, prior) of the replayed configurations: the study's
+#: paper methods (gated with the paper's nearest-range rule), a first-fix start, the NaN-path
+#: drop, and the shipped default composition ("default": EECLB-NLOS with the joint UL/DL cell,
+#: LoS-first gate).
 CASES: tuple[tuple[str, str, str, str], ...] = (
     ("eeclb-los/earliest", "eeclb-los", "earliest", "parameters"),
     ("eeclb-los/gated", "eeclb-los", "gated", "parameters"),
@@ -94,6 +97,7 @@ CASES: tuple[tuple[str, str, str, str], ...] = (
     ("per-exchange/gated", "per-exchange", "gated", "parameters"),
     ("eeclb-los/gated/first-fix", "eeclb-los", "gated", "first-fix"),
     ("eeclb-nlos/gated/nan-paths", "eeclb-nlos", "gated", "parameters"),
+    ("default", "eeclb-joint", "gated", "parameters"),
 )
 
 #: (name, size, metric) of every compared quantity; metric "mean:<cov>" compares a mean by its
@@ -181,12 +185,12 @@ def step_quantities(step: TrackStep) -> dict[str, npt.NDArray[np.float64] | None
     return {name: _arr(out[name], n) for name, n, _ in QUANTITIES}
 
 
-_NUMBER = re.compile(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:e[-+]?\d+)?", re.IGNORECASE)
+_NUMBER = re.compile(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:e[-+]?\d+)?|\b(?:inf|nan)\b", re.IGNORECASE)
 
 
 def step_strings(step: TrackStep) -> list[str]:
-    """The text fields of a TrackStep, every number replaced by '#' (the numbers they print are
-    compared as quantities, in their own metric)."""
+    """The text fields of a TrackStep, every number (inf and nan included) replaced by '#' (the
+    numbers they print are compared as quantities, in their own metric)."""
     texts = [
         step.skipped_reason, step.update_form, step.identification.reason, step.identification.method,
         "" if step.fix is None else step.fix.covariance_mode, "" if step.eeclb is None else step.eeclb.reason,
@@ -291,7 +295,9 @@ def _with_nan_paths(paths: PathSet, k: int) -> PathSet:
 def case_params(seq: dict[str, Any], mode: str, identification: str, prior: str) -> TrackerParams:
     n = len(seq["stamps_ns"])
     kw: dict[str, Any] = {"identification": identification, "covariance_mode": mode,
-                          "antenna_height_m": seq["antenna_height_m"], "prior": prior}
+                          "antenna_height_m": seq["antenna_height_m"], "prior": prior,
+                          "gate_selection": "earliest" if mode == "eeclb-joint" else "nearest-range",
+                          "gate_aliases": mode == "eeclb-joint"}
     if prior == "parameters":
         kw.update(prior_mean=seq["prior_mean"], prior_covariance=seq["prior_covariance"])
     if mode == "fixed":

@@ -1,4 +1,4 @@
-"""Task graphs of the Monte Carlo study and the sweep, and the engines that run them.
+r"""Task graphs of the Monte Carlo study and the sweep, and the engines that run them.
 
 A task is a module-level function of picklable arguments; an argument that is the handle of
 another task is a dependency. An :class:`Engine` takes tasks and hands back their results as
@@ -13,6 +13,7 @@ The study of one cell (a scene and a :class:`~.study.StudyConfig`; docs/pipeline
 "v2x-study") is the graph
 
     trace --> pass1[run 0] ... pass1[run M-1] --> mse --> pass2[run 0] ... pass2[run M-1]
+      \--> pcrb (the posterior CRB of the pass, :func:`.study.study_pcrb`)
 
 with pass2[i] also taking pass1[i]: BM1's R_k and BM2's R are Monte Carlo moments over ALL
 runs' pass-1 fixes (:func:`.study.mse_from_pass1`), so the ``mse`` task depends on every
@@ -51,6 +52,7 @@ from .study import (
     pass2,
     save_pass1,
     save_pass2,
+    study_pcrb,
 )
 
 
@@ -228,6 +230,7 @@ def run_studies(
         return handles[key], new
 
     pending: dict[Any, list[tuple[str, int, int]]] = {}
+    pcrb_handles: list[Any] = [None] * len(jobs)
     submitted = {"trace": 0, "pass1": 0, "mse": 0, "pass2": 0}
     cached = 0
     computed = [{"pass1": 0, "pass2": 0} for _ in jobs]
@@ -239,12 +242,14 @@ def run_studies(
             cached += sum(v is not None for v in p1_val[c]) + sum(v is not None for v in p2_val[c])
         need_p2 = [i for i, v in enumerate(p2_val[c]) if v is None]
         need_p1 = [i for i, v in enumerate(p1_val[c]) if v is None]
-        if not need_p1 and not need_p2:
-            continue
         traced = None
         if need_p1:
             traced, new = submit(f"trace-{key}", trace_task, job.scene)
             submitted["trace"] += new
+        # the PCRB of the pass (deterministic, not cached): beside the runs
+        pcrb_handles[c], _ = submit(f"pcrb-{key}", study_pcrb, job.scene, job.cfg, traced)
+        if not need_p1 and not need_p2:
+            continue
         h1: list[Any] = []
         for i, seed in enumerate(job.cfg.seeds):
             v = p1_val[c][i]
@@ -283,12 +288,15 @@ def run_studies(
                 save(path, result.value, compute_s=result.seconds)
         if progress is not None:
             progress(done, total)
+    unique = list(dict.fromkeys(pcrb_handles))
+    pcrb = dict(engine.as_completed(unique))
     out: list[StudyDone] = []
     for c, job in enumerate(jobs):
         v1 = [v for v in p1_val[c] if v is not None]
         v2 = [v for v in p2_val[c] if v is not None]
         assert len(v1) == len(v2) == job.cfg.runs
-        runs, outcomes, summary = combine(job.scene, [v.value for v in v1], [v.value for v in v2])
+        values1, values2 = [v.value for v in v1], [v.value for v in v2]
+        runs, outcomes, summary = combine(job.scene, values1, values2, pcrb[pcrb_handles[c]])
         seconds = float(np.sum([v.seconds for v in v1]) + np.sum([v.seconds for v in v2]))
         out.append(StudyDone(job, runs, outcomes, summary, seconds, computed[c]["pass1"], computed[c]["pass2"]))
     return out

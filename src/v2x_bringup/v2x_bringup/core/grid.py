@@ -192,6 +192,7 @@ class Base:
     scene: dict[str, Any]
     estimator: dict[str, Any]
     tracker: dict[str, Any]
+    default_tracker: dict[str, Any] = dataclasses.field(default_factory=dict)
     runs: int = 100
     seed: int = 1
     max_exchanges: int | None = None
@@ -229,14 +230,16 @@ def _build(base: Base, settings: dict[str, Any], index: int, label: str) -> Cell
     scene_data = copy.deepcopy(base.scene)
     est = dict(base.estimator)
     trk = dict(base.tracker)
+    dflt = dict(base.default_tracker)
     for key, value in settings.items():
         block, _, name = key.partition(".")
         if block == "scene":
             set_path(scene_data, key, copy.deepcopy(value))
         elif block == "estimator":
             est[name] = value
-        else:
+        else:  # the paper's rows and the default row alike
             trk[name] = value
+            dflt[name] = value
     try:
         scene = scene_from_dict(scene_data)
     except V2xError as exc:
@@ -244,7 +247,8 @@ def _build(base: Base, settings: dict[str, Any], index: int, label: str) -> Cell
     try:
         estimator_params(scene, est)  # constructing the settings validates them
         tracker_params(trk, scene, "eeclb-nlos", "gated", prior_for_run(np.zeros(4), 0))
-        cfg = StudyConfig(runs=base.runs, seed=base.seed, max_exchanges=base.max_exchanges, estimator=est, tracker=trk)
+        cfg = StudyConfig(runs=base.runs, seed=base.seed, max_exchanges=base.max_exchanges, estimator=est, tracker=trk,
+                          default_tracker=dflt)
     except (V2xError, TypeError, ValueError) as exc:
         raise GridError(f"grid: {label}: {exc}") from None
     return Cell(index, dict(settings), scene, cfg)

@@ -154,14 +154,15 @@ def test_sweep_cli_writes_the_table_figures_and_report(tmp_path: Path, capsys: p
     rows = (out / "table.csv").read_text().splitlines()
     header = rows[0].split(",")
     assert header[:3] == ["cell", "scene.trajectory.speed_mps", "tracker.sigma_a_mps2"] and "rmse_m" in header
-    assert len(rows) - 1 == 2 * 12  # 2 cells x 6 methods x 2 identifications
+    assert len(rows) - 1 == 2 * 13  # 2 cells x (6 methods x 2 identifications + the default row)
     pt = pq.read_table(out / "table.parquet").to_pydict()
     assert pt["rmse_m"] == pytest.approx([float(r.split(",")[header.index("rmse_m")]) for r in rows[1:]], rel=1e-8)
-    assert pt["scene.trajectory.speed_mps"][::12] == [14.0, 10.0]
+    assert pt["scene.trajectory.speed_mps"][::13] == [14.0, 10.0]
+    assert pt["identification"].count("shipped") == 2 and pt["method"].count("default") == 2
     # the lane columns: one value per cell; knowing the scene bounds the RMSE tighter than free
     # bounces (Y_scene - Y_free is PSD at every exchange, so P_scene <= P_free)
     for k in ("pcrb_scene_rms_m", "pcrb_free_rms_m", "lane_bound_scene_fraction"):
-        assert len(set(pt[k][:12])) == 1 and len(set(pt[k][12:])) == 1, k
+        assert len(set(pt[k][:13])) == 1 and len(set(pt[k][13:])) == 1, k
     assert all(0 < a <= b for a, b in zip(pt["pcrb_scene_rms_m"], pt["pcrb_free_rms_m"], strict=True))
     assert (out / "fig_scene_trajectory_speed_mps.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert not (out / "fig_tracker_sigma_a_mps2.png").exists()  # one value: nothing to draw

@@ -27,6 +27,7 @@ from collections.abc import Sequence  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
+import numpy as np  # noqa: E402
 import yaml  # noqa: E402
 from v2x_channel_sim.core.scene import default_scene  # noqa: E402
 
@@ -36,7 +37,7 @@ from .core import sweep as table  # noqa: E402
 from .core.codeversion import MAP_ROOTS, code_version  # noqa: E402
 from .core.engine import Engine, StudyDone, StudyJob, TaskCounts, run_studies  # noqa: E402
 from .core.grid import Base, Cell, GridError, expand, scene_to_dict, swept_keys, value_label  # noqa: E402
-from .core.study import without_errors  # noqa: E402
+from .core.study import DEFAULT_METHOD, without_errors  # noqa: E402
 from .errors import StudyError  # noqa: E402
 from .score import jsonable  # noqa: E402
 from .study import LABELS, _load_params  # noqa: E402
@@ -173,9 +174,11 @@ def write_figures(rows: list[dict[str, Any]], keys: list[str], out: Path) -> dic
             context = ", ".join(f"{k}={value_label(v)}" for k, v in where.items() if v is not None)
             for ax, ident in zip(ax_row[:2], ("earliest", "gated"), strict=True):
                 for m in methods:
-                    got = [table.select(rows, where, m, ident, key, v) for v in values]
+                    sel = table.SHIPPED if ident == "gated" and m == DEFAULT_METHOD else ident
+                    got = [table.select(rows, where, m, sel, key, v) for v in values]
                     y = [r["rmse_m"] if r is not None else float("nan") for r in got]
-                    ax.semilogy(x, y, "o-", ms=3, label=LABELS.get(m, m))
+                    if any(np.isfinite(y)):
+                        ax.semilogy(x, y, "o-", ms=3, lw=2.5 if m == DEFAULT_METHOD else 1.5, label=LABELS.get(m, m))
                 ref = [table.select(rows, where, methods[0], ident, key, v) for v in values]
                 y = [r.get("pcrb_scene_rms_m", float("nan")) if r is not None else float("nan") for r in ref]
                 ax.semilogy(x, y, "k--", lw=1.5, label="PCRB (all paths, scene known)")
@@ -214,7 +217,7 @@ def report_markdown(
 ) -> str:
     keys = swept_keys(list(cells))
     first = done[0].summary
-    methods = [k for k in first["methods"] if k.endswith("/gated")]
+    methods = [k for k in first["methods"] if k.endswith("/gated") or "/" not in k]
     lines = [
         f"# Sweep {name}: {len(cells)} cells x {first['runs']} runs x {first['exchanges']} exchanges",
         "",

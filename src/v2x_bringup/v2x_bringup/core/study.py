@@ -507,7 +507,9 @@ def aggregate(
             range_rmse_k = np.sqrt(np.nanmean(range_err**2, axis=0))
         with np.errstate(invalid="ignore"):
             worst = np.nanmax(np.where(np.isfinite(err), err, -np.inf), axis=1)  # [M]
-            late = np.nanmax(np.where(np.isfinite(err[:, LOCK_EXCHANGES:]), err[:, LOCK_EXCHANGES:], -np.inf), axis=1)
+            tail = err[:, LOCK_EXCHANGES:]  # empty for runs truncated to LOCK_EXCHANGES or fewer
+            late = (np.nanmax(np.where(np.isfinite(tail), tail, -np.inf), axis=1) if tail.shape[1]
+                    else np.full(m_runs, -np.inf))
         i_worst = int(np.argmax(worst))
         entry = {
             "worst_run": {"seed": int(runs[i_worst].seed), "max_error_m": float(worst[i_worst])},

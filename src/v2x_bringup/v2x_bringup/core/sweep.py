@@ -35,6 +35,9 @@ FIXED_COLUMNS: tuple[str, ...] = ("cell", "method", "identification", "runs", "e
 INTERVAL_COLUMNS: tuple[str, ...] = ("rmse_ci95_lo_m", "rmse_ci95_hi_m")
 BOOTSTRAP_DRAWS = 2000
 BOOTSTRAP_SEED = 20240
+#: Identification column of the study's default row (the shipped configuration, summary.json
+#: ``default_method``), which has no paper identification.
+SHIPPED = "shipped"
 #: Columns that measure the machine, not the result (left out when tables are compared).
 TIMING_COLUMNS: tuple[str, ...] = ("wall_time_s",)
 
@@ -109,6 +112,7 @@ def table_rows(
         s = d.summary
         for method_key, entry in s["methods"].items():
             method, _, ident = method_key.partition("/")
+            ident = ident or SHIPPED  # the default row: the shipped configuration, its own identification
             row: dict[str, Any] = {"cell": cell.index}
             row.update({k: _cell_value(cell.settings[k]) if k in cell.settings else None for k in keys})
             row.update(method=method, identification=ident, runs=int(s["runs"]), exchanges=int(s["exchanges"]))

@@ -25,9 +25,9 @@ from machine_speed import reference_ms  # noqa: E402
 
 
 def main() -> int:
-    from v2x_bringup.cluster import open_engine
-    from v2x_bringup.core import boundmap as bm
-    from v2x_bringup.maps import compute_map
+    from v2x_bringup.study.cluster import open_engine
+    from v2x_bringup.study.core import boundmap as bm
+    from v2x_bringup.study.maps import compute_map
     from v2x_channel_sim.core.scene import default_scene
 
     scene = default_scene()

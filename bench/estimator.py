@@ -211,7 +211,7 @@ def _lane(seeds: tuple[int, ...] = (1, 2, 3), repeats: int = 3) -> dict[str, Any
     kept (the estimates are deterministic; the machine is shared). LoS errors: the estimated
     path nearest (in resolution cells) to the earliest true path.
     """
-    from v2x_bringup.core.study import estimator_params
+    from v2x_bringup.study.core.study import estimator_params
     from v2x_channel_sim.core.scene import default_scene
     from v2x_channel_sim.core.simulate import RunSimulator, trace_trajectory
     from v2x_estimator.core.warm import SequentialEstimator
@@ -393,7 +393,7 @@ def _speed(seeds: tuple[int, ...] = (1, 2), cold_every: int = 4, repeats: int = 
     whatever packages are importable, so that an older tree can be timed with the same code
     (``PYTHONPATH=<tree>/src/... python bench/estimator.py --speed-only``, alternated with
     the current tree)."""
-    from v2x_bringup.core.study import estimator_params
+    from v2x_bringup.study.core.study import estimator_params
     from v2x_channel_sim.core.scene import default_scene
     from v2x_channel_sim.core.simulate import RunSimulator, trace_trajectory
     from v2x_estimator.core.warm import SequentialEstimator

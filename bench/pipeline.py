@@ -39,7 +39,7 @@ from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
 from machine_speed import reference_ms  # noqa: E402  (bench/ is on sys.path)
-from v2x_bringup.pipeline import RunOptions, run_in_process, run_processes, study_prior_params  # noqa: E402
+from v2x_bringup.pipeline.pipeline import RunOptions, run_in_process, run_processes, study_prior_params  # noqa: E402
 from v2x_msgs_py.conversions import stamp_from_ros  # noqa: E402
 
 from v2x_msgs_py import topics  # noqa: E402
@@ -138,7 +138,7 @@ def core_floor(n: int = 101) -> dict[str, float]:
     machine at this moment (the shared machine's speed varied by 2-3x within an hour)."""
     import dataclasses
 
-    from v2x_bringup.core.study import METHODS, StudyConfig, prior_for_run, tracker_params
+    from v2x_bringup.study.core.study import METHODS, StudyConfig, prior_for_run, tracker_params
     from v2x_channel_sim.core.simulate import RunSimulator
     from v2x_estimator.core.estimator import ChannelEstimator, EstimatorParams
     from v2x_estimator.core.warm import SequentialEstimator
@@ -285,8 +285,8 @@ def replay(bag: Path, factor: float, work: Path, n: int) -> dict[str, Any]:
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
-    from v2x_bringup.player import PlayerNode
-    from v2x_bringup.recorder import RecorderNode
+    from v2x_bringup.recording.player import PlayerNode
+    from v2x_bringup.recording.recorder import RecorderNode
     from v2x_tracker.node import TrackerNode
 
     clock = _Clock()
@@ -337,7 +337,7 @@ def replay(bag: Path, factor: float, work: Path, n: int) -> dict[str, Any]:
         node.destroy_node()
     executor.shutdown()
     rclpy.shutdown(context=context)
-    from v2x_bringup.bagtool import iter_raw
+    from v2x_bringup.recording.bagtool import iter_raw
 
     log_ns = [t for _topic, t, _raw in iter_raw(bag, [topics.RSU_PATHS])]
     recorded_span_s = (max(log_ns) - min(log_ns)) / 1e9  # the player replays the log-time axis
@@ -414,7 +414,7 @@ def main() -> int:
                 [
                     sys.executable,
                     "-m",
-                    "v2x_bringup.study",
+                    "v2x_bringup.study.study",
                     "--runs",
                     "100",
                     "--workers",

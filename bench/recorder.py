@@ -41,7 +41,7 @@ for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 import numpy as np  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-_spec = importlib.util.spec_from_file_location("bag_helpers", ROOT / "test" / "bringup" / "test_bag_helpers.py")
+_spec = importlib.util.spec_from_file_location("bag_helpers", ROOT / "test" / "support" / "bags.py")
 assert _spec and _spec.loader
 bag_helpers = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(bag_helpers)
@@ -57,7 +57,7 @@ def run(seconds: float, burst: int, flush_period_s: float | None = None) -> dict
     from rclpy.node import Node
     from rclpy.serialization import serialize_message
     from rosbags.rosbag2 import Reader
-    from v2x_bringup.recorder import message_class
+    from v2x_bringup.recording import message_class
 
     from v2x_msgs_py import qos, topics
 
@@ -67,7 +67,7 @@ def run(seconds: float, burst: int, flush_period_s: float | None = None) -> dict
             [
                 sys.executable,
                 "-m",
-                "v2x_bringup.recorder",
+                "v2x_bringup.recording.recorder",
                 "--ros-args",
                 "-p",
                 f"bag_path:={bag}",
@@ -196,13 +196,13 @@ def _kill_once(tmp: Path, flush_period_s: float, kill_after_s: float, rng: np.ra
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from rclpy.serialization import serialize_message
-    from v2x_bringup.bagtool import iter_decoded, repair
-    from v2x_bringup.recorder import message_class
+    from v2x_bringup.recording import message_class
+    from v2x_bringup.recording.bagtool import iter_decoded, repair
 
     from v2x_msgs_py import qos, topics
 
     bag = tmp / "kill"
-    cmd = [sys.executable, "-m", "v2x_bringup.recorder", "--ros-args", "-p", f"bag_path:={bag}",
+    cmd = [sys.executable, "-m", "v2x_bringup.recording.recorder", "--ros-args", "-p", f"bag_path:={bag}",
            "-p", f"flush_period_s:={flush_period_s!r}"]  # fmt: skip
     shm_before = bag_helpers.shm_snapshot()
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -273,7 +273,7 @@ def crash_loss(kills: int, flush_period_s: float, seed: int = 0) -> dict[str, An
 
 
 def main() -> None:
-    from v2x_bringup.core.settings import DEFAULT_FLUSH_PERIOD_S
+    from v2x_bringup.recording.core.settings import DEFAULT_FLUSH_PERIOD_S
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=10.0)

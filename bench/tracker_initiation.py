@@ -1,7 +1,7 @@
 """Track initiation and re-initialisation on the real chain, core path (no ROS transport).
 
 The default lane of config/intersection.yaml, simulated and estimated as ``v2x-study`` and
-``v2x-pipeline`` do (``v2x_bringup.core.study.estimate_run``: channel_sim + warm-started
+``v2x-pipeline`` do (``v2x_bringup.study.core.study.estimate_run``: channel_sim + warm-started
 estimator, seeds 1..N), then tracked by the graph's tracker configuration (the ``tracker``
 section of the parameter file: gated EECLB-NLOS) with different starts:
 
@@ -39,7 +39,7 @@ from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
-from v2x_bringup.core.study import (  # noqa: E402
+from v2x_bringup.study.core.study import (  # noqa: E402
     RunEstimates,
     antenna_height_m,
     estimate_run,

@@ -89,3 +89,15 @@ def test_required_executables_are_declared() -> None:
     }
     missing = {pkg: sorted(exes - declared[pkg]) for pkg, exes in promised.items() if exes - declared[pkg]}
     assert not missing, f"not declared yet: {missing}"
+
+
+@pytest.mark.parametrize("pkg", PACKAGES)
+def test_console_scripts_name_functions_that_exist(pkg: str) -> None:
+    """Each entry point ``exe = module:function`` names a module of the package that defines
+    ``function`` (read from its source: no ROS is imported here)."""
+    for exe, target in _console_scripts(pkg):
+        module, _, function = target.partition(":")
+        path = ROOT / "src" / pkg / Path(*module.split(".")).with_suffix(".py")
+        assert path.is_file(), f"{exe}: {module} is not {path.relative_to(ROOT)}"
+        defined = {n.name for n in ast.parse(path.read_text()).body if isinstance(n, ast.FunctionDef)}
+        assert function in defined, f"{exe}: {module} defines no {function}()"

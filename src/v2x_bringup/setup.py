@@ -19,14 +19,14 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            "recorder_node = v2x_bringup.recorder:main",
-            "player_node = v2x_bringup.player:main",
-            "v2x-bag = v2x_bringup.bagtool:main",
-            "v2x-score = v2x_bringup.score:main",
-            "v2x-pipeline = v2x_bringup.pipeline:main",
-            "v2x-study = v2x_bringup.study:main",
-            "v2x-sweep = v2x_bringup.sweep:main",
-            "v2x-map = v2x_bringup.maps:main",
+            "recorder_node = v2x_bringup.recording.recorder:main",
+            "player_node = v2x_bringup.recording.player:main",
+            "v2x-bag = v2x_bringup.recording.bagtool:main",
+            "v2x-score = v2x_bringup.evaluation.score:main",
+            "v2x-pipeline = v2x_bringup.pipeline.pipeline:main",
+            "v2x-study = v2x_bringup.study.study:main",
+            "v2x-sweep = v2x_bringup.study.sweep:main",
+            "v2x-map = v2x_bringup.study.maps:main",
         ],
     },
 )

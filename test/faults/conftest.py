@@ -10,26 +10,16 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import pytest
 
 
 def _bag_helpers() -> Any:
-    """test/bringup/test_bag_helpers.py (shared test helpers), loaded once by path."""
-    import importlib.util
-    import sys
+    """test/support/bags.py (shared test helpers)."""
+    from support import bags
 
-    name = "bag_helpers"
-    if name not in sys.modules:
-        path = Path(__file__).resolve().parents[1] / "bringup" / "test_bag_helpers.py"
-        spec = importlib.util.spec_from_file_location(name, path)
-        assert spec and spec.loader
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[name] = module
-        spec.loader.exec_module(module)
-    return sys.modules[name]
+    return bags
 
 
 @dataclass

@@ -5,25 +5,16 @@ complete and the score works; an unwritable score directory is one line, exit 2.
 
 from __future__ import annotations
 
-import importlib.util
 import shutil
-import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-
-from v2x_bringup import bagtool, score
-
-_spec = importlib.util.spec_from_file_location(
-    "bag_helpers", Path(__file__).resolve().parents[1] / "bringup" / "test_bag_helpers.py"
-)
-assert _spec and _spec.loader
-bag_helpers = importlib.util.module_from_spec(_spec)
-sys.modules.setdefault("bag_helpers", bag_helpers)
-_spec.loader.exec_module(bag_helpers)
+from support import bags as bag_helpers
+from v2x_bringup.evaluation import score
+from v2x_bringup.recording import bagtool
 
 N = 30
 
@@ -32,8 +23,8 @@ N = 30
 def good_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A finished bag of N exchanges (every contract topic) in small chunks."""
     from rclpy.serialization import serialize_message
-    from v2x_bringup.bagtool import BagWriter
-    from v2x_bringup.recorder import qos_to_rosbags
+    from v2x_bringup.recording import qos_to_rosbags
+    from v2x_bringup.recording.bagtool import BagWriter
 
     from v2x_msgs_py import qos, topics
 

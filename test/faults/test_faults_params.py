@@ -24,8 +24,8 @@ EXECUTABLES = {
     "estimator_node": "v2x_estimator.node",
     "tracker_node": "v2x_tracker.node",
     "channel_sim_node": "v2x_channel_sim.node",
-    "recorder_node": "v2x_bringup.recorder",
-    "player_node": "v2x_bringup.player",
+    "recorder_node": "v2x_bringup.recording.recorder",
+    "player_node": "v2x_bringup.recording.player",
 }
 
 
@@ -169,12 +169,12 @@ CLI: list[tuple[str, str, list[str], tuple[str, ...]]] = [
     ("v2x-trace", "rx", ["--rx", "1", "two", "3"], ("--rx", "'two'")),
 ]
 CLI_MAINS = {
-    "v2x-pipeline": "v2x_bringup.pipeline",
-    "v2x-study": "v2x_bringup.study",
-    "v2x-sweep": "v2x_bringup.sweep",
-    "v2x-map": "v2x_bringup.maps",
-    "v2x-score": "v2x_bringup.score",
-    "v2x-bag": "v2x_bringup.bagtool",
+    "v2x-pipeline": "v2x_bringup.pipeline.pipeline",
+    "v2x-study": "v2x_bringup.study.study",
+    "v2x-sweep": "v2x_bringup.study.sweep",
+    "v2x-map": "v2x_bringup.study.maps",
+    "v2x-score": "v2x_bringup.evaluation.score",
+    "v2x-bag": "v2x_bringup.recording.bagtool",
     "v2x-trace": "v2x_channel_sim.trace_cli",
 }
 

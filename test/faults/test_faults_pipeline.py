@@ -6,7 +6,6 @@ is finished and readable, the exit code is 1."""
 from __future__ import annotations
 
 import contextlib
-import importlib.util
 import os
 import signal
 import subprocess
@@ -16,22 +15,18 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from v2x_bringup.pipeline import run_verdict
+from support import bags as bag_helpers
+from v2x_bringup.pipeline.pipeline import run_verdict
+from v2x_bringup.recording import bagtool
 from v2x_channel_sim.core.scene import default_scene
 from v2x_channel_sim.core.simulate import RunSimulator
 from v2x_msgs_py.conversions import observation_to_ros, paths_to_ros
 from v2x_msgs_py.types import ChannelObservation, PathSet
 
-from v2x_bringup import bagtool
 from v2x_msgs_py import qos, topics
 
 ROOT = Path(__file__).resolve().parents[2]
 PARAMS = ROOT / "config" / "intersection.yaml"
-_spec = importlib.util.spec_from_file_location("bag_helpers", ROOT / "test" / "bringup" / "test_bag_helpers.py")
-assert _spec and _spec.loader
-bag_helpers = importlib.util.module_from_spec(_spec)
-sys.modules.setdefault("bag_helpers", bag_helpers)
-_spec.loader.exec_module(bag_helpers)
 
 
 def _pipeline(cwd: Path, *args: str) -> subprocess.Popen[str]:
@@ -39,7 +34,8 @@ def _pipeline(cwd: Path, *args: str) -> subprocess.Popen[str]:
     # (rightly) rejected, and would add to the counts these tests check.
     params = cwd / "params.yaml"
     params.write_text(PARAMS.read_text().replace("pairing_timeout_s: 0.5", "pairing_timeout_s: 20.0"))
-    cmd = [sys.executable, "-m", "v2x_bringup.pipeline", "--params", str(params), "--bag", "run", "--no-score", *args]
+    cmd = [sys.executable, "-m", "v2x_bringup.pipeline.pipeline", "--params", str(params), "--bag", "run",
+           "--no-score", *args]
     return subprocess.Popen(cmd, cwd=cwd, env=dict(os.environ), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
 

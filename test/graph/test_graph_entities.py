@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from v2x_bringup.pipeline import SERVING_ORDER, RunOptions, run_in_process
+from v2x_bringup.pipeline.pipeline import SERVING_ORDER, RunOptions, run_in_process
 
 ROOT = Path(__file__).resolve().parents[2]
 PARAMS = ROOT / "config" / "intersection.yaml"
@@ -19,7 +19,7 @@ PARAMS = ROOT / "config" / "intersection.yaml"
 
 def test_graph_entities_and_serving_order(tmp_path: Path) -> None:
     from rclpy.event_handler import EventHandler
-    from v2x_bringup.executor import OrderedExecutor
+    from v2x_bringup.pipeline.executor import OrderedExecutor
 
     opts = RunOptions(PARAMS, tmp_path / "bag", rate_factor=1.0, seed=1, max_exchanges=1)
     opts.extra["channel_sim"] = {"start_delay_s": 3600.0}  # the graph is built, no exchange runs

@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 import yaml
 from rosbags.highlevel import AnyReader
-from v2x_bringup.core.study import StudyConfig, pass1
-from v2x_bringup.pipeline import RunOptions, run_in_process, run_processes, study_prior_params
-from v2x_bringup.score import score_bag
-from v2x_bringup.study import _load_params
+from v2x_bringup.evaluation.score import score_bag
+from v2x_bringup.pipeline.pipeline import RunOptions, run_in_process, run_processes, study_prior_params
+from v2x_bringup.study import load_params
+from v2x_bringup.study.core.study import StudyConfig, pass1
 from v2x_channel_sim.core.scene import default_scene
 from v2x_channel_sim.core.simulate import trace_trajectory
 
@@ -57,7 +57,7 @@ def test_sigint_leaves_a_readable_bag(tmp_path: Path) -> None:
     cmd = [
         sys.executable,
         "-m",
-        "v2x_bringup.pipeline",
+        "v2x_bringup.pipeline.pipeline",
         "--params",
         str(PARAMS),
         "--bag",
@@ -95,7 +95,7 @@ def test_batch_and_graph_give_identical_fixes_and_tracks(tmp_path: Path) -> None
     opts.extra["tracker"] = study_prior_params(opts)
     opts.extra["tracker"]["pairing_timeout_s"] = 20.0
     run_in_process(opts)
-    batch = pass1(scene, StudyConfig(runs=1, seed=seed, max_exchanges=n, **_load_params(PARAMS)), 0,
+    batch = pass1(scene, StudyConfig(runs=1, seed=seed, max_exchanges=n, **load_params(PARAMS)), 0,
                   trace_trajectory(scene))
     ref = batch["default"]  # the study's row of the shipped tracker section: what the graph's tracker runs
     tracks = [cv.track_from_ros(m) for m in _read(bag, topics.TRACK)]

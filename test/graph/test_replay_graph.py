@@ -11,10 +11,10 @@ import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
-from v2x_bringup.bagtool import iter_decoded
-from v2x_bringup.pipeline import GRAPH, RunOptions, run_in_process
-from v2x_bringup.player import PlayerNode
-from v2x_bringup.recorder import RecorderNode
+from v2x_bringup.pipeline.pipeline import GRAPH, RunOptions, run_in_process
+from v2x_bringup.recording.bagtool import iter_decoded
+from v2x_bringup.recording.player import PlayerNode
+from v2x_bringup.recording.recorder import RecorderNode
 from v2x_estimator.node import EstimatorNode
 from v2x_tracker.node import TrackerNode
 

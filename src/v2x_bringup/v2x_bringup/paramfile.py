@@ -25,7 +25,7 @@ from v2x_msgs_py.core import schema
 from v2x_msgs_py.errors import SettingError
 from v2x_tracker.core.settings import NODE_SCHEMAS as TRACKER_SCHEMAS
 
-from .core.settings import PlayerSettings, RecorderSettings
+from .recording import PlayerSettings, RecorderSettings
 
 #: Section name (the node's name in v2x-pipeline's graph) -> the schemas of its parameters.
 NODE_SCHEMAS: dict[str, tuple[type, ...]] = {

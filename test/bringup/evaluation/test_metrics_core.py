@@ -1,4 +1,4 @@
-"""v2x_bringup.core.metrics against closed forms."""
+"""v2x_bringup.evaluation.core.metrics against closed forms."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 from scipy.stats import chi2
-from v2x_bringup.core import metrics
 from v2x_bringup.errors import MetricsError
+from v2x_bringup.evaluation.core import metrics
 
 
 def test_position_errors_are_3_4_5_triangles() -> None:

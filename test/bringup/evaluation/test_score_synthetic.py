@@ -3,7 +3,6 @@ error cases exit 2 with one line; no rclpy in the scorer."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import subprocess
@@ -13,12 +12,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-
-_spec = importlib.util.spec_from_file_location("bag_helpers", Path(__file__).with_name("test_bag_helpers.py"))
-assert _spec and _spec.loader
-bag_helpers = importlib.util.module_from_spec(_spec)
-sys.modules["bag_helpers"] = bag_helpers
-_spec.loader.exec_module(bag_helpers)
+from support import bags as bag_helpers
 
 N = 40
 RSU = np.array([0.0, 0.0, 10.0])
@@ -46,8 +40,8 @@ def _fix_offset(k: int, truth: np.ndarray) -> np.ndarray:
 
 def _write(bag: Path, *, with_truth: bool = True, with_scene: bool = True, with_track: bool = True) -> None:
     from rclpy.serialization import serialize_message
-    from v2x_bringup.bagtool import BagWriter
-    from v2x_bringup.recorder import qos_to_rosbags
+    from v2x_bringup.recording import qos_to_rosbags
+    from v2x_bringup.recording.bagtool import BagWriter
     from v2x_msgs_py.types import GroundTruth, PositionFix, TrackEstimate
 
     from v2x_msgs_py import conversions, qos, topics
@@ -91,7 +85,7 @@ def _expected() -> dict[str, Any]:
 
 
 def test_score_gives_the_known_numbers(tmp_path: Path) -> None:
-    from v2x_bringup.score import score_bag
+    from v2x_bringup.evaluation.score import score_bag
 
     bag = tmp_path / "synthetic"
     _write(bag)
@@ -127,7 +121,7 @@ def test_cli_writes_valid_outputs_and_refuses_to_overwrite(tmp_path: Path) -> No
 
     bag = tmp_path / "synthetic"
     _write(bag)
-    cmd = [sys.executable, "-m", "v2x_bringup.score", str(bag)]
+    cmd = [sys.executable, "-m", "v2x_bringup.evaluation.score", str(bag)]
     rc = subprocess.run(cmd, capture_output=True, text=True)
     assert rc.returncode == 0, rc.stderr
     assert "track" in rc.stdout and "LoS identification rate" in rc.stdout
@@ -156,7 +150,7 @@ def test_cli_writes_valid_outputs_and_refuses_to_overwrite(tmp_path: Path) -> No
 
 
 def test_bag_without_truth_is_scored_for_consistency(tmp_path: Path) -> None:
-    from v2x_bringup.score import score_run, write_outputs
+    from v2x_bringup.evaluation.score import score_run, write_outputs
 
     bag = tmp_path / "notruth"
     _write(bag, with_truth=False, with_scene=False)
@@ -172,7 +166,7 @@ def test_bag_without_truth_is_scored_for_consistency(tmp_path: Path) -> None:
 
 def test_errors_exit_2_with_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from rclpy.serialization import serialize_message
-    from v2x_bringup.bagtool import BagWriter
+    from v2x_bringup.recording.bagtool import BagWriter
 
     from v2x_msgs_py import topics
 
@@ -203,7 +197,7 @@ def test_errors_exit_2_with_one_line(tmp_path: Path, capsys: pytest.CaptureFixtu
         (corrupt, "cannot be read"),
         (unfinished, "missing metadata.yaml"),
     ]:
-        from v2x_bringup.score import main
+        from v2x_bringup.evaluation.score import main
 
         assert main([str(bag)]) == 2
         err = capsys.readouterr().err
@@ -214,8 +208,10 @@ def test_errors_exit_2_with_one_line(tmp_path: Path, capsys: pytest.CaptureFixtu
 
 def test_scorer_and_core_import_no_rclpy() -> None:
     code = (
-        "import sys; import v2x_bringup.score, v2x_bringup.bagtool, v2x_bringup.core.metrics, "
-        "v2x_bringup.core.bagio; bad = [m for m in sys.modules if m.split('.')[0] in "
+        "import sys; import v2x_bringup.evaluation.score, v2x_bringup.recording.bagtool, "
+        "v2x_bringup.evaluation.core.metrics, v2x_bringup.recording.core.bagio; "
+        "from v2x_bringup.evaluation import score_run; from v2x_bringup.recording import iter_decoded; "
+        "bad = [m for m in sys.modules if m.split('.')[0] in "
         "('rclpy', 'rosidl_runtime_py', 'sensor_msgs', 'nav_msgs')]; assert not bad, bad"
     )
     rc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
@@ -227,8 +223,8 @@ def test_nis_recovered_from_the_bag_equals_the_filter_nis(tmp_path: Path) -> Non
     fixes and the tracker-style /diagnostics (updated, nis) go to a bag. The scorer's NIS,
     recovered from fix and posterior alone, equals the filter's innovation NIS."""
     from rclpy.serialization import serialize_message
-    from v2x_bringup.bagtool import BagWriter
-    from v2x_bringup.score import score_run
+    from v2x_bringup.evaluation.score import score_run
+    from v2x_bringup.recording.bagtool import BagWriter
     from v2x_msgs_py.types import DiagnosticReport, GroundTruth, PositionFix, TrackEstimate
 
     from v2x_msgs_py import conversions, topics
@@ -292,7 +288,7 @@ def test_nis_recovered_from_the_bag_equals_the_filter_nis(tmp_path: Path) -> Non
 
 
 def test_bag_with_fixes_only_scores_the_fixes(tmp_path: Path) -> None:
-    from v2x_bringup.score import score_run, write_outputs
+    from v2x_bringup.evaluation.score import score_run, write_outputs
 
     bag = tmp_path / "fixes_only"
     _write(bag, with_track=False)
@@ -311,8 +307,8 @@ def test_score_draws_the_posterior_crb_of_the_recorded_pass(tmp_path: Path) -> N
     """The bag shows the built-in intersection: the PCRB columns are the study's PCRB along the
     recorded truth (same trajectory_pcrb, the bag's stamps); --no-bound leaves them out; a
     scene the markers do not match gets no bound and says so."""
-    from v2x_bringup.core.study import trajectory_pcrb
-    from v2x_bringup.score import score_run
+    from v2x_bringup.evaluation import trajectory_pcrb
+    from v2x_bringup.evaluation.score import score_run
     from v2x_channel_sim.core.scene import default_scene
 
     bag = tmp_path / "b"

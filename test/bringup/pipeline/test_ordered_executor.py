@@ -16,7 +16,7 @@ def test_ready_callbacks_follow_the_serving_order(ros_context: Any, add_order: t
     in it last (in the order they were added); every callback runs exactly once."""
     from rclpy.node import Node
     from std_msgs.msg import String
-    from v2x_bringup.executor import OrderedExecutor
+    from v2x_bringup.pipeline.executor import OrderedExecutor
 
     from v2x_msgs_py import qos
 

@@ -2,20 +2,13 @@
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-
-_spec = importlib.util.spec_from_file_location("bag_helpers", Path(__file__).with_name("test_bag_helpers.py"))
-assert _spec and _spec.loader
-bag_helpers = importlib.util.module_from_spec(_spec)
-sys.modules["bag_helpers"] = bag_helpers
-_spec.loader.exec_module(bag_helpers)
+from support import bags as bag_helpers
 
 T0_NS = 5_000_000_000
 PERIOD_NS = 100_000_000
@@ -30,8 +23,8 @@ TRUTH_T = NS + "/v2x/truth"
 def _write_bag(bag: Path) -> dict[str, list[tuple[int, bytes]]]:
     """A bag of N exchanges (log time = T0 + k * 100 ms + topic index * 1 ms) and the scene."""
     from rclpy.serialization import serialize_message
-    from v2x_bringup.bagtool import BagWriter
-    from v2x_bringup.recorder import qos_to_rosbags
+    from v2x_bringup.recording import qos_to_rosbags
+    from v2x_bringup.recording.bagtool import BagWriter
 
     from v2x_msgs_py import qos, topics
 
@@ -66,7 +59,7 @@ class _Listener:
     def __init__(self, ros_context: Any, topic_names: tuple[str, ...], clock: bool = True) -> None:
         from rclpy.node import Node
         from rosgraph_msgs.msg import Clock
-        from v2x_bringup.recorder import message_class
+        from v2x_bringup.recording import message_class
 
         from v2x_msgs_py import conversions, qos, topics
 
@@ -93,7 +86,7 @@ class _Listener:
 def test_player_step_replays_the_same_bytes_in_order(ros_context: Any, bag: Any) -> None:
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
-    from v2x_bringup.player import PlayerNode
+    from v2x_bringup.recording.player import PlayerNode
 
     path, written = bag
     listener = _Listener(ros_context, (*REPLAYED, SCENE_T))
@@ -150,7 +143,7 @@ def test_player_step_replays_the_same_bytes_in_order(ros_context: Any, bag: Any)
 def test_player_timer_keeps_the_recorded_timing_scaled(ros_context: Any, bag: Any) -> None:
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
-    from v2x_bringup.player import PlayerNode
+    from v2x_bringup.recording.player import PlayerNode
 
     path, written = bag
     rate = 4.0
@@ -196,8 +189,8 @@ def test_player_timer_keeps_the_recorded_timing_scaled(ros_context: Any, bag: An
 
 def test_player_qos_follows_the_recording() -> None:
     from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
-    from v2x_bringup.player import playback_qos
-    from v2x_bringup.recorder import qos_to_rosbags
+    from v2x_bringup.recording import qos_to_rosbags
+    from v2x_bringup.recording.player import playback_qos
 
     from v2x_msgs_py import qos
 
@@ -211,7 +204,7 @@ def test_player_qos_follows_the_recording() -> None:
 def test_player_refuses_bad_parameters(ros_context: Any, bag: Any, tmp_path: Path) -> None:
     from rclpy.parameter import Parameter
     from v2x_bringup.errors import ParameterError
-    from v2x_bringup.player import PlayerNode
+    from v2x_bringup.recording.player import PlayerNode
 
     path, _ = bag
     for overrides, match in [
@@ -232,8 +225,8 @@ def test_record_play_record_is_bit_exact(ros_context: Any, tmp_path: Path) -> No
     from rclpy.parameter import Parameter
     from rclpy.serialization import serialize_message
     from rosbags.rosbag2 import Reader
-    from v2x_bringup.player import PlayerNode
-    from v2x_bringup.recorder import RecorderNode, message_class
+    from v2x_bringup.recording import RecorderNode, message_class
+    from v2x_bringup.recording.player import PlayerNode
 
     from v2x_msgs_py import qos, topics
 
@@ -308,7 +301,7 @@ def test_record_play_record_is_bit_exact(ros_context: Any, tmp_path: Path) -> No
 
 def test_player_loop_starts_again(ros_context: Any, bag: Any) -> None:
     from rclpy.parameter import Parameter
-    from v2x_bringup.player import PlayerNode
+    from v2x_bringup.recording.player import PlayerNode
 
     path, written = bag
     player = PlayerNode(

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import sys
 from collections import defaultdict
 from pathlib import Path
@@ -11,12 +10,7 @@ from typing import Any
 import numpy as np
 import pytest
 import yaml
-
-_spec = importlib.util.spec_from_file_location("bag_helpers", Path(__file__).with_name("test_bag_helpers.py"))
-assert _spec and _spec.loader
-bag_helpers = importlib.util.module_from_spec(_spec)
-sys.modules["bag_helpers"] = bag_helpers
-_spec.loader.exec_module(bag_helpers)
+from support import bags as bag_helpers
 
 N_EXCHANGES = 12
 #: Nodes and topics of this module live here (relative contract names resolve under it).
@@ -32,7 +26,7 @@ def _record(ros_context: Any, bag: Path, n: int) -> tuple[dict[str, list[bytes]]
     from rclpy.node import Node
     from rclpy.parameter import Parameter
     from rclpy.serialization import serialize_message
-    from v2x_bringup.recorder import RecorderNode, message_class
+    from v2x_bringup.recording import RecorderNode, message_class
 
     from v2x_msgs_py import qos, topics
 
@@ -178,7 +172,7 @@ def test_recorded_bag_reads_back_with_the_mcap_reader(recorded: Any) -> None:
 def test_recorder_refuses_bad_parameters(ros_context: Any, tmp_path: Path) -> None:
     from rclpy.parameter import Parameter
     from v2x_bringup.errors import ParameterError
-    from v2x_bringup.recorder import RecorderNode
+    from v2x_bringup.recording.recorder import RecorderNode
 
     existing = tmp_path / "exists"
     existing.mkdir()
@@ -216,7 +210,7 @@ def test_recorder_diagnostics_and_typed_topics(ros_context: Any, tmp_path: Path)
     from rclpy.node import Node
     from rclpy.parameter import Parameter
     from std_msgs.msg import String
-    from v2x_bringup.recorder import RecorderNode
+    from v2x_bringup.recording.recorder import RecorderNode
 
     from v2x_msgs_py import conversions, qos
 
@@ -254,14 +248,14 @@ def test_recorder_diagnostics_and_typed_topics(ros_context: Any, tmp_path: Path)
     finally:
         bag_helpers.teardown(ex, rec, node)
     out = subprocess.run(
-        [sys.executable, "-m", "v2x_bringup.bagtool", "info", str(bag)], capture_output=True, text=True
+        [sys.executable, "-m", "v2x_bringup.recording.bagtool", "info", str(bag)], capture_output=True, text=True
     )
     assert out.returncode == 0, out.stderr
     assert "/extra/text" in out.stdout and "std_msgs/msg/String" in out.stdout and "reliable/volatile" in out.stdout
 
 
 def test_iter_raw_and_iter_decoded(recorded: Any) -> None:
-    from v2x_bringup.bagtool import BagError, iter_decoded, iter_raw
+    from v2x_bringup.recording.bagtool import BagError, iter_decoded, iter_raw
 
     from v2x_msgs_py import conversions, topics
 
@@ -286,7 +280,7 @@ def test_recorder_reports_publishers_it_cannot_receive(ros_context: Any, tmp_pat
     from rclpy.parameter import Parameter
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from std_msgs.msg import String
-    from v2x_bringup.recorder import RecorderNode, message_class
+    from v2x_bringup.recording import RecorderNode, message_class
 
     from v2x_msgs_py import DiagnosticLevel, qos, topics
 

@@ -3,7 +3,6 @@ message written before the last chunk boundary; SIGTERM finishes the bag cleanly
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import signal
 import subprocess
@@ -12,12 +11,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-
-_spec = importlib.util.spec_from_file_location("bag_helpers", Path(__file__).with_name("test_bag_helpers.py"))
-assert _spec and _spec.loader
-bag_helpers = importlib.util.module_from_spec(_spec)
-sys.modules["bag_helpers"] = bag_helpers
-_spec.loader.exec_module(bag_helpers)
+from support import bags as bag_helpers
 
 #: A topic of this test alone (the helpers' tests share DDS domains at random).
 TOPIC = bag_helpers.unique_namespace("sigkill") + "/truth"
@@ -28,7 +22,7 @@ def _start_recorder(bag: Path) -> subprocess.Popen[bytes]:
     cmd = [
         sys.executable,
         "-m",
-        "v2x_bringup.recorder",
+        "v2x_bringup.recording.recorder",
         "--ros-args",
         "-p",
         f"bag_path:={bag}",
@@ -99,7 +93,7 @@ def _read_topic(bag: Path) -> list[bytes]:
 
 @pytest.mark.parametrize("how", ["sigkill", "sigterm"])
 def test_recorder_subprocess_killed(ros_context: Any, tmp_path: Path, how: str) -> None:
-    from v2x_bringup import bagtool
+    from v2x_bringup.recording import bagtool
 
     bag = tmp_path / "cut"
     shm_before = bag_helpers.shm_snapshot()
@@ -148,7 +142,7 @@ def test_recorder_subprocess_killed(ros_context: Any, tmp_path: Path, how: str) 
     assert info["topics"][TOPIC]["count"] >= durable
     # The console entry point, as a user would run it.
     rc = subprocess.run(
-        [sys.executable, "-m", "v2x_bringup.bagtool", "repair", str(bag)], capture_output=True, text=True
+        [sys.executable, "-m", "v2x_bringup.recording.bagtool", "repair", str(bag)], capture_output=True, text=True
     )
     assert rc.returncode == 0, rc.stderr
     assert "repaired" in rc.stdout
@@ -159,7 +153,7 @@ def test_recorder_subprocess_killed(ros_context: Any, tmp_path: Path, how: str) 
     assert got == sent[: len(got)]
     assert (bag / "cut.mcap.cut").exists()
     again = subprocess.run(
-        [sys.executable, "-m", "v2x_bringup.bagtool", "repair", str(bag)], capture_output=True, text=True
+        [sys.executable, "-m", "v2x_bringup.recording.bagtool", "repair", str(bag)], capture_output=True, text=True
     )
     assert again.returncode == 0 and "nothing to repair" in again.stdout
 
@@ -178,7 +172,7 @@ def test_repair_errors_exit_2(tmp_path: Path) -> None:
         (tmp_path, "holds no .mcap"),
     ]:
         rc = subprocess.run(
-            [sys.executable, "-m", "v2x_bringup.bagtool", "repair", str(bag)], capture_output=True, text=True
+            [sys.executable, "-m", "v2x_bringup.recording.bagtool", "repair", str(bag)], capture_output=True, text=True
         )
         assert rc.returncode == 2, (bag, rc.stderr)
         lines = rc.stderr.strip().splitlines()
@@ -189,8 +183,8 @@ def test_scan_stops_at_the_last_complete_chunk(tmp_path: Path) -> None:
     """Cut a finished bag at every byte around its chunk ends: the scan keeps exactly the
     messages of the chunks that end before the cut."""
     from rosbags.typesys import Stores, get_typestore
-    from v2x_bringup.bagtool import BagWriter
-    from v2x_bringup.core.bagio import scan_mcap
+    from v2x_bringup.recording.bagtool import BagWriter
+    from v2x_bringup.recording.core.bagio import scan_mcap
 
     ts = get_typestore(Stores.ROS2_JAZZY)
     clock_t = ts.types["rosgraph_msgs/msg/Clock"]

@@ -11,15 +11,15 @@ from typing import Any
 
 import numpy as np
 import pytest
-from v2x_bringup.core import boundmap as bm
-from v2x_bringup.maps import main
+from v2x_bringup.study.core import boundmap as bm
+from v2x_bringup.study.maps import main
 from v2x_channel_sim.core.raytrace import trace
 from v2x_channel_sim.core.scene import load_scene
 from v2x_channel_sim.core.simulate import path_sets
 from v2x_msgs_py.core.model import fisher_information
 from v2x_msgs_py.types import Link
 
-ONE_WALL = Path(__file__).resolve().parents[2] / "config" / "scenes" / "one_wall.yaml"
+ONE_WALL = Path(__file__).resolve().parents[3] / "config" / "scenes" / "one_wall.yaml"
 #: The wall's footprint (config/scenes/one_wall.yaml) and the RSU's position [m].
 WALL_X, WALL_Y = (29.5, 30.5), (0.0, 20.0)
 

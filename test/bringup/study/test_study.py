@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from matplotlib.image import imread
-from v2x_bringup.core.study import METHODS, mse_covariances, prior_for_run
-from v2x_bringup.study import main
+from v2x_bringup.study.core.study import METHODS, mse_covariances, prior_for_run
+from v2x_bringup.study.study import main
 
 FILES = (
     "fig_rmse_methods.png",
@@ -92,7 +92,7 @@ def test_study_takes_every_estimator_setting_but_the_heights_from_a_parameter_fi
     """`v2x-study --params FILE` reads the estimator_ul and tracker sections: every
     EstimatorParams field except the heights (which come from the scene), the tracker's
     motion and gate settings (list values as tuples); node-only keys are ignored."""
-    from v2x_bringup.study import _load_params
+    from v2x_bringup.study import load_params
 
     f = tmp_path / "p.yaml"
     f.write_text(
@@ -101,23 +101,23 @@ def test_study_takes_every_estimator_setting_but_the_heights_from_a_parameter_fi
         "tracker:\n  ros__parameters:\n    sigma_a_mps2: 2.5\n    gate_floor_std: [1.0, 0.1, 0.2]\n"
         "    covariance_mode: fixed\n"
     )
-    got = _load_params(f)
+    got = load_params(f)
     assert got["estimator"] == {"mode": "sa-cpd", "lm_stall_tolerance": 0.0}
     assert got["tracker"] == {"sigma_a_mps2": 2.5, "gate_floor_std": (1.0, 0.1, 0.2)}
     # the default row takes the whole tracker section but the node-only settings
     assert got["default_tracker"] == {"sigma_a_mps2": 2.5, "gate_floor_std": (1.0, 0.1, 0.2),
                                       "covariance_mode": "fixed"}
-    assert _load_params(None) == {"estimator": {}, "tracker": {}, "default_tracker": {}}
+    assert load_params(None) == {"estimator": {}, "tracker": {}, "default_tracker": {}}
 
 
 def test_default_row_runs_the_shipped_tracker_section_with_the_study_prior() -> None:
     """config/intersection.yaml's tracker section -> the default row's TrackerParams: its
     covariance mode, gate rule and re-initialisation, the study's prior instead of first-fix."""
-    from v2x_bringup.core.study import StudyConfig, default_params
-    from v2x_bringup.study import _load_params
+    from v2x_bringup.study import load_params
+    from v2x_bringup.study.core.study import StudyConfig, default_params
     from v2x_channel_sim.core.scene import default_scene
 
-    params = _load_params(Path(__file__).resolve().parents[2] / "config" / "intersection.yaml")
+    params = load_params(Path(__file__).resolve().parents[3] / "config" / "intersection.yaml")
     cfg = StudyConfig(runs=1, **params)
     prior = prior_for_run([1.6, -70.0, 0.0, 14.0], 1)
     p = default_params(cfg, default_scene(), prior)
@@ -126,29 +126,3 @@ def test_default_row_runs_the_shipped_tracker_section_with_the_study_prior() -> 
         sec["covariance_mode"], sec["identification"], sec["gate_selection"])
     assert p.reinit_after_misses == sec["reinit_after_misses"] and p.prior == "parameters"
     np.testing.assert_array_equal(p.prior_mean, prior[0])
-
-
-def test_bound_paths_reproduce_the_ray_tracer_and_the_simulator() -> None:
-    """The image maps built from the tracer's faces give its path lengths and RSU directions
-    (1e-12 m, 1e-14), and the gains equal the simulator's true path gains bit for bit; the
-    per-position information of the lane is that of v2x_tracker.core.pcrb (one code path)."""
-    from v2x_bringup.core.study import bound_paths, position_bound_information
-    from v2x_channel_sim.core.scene import default_scene
-    from v2x_channel_sim.core.simulate import RunSimulator, trace_trajectory
-    from v2x_tracker.core.pcrb import path_parameters, position_information
-
-    scene = default_scene()
-    traced = trace_trajectory(scene)
-    sim = RunSimulator(scene, seed=1, traced=traced)
-    for k in (0, 14, 50, 95):
-        paths = traced[k]
-        geometry, rho = bound_paths(scene, paths)
-        x = scene.build_trajectory().position_m(k)
-        length, u, _, _ = path_parameters(x, geometry, scene.system)
-        np.testing.assert_allclose(length, [p.length_m for p in paths], rtol=0, atol=1e-12)
-        np.testing.assert_allclose(u, np.array([p.departure_dir for p in paths]) @ scene.rotation, atol=1e-14)
-        _, ul = sim.true_paths(k)
-        np.testing.assert_array_equal(rho, ul.gain)
-        for variant in ("los", "scene", "free"):
-            np.testing.assert_array_equal(position_bound_information(scene, x, variant=variant, ray_paths=paths),
-                                          position_information(x, geometry, rho, rho, scene.system, variant=variant))

@@ -14,11 +14,11 @@ from typing import Any
 
 import psutil
 import pytest
-from v2x_bringup.cluster import WORKER_ENV, DaskEngine, open_engine
-from v2x_bringup.core import sweep as table
-from v2x_bringup.core.engine import SerialEngine, StudyJob, TaskCounts, run_studies
-from v2x_bringup.core.grid import Cell
-from v2x_bringup.sweep import load_grid, main
+from v2x_bringup.study.cluster import WORKER_ENV, DaskEngine, open_engine
+from v2x_bringup.study.core import sweep as table
+from v2x_bringup.study.core.engine import SerialEngine, StudyJob, TaskCounts, run_studies
+from v2x_bringup.study.core.grid import Cell
+from v2x_bringup.study.sweep import load_grid, main
 
 GRID = """
 name: test
@@ -228,11 +228,11 @@ def test_local_cluster_listens_on_the_loopback_only(engine: DaskEngine) -> None:
 def test_bound_map_on_the_cluster_equals_serial(engine: DaskEngine) -> None:
     """v2x-map runs its rows on the same engine: the one-wall map is the same number for number."""
     import numpy as np
-    from v2x_bringup.core.boundmap import map_grid
-    from v2x_bringup.maps import compute_map
+    from v2x_bringup.study.core.boundmap import map_grid
+    from v2x_bringup.study.maps import compute_map
     from v2x_channel_sim.core.scene import load_scene
 
-    scene = load_scene(Path(__file__).resolve().parents[2] / "config" / "scenes" / "one_wall.yaml")
+    scene = load_scene(Path(__file__).resolve().parents[3] / "config" / "scenes" / "one_wall.yaml")
     grid = map_grid(scene, resolution_m=5.0, extent_m=(-10.0, 60.0, -30.0, 40.0))
     got, lane = compute_map(engine, scene, grid)
     want, lane_want = compute_map(SerialEngine(), scene, grid)
@@ -261,14 +261,20 @@ def test_rmse_interval_is_the_bootstrap_over_runs() -> None:
 
 
 def test_code_version_covers_the_numerics_and_nothing_else() -> None:
-    from v2x_bringup.core.codeversion import MAP_ROOTS, STUDY_ROOTS, source_files
+    from v2x_bringup.study.core.codeversion import MAP_ROOTS, STUDY_ROOTS, source_files
 
     study, bound = source_files(STUDY_ROOTS), source_files(MAP_ROOTS)
-    for name in ("v2x_bringup.core.study", "v2x_estimator.core.separable", "v2x_tracker.core.eeclb",
+    for name in ("v2x_bringup.study.core.study", "v2x_bringup.evaluation.core.metrics",
+                 "v2x_bringup.evaluation.core.bounds", "v2x_estimator.core.separable", "v2x_tracker.core.eeclb",
                  "v2x_channel_sim.core.raytrace", "v2x_msgs_py.core.model", "v2x_msgs_py.types"):
         assert name in study, name
-    assert "v2x_channel_sim.core.raytrace" in bound and "v2x_bringup.core.boundmap" not in study
-    assert not any(n.endswith((".node", ".study", ".sweep", ".maps", ".cluster")) and ".core." not in n for n in study)
+    assert "v2x_channel_sim.core.raytrace" in bound and "v2x_bringup.study.core.boundmap" not in study
+    # no node, no CLI, no shell module of a role (a role's __init__ only: its API is lazy)
+    shell = [n for n in study | bound if n.startswith("v2x_bringup.") and ".core" not in n
+             and n not in ("v2x_bringup", "v2x_bringup.errors", "v2x_bringup.lazy")
+             and n.count(".") > 1]
+    assert not shell, shell
+    assert not any(n.endswith(".node") for n in study | bound)
 
 
 def test_a_background_sweep_stops_on_sigint_and_resumes(tmp_path: Path) -> None:
@@ -281,7 +287,7 @@ def test_a_background_sweep_stops_on_sigint_and_resumes(tmp_path: Path) -> None:
     grid = tmp_path / "grid.yaml"
     grid.write_text(GRID)
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "v2x_bringup.sweep", str(grid), "--workers", "0", "--out", str(out)]
+    cmd = [sys.executable, "-m", "v2x_bringup.study.sweep", str(grid), "--workers", "0", "--out", str(out)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     deadline = time.monotonic() + 150

@@ -9,7 +9,7 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from v2x_bringup.study import main as study_main
+from v2x_bringup.study.study import main as study_main
 
 OPENSSL = shutil.which("openssl")
 
@@ -87,9 +87,9 @@ def test_engine_options_fail_with_one_line(
 def test_a_worker_with_other_code_is_refused() -> None:
     """The code version is part of every cache key: a worker that runs other code would fill
     the cache with numbers of another program, so the engine refuses it, naming the worker."""
-    from v2x_bringup.cluster import _check_versions
-    from v2x_bringup.core.codeversion import code_versions
     from v2x_bringup.errors import StudyError
+    from v2x_bringup.study.cluster import _check_versions
+    from v2x_bringup.study.core.codeversion import code_versions
 
     class FakeClient:
         def __init__(self, versions: dict[str, object]) -> None:

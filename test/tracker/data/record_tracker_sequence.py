@@ -8,7 +8,7 @@ Usage (from the repository root, in the venv)::
                                                                      # re-record the reference
 
 The sequence: the first ``N_EXCHANGES`` exchanges of run seed 1 of the Monte Carlo study
-(v2x_bringup.core.study: default scene, estimate_run, warm-started estimator), DL and UL
+(v2x_bringup.study.core.study: default scene, estimate_run, warm-started estimator), DL and UL
 PathSets as the estimator delivered them, the stamps and the study's prior for that run.
 Stored in ``tracker_sequence.npz`` (paths as flat arrays with per-exchange counts).
 
@@ -458,7 +458,7 @@ def report(now: Replayed, ref: Replayed, tol: dict[str, npt.NDArray[np.float64]]
 
 
 def record() -> None:
-    from v2x_bringup.core.study import antenna_height_m, estimate_run, estimator_params, prior_for_run
+    from v2x_bringup.study.core.study import antenna_height_m, estimate_run, estimator_params, prior_for_run
     from v2x_channel_sim.core.scene import default_scene
     from v2x_channel_sim.core.simulate import trace_trajectory
 

@@ -19,7 +19,7 @@ SPEC section 8) and computes, per exchange and over the run:
   at the exchange stamp when the bag has one, else the exchanges without a /v2x/fix;
 - consistency: track NEES (position block, 2 dof), fix NEES e^T R^-1 e (2 dof) and the exact
   NIS of each update recovered from fix and posterior
-  (:func:`v2x_bringup.core.metrics.nis_from_posterior`), each averaged with its chi-square
+  (:func:`v2x_bringup.evaluation.core.metrics.nis_from_posterior`), each averaged with its chi-square
   band (values taken as independent over time); where the tracker reports its own NIS on
   /diagnostics (value ``nis`` next to ``updated``), that is summarised too (``nis_reported``).
 
@@ -58,9 +58,10 @@ from v2x_msgs_py.types import GroundTruth, PositionFix, SceneMarkers, SystemConf
 
 from v2x_msgs_py import conversions, topics
 
-from .bagtool import BagError, open_reader, typestore
+from ..errors import BagError, OutputExistsError
+from ..outputs import jsonable
+from ..recording import open_reader, typestore
 from .core import metrics
-from .errors import OutputExistsError
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -198,7 +199,7 @@ def _bound_scene(markers: SceneMarkers | None, scene_file: Path | None) -> tuple
 def _pcrb_columns(cols: dict[str, FloatArray], stamps: Sequence[int], scene: Any) -> dict[str, FloatArray]:
     from v2x_channel_sim.core.raytrace import trace
 
-    from .core.study import trajectory_pcrb
+    from .core.bounds import trajectory_pcrb
 
     truth = np.stack([cols["truth_x_m"], cols["truth_y_m"], cols["truth_z_m"]], axis=1)
     ok = np.all(np.isfinite(truth), axis=1)
@@ -360,22 +361,6 @@ def score_bag(bag_path: Path | str, *, los_tolerance_m: float | None = None) -> 
 
 
 # --------------------------------------------------------------------------- outputs
-def jsonable(value: Any) -> Any:
-    """``value`` with numpy scalars and arrays as plain Python and non-finite floats as None
-    (JSON has no NaN); used for every JSON the bring-up tools write."""
-    if isinstance(value, dict):
-        return {str(k): jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return jsonable(value.tolist())
-    if isinstance(value, (float, np.floating)):
-        return float(value) if math.isfinite(float(value)) else None
-    if isinstance(value, (np.integer, np.bool_)):
-        return value.item()
-    return value
-
-
 def write_outputs(
     summary: Mapping[str, Any],
     per_exchange: Mapping[str, FloatArray],

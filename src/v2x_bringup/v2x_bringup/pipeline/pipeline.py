@@ -31,8 +31,8 @@ from v2x_msgs_py.startup import ArgumentParser  # noqa: E402
 
 from v2x_msgs_py import topics  # noqa: E402
 
-from . import paramfile  # noqa: E402
-from .errors import PipelineError  # noqa: E402
+from .. import paramfile  # noqa: E402
+from ..errors import PipelineError  # noqa: E402
 
 
 class StartError(PipelineError):
@@ -148,7 +148,7 @@ def study_prior_params(opts: RunOptions) -> dict[str, Any]:
     (the study's trackers have none, as in the paper): batch == graph."""
     from v2x_channel_sim.core.simulate import RunSimulator
 
-    from .core.study import prior_for_run
+    from ..study import prior_for_run
 
     sim_sec = paramfile.section(opts.params_file, "channel_sim")
     scene = paramfile.scene(opts.params_file)
@@ -170,7 +170,7 @@ def run_in_process(
     stop_after_s: float | None = None,
     on_nodes: Callable[[dict[str, Any]], None] | None = None,
 ) -> dict[str, int]:
-    """All nodes on one SingleThreadedExecutor (:class:`~v2x_bringup.executor.OrderedExecutor`,
+    """All nodes on one SingleThreadedExecutor (:class:`~v2x_bringup.pipeline.executor.OrderedExecutor`,
     serving the nodes in :data:`SERVING_ORDER`); returns the recorder's per-topic counts.
     ``on_nodes`` is called with the nodes once they exist (benchmarks instrument them)."""
     import rclpy
@@ -181,8 +181,8 @@ def run_in_process(
     from v2x_estimator.node import EstimatorNode
     from v2x_tracker.node import TrackerNode
 
+    from ..recording import RecorderNode
     from .executor import OrderedExecutor
-    from .recorder import RecorderNode
 
     classes = {
         "channel_sim": ChannelSimNode,
@@ -289,7 +289,7 @@ def run_processes(opts: RunOptions, *, stop_after_s: float | None = None) -> dic
 
     from v2x_msgs_py import qos
 
-    from .bagtool import iter_raw
+    from ..recording import iter_raw
 
     n_expected = expected_exchanges(opts)
     overrides = opts.overrides()
@@ -457,7 +457,7 @@ def run_verdict(bag: Path, expected: int) -> RunVerdict:
     from v2x_msgs_py.conversions import diagnostics_from_ros
     from v2x_msgs_py.types import REJECTED_KEY
 
-    from .bagtool import iter_decoded
+    from ..recording import iter_decoded
 
     v = RunVerdict(expected, paths={topics.RSU_PATHS: 0, topics.CRU_PATHS: 0})
     wanted = [topics.TRUTH, topics.RSU_PATHS, topics.CRU_PATHS, topics.DIAGNOSTICS]
@@ -478,7 +478,7 @@ def run_verdict(bag: Path, expected: int) -> RunVerdict:
 
 
 def _bag_topics(bag: Path) -> set[str]:
-    from .bagtool import open_reader
+    from ..recording import open_reader
 
     reader = open_reader(bag)
     try:
@@ -637,7 +637,7 @@ def main(argv: list[str] | None = None) -> int:
     verdict = run_verdict(bag, n_expected)
     code = 0
     if not args.no_score:
-        from .score import main as score_main
+        from ..evaluation import score_main
 
         code = score_main([str(bag), "--force"])
     if opts.interrupted:

@@ -13,7 +13,7 @@ Each channel's metadata carries ``offered_qos_profiles`` and ``topic_type_hash``
 own MCAP plugin writes them (rosbags writes only the first), so that a repaired bag keeps its
 type hashes.
 
-``repair`` scans a cut MCAP file (:func:`v2x_bringup.core.bagio.scan_mcap`), keeps every message
+``repair`` scans a cut MCAP file (:func:`v2x_bringup.recording.core.bagio.scan_mcap`), keeps every message
 of every complete chunk and rewrites them, byte for byte and with their log times, into a
 complete MCAP file with summary and a new metadata.yaml. The cut original is kept as
 ``<name>.mcap.cut`` (or removed with ``--no-backup``).
@@ -48,8 +48,8 @@ from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.store import Typestore
 from v2x_msgs_py.startup import ArgumentParser
 
+from ..errors import BagError, McapFormatError
 from .core.bagio import DEFAULT_CHUNK_SIZE_BYTES, MAX_CHUNK_SIZE_BYTES, McapScan, scan_mcap
-from .errors import BagError, McapFormatError
 
 #: The typestore of every bag of this project (ROS 2 Jazzy message definitions and hashes).
 TYPESTORE_ID = Stores.ROS2_JAZZY

@@ -34,10 +34,10 @@ from v2x_msgs_py.startup import init_or_exit, start_node
 
 from v2x_msgs_py import conversions, qos, topics
 
+from ..errors import BagError, ParameterError
 from .bagtool import open_reader
 from .core.settings import PlayerSettings
-from .errors import BagError, ParameterError
-from .recorder import message_class
+from .messages import message_class
 
 
 def playback_qos(topic: str, offered: Sequence[Qos]) -> QoSProfile:

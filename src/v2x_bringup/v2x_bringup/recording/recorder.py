@@ -2,7 +2,7 @@
 
 Raw (serialized) subscriptions with the QoS of the contract (``v2x_msgs_py.qos.profile_for``:
 the latched scene is transient local, data topics reliable with depth 200, /clock) write every
-received message unchanged through :class:`v2x_bringup.bagtool.BagWriter`: rosbag2 metadata
+received message unchanged through :class:`v2x_bringup.recording.bagtool.BagWriter`: rosbag2 metadata
 version 9, MCAP with the ros2 profile, message definitions (ROS 2 Jazzy) embedded, and the QoS
 offered by the publishers found at the first message of each topic recorded. The log time of a
 message is its receive time on the node's clock (the wall clock, or /clock with
@@ -17,7 +17,7 @@ recorder cannot receive from (incompatible QoS or another type on a recorded top
 in the ROS graph at every report, logged once and listed in the report (WARN); the recorder's
 subscriptions carry no QoS event handlers of their own (docs/pipeline.md, "Performance").
 
-Parameters: the settings of :class:`v2x_bringup.core.settings.RecorderSettings`
+Parameters: the settings of :class:`v2x_bringup.recording.core.settings.RecorderSettings`
 (docs/parameters.md; a bad one stops the node with one line naming it and exit code 2).
 Flushing and reporting run on the steady clock, so they go on under ``use_sim_time`` when
 /clock stops. The default flush period (20 ms; a chunk is also closed by the first message
@@ -29,7 +29,6 @@ recording goes on.
 from __future__ import annotations
 
 import datetime as _dt
-import importlib
 import re
 import shutil
 import signal
@@ -44,19 +43,19 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSCompatibility, QoSProfile, qos_check_compatible
 from rclpy.subscription import Subscription
-from rosbags.interfaces import Connection, Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+from rosbags.interfaces import Connection, Qos
 from v2x_msgs_py.params import declare_settings
 from v2x_msgs_py.startup import init_or_exit, start_node
 from v2x_msgs_py.timing import on_clock_jump_back
 
 from v2x_msgs_py import DiagnosticLevel, DiagnosticReport, conversions, qos, topics
 
+from ..errors import BagError, ParameterError
 from .bagtool import BagWriter, typestore
 from .core.settings import RecorderSettings
-from .errors import BagError, ParameterError
+from .messages import message_class, qos_to_rosbags
 
 _TYPE_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]*/msg/[A-Z][A-Za-z0-9]*$")
-_INFINITE_NS = 2**63 - 1
 
 
 def default_bag_path(run_name: str, now: _dt.datetime | None = None) -> Path:
@@ -92,43 +91,6 @@ def parse_topic_spec(spec: str) -> tuple[str, str]:
     if not _TYPE_RE.match(msgtype):
         raise ParameterError(f"topics: type {msgtype!r} of {name!r} is not of the form pkg/msg/Type")
     return name, msgtype
-
-
-def message_class(msgtype: str) -> Any:
-    """The rclpy message class of ``pkg/msg/Type``."""
-    pkg, _, name = msgtype.split("/")
-    try:
-        return getattr(importlib.import_module(f"{pkg}.msg"), name)
-    except (ImportError, AttributeError) as exc:
-        raise ParameterError(f"message type {msgtype!r} cannot be imported: {exc}") from None
-
-
-def _qos_time(ns: int) -> QosTime:
-    ns = min(int(ns), _INFINITE_NS)
-    sec, nsec = divmod(ns, 1_000_000_000)
-    return QosTime(int(sec), int(nsec))
-
-
-def qos_to_rosbags(profile: QoSProfile) -> Qos:
-    """An rclpy QoS profile as rosbags' Qos (by policy name; durations in sec/nsec)."""
-
-    def pick(enum: Any, value: Any) -> Any:
-        name = getattr(value, "name", None)
-        if name is None or name not in enum.__members__:
-            return enum.UNKNOWN
-        return enum[name]
-
-    return Qos(
-        pick(QosHistory, profile.history),
-        int(profile.depth),
-        pick(QosReliability, profile.reliability),
-        pick(QosDurability, profile.durability),
-        _qos_time(profile.deadline.nanoseconds),
-        _qos_time(profile.lifespan.nanoseconds),
-        pick(QosLiveliness, profile.liveliness),
-        _qos_time(profile.liveliness_lease_duration.nanoseconds),
-        bool(profile.avoid_ros_namespace_conventions),
-    )
 
 
 def subscription_qos(topic: str, queue_depth: int) -> QoSProfile:

@@ -33,9 +33,9 @@ from typing import Any, TextIO
 
 import yaml
 
+from ..errors import StudyError
 from .core.codeversion import code_versions
 from .core.engine import Engine, SerialEngine
-from .errors import StudyError
 
 #: Environment of every worker process: BLAS on one thread (one task per core).
 WORKER_ENV: dict[str, str] = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}

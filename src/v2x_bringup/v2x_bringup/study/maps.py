@@ -1,7 +1,7 @@
 """``v2x-map``: the position error bound of the RTT fix over a scene's ground plane.
 
 At every grid point the ray-traced paths, the Fisher information of both links and the
-equivalent 2 x 2 information of the position (``v2x_bringup.core.boundmap``); the map shows
+equivalent 2 x 2 information of the position (``v2x_bringup.study.core.boundmap``); the map shows
 sqrt(trace) of its inverse, the area without LoS marked, and the bounds across and along the
 lane. The rows of the grid are tasks on the same engine as ``v2x-sweep`` (a local Dask
 cluster by default, ``--scheduler`` for an existing one, ``--workers 0`` in this process).
@@ -29,12 +29,12 @@ from typing import Any  # noqa: E402
 import numpy as np  # noqa: E402
 from v2x_channel_sim.core.scene import Scene, default_scene, load_scene  # noqa: E402
 
+from ..errors import StudyError  # noqa: E402
+from ..outputs import jsonable  # noqa: E402
 from .cluster import Progress, add_engine_arguments, engine_from_args, engine_name, interrupts  # noqa: E402
 from .core import boundmap as bm  # noqa: E402
 from .core.codeversion import MAP_ROOTS, code_version  # noqa: E402
 from .core.engine import Engine  # noqa: E402
-from .errors import StudyError  # noqa: E402
-from .score import jsonable  # noqa: E402
 
 LABELS = {
     "los": "LoS only",

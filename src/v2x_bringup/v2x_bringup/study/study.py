@@ -5,7 +5,7 @@ six methods, no gating, the shipped default and the posterior CRB in its three v
 ``fig_range_rmse_gating.png`` (LoS-range RMSE with and without gating), ``fig_cdf_gating.png``
 (error CDFs with and without gating), the numbers behind each as CSV, ``summary.json`` and
 ``report.md`` (with the RMSE/PCRB table per method). The runs are tasks of one graph
-(``v2x_bringup.core.engine``) on Dask distributed: a local cluster of ``--workers`` processes
+(``v2x_bringup.study.core.engine``) on Dask distributed: a local cluster of ``--workers`` processes
 (one BLAS thread each) by default, ``--scheduler tcp://HOST:8786`` for an existing cluster,
 ``--workers 0`` in this process (docs/sweeps.md, "Engine"). Per-run results are cached in
 ``<out>/cache`` (or ``--cache``) so an interrupted study resumes where it stopped.
@@ -31,11 +31,12 @@ from v2x_channel_sim.core.scene import Scene, default_scene, load_scene  # noqa:
 from v2x_msgs_py.startup import ArgumentParser  # noqa: E402
 from v2x_tracker.core.tracker import TrackerParams  # noqa: E402
 
-from . import paramfile  # noqa: E402
+from .. import paramfile  # noqa: E402
+from ..errors import StudyError  # noqa: E402
+from ..evaluation import BOUND_VARIANTS, metrics  # noqa: E402
+from ..outputs import jsonable  # noqa: E402
 from .cluster import Progress, add_engine_arguments, engine_from_args, engine_name, interrupts  # noqa: E402
-from .core import metrics  # noqa: E402
 from .core.study import (  # noqa: E402
-    BOUND_VARIANTS,
     DEFAULT_METHOD,
     IDENTIFICATIONS,
     LOCK_ERROR_M,
@@ -48,8 +49,6 @@ from .core.study import (  # noqa: E402
     run_study,
     without_errors,
 )
-from .errors import StudyError  # noqa: E402
-from .score import jsonable  # noqa: E402
 
 LABELS = {
     "eeclb-los": "EECLB-LOS",
@@ -63,7 +62,7 @@ LABELS = {
 BOUND_LABELS = {"los": "PCRB, LoS only", "scene": "PCRB, all paths (scene)", "free": "PCRB, all paths (free nuisance)"}
 
 
-def _load_params(path: Path | None) -> dict[str, Any]:
+def load_params(path: Path | None) -> dict[str, Any]:
     """Estimator and tracker settings from a ROS parameter file (the estimator_ul and tracker
     sections, checked by the schemas: docs/parameters.md), so that the study and the graph run
     the same configuration: every estimator setting but the heights (group ``geometry``, from
@@ -270,7 +269,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         scene: Scene = load_scene(args.scene) if args.scene else default_scene()
-        params = _load_params(args.params)
+        params = load_params(args.params)
         cfg = StudyConfig(runs=args.runs, seed=args.seed, max_exchanges=args.max_exchanges, **params)
     except (StudyError, OSError, ValueError) as exc:
         print(f"v2x-study: {exc}", file=sys.stderr)

@@ -1,6 +1,6 @@
 """``v2x-sweep GRID.yaml``: a grid of Monte Carlo studies on a Dask cluster (docs/sweeps.md).
 
-Every (cell, run) is a task of one graph (``v2x_bringup.core.engine``): a local cluster of
+Every (cell, run) is a task of one graph (``v2x_bringup.study.core.engine``): a local cluster of
 ``--workers`` processes by default, ``--scheduler tcp://HOST:8786`` for an existing cluster,
 ``--workers 0`` in this process. Results are cached by content (the cell's full settings, the
 seed and the code version), so an interrupted sweep resumes and an extended grid reuses every
@@ -31,6 +31,8 @@ import numpy as np  # noqa: E402
 import yaml  # noqa: E402
 from v2x_channel_sim.core.scene import default_scene  # noqa: E402
 
+from ..errors import StudyError  # noqa: E402
+from ..outputs import jsonable  # noqa: E402
 from .cluster import Progress, add_engine_arguments, engine_from_args, engine_name, interrupts  # noqa: E402
 from .core import boundmap as bm  # noqa: E402
 from .core import sweep as table  # noqa: E402
@@ -38,9 +40,7 @@ from .core.codeversion import MAP_ROOTS, code_version  # noqa: E402
 from .core.engine import Engine, StudyDone, StudyJob, TaskCounts, run_studies  # noqa: E402
 from .core.grid import Base, Cell, GridError, expand, scene_to_dict, swept_keys, value_label  # noqa: E402
 from .core.study import DEFAULT_METHOD, without_errors  # noqa: E402
-from .errors import StudyError  # noqa: E402
-from .score import jsonable  # noqa: E402
-from .study import LABELS, _load_params  # noqa: E402
+from .study import LABELS, load_params  # noqa: E402
 
 
 def _int_field(data: dict[str, Any], key: str, default: int | None, minimum: int) -> int | None:
@@ -81,7 +81,7 @@ def load_grid(
     if params_file is not None and not params_file.is_file():
         raise GridError(f"grid: params: {str(params_file)!r} does not exist")
     try:
-        params = _load_params(params_file)
+        params = load_params(params_file)
     except (OSError, ValueError, yaml.YAMLError) as exc:
         raise GridError(f"grid: params: {exc}") from None
     base = Base(

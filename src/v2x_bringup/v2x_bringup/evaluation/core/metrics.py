@@ -26,7 +26,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.stats import chi2
 
-from ..errors import MetricsError
+from ...errors import MetricsError
 
 FloatArray = npt.NDArray[np.float64]
 

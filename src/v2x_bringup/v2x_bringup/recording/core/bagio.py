@@ -21,7 +21,7 @@ import zlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
-from ..errors import McapFormatError
+from ...errors import McapFormatError
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 

@@ -1,1 +1,1 @@
-"""Functional core of v2x_bringup (numpy/scipy and the standard library only; no ROS)."""
+"""Functional core of the study role (numpy/scipy and the project's cores; no ROS)."""

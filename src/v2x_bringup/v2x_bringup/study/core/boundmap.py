@@ -10,7 +10,7 @@ known; gains and the clock bias nuisance),
 with Xi_l the Fisher information of link l at the true path parameters and T_l their
 derivatives with respect to (x, y, c b): one observation model, the tracker's per-position
 information (v2x_tracker.core.pcrb.position_information, through
-:func:`.study.position_bound_information`; docs/tracker.md, "Posterior CRB"). Its inverse
+:func:`v2x_bringup.evaluation.core.bounds.position_bound_information`; docs/tracker.md, "Posterior CRB"). Its inverse
 bounds the covariance of any unbiased RTT fix (docs/conventions.md, "Position fix, EECLB and
 gating"). The map shows sqrt(trace J^-1) [m] and, along and across the lane, sqrt(u^T J^-1 u)
 with u the lane's unit direction (and its normal).
@@ -42,7 +42,7 @@ import numpy.typing as npt
 from v2x_channel_sim.core.raytrace import RayPath, trace
 from v2x_channel_sim.core.scene import Scene
 
-from .study import BOUND_VARIANTS, position_bound_information
+from ...evaluation.core.bounds import BOUND_VARIANTS, position_bound_information
 
 FloatArray = npt.NDArray[np.float64]
 

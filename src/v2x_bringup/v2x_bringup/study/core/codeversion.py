@@ -3,7 +3,8 @@
 The package versions say nothing while the code is being developed, and a git commit is not
 there in an installed package, so the version is a content hash: SHA-256 over the source of
 every module that the numerical tasks import, found by following the ``import`` statements
-(absolute ``v2x_*`` and relative ones) from the tasks' modules (:data:`STUDY_ROOTS`,
+(absolute ``v2x_*`` and relative ones; not those under ``if TYPE_CHECKING:``, which never
+run, so a role's lazy API in its ``__init__`` adds nothing) from the tasks' modules (:data:`STUDY_ROOTS`,
 :data:`MAP_ROOTS`) through the installed packages. A change to any of those files (the
 simulator, the estimator, the tracker, the study) changes the version and so every cache key;
 a change to a ROS node, a CLI, a document or the other graph's modules does not.
@@ -14,13 +15,14 @@ from __future__ import annotations
 import ast
 import hashlib
 import importlib.util
+from collections.abc import Iterator
 from functools import lru_cache
 from pathlib import Path
 
 #: Modules whose import closure computes a study's results (the tasks of core/engine.py).
-STUDY_ROOTS: tuple[str, ...] = ("v2x_bringup.core.engine",)
+STUDY_ROOTS: tuple[str, ...] = ("v2x_bringup.study.core.engine",)
 #: ... and a bound map's (core/boundmap.py).
-MAP_ROOTS: tuple[str, ...] = ("v2x_bringup.core.boundmap",)
+MAP_ROOTS: tuple[str, ...] = ("v2x_bringup.study.core.boundmap",)
 #: Only modules of these top-level packages are followed (numpy & co are pinned elsewhere).
 PACKAGES: tuple[str, ...] = ("v2x_msgs_py", "v2x_channel_sim", "v2x_estimator", "v2x_tracker", "v2x_bringup")
 
@@ -35,12 +37,24 @@ def _module_file(name: str) -> Path | None:
     return Path(spec.origin)
 
 
+def _runtime_nodes(tree: ast.AST) -> Iterator[ast.AST]:
+    """The nodes of ``tree`` but those under ``if TYPE_CHECKING:`` (never run)."""
+    todo = [tree]
+    while todo:
+        node = todo.pop()
+        yield node
+        if isinstance(node, ast.If) and isinstance(node.test, ast.Name) and node.test.id == "TYPE_CHECKING":
+            todo.extend(node.orelse)
+        else:
+            todo.extend(ast.iter_child_nodes(node))
+
+
 def _imports(name: str, path: Path) -> set[str]:
     """Modules named by the import statements of ``name`` (at ``path``), resolved to absolute
     names; ``from a import b`` yields both ``a`` and ``a.b`` (b may be a submodule)."""
     package = name if path.name == "__init__.py" else name.rpartition(".")[0]
     out: set[str] = set()
-    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), filename=str(path))):
+    for node in _runtime_nodes(ast.parse(path.read_text(encoding="utf-8"), filename=str(path))):
         if isinstance(node, ast.Import):
             out.update(alias.name for alias in node.names)
         elif isinstance(node, ast.ImportFrom):

@@ -3,7 +3,7 @@ r"""Task graphs of the Monte Carlo study and the sweep, and the engines that run
 A task is a module-level function of picklable arguments; an argument that is the handle of
 another task is a dependency. An :class:`Engine` takes tasks and hands back their results as
 they finish: :class:`SerialEngine` runs them in this process (the reference), and
-``v2x_bringup.cluster.DaskEngine`` on Dask distributed (a ``LocalCluster`` by default, or an
+``v2x_bringup.study.cluster.DaskEngine`` on Dask distributed (a ``LocalCluster`` by default, or an
 existing cluster). The graph, the cache and the arithmetic are the same whichever engine runs
 them, and every task is a deterministic function of its arguments (randomness enters only as
 seeds), so results are bit-identical serial, on a cluster, resumed from the cache, or after a

@@ -55,7 +55,7 @@ from v2x_msgs_py.core.schema import Setting
 from v2x_msgs_py.errors import V2xError
 from v2x_msgs_py.types import SystemConfig
 
-from ..errors import StudyError
+from ...errors import StudyError
 from .study import STUDY_SETTING_GROUPS, StudyConfig, estimator_params, prior_for_run, tracker_params
 
 GRID_KEYS = frozenset({"scene", "params", "runs", "seed", "max_exchanges", "grid", "cells", "name", "description"})

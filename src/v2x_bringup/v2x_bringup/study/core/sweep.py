@@ -16,10 +16,11 @@ import numpy as np
 from v2x_channel_sim.core.scene import Scene
 from v2x_channel_sim.core.simulate import trace_trajectory
 
+from ...evaluation.core.bounds import lane_pcrb
 from .boundmap import BOUNDS, lane_statistics, map_chunk
 from .engine import StudyDone
 from .grid import Cell, swept_keys, value_label
-from .study import StudyConfig, lane_pcrb, prior_for_run, tracker_params
+from .study import StudyConfig, prior_for_run, tracker_params
 
 #: Statistics per row, from the study summary (``summary`` entry or the method entry).
 SUMMARY_STATS: tuple[str, ...] = ("rmse_m", "median_m", "p68_m", "p90_m", "p95_m", "max_m")
@@ -55,8 +56,8 @@ def bound_columns() -> list[str]:
 
 def lane_bound_task(scene: Scene, cfg: StudyConfig) -> dict[str, dict[str, float]]:
     """The lane columns of a cell (:func:`bound_columns`): the bounds at the trajectory's
-    positions (:func:`.boundmap.map_chunk`) and the PCRB of the pass (:func:`.study.lane_pcrb`,
-    the tracker's sigma_a and step of ``cfg``)."""
+    positions (:func:`.boundmap.map_chunk`) and the PCRB of the pass
+    (:func:`v2x_bringup.evaluation.core.bounds.lane_pcrb`, the tracker's sigma_a and step of ``cfg``)."""
     traced = trace_trajectory(scene)
     k_n = len(traced) if cfg.max_exchanges is None else min(len(traced), cfg.max_exchanges)
     chunk = map_chunk(scene, scene.build_trajectory().positions_m[:k_n], BOUNDS)

@@ -1,0 +1,1 @@
+"""Functional core of the evaluation role (numpy/scipy and the project's cores; no ROS)."""

@@ -1,0 +1,1 @@
+"""Functional core of the recording role (the standard library only; no ROS)."""

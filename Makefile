@@ -6,7 +6,7 @@ PIP := $(VENV)/bin/pip
 PACKAGES := v2x_msgs_py v2x_channel_sim v2x_estimator v2x_tracker v2x_bringup
 STAMP := $(VENV)/.installed
 
-# DDS stays on the loopback unless the user says otherwise; BLAS on one thread (SPEC 9).
+# DDS stays on the loopback unless the user says otherwise; BLAS on one thread (docs/conventions.md, "Measured facts").
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 export OPENBLAS_NUM_THREADS ?= 1
 export OMP_NUM_THREADS ?= 1

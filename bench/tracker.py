@@ -1,7 +1,7 @@
 """Benchmark of the tracker's per-exchange work on one core (issue 5 target: predict + gate +
 update + EECLB <= 100 us median).
 
-A 101-exchange lane drive (SPEC section 2) with the LoS, the ground bounce and a spurious
+A 101-exchange lane drive (docs/conventions.md, "Frames and geometry") with the LoS, the ground bounce and a spurious
 early path per link, path parameters perturbed by small seeded errors (as an estimator would
 deliver them). Timed, per exchange, over several passes:
 

@@ -1,4 +1,4 @@
-# ROS parameters of the default scenario: the paper's intersection (SPEC section 2), one
+# ROS parameters of the default scenario: the paper's intersection (docs/conventions.md, "Frames and geometry"), one
 # section per node of the graph (v2x-pipeline names them channel_sim, estimator_ul,
 # estimator_dl, tracker, recorder). Start a node by hand with
 #   <exe> --ros-args --params-file config/intersection.yaml -r __node:=<section>
@@ -26,7 +26,7 @@ estimator_ul:                      # estimator_node -r csi:=/v2x/rsu/csi -r path
     link: ul
     mode: ml                       # ml (default, at the CRB) | sa-cpd (the paper) | periodogram
     max_paths: 6
-    glrt_threshold: 25.0           # cost drop per added path [sigma^2] (SPEC section 9)
+    glrt_threshold: 25.0           # cost drop per added path [sigma^2] (docs/conventions.md, "Measured facts")
     warm_start: true
     rsu_height_m: 10.0             # heights above the ground plane, for the bounce seed [m]
     cru_height_m: 1.5
@@ -45,7 +45,7 @@ estimator_dl:                      # estimator_node -r csi:=/v2x/cru/csi -r path
 
 tracker:
   ros__parameters:
-    identification: gated          # earliest | gated (paper eq. gate)
+    identification: gated          # earliest | gated: (q - q_pred)^T U^-1 (q - q_pred) <= beta
     # earliest (LoS first: the shortest pair in the gate) | nearest-range (the paper). With the
     # paper's rule a prior 2.7 m short took a DL wall echo with the UL LoS and lost lock
     # (docs/tracker.md, "Lock").

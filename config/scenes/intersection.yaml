@@ -1,8 +1,8 @@
-# The paper's urban intersection (SPEC section 2). Read by v2x_channel_sim.core.scene.load_scene;
+# The paper's urban intersection (docs/conventions.md, "Frames and geometry"). Read by v2x_channel_sim.core.scene.load_scene;
 # v2x_channel_sim.core.scene.default_scene() builds the same scene in code (a test checks equality).
 name: intersection
-source: "SPEC section 2; materials ITU-R P.2040-2 Table 3"
-radio:                        # SPEC section 3
+source: 'docs/conventions.md, "Frames and geometry"; materials ITU-R P.2040-2 Table 3'
+radio:                        # docs/conventions.md, "Propagation and signals"
   carrier_hz: 5.9e+9          # [Hz]
   subcarrier_spacing_hz: 60.0e+3
   n_subcarriers: 288

@@ -1,4 +1,4 @@
-# v2x-sweep config/sweeps/rsu_yaw.yaml: the RSU yaw from -90 deg (SPEC's choice: boresight along
+# v2x-sweep config/sweeps/rsu_yaw.yaml: the RSU yaw from -90 deg (the default: boresight along
 # the lane's normal, the array's axis along the lane) to 0 deg (boresight along the lane), in
 # 15 deg steps, with the default scene, estimator and tracker (docs/sweeps.md, worked example).
 name: rsu_yaw

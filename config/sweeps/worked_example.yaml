@@ -1,4 +1,4 @@
-# The worked example of docs/sweeps.md: the RSU yaw from -90 deg (SPEC's choice: boresight
+# The worked example of docs/sweeps.md: the RSU yaw from -90 deg (the default: boresight
 # across the lane, the array's axis along it) to 0 deg (boresight along the lane) in 15 deg
 # steps with the 2 x 4 array, and the array from 2 x 4 to 4 x 8 at the yaw -90 deg; the rest
 # as the graph runs it (config/intersection.yaml). The cell 2 x 4 at -90 deg appears twice and

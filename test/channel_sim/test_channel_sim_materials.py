@@ -22,7 +22,7 @@ def test_table_has_source_and_required_rows() -> None:
     for name in ("concrete", "brick", "glass", "wood", "metal", "very_dry_ground", "medium_dry_ground"):
         assert name in ITU_MATERIALS
     assert material_by_name("Very dry ground") is ITU_MATERIALS["very_dry_ground"]
-    # SPEC section 2 rows
+    # the rows of docs/conventions.md, "Frames and geometry"
     c, b = ITU_MATERIALS["concrete"], ITU_MATERIALS["brick"]
     assert (c.a, c.b, c.c, c.d) == (5.24, 0.0, 0.0462, 0.7822)
     assert (b.a, b.b, b.c, b.d) == (3.91, 0.0, 0.0238, 0.16)

@@ -29,7 +29,7 @@ def test_default_scene_equals_the_file() -> None:
 
 def test_default_scene_is_spec_section_2() -> None:
     s = default_scene()
-    assert s.system == SystemConfig()  # SPEC section 3 radio, RSU pose and 2x4 array
+    assert s.system == SystemConfig()  # the radio, RSU pose and 2x4 array of docs/conventions.md
     assert s.ground_z_m == 0.0 and s.ground_material.name == "concrete"
     centres = sorted(b.centre_m for b in s.boxes)
     assert centres == sorted((x, y, 15.0) for x in (-45.0, 45.0) for y in (-45.0, 45.0))

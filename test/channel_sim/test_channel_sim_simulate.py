@@ -1,5 +1,5 @@
 """OFDM round-trip observations: noise variance, link budget, reciprocity, bias signs,
-determinism (SPEC section 3)."""
+determinism (docs/conventions.md, "Propagation and signals")."""
 
 from __future__ import annotations
 
@@ -75,7 +75,7 @@ def test_los_gain_and_snr_match_the_link_budget(k: int) -> None:
             pw.append(np.mean(np.abs(obs.data) ** 2))
         measured = 10 * math.log10(np.mean(pw) / sim.cfg.noise_variance_w - 1.0)
         assert measured == pytest.approx(snr, abs=0.1)
-    # at 8.6 m the free-space SNR is about 48 dB (SPEC section 9); minus the element's -10 dBi
+    # at 8.6 m the free-space SNR is about 48 dB (docs/conventions.md, "Measured facts"); minus the element's -10 dBi
     if k == 50:
         assert 36.0 < snr_los_db < 40.0
 

@@ -86,7 +86,7 @@ def test_second_path_20_db_above_the_noise_is_added_next_to_a_strong_los() -> No
 
 @pytest.mark.parametrize("distance_m", [10.0, 30.0])
 def test_ground_bounce_merged_with_the_los_is_found(distance_m: float) -> None:
-    """The bounce is far inside the delay resolution (SPEC section 9); the image-method seed and
+    """The bounce is far inside the delay resolution (docs/conventions.md, "Measured facts"); the image-method seed and
     the GLRT still find it on the UL at these ranges."""
     rng = np.random.default_rng(int(distance_m))
     s = scenarios.scene(CFG, distance_m, ("los", "ground"))

@@ -83,7 +83,8 @@ def test_detectable_paths_are_recovered_at_the_link_budget_noise_level(
 
 
 def test_sa_tensor_holds_the_augmented_steering_vectors() -> None:
-    """Paper eq. eq_sa_steering: a path contributes (a_z kron d[:n_z'+1]) o (a_x kron d[:n_x'+1]) o d[:V]."""
+    """The paper's spatial augmentation: a path contributes
+    (a_z kron d[:n_z'+1]) o (a_x kron d[:n_x'+1]) o d[:V] to the augmented tensor."""
     s = scenarios.scene(CFG, 20.0, ("los",))
     obs = scenarios.observe(CFG, s.ul, None)
     nz, nx = 2, 1

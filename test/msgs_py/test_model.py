@@ -18,7 +18,8 @@ RNG = np.random.default_rng(20261213)
 
 @pytest.mark.parametrize("trial", range(20))
 def test_steering_vector_is_plane_wave_at_element_positions(trial: int) -> None:
-    """[a]_{n_x N_z + n_z} = exp(j 2 pi / lambda p(n_x, n_z) . u) to 1e-12 (SPEC section 2)."""
+    """[a]_{n_x N_z + n_z} = exp(j 2 pi / lambda p(n_x, n_z) . u) to 1e-12 (docs/conventions.md,
+    "Frames and geometry")."""
     az, el = RNG.uniform(-np.pi / 2, np.pi / 2), RNG.uniform(-np.pi / 2, np.pi / 2)
     a = model.steering_vector(az, el, CFG)
     u = geometry.direction_local(az, el)

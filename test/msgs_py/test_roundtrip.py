@@ -65,7 +65,7 @@ def test_observation_round_trip(obs: ChannelObservation) -> None:
 
 
 def test_image_rows_order_nz_fastest() -> None:
-    """Row n_x N_z + n_z of the Image holds element (n_z, n_x) (SPEC section 8)."""
+    """Row n_x N_z + n_z of the Image holds element (n_z, n_x) (docs/conventions.md, "ROS 2 contract")."""
     data = np.zeros((2, 4, 3), dtype=np.complex128)
     for nz in range(2):
         for nx in range(4):

@@ -34,7 +34,8 @@ def unique_namespace(prefix: str = "bagtest") -> str:
 
 
 def contract_messages(k: int, rng: np.random.Generator) -> dict[str, Any]:
-    """One message of every non-latched topic of SPEC section 8 for exchange ``k``."""
+    """One message of every non-latched topic of the contract (docs/conventions.md, "ROS 2
+    contract") for exchange ``k``."""
     from rosgraph_msgs.msg import Clock
 
     stamp = 1_000_000_000 + k * 100_000_000

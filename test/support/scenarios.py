@@ -76,7 +76,7 @@ def scene(
     for k in kinds:
         point, refl = images[k]
         length_m, a, e = range_azel(point, cfg.rsu_position_m, rot)
-        # A planar array sees az and pi - az alike (SPEC section 2): fold into the front.
+        # A planar array sees az and pi - az alike (docs/conventions.md, "Frames and geometry"): fold into the front.
         ux = math.cos(e) * math.sin(a)
         a = math.asin(max(-1.0, min(1.0, ux / math.cos(e))))
         delay.append(length_m / SPEED_OF_LIGHT_MPS)

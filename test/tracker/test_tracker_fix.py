@@ -1,4 +1,7 @@
-"""Position fix: inverse of the LoS channel parameters (SPEC sections 3 and 5)."""
+"""Position fix: inverse of the LoS channel parameters.
+
+docs/conventions.md, "Propagation and signals" and "Position fix, EECLB and gating".
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""LoS identification: earliest vs tracking-aided gate (paper eq. gate)."""
+"""LoS identification: earliest vs the tracking-aided gate (q - q_pred)^T U_k^-1 (q - q_pred) <= beta."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """channel_sim_node: publishes both links' CSI and the truth for every RTT exchange.
 
-Imperative shell around core.simulate.RunSimulator (SPEC section 8):
+Imperative shell around core.simulate.RunSimulator (docs/conventions.md, "ROS 2 contract"):
 
 - ``v2x/rsu/csi`` (sensor_msgs/Image, UL), ``v2x/cru/csi`` (Image, DL) and ``v2x/truth``
   (nav_msgs/Odometry), all with the same stamp per exchange: start_stamp_ns + k * 100 ms

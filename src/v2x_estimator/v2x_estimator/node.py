@@ -1,4 +1,6 @@
-"""estimator_node: one link's channel-parameter estimator on ROS 2 (SPEC sections 4 and 8).
+"""estimator_node: one link's channel-parameter estimator on ROS 2.
+
+docs/conventions.md, "Channel-parameter estimation" and "ROS 2 contract".
 
 One executable, one instance per link by remapping::
 

@@ -1,4 +1,5 @@
-"""Conversions between the core types and the standard messages of SPEC section 8.
+"""Conversions between the core types and the standard messages of the contract (docs/conventions.md, "ROS 2
+contract").
 
 Symmetric ``x_to_ros`` / ``x_from_ros`` pairs. ``*_to_ros`` build rclpy message objects
 (the message packages are imported lazily); ``*_from_ros`` are duck-typed and accept both
@@ -100,7 +101,7 @@ def _frame_link(frame_id: str, what: str) -> Link:
 
 # --------------------------------------------------------------------------- Image <-> ChannelObservation
 def observation_to_ros(obs: ChannelObservation) -> Any:
-    """sensor_msgs/Image, encoding 64FC2, row = n_x N_z + n_z, width S (SPEC section 8)."""
+    """sensor_msgs/Image, encoding 64FC2, row = n_x N_z + n_z, width S (docs/conventions.md, "ROS 2 contract")."""
     from sensor_msgs.msg import Image
 
     n_z, n_x, s = obs.data.shape

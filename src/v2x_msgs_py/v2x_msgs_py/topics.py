@@ -1,4 +1,7 @@
-"""Topic names of SPEC section 8 (relative, so that ``--ros-args -r`` remapping works)."""
+"""Topic names of the contract (docs/conventions.md, "ROS 2 contract").
+
+Relative, so that ``--ros-args -r`` remapping works.
+"""
 
 from __future__ import annotations
 
@@ -32,5 +35,5 @@ TOPIC_TYPES: dict[str, str] = {
     CLOCK: "rosgraph_msgs/msg/Clock",
 }
 
-#: Exchange period of the RTT protocol [ns] (SPEC section 1: every 100 ms).
+#: Exchange period of the RTT protocol [ns] (docs/conventions.md, "The job": every 100 ms).
 EXCHANGE_PERIOD_NS = 100_000_000

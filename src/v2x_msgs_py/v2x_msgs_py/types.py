@@ -31,7 +31,7 @@ class Link(StrEnum):
     DL = "dl"
 
 
-#: Frame ids of the two receivers (SPEC section 8); the frame id identifies the link.
+#: Frame ids of the two receivers (docs/conventions.md, "ROS 2 contract"); the frame id identifies the link.
 FRAME_RSU_ARRAY = "rsu_array"
 FRAME_CRU_ANTENNA = "cru_antenna"
 FRAME_MAP = "map"
@@ -89,7 +89,7 @@ class _ArrayEq:
 
 @dataclass(frozen=True)
 class SystemConfig:
-    """Radio and array configuration of SPEC sections 2 and 3.
+    """Radio and array configuration (docs/conventions.md, "Frames and geometry" and "Propagation and signals").
 
     Units: carrier_hz [Hz], subcarrier_spacing_hz [Hz], tx_power_dbm [dBm] (total over the
     S subcarriers), noise_psd_dbm_hz [dBm/Hz], noise_figure_db [dB], element spacings [m]
@@ -169,7 +169,7 @@ class SystemConfig:
 
     @property
     def tx_power_per_subcarrier_w(self) -> float:
-        """P_T / S [W] (SPEC section 3: power spread evenly over the S subcarriers)."""
+        """P_T / S [W] (docs/conventions.md, "Propagation and signals": power spread evenly over the S subcarriers)."""
         return dbm_to_w(self.tx_power_dbm) / self.n_subcarriers
 
     @property
@@ -197,10 +197,10 @@ class SystemConfig:
 
 @dataclass(frozen=True, eq=False)
 class ChannelObservation(_ArrayEq):
-    """One link's pilot-wiped, symbol-averaged observation Y_l (SPEC section 3).
+    """One link's pilot-wiped, symbol-averaged observation Y_l (docs/conventions.md, "Propagation and signals").
 
     ``data``: complex128 [N_z, N_x, S] for the UL (RSU array) or [1, 1, S] for the DL,
-    entries in sqrt(W). ``exchange_index`` is not carried by the ROS Image (SPEC section 8);
+    entries in sqrt(W). ``exchange_index`` is not carried by the ROS Image (docs/conventions.md, "ROS 2 contract");
     it is -1 when unknown.
     """
 
@@ -225,7 +225,7 @@ class ChannelObservation(_ArrayEq):
 class PathSet(_ArrayEq):
     """Estimated (or true) paths of one link (the paper's set G_k).
 
-    delay_s [s], azimuth_rad / elevation_rad [rad] in the array frame (SPEC section 2),
+    delay_s [s], azimuth_rad / elevation_rad [rad] in the array frame (docs/conventions.md, "Frames and geometry"),
     gain complex [sqrt(W)], all of shape [P]. On the DL the angles are not observed and are
     0.0 by convention.
     """
@@ -274,8 +274,8 @@ class PathSet(_ArrayEq):
 
 #: Power gain of an antenna pair that no realistic link exceeds [dB] (two 10 dBi antennas; the
 #: TR 38.901 element has 8 dBi): the link-budget bound of a path gain is sqrt(P_T / S) times
-#: 10^(this / 20), a passive path having an amplitude of at most 1 (SPEC: rho = sqrt(P_T/S) g
-#: sqrt(G_tx G_rx)).
+#: 10^(this / 20), a passive path having an amplitude of at most 1 (docs/conventions.md,
+#: "Propagation and signals": rho = sqrt(P_T/S) g sqrt(G_tx G_rx)).
 ANTENNA_PAIR_GAIN_BOUND_DB = 20.0
 #: CSI entries may hold the sum of this many paths at the gain bound (plus 10 noise stds).
 CSI_PATH_BOUND = 64
@@ -363,7 +363,7 @@ def _check_covariance(name: str, cov: Any, *, atol: float = 0.0) -> None:
 
 @dataclass(frozen=True, eq=False)
 class PositionFix(_ArrayEq):
-    """Position fix z_k from a (DL path, UL path) pair (SPEC section 5).
+    """Position fix z_k from a (DL path, UL path) pair (docs/conventions.md, "Position fix, EECLB and gating").
 
     position_m [3] in ``map`` (z at the antenna height), covariance_m2 [2, 2] = R_k of the
     horizontal part (H = [I_2 0]). ``dl_index``/``ul_index`` name the chosen paths in the
@@ -399,7 +399,7 @@ class PositionFix(_ArrayEq):
 
 @dataclass(frozen=True, eq=False)
 class TrackEstimate(_ArrayEq):
-    """Filter output at one stamp (SPEC section 6).
+    """Filter output at one stamp (docs/conventions.md, "Tracking filter").
 
     state [4] = [x, y, vx, vy] in m and m/s (``map``), covariance [4, 4]; ``height_m`` is the
     known antenna height put in pose.position.z; ``updated`` is False when the update was

@@ -10,4 +10,4 @@ class TrackerError(V2xError, ValueError):
 
 
 class StampError(TrackerError):
-    """A stamp older than or equal to the last processed one (SPEC section 6)."""
+    """A stamp older than or equal to the last processed one (docs/conventions.md, "Tracking filter")."""

@@ -1,5 +1,5 @@
 """tracker_node: pairs the DL and UL path sets of each exchange, runs the tracker, publishes
-the fix, the track and diagnostics (SPEC section 8).
+the fix, the track and diagnostics (docs/conventions.md, "ROS 2 contract").
 
 Topics (relative, remappable):
 - subscribes ``v2x/cru/paths`` (DL, PointCloud2) and ``v2x/rsu/paths`` (UL, PointCloud2);

@@ -1,18 +1,19 @@
-"""``v2x-score BAG [--out DIR] [--force]``: score a recorded run offline (SPEC section 7, issue 6).
+"""``v2x-score BAG [--out DIR] [--force]``: score a recorded run offline (docs/conventions.md, "Evaluation", issue 6).
 
 Reads the bag with rosbags alone (no rclpy: messages are deserialised by the rosbags Jazzy
 typestore and converted by the duck-typed ``v2x_msgs_py.conversions.*_from_ros``), pairs
 /v2x/track and /v2x/fix with /v2x/truth by header stamp (all stamps of one exchange are equal,
-SPEC section 8) and computes, per exchange and over the run:
+docs/conventions.md, "ROS 2 contract") and computes, per exchange and over the run:
 
 - position error of the track and of the fix: horizontal (x, y) distance to the truth [m]
-  (tracking is 2-D, SPEC section 5); RMSE, mean, median, max, 68/90/95 % percentiles;
+  (tracking is 2-D, docs/conventions.md, "Position fix, EECLB and gating"); RMSE, mean,
+  median, max, 68/90/95 % percentiles;
 - LoS range error: ||fix - x_RSU|| - ||truth - x_RSU|| [m] (the fix is x_RSU + r u, so its
   distance from the RSU reference point is the RTT range r of the chosen path pair); RMSE
   and mean (bias). x_RSU comes from the rsu marker of /v2x/scene, else SystemConfig();
 - LoS identification: an exchange identifies the LoS when its fix's range is within
   ``tolerance_m`` of the true LoS range; default c / (2 W) = 8.67 m, half the delay
-  resolution c / W of SPEC section 9: a path outside the LoS resolution cell is at least
+  resolution c / W (docs/conventions.md, "Measured facts"): a path outside the LoS resolution cell is at least
   about c / W longer, so an error below half of it means the chosen pair is the LoS cell.
   The rate is over exchanges with truth (an exchange without a fix does not identify it);
 - fraction of exchanges without an update: from a tracker /diagnostics value ``updated``

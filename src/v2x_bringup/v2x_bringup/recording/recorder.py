@@ -1,4 +1,4 @@
-"""``recorder_node``: record topics of the graph to a rosbag2 MCAP bag (SPEC section 8, issue 6).
+"""``recorder_node``: record topics of the graph to a rosbag2 MCAP bag (docs/conventions.md, "ROS 2 contract", issue 6).
 
 Raw (serialized) subscriptions with the QoS of the contract (``v2x_msgs_py.qos.profile_for``:
 the latched scene is transient local, data topics reliable with depth 200, /clock) write every
@@ -67,8 +67,9 @@ def default_bag_path(run_name: str, now: _dt.datetime | None = None) -> Path:
 
 
 def contract_name(name: str) -> str | None:
-    """The SPEC section 8 topic a name stands for: ``/v2x/scene`` and the relative
-    ``v2x/scene`` (resolved in the node's namespace) both stand for ``/v2x/scene``."""
+    """The topic of the contract (docs/conventions.md, "ROS 2 contract") a name stands for:
+    ``/v2x/scene`` and the relative ``v2x/scene`` (resolved in the node's namespace) both stand
+    for ``/v2x/scene``."""
     key = name if name.startswith("/") else "/" + name
     return key if key in topics.TOPIC_TYPES else None
 

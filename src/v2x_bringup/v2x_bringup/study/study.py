@@ -91,7 +91,8 @@ def write_outputs(summary: dict[str, Any], out: Path) -> dict[str, Path]:
     methods = summary["methods"]
     files: dict[str, Path] = {}
 
-    # Figure 1: RMSE along the lane, six methods, no gating (paper Fig. "Withoutgating"), with the
+    # Figure 1: RMSE along the lane, six methods, no gating (the paper's figure of the EECLBs and
+    # the four benchmarks without gating), with the
     # shipped default (gated) and the posterior CRB of the pass in its three variants.
     fig, ax = plt.subplots(figsize=(8, 4.5))
     rows: dict[str, Any] = {"y_m": y}
@@ -116,7 +117,7 @@ def write_outputs(summary: dict[str, Any], out: Path) -> dict[str, Path]:
     files["fig_rmse_methods"] = _save(fig, out / "fig_rmse_methods.png")
     files["rmse_methods_csv"] = _csv(out / "rmse_methods.csv", rows)
 
-    # Figure 2: LoS-range RMSE with and without gating (paper Fig. rmse_gating).
+    # Figure 2: LoS-range RMSE with and without gating (the paper's figure of the LoS ToA RMSE).
     fig, ax = plt.subplots(figsize=(8, 4))
     rows = {"y_m": y}
     for ident, style in (("earliest", ":"), ("gated", "-")):

@@ -7,7 +7,7 @@ frame, degrees):
     A_H(phi'')   = -min(12 (phi'' / phi_3dB)^2, A_max),              phi_3dB = 65, A_max = 30
     A(theta'', phi'') = G_E,max - min(-(A_V + A_H), A_max),          G_E,max = 8 dBi
 
-Here the local frame is the array frame of SPEC section 2: boresight local +y, azimuth from
+Here the local frame is the array frame (docs/conventions.md, "Frames and geometry"): boresight local +y, azimuth from
 boresight towards local +x, elevation from the horizontal (theta'' = 90 deg - el), so the
 front-to-back ratio is A_max = 30 dB.
 """

@@ -1,4 +1,4 @@
-"""Exact image-method ray tracer over the planar faces of a scene (SPEC section 3).
+"""Exact image-method ray tracer over the planar faces of a scene (docs/conventions.md, "Propagation and signals").
 
 Faces: the ground plane (infinite) and every face of every box building except bottoms
 resting on the ground. For every sequence of 0..max_order faces (no face twice in a row) the
@@ -8,7 +8,8 @@ I_{m-1} -> Q_m, ...). A sequence is a specular path iff every virtual source lie
 of its face, every point it reflects towards lies in front of the face, every Q_j lies
 inside its face's rectangle, and no segment tx -> Q_1 -> ... -> rx crosses a building.
 
-Per path (SPEC section 3), with isotropic antennas and vertical polarisation at both ends:
+Per path (docs/conventions.md, "Propagation and signals"), with isotropic antennas and vertical
+polarisation at both ends:
 
     g = lambda / (4 pi L) * (e_rx . M_m ... M_1 e_tx) * exp(-j 2 pi f_c L / c)
 
@@ -49,7 +50,7 @@ _Z = np.array([0.0, 0.0, 1.0])
 
 @dataclass(frozen=True, eq=False)
 class RayPath:
-    """One propagation path (SPEC section 3).
+    """One propagation path (docs/conventions.md, "Propagation and signals").
 
     type: label ("los", "ground", "wall(x=+20)", "wall(x=+20)+ground", ...); length_m [m];
     delay_s = L / c [s]; gain: complex amplitude with isotropic antennas (module doc);

@@ -1,4 +1,4 @@
-"""The scene as data (SPEC section 2): ground plane, box buildings, RSU pose and array,
+"""The scene as data (docs/conventions.md, "Frames and geometry"): ground plane, box buildings, RSU pose and array,
 antenna patterns, CRU trajectory and the radio configuration.
 
 A scene file is YAML with these keys (every unknown key is refused)::
@@ -6,7 +6,7 @@ A scene file is YAML with these keys (every unknown key is refused)::
     name: intersection                      # free text
     radio:                                  # SystemConfig fields (carrier_hz, subcarrier_spacing_hz,
       carrier_hz: 5.9e+9                    #   n_subcarriers, n_symbols, tx_power_dbm,
-      ...                                   #   noise_psd_dbm_hz, noise_figure_db); defaults = SPEC
+      ...                                   #   noise_psd_dbm_hz, noise_figure_db); defaults: docs/conventions.md
     ground: {z_m: 0.0, material: concrete}  # infinite plane, ITU-R P.2040-2 Table 3 material
     buildings:                              # axis-aligned boxes
       - {centre_m: [45, 45, 15], size_m: [50, 50, 30], material: brick}
@@ -468,7 +468,8 @@ def load_scene(path: str | Path) -> Scene:
 
 
 def default_scene() -> Scene:
-    """The paper's intersection (SPEC section 2); equal to load_scene(config/scenes/intersection.yaml)."""
+    """The paper's intersection (docs/conventions.md, "Frames and geometry"); equal to
+    load_scene(config/scenes/intersection.yaml)."""
     brick = material_by_name("brick")
     boxes = tuple(
         Box((sx * 45.0, sy * 45.0, 15.0), (50.0, 50.0, 30.0), brick) for sx, sy in ((1, 1), (-1, 1), (-1, -1), (1, -1))

@@ -1,4 +1,4 @@
-"""OFDM round-trip observations of both links (SPEC section 3).
+"""OFDM round-trip observations of both links (docs/conventions.md, "Propagation and signals").
 
 Per exchange k at the CRU position x_k (trajectory) the ray tracer gives paths i with
 length L_i, isotropic complex amplitude g_i and directions. Both links share the geometry
@@ -10,7 +10,7 @@ length L_i, isotropic complex amplitude g_i and directions. Both links share the
     rho_i = sqrt(P_T / S) g_i sqrt(G_RSU(az_i, el_i) G_CRU)   [sqrt(W)]
 
 with (az_i, el_i) the path's direction at the RSU in the array frame (the DL departure =
-the UL arrival direction, SPEC section 2) and G_CRU the CRU element gain towards the path's
+the UL arrival direction, docs/conventions.md, "Frames and geometry") and G_CRU the CRU element gain towards the path's
 arrival direction (boresight along the CRU's horizontal heading; 1 for "iso").
 Observations: Y_l = mu_l(paths) + W_l with W_l ~ CN(0, sigma^2 I), sigma^2 = N0 df NF / N_sym
 (SystemConfig.noise_variance_w); mu_l from v2x_msgs_py.core.model.mu.

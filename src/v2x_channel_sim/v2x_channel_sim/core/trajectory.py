@@ -1,9 +1,9 @@
-"""CRU trajectories (SPEC section 2): the default lane pass, constant velocity with random
+"""CRU trajectories (docs/conventions.md, "Frames and geometry"): the default lane pass, constant velocity with random
 acceleration, and a waypoint list.
 
 A :class:`Trajectory` holds, for exchange k = 0..K-1, the stamp offset [ns] from the run's
 start stamp, the antenna position [m] and the velocity [m/s], all in ``map``. Exchanges are
-``period_ns`` apart (100 ms, the RTT protocol of SPEC section 1).
+``period_ns`` apart (100 ms, the RTT protocol: docs/conventions.md, "The job").
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from ..errors import SceneError
 
 FloatArray = npt.NDArray[np.float64]
 
-#: Exchange period of the RTT protocol [ns] (SPEC section 1; = v2x_msgs_py.topics.EXCHANGE_PERIOD_NS).
+#: Exchange period of the RTT protocol [ns] (docs/conventions.md, "The job"; = v2x_msgs_py.topics.EXCHANGE_PERIOD_NS).
 EXCHANGE_PERIOD_NS = 100_000_000
 
 
@@ -79,9 +79,9 @@ def lane_pass(
     speed_mps: float = 14.0,
     period_ns: int = EXCHANGE_PERIOD_NS,
 ) -> Trajectory:
-    """Straight pass along y at constant speed (SPEC section 2 default: x = 1.6 m, z = 1.5 m,
-    y = -70..+70 m at 14 m/s, 101 exchanges 1.4 m apart). The number of exchanges is
-    |y_end - y_start| / (speed T) + 1, which must be an integer (to 1e-6)."""
+    """Straight pass along y at constant speed (the default of docs/conventions.md, "Frames and
+    geometry": x = 1.6 m, z = 1.5 m, y = -70..+70 m at 14 m/s, 101 exchanges 1.4 m apart). The
+    number of exchanges is |y_end - y_start| / (speed T) + 1, which must be an integer (to 1e-6)."""
     if not (math.isfinite(speed_mps) and speed_mps > 0):
         raise SceneError(f"trajectory.speed_mps={speed_mps!r} must be > 0")
     step_m = speed_mps * period_ns * 1e-9
@@ -111,7 +111,7 @@ def random_acceleration(
 ) -> Trajectory:
     """Constant velocity with random acceleration: over each period T the horizontal
     acceleration is constant and drawn from N(0, sigma_a^2 I_2) (the piecewise-constant white
-    acceleration of SPEC section 6); integrated exactly: p += v T + a T^2 / 2, v += a T.
+    acceleration, docs/conventions.md, "Tracking filter"); integrated exactly: p += v T + a T^2 / 2, v += a T.
     The height stays constant."""
     p = np.array(start_m, dtype=np.float64).reshape(3)
     v = np.array(velocity_mps, dtype=np.float64).reshape(3)

@@ -1,9 +1,11 @@
-"""Endfire aliases of the direction cosines (UL, after the ML polish; SPEC sections 2 and 4).
+"""Endfire aliases of the direction cosines (UL, after the ML polish).
 
-The array sees a path only through the phases ``kd_x u_x`` per horizontal and ``kd_z u_z`` per
-vertical element step (paper eq. steering, ``separable`` module doc), so u and u -+ 2 pi / kd
-give the same model. At lambda/2 spacing (kd = pi) the grating period is 2: phases pi u and
-pi (u -+ 2) coincide. The physical directions are the visible disk u_x^2 + u_z^2 <= 1 (u_y >= 0,
+docs/conventions.md, "Frames and geometry" and "Channel-parameter estimation". The array sees a
+path only through the phases ``kd_x u_x`` per horizontal and ``kd_z u_z`` per vertical element
+step ([a_x]_n = exp(j kd_x n u_x), [a_z]_n = exp(j kd_z n u_z), u_x = cos(el) sin(az),
+u_z = sin(el); ``separable`` module doc), so u and u -+ 2 pi / kd give the same model. At
+lambda/2 spacing (kd = pi) the grating period is 2: phases pi u and pi (u -+ 2) coincide. The
+physical directions are the visible disk u_x^2 + u_z^2 <= 1 (u_y >= 0,
 front half-space). For |u| near 1 (endfire) the alias u -+ 2 is just outside the disk, and its
 fold back into the disk, the mirrored direction -u on the opposite endfire side, differs in
 phase per element from u by only 2 pi (1 - |u|):

@@ -1,8 +1,9 @@
-"""Spatially augmented tensor CPD of the paper (eqs. eq_yymt_3d, eq_sa_steering, eq_cp_sa,
-eq_cpd_sa_est) for the uplink observation Y [N_z, N_x, S].
+"""Spatially augmented tensor CPD of the paper for the uplink observation Y [N_z, N_x, S].
 
-Augmentation (paper eq. eq_sa_steering; the x factor uses [d]_{1:n_x+1}, the paper's
-subscript n_z there is a typo):
+The augmented tensor Yt = sum_i rho_i a~_z(theta_i, tau_i) o a~_x(theta_i, tau_i) o d~(tau_i)
++ noise, with a~_z = a_z kron [d]_{1:n_z'+1}, a~_x = a_x kron [d]_{1:n_x'+1}, d~ = [d]_{1:V}
+(the paper writes [d]_{1:n_z+1} in a~_x too, a typo), is decomposed by the CPD
+min ||Yh - Yt||_F^2 s.t. Yh = sum_i a_z,i o a_x,i o d_i. Augmentation:
 
     Yt[n_z (n_z' + 1) + m_z, n_x (n_x' + 1) + m_x, v] = Y[n_z, n_x, v + m_z + m_x],
     m_z = 0..n_z', m_x = 0..n_x', v = 0..V-1, V = S - n_z' - n_x',
@@ -11,10 +12,12 @@ so that a path contributes rho (a_z kron d[0:n_z'+1]) o (a_x kron d[0:n_x'+1]) o
 
 The CPD is alternating least squares started from a GEVD of the HOSVD core (exact for a
 noise-free tensor of rank R <= min(I, J)), with Bro's extrapolation line search, an iteration
-cap and a relative tolerance. Per component (paper eq. eq_cpd_sa_est): the delay from the
-lag-1 phase of the frequency factor, then the elevation and the azimuth by 1-D maximisation
-(grid, then a bounded Brent refinement), and finally the gains by least squares on the
-original tensor.
+cap and a relative tolerance. Per component: the delay from the lag-1 phase of the
+frequency factor, tau = -angle((J_1 d_i)^H (J_2 d_i)) / (2 pi df) (J_1, J_2 select the first
+and the last V - 1 entries), then the elevation and the azimuth by 1-D maximisation,
+el = argmax |a_z,i^H a~_z(el, tau)|^2, az = argmax |a_x,i^H a~_x(az, el, tau)|^2 (grid, then a
+bounded Brent refinement), and finally the gains by least squares on the original tensor,
+rho = A^+ y.
 """
 
 from __future__ import annotations
@@ -279,7 +282,8 @@ def _maximise(objective: object, grid_values: FloatArray) -> float:
 
 
 def component_parameters(cpd: CpdResult, geom: Geometry, n_z_aug: int, n_x_aug: int) -> FloatArray:
-    """theta [R, 3] = (tau, az, el) of each CPD component (paper eq. eq_cpd_sa_est)."""
+    """theta [R, 3] = (tau, az, el) of each CPD component: the lag-1 delay and the 1-D angle
+    maximisations of the module docstring."""
     rank = cpd.c.shape[1]
     theta = np.zeros((rank, 3))
     nz_idx = np.arange(geom.n_z, dtype=np.float64)

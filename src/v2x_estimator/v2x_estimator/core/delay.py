@@ -1,4 +1,6 @@
-"""Delay-only start for the downlink (single antenna, SPEC section 4): ESPRIT / matrix pencil.
+"""Delay-only start for the downlink (single antenna): ESPRIT / matrix pencil.
+
+docs/conventions.md, "Channel-parameter estimation".
 
 For y[k] = sum_i rho_i z_i^k + noise, z_i = exp(-j 2 pi df tau_i), the Hankel matrix
 H[m, n] = y[m + n] (L x (S - L + 1)) has a rank-P signal subspace U_s; the rotational

@@ -1,4 +1,6 @@
-"""Channel-parameter estimator of SPEC section 4 (paper section "Channel Parameter Estimation").
+"""Channel-parameter estimator (docs/conventions.md, "Channel-parameter estimation").
+
+The paper's section "Channel Parameter Estimation", and the modes that improve on it.
 
 Three modes, per link:
 
@@ -9,15 +11,18 @@ Three modes, per link:
   method). A warm start whose final cost is implausible for white noise (above
   N + 8 sqrt(N) in sigma^2 units) is compared with a cold start and the GLRT-penalised better
   one is kept.
-* ``sa-cpd``: the paper's estimator (eqs. eq_yymt_3d, eq_cp_sa, eq_cpd_sa_est): spatial
-  augmentation, CPD, lag-1 delays, 1-D angle searches, LS gains; the rank from the noise edge
+* ``sa-cpd``: the paper's estimator (:mod:`.cpd`): the spatially augmented tensor
+  Yt = sum_i rho_i a~_z(theta_i, tau_i) o a~_x(theta_i, tau_i) o d~(tau_i), its CPD
+  min ||Yh - Yt||_F^2 s.t. Yh = sum_i a_z,i o a_x,i o d_i, then per component the lag-1 delay
+  tau = -angle((J_1 d_i)^H (J_2 d_i)) / (2 pi df), 1-D angle searches, LS gains; the rank from the noise edge
   of the augmented tensor's singular values, then GLRT pruning (no polish). On the DL: ESPRIT
   delays and LS gains.
 * ``periodogram``: the baseline, greedy peaks of the zero-padded 3-D DFT of the residual with
   LS gains, while the cost drops by more than the GLRT threshold.
 
-The observation is the pilot-wiped, symbol-averaged Y of SPEC section 3 in sqrt(W); the noise
-variance per entry is the configuration's (or ``EstimatorParams.noise_variance_w``).
+The observation is the pilot-wiped, symbol-averaged Y (docs/conventions.md, "Propagation and
+signals") in sqrt(W); the noise variance per entry is the configuration's (or
+``EstimatorParams.noise_variance_w``).
 Everything is deterministic: the same input gives bit-identical output.
 """
 
@@ -53,7 +58,8 @@ class EstimatorParams:
     mode: ``ml`` | ``sa-cpd`` | ``periodogram``; max_paths: cap on the model order;
     glrt_threshold: minimum cost drop per added path [units of sigma^2]; noise_variance_w:
     per-entry noise variance [W] (None: SystemConfig.noise_variance_w); n_z_aug / n_x_aug:
-    spatial augmentation sizes n_z', n_x' of paper eq. eq_sa_steering; als_max_iterations /
+    spatial augmentation sizes n_z', n_x' (a~_z = a_z kron [d]_{1:n_z'+1}, a~_x = a_x kron
+    [d]_{1:n_x'+1}, d~ = [d]_{1:V}, V = S - n_z' - n_x'; :mod:`.cpd`); als_max_iterations /
     als_tolerance: CPD cap and relative tolerance; lm_max_iterations / lm_tolerance: ML polish
     cap and tolerance on the predicted decrease [sigma^2]; lm_stall_tolerance: the polish also
     stops when three accepted steps together lowered the cost by less than this [sigma^2]
@@ -305,7 +311,7 @@ class ChannelEstimator:
 
     def _separated(self, ymat: ComplexArray, theta: FloatArray, geom: Geometry, s2: float) -> FloatArray:
         """The ML start keeps one CPD component per resolution cell (the strongest): with several
-        paths in a cell the raw factors are far off (SPEC section 9) and splitting a cell from a
+        paths in a cell the raw factors are far off (docs/conventions.md, "Measured facts") and splitting a cell from a
         bad start ends in poor local optima; the GLRT's image and residual proposals restore
         the in-cell paths from a sound one-path fit."""
         if theta.shape[0] < 2:
@@ -376,8 +382,8 @@ class ChannelEstimator:
 
     # ------------------------------------------------------------------ public
     def estimate(self, obs: ChannelObservation, *, warm_start: PathSet | None = None) -> EstimationResult:
-        """Paths of ``obs`` (SPEC section 4); ``warm_start``: the previous exchange's paths of
-        the same link (ml mode only; ignored by the other modes)."""
+        """Paths of ``obs`` (docs/conventions.md, "Channel-parameter estimation"); ``warm_start``:
+        the previous exchange's paths of the same link (ml mode only; ignored by the other modes)."""
         geom = self._check(obs)
         ymat = obs.data.reshape(geom.n_spatial, geom.n_subcarriers)
         s2 = estimate_noise_variance(ymat) if self.params.estimate_noise else self.noise_variance_w

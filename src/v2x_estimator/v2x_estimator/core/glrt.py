@@ -1,8 +1,11 @@
-"""Model-order selection by a structured GLRT (SPEC sections 4 and 9).
+"""Model-order selection by a structured GLRT.
+
+docs/conventions.md, "Channel-parameter estimation" and "Measured facts".
 
 With the per-entry noise variance sigma^2 known, the ML cost C_P = ||Y - mu_P||^2 / sigma^2 of
 the best P-path model is the GLRT statistic: a path is kept only while it lowers the cost by
-more than ``threshold`` (default 25, SPEC section 9). The search is greedy in both directions:
+more than ``threshold`` (default 25, docs/conventions.md, "Measured facts"). The search is
+greedy in both directions:
 
 * prune: the path whose removal raises the cost least (other paths fixed, gains re-solved) is
   removed while that rise is below the threshold (the rise after re-polishing can only be

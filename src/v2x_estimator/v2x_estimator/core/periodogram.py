@@ -3,8 +3,8 @@
 For Y[n_z, n_x, k] = rho e^{j psi_z n_z} e^{j psi_x n_x} e^{-j 2 pi df tau k}, the matched
 filter sum_{z,x,k} Y e^{-j psi_z z} e^{-j psi_x x} e^{+j 2 pi df tau k} is a 3-D DFT (forward
 along the array axes, inverse along frequency); its peak over a zero-padded grid gives
-psi_z = kd_z sin(el) = kd_z u_z, psi_x = kd_x cos(el) sin(az) = kd_x u_x and tau (SPEC section 2
-steering).
+psi_z = kd_z sin(el) = kd_z u_z, psi_x = kd_x cos(el) sin(az) = kd_x u_x and tau (the
+steering vectors of docs/conventions.md, "Frames and geometry").
 """
 
 from __future__ import annotations

@@ -1,4 +1,7 @@
-"""Separable (Kronecker) evaluation of the observation model of SPEC section 3 / paper eq. eq_yy_3d.
+"""Separable (Kronecker) evaluation of the observation model.
+
+Y = sum_i rho_i a_z(el_i) o a_x(az_i, el_i) o d(tau_i) + noise (docs/conventions.md,
+"Propagation and signals"; o the outer product).
 
 A path's unit-gain response is b_i = s_i kron d_i, with the spatial factor
 s_i = a_z(el_i) kron a_x(az_i, el_i) [N_z N_x] (flattened in the [Z, X] C order of
@@ -118,7 +121,7 @@ def from_azel(delay_s: FloatArray, azimuth_rad: FloatArray, elevation_rad: Float
 def to_azel(theta: FloatArray, geom: Geometry) -> tuple[FloatArray, FloatArray, FloatArray]:
     """(delay [s], azimuth [rad], elevation [rad]) of theta; DL angles 0.0. Directions outside
     the visible region (u_x^2 + u_z^2 > 1, reachable by noise near endfire) are put on its
-    edge (az = +-90 deg); az is in [-pi/2, pi/2] (front half-space, SPEC section 2)."""
+    edge (az = +-90 deg); az is in [-pi/2, pi/2] (front half-space, docs/conventions.md, "Frames and geometry")."""
     tau = theta[:, 0].copy()
     if geom.link is Link.DL:
         return tau, np.zeros_like(tau), np.zeros_like(tau)
@@ -146,7 +149,8 @@ def atoms(theta: FloatArray, geom: Geometry) -> tuple[ComplexArray, ComplexArray
 
 
 def spatial_factors(theta: FloatArray, geom: Geometry) -> tuple[ComplexArray, ComplexArray, ComplexArray]:
-    """s, ds/du_x, ds/du_z [P, N_z N_x] (paper eq. steering; DL: s = 1, derivatives 0)."""
+    """s, ds/du_x, ds/du_z [P, N_z N_x]: s = a_z kron a_x, [a_x]_n = exp(j kd_x n u_x),
+    [a_z]_n = exp(j kd_z n u_z) (DL: s = 1, derivatives 0)."""
     s0 = _spatial_atoms(theta, geom)
     if geom.link is Link.DL:
         zeros = np.zeros_like(s0)
@@ -162,7 +166,7 @@ _DELAY_GRIDS: dict[int, tuple[FloatArray, FloatArray]] = {}
 
 
 def _delay_atoms(delay_s: FloatArray, geom: Geometry) -> ComplexArray:
-    """d(tau) [P, S], [d]_k = exp(-j 2 pi k df tau) (paper eq. eq_yy_3d)."""
+    """d(tau) [P, S], [d]_k = exp(-j 2 pi k df tau), k = 0..S-1."""
     n_sc = geom.n_subcarriers
     grids = _DELAY_GRIDS.get(n_sc)
     if grids is None:
@@ -178,7 +182,7 @@ def _delay_atoms(delay_s: FloatArray, geom: Geometry) -> ComplexArray:
 
 
 def delay_factors(delay_s: FloatArray, geom: Geometry) -> tuple[ComplexArray, ComplexArray]:
-    """d(tau) and dd/dtau [P, S], [d]_k = exp(-j 2 pi k df tau) (paper eq. eq_yy_3d)."""
+    """d(tau) and dd/dtau [P, S], [d]_k = exp(-j 2 pi k df tau), [dd/dtau]_k = -j 2 pi k df [d]_k."""
     w = (-2j * math.pi * geom.subcarrier_spacing_hz) * geom.k
     d0 = _delay_atoms(delay_s, geom)
     return d0, d0 * w[None, :]
@@ -331,8 +335,8 @@ def normal_equations(ev: Evaluation, geom: Geometry) -> tuple[FloatArray, FloatA
 
     S = Re{G_tt - G_ta G_aa^-1 G_at} (Schur complement of the gains in Re{J^H J}) and
     g = Re{J_theta^H r} at the least-squares gains, in |.|^2 units (2 S / sigma^2 is the
-    Fisher information of the delays and angles with the gains as nuisance, paper eq.
-    FIM_compute).
+    Fisher information of the delays and angles with the gains as nuisance: the Schur
+    complement of Xi = 2 / sigma^2 Re{(d mu / d xi)^H (d mu / d xi)}).
     """
     p = ev.theta.shape[0]
     sv, dv = _derivative_factors(ev.theta, ev.s0, ev.d0, geom)

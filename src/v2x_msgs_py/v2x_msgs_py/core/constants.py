@@ -6,7 +6,7 @@ from __future__ import annotations
 SPEED_OF_LIGHT_MPS: float = 299_792_458.0
 
 #: Boltzmann constant times the reference temperature T0 = 290 K expressed as the
-#: conventional thermal noise density -174 dBm/Hz [W/Hz] (SPEC section 3 fixes -174).
+#: conventional thermal noise density -174 dBm/Hz [W/Hz] (docs/conventions.md, "Propagation and signals", fixes -174).
 NOISE_PSD_REF_DBM_HZ: float = -174.0
 
 

@@ -1,4 +1,4 @@
-"""Frames and angles of SPEC section 2 (REP-103: metres, radians, z up).
+"""Frames and angles (docs/conventions.md, "Frames and geometry"; REP-103: metres, radians, z up).
 
 The array local frame has its elements at [n_x d_x, 0, n_z d_z], boresight local +y.
 A direction in that frame is u = [cos(el) sin(az), cos(el) cos(az), sin(el)].
@@ -27,7 +27,8 @@ def rotation_matrix(roll_rad: float, pitch_rad: float, yaw_rad: float) -> FloatA
 
 
 def direction_local(azimuth_rad: npt.ArrayLike, elevation_rad: npt.ArrayLike) -> FloatArray:
-    """Unit vector(s) [..., 3] of SPEC section 2 for the given az, el [rad]."""
+    """Unit vector(s) u [..., 3] for the given az, el [rad]: u = [cos(el) sin(az), cos(el) cos(az), sin(el)]
+    in the array frame (docs/conventions.md, "Frames and geometry")."""
     az = np.asarray(azimuth_rad, dtype=np.float64)
     el = np.asarray(elevation_rad, dtype=np.float64)
     ce = np.cos(el)
@@ -50,7 +51,8 @@ def range_azel(position_m: npt.ArrayLike, rsu_position_m: npt.ArrayLike, rot: Fl
 
 
 def range_azel_jacobian(position_m: npt.ArrayLike, rsu_position_m: npt.ArrayLike, rot: FloatArray) -> FloatArray:
-    """M = d[range, az, el] / d[x, y, z] [3, 3] (the gate's Jacobian, paper eq. gate)."""
+    """M = d[range, az, el] / d[x, y, z] [3, 3]: the gate's Jacobian, U_k = M P M^T in
+    (q - q_pred)^T U_k^-1 (q - q_pred) <= beta (docs/conventions.md, "Position fix, EECLB and gating")."""
     v = rot.T @ (np.asarray(position_m, dtype=np.float64) - np.asarray(rsu_position_m, dtype=np.float64))
     vx, vy, vz = v
     rho2 = vx * vx + vy * vy
@@ -70,20 +72,20 @@ def range_azel_jacobian(position_m: npt.ArrayLike, rsu_position_m: npt.ArrayLike
 def position_from_range_azel(
     range_m: float, azimuth_rad: float, elevation_rad: float, rsu_position_m: npt.ArrayLike, rot: FloatArray
 ) -> FloatArray:
-    """x = x_RSU + r R u(az, el) [3] (SPEC section 5)."""
+    """x = x_RSU + r R u(az, el) [3] (docs/conventions.md, "Position fix, EECLB and gating")."""
     return np.asarray(rsu_position_m, dtype=np.float64) + range_m * (rot @ direction_local(azimuth_rad, elevation_rad))
 
 
 def los_channel_parameters(
     position_m: npt.ArrayLike, rsu_position_m: npt.ArrayLike, rot: FloatArray, clock_bias_s: float
 ) -> FloatArray:
-    """[tau_DL, tau_UL, az, el] of the LoS path (SPEC section 3: tau = L/c +- b)."""
+    """[tau_DL, tau_UL, az, el] of the LoS path (docs/conventions.md, "Propagation and signals": tau = L/c +- b)."""
     r, az, el = range_azel(position_m, rsu_position_m, rot)
     return np.array([r / SPEED_OF_LIGHT_MPS + clock_bias_s, r / SPEED_OF_LIGHT_MPS - clock_bias_s, az, el])
 
 
 def los_channel_jacobian(position_m: npt.ArrayLike, rsu_position_m: npt.ArrayLike, rot: FloatArray) -> FloatArray:
-    """d[tau_DL, tau_UL, az, el] / d[x, y, z, b] [4, 4] (SPEC section 5)."""
+    """d[tau_DL, tau_UL, az, el] / d[x, y, z, b] [4, 4] (docs/conventions.md, "Position fix, EECLB and gating")."""
     m = range_azel_jacobian(position_m, rsu_position_m, rot)
     jac = np.zeros((4, 4))
     jac[0, :3] = m[0] / SPEED_OF_LIGHT_MPS
@@ -96,5 +98,5 @@ def los_channel_jacobian(position_m: npt.ArrayLike, rsu_position_m: npt.ArrayLik
 
 
 def rtt_range_m(delay_dl_s: float, delay_ul_s: float) -> float:
-    """r_ij = c (tau_DL,i + tau_UL,j) / 2 [m] (SPEC section 3)."""
+    """r_ij = c (tau_DL,i + tau_UL,j) / 2 [m] (docs/conventions.md, "Propagation and signals")."""
     return SPEED_OF_LIGHT_MPS * (delay_dl_s + delay_ul_s) / 2.0

@@ -1,7 +1,7 @@
-"""The observation model of SPEC section 3, in one place.
+"""The observation model (docs/conventions.md, "Propagation and signals"), in one place.
 
 Link l gives Y[n_z, n_x, k] = sum_i rho_i [a_z(el_i)]_{n_z} [a_x(az_i, el_i)]_{n_x}
-[d(tau_i)]_k + noise, with (paper eq. steering, SPEC section 2)
+[d(tau_i)]_k + noise, with the steering vectors (docs/conventions.md, "Frames and geometry")
 
     [a_x]_n = exp(+j 2 pi / lambda d_x n cos(el) sin(az)),
     [a_z]_n = exp(+j 2 pi / lambda d_z n sin(el)),
@@ -10,8 +10,9 @@ Link l gives Y[n_z, n_x, k] = sum_i rho_i [a_z(el_i)]_{n_z} [a_x(az_i, el_i)]_{n
 The uplink (RSU array) has the shape [N_z, N_x, S]; the downlink (single CRU antenna,
 no angles) [1, 1, S]. Jacobians are taken with respect to the real parameter vector
 xi = [xi_0, xi_1, ...] stacked path by path, xi_i = (tau, az, el, Re rho, Im rho) on the UL
-and (tau, Re rho, Im rho) on the DL. The Fisher information is the paper's eq. FIM_compute,
-Xi = 2 / sigma^2 Re{J^H J}, with sigma^2 the per-entry noise variance [W].
+and (tau, Re rho, Im rho) on the DL. The Fisher information is
+Xi = 2 / sigma^2 Re{J^H J}, J = d mu / d xi, with sigma^2 the per-entry noise variance [W]
+(docs/conventions.md, "Position fix, EECLB and gating").
 
 Flattening: the model functions return [N_z, N_x, S] arrays; Jacobian rows follow the C
 order of that array (the FIM does not depend on the row order).
@@ -84,7 +85,7 @@ def params_per_path(link: Link) -> int:
 
 
 def steering_x(azimuth_rad: npt.ArrayLike, elevation_rad: npt.ArrayLike, cfg: SystemConfig) -> ComplexArray:
-    """a_x [P, N_x] (paper eq. steering)."""
+    """a_x [P, N_x], [a_x]_n = exp(j 2 pi / lambda d_x n cos(el) sin(az))."""
     az = np.atleast_1d(np.asarray(azimuth_rad, dtype=np.float64))
     el = np.atleast_1d(np.asarray(elevation_rad, dtype=np.float64))
     n = np.arange(cfg.n_x)
@@ -93,7 +94,7 @@ def steering_x(azimuth_rad: npt.ArrayLike, elevation_rad: npt.ArrayLike, cfg: Sy
 
 
 def steering_z(elevation_rad: npt.ArrayLike, cfg: SystemConfig) -> ComplexArray:
-    """a_z [P, N_z] (paper eq. steering)."""
+    """a_z [P, N_z], [a_z]_n = exp(j 2 pi / lambda d_z n sin(el))."""
     el = np.atleast_1d(np.asarray(elevation_rad, dtype=np.float64))
     n = np.arange(cfg.n_z)
     phase = (2 * np.pi / cfg.wavelength_m) * cfg.d_z_m * np.sin(el)

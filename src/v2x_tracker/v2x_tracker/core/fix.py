@@ -1,8 +1,9 @@
-"""Position fix from one (DL path, UL path) pair (SPEC section 5).
+"""Position fix from one (DL path, UL path) pair (docs/conventions.md, "Position fix, EECLB and gating").
 
 The RTT range r = c (tau_DL + tau_UL) / 2 cancels the CRU clock bias b (tau = L/c +- b,
-SPEC section 3); the UL angles give the direction u(az, el) in the array frame, rotated to
-``map`` by the RSU orientation R = Rz(yaw) Ry(pitch) Rx(roll): x = x_RSU + r R u.
+docs/conventions.md, "Propagation and signals"); the UL angles give the direction u(az, el)
+in the array frame, rotated to ``map`` by the RSU orientation R = Rz(yaw) Ry(pitch) Rx(roll):
+x = x_RSU + r R u.
 The measurement of the 2-D filter is the horizontal part, H = [I_2 0].
 """
 
@@ -30,14 +31,16 @@ def rsu_rotation(cfg: SystemConfig) -> FloatArray:
 def position_fix(
     dl_delay_s: float, ul_delay_s: float, azimuth_rad: float, elevation_rad: float, cfg: SystemConfig
 ) -> FloatArray:
-    """3-D fix x = x_RSU + r R u(az, el) [m], r = c (tau_DL + tau_UL) / 2 (SPEC section 5).
+    """3-D fix x = x_RSU + r R u(az, el) [m], r = c (tau_DL + tau_UL) / 2.
+
+    docs/conventions.md, "Position fix, EECLB and gating".
 
     dl_delay_s, ul_delay_s [s]: delays of the chosen DL and UL paths; azimuth_rad,
-    elevation_rad [rad]: the UL path's angles in the array frame (SPEC section 2).
+    elevation_rad [rad]: the UL path's angles in the array frame (docs/conventions.md, "Frames and geometry").
     Returns float64 [3] in ``map``.
     """
     range_m = geometry.rtt_range_m(float(dl_delay_s), float(ul_delay_s))
-    # geometry.position_from_range_azel with the direction u of SPEC section 2 unrolled
+    # geometry.position_from_range_azel with the direction u (docs/conventions.md, "Frames and geometry") unrolled
     # (tested against geometry.los_channel_parameters).
     az, el = float(azimuth_rad), float(elevation_rad)
     ce = math.cos(el)

@@ -1,10 +1,10 @@
-"""LoS identification (paper Sec. III-C, eq. eq_gate; SPEC section 5).
+"""LoS identification (paper Sec. III-C; docs/conventions.md, "Position fix, EECLB and gating").
 
 ``earliest``: the earliest DL path with the earliest UL path (the usual rule, paper Sec. III).
 
 ``gated`` (tracking-aided): every (DL i, UL j) pair gives q_ij = [r_ij, az_j, el_j] with the
 RTT range r_ij = c (tau_DL,i + tau_UL,j) / 2. From the predicted state m_{k|k-1} (x, y and the
-known antenna height) the predicted q = geometry.range_azel(...). The gate (paper eq. gate) is
+known antenna height) the predicted q = geometry.range_azel(...). The gate is
 
     H_k = { q : (q - q_pred)^T U_k^-1 (q - q_pred) <= beta },   beta = chi2.ppf(p_G, 3),
 
@@ -31,7 +31,7 @@ when P is small (a converged filter) so would be the LoS itself. We therefore ga
     U_k = M P_pos M^T + diag(sigma_r^2, sigma_az^2, sigma_el^2),
 
 the floor (``gate_floor_std``) standing for the measurement error of q that the prediction
-does not carry (the estimator's noise plus the LoS/ground-bounce merging, SPEC section 9).
+does not carry (the estimator's noise plus the LoS/ground-bounce merging, docs/conventions.md, "Measured facts").
 Defaults: sigma_r = 0.5 m (about 3x the 17 cm bounce bias), sigma_az = 2 deg, sigma_el = 5 deg
 (the 2-element vertical aperture resolves elevation poorly and the bounce biases it
 downwards). The gate is therefore never narrower than about 3.4 sigma of the floor in each

@@ -1,4 +1,4 @@
-"""2-D constant-velocity Kalman filter (paper Sec. III-A, SPEC section 6).
+"""2-D constant-velocity Kalman filter (paper Sec. III-A, docs/conventions.md, "Tracking filter").
 
 State s = [x, y, vx, vy] [m, m, m/s, m/s] in ``map``; measurement z = H s + r, H = [I_2 0],
 r ~ N(0, R_k) (the horizontal position fix). Motion: piecewise-constant white acceleration
@@ -7,7 +7,8 @@ over each prediction step h (the discrete model, not the continuous one):
     F_h = [[I, h I], [0, I]],   Q_h = sigma_a^2 G G^T (x) I_2,   G = [h^2/2, h]^T,
 
 so per axis Q_h = sigma_a^2 [[h^4/4, h^3/2], [h^3/2, h^2]]. A prediction over dt is made of
-n = ceil(dt / T) equal steps h = dt / n <= T (SPEC: steps of at most T = 10 ms); the n steps
+n = ceil(dt / T) equal steps h = dt / n <= T (docs/conventions.md, "Tracking filter": steps
+of at most T = 10 ms); the n steps
 are composed into (F_dt, Q_dt) = (F_h^n, sum_i F_h^i Q_h F_h^iT), the recursion
 P <- F_h P F_h^T + Q_h applied n times. With F_h^i G = h [h (i + 1/2), 1] the sum has the
 closed form (per axis, sum_i (i + 1/2) = n^2 / 2, sum_i (i + 1/2)^2 = n (4 n^2 - 1) / 12)
@@ -17,10 +18,11 @@ closed form (per axis, sum_i (i + 1/2) = n^2 / 2, sum_i (i + 1/2)^2 = n (4 n^2 -
 so any dt costs O(1) (a stamp jump of hours cannot stall the filter); the tests compare it
 with FilterPy stepping n times.
 
-Prediction (paper eqs. eq_pred_mean, eq_pred_cov): m = F m, P = F P F^T + Q.
-Update (paper eqs. Kamlam_update1-5) with the Joseph form of the covariance,
-P = (I - K H) P (I - K H)^T + K R K^T, symmetrised, which stays symmetric positive
-definite for any gain; innovation nu = z - H m, S = H P H^T + R, NIS = nu^T S^-1 nu.
+Prediction: m_{k|k-1} = F m_{k-1|k-1}, P_{k|k-1} = F P_{k-1|k-1} F^T + Q (Q stands for the
+paper's G Q G^T). Update: z_hat = H m, S = H P H^T + R, K = P H^T S^-1, m = m + K (z - z_hat), with the
+Joseph form of the covariance, P = (I - K H) P (I - K H)^T + K R K^T, symmetrised, in place of
+the paper's P - K H P: it stays symmetric positive definite for any gain; innovation
+nu = z - H m, NIS = nu^T S^-1 nu.
 
 Information-form update (:func:`update_information`), for a measurement given by its Fisher
 information Y = R^-1 [2, 2] that may be (near-)singular (a fix with no lateral information):
@@ -47,7 +49,7 @@ import numpy.typing as npt
 
 FloatArray = npt.NDArray[np.float64]
 
-#: Default maximum prediction step T [s] (SPEC section 6).
+#: Default maximum prediction step T [s] (docs/conventions.md, "Tracking filter").
 DEFAULT_STEP_S = 0.01
 #: Measurement matrix H = [I_2 0] and I_4.
 _H = np.hstack([np.eye(2), np.zeros((2, 2))])

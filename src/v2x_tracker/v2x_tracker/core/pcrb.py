@@ -6,7 +6,7 @@ both links from the propagation paths (docs/tracker.md, "Posterior CRB"; docs/co
 scene (the LoS and each specular reflection sequence) is a straight line from the RSU to the
 CRU's image x_i' = A_i x + c_i in its faces (image method; :class:`PathGeometry`), so its length
 L_i = |x_i' - x_RSU| and its direction of arrival at the array u_i = R^T (x_i' - x_RSU) / L_i
-follow from the CRU position x. With the clock bias b (SPEC convention tau_DL = L/c + b,
+follow from the CRU position x. With the clock bias b (docs/conventions.md, "Propagation and signals": tau_DL = L/c + b,
 tau_UL = L/c - b) the channel parameters of both links are functions of theta = (x, y, [z],
 beta = c b) and of the complex gains of every path on every link. The Fisher information of
 theta is the sum over the links of T_l^T Xi_l T_l, Xi_l the Fisher information of link l at the

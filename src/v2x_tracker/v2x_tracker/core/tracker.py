@@ -1,5 +1,6 @@
 """The tracker: LoS identification -> position fix + R_k -> Kalman filter, one ``step`` per
-exchange (paper Sec. III, SPEC sections 5 and 6). Push-style like Stone Soup's trackers:
+exchange (paper Sec. III, docs/conventions.md, "Position fix, EECLB and gating" and "Tracking
+filter"). Push-style like Stone Soup's trackers:
 ``step(stamp_ns, dl, ul) -> TrackStep``; the components are the pure functions of
 :mod:`.identify`, :mod:`.fix`, :mod:`.eeclb` and :mod:`.kalman`.
 
@@ -129,7 +130,8 @@ class TrackerParams:
     code only.
     """
 
-    identification: str = setting("earliest", "LoS identification (paper eq. gate for gated)",
+    identification: str = setting("earliest",
+                                  "LoS identification (gated: the gate (q - q_pred)^T U_k^-1 (q - q_pred) <= beta)",
                                   choices=IDENTIFICATIONS, ros_default="gated", group="identification")
     covariance_mode: str = setting(
         "eeclb-los", "measurement covariance R_k (module docstring; the node refuses per-exchange)",

@@ -1,10 +1,10 @@
-"""Error and consistency metrics of SPEC section 7 (the paper's Section V).
+"""Error and consistency metrics (docs/conventions.md, "Evaluation"; the paper's Section V).
 
 Pure numpy/scipy, no ROS: used by ``v2x-score`` on one recorded run and by the Monte Carlo
 study on many. Conventions:
 
 - A position error is the horizontal (x, y) Euclidean distance [m]: tracking is 2-D
-  (SPEC section 5, H = [I_2 0]) and the antenna height is known.
+  (docs/conventions.md, "Position fix, EECLB and gating", H = [I_2 0]) and the antenna height is known.
 - Missing estimates are NaN. :func:`position_errors` propagates NaN; the statistics
   (:func:`rmse`, :func:`error_percentiles`, :func:`summary`) ignore NaN entries and
   report how many finite values they used.
@@ -30,7 +30,7 @@ from ...errors import MetricsError
 
 FloatArray = npt.NDArray[np.float64]
 
-#: Percentiles the project reports everywhere (SPEC section 7).
+#: Percentiles the project reports everywhere (docs/conventions.md, "Evaluation").
 DEFAULT_PERCENTILES: tuple[float, ...] = (68.0, 90.0, 95.0)
 
 

@@ -3,7 +3,7 @@
 M runs over the same geometry (the ray tracing is done once); the channel noise and the
 clock bias differ per run. Run ``i`` uses the simulator seed ``seed + i`` (the same seed a
 ``v2x-pipeline --seed`` run takes), and its tracker prior is the true initial state
-perturbed by a draw from P_0 = diag(1 m^2, 1 m^2, 1 (m/s)^2, 1 (m/s)^2) (SPEC section 6),
+perturbed by a draw from P_0 = diag(1 m^2, 1 m^2, 1 (m/s)^2, 1 (m/s)^2) (docs/conventions.md, "Tracking filter"),
 drawn from ``default_rng([seed_i, PRIOR_STREAM])``.
 
 Per run, pass 1 simulates every exchange, estimates both links once (the estimate does not
@@ -95,7 +95,7 @@ SNAPSHOT_SOURCE: dict[str, str] = {"earliest": "bm3-snapshot/earliest", "gated":
 
 
 def prior_for_run(initial_state: npt.ArrayLike, run_seed: int) -> tuple[FloatArray, FloatArray]:
-    """(m_0|0, P_0|0): the true initial state plus a draw from P_0 (SPEC section 6)."""
+    """(m_0|0, P_0|0): the true initial state plus a draw from P_0 (docs/conventions.md, "Tracking filter")."""
     rng = np.random.default_rng([int(run_seed), PRIOR_STREAM])
     chol = np.linalg.cholesky(PRIOR_COVARIANCE)
     mean = np.asarray(initial_state, dtype=np.float64) + chol @ rng.standard_normal(4)
@@ -171,7 +171,7 @@ class TrackOutcome:
 
 
 def track_run(cfg: SystemConfig, params: TrackerParams, run: RunEstimates) -> TrackOutcome:
-    """Run one tracker configuration over a run's estimates (SPEC section 6)."""
+    """Run one tracker configuration over a run's estimates (docs/conventions.md, "Tracking filter")."""
     tracker = Tracker(cfg, params)
     k_n = run.n_exchanges
     st = np.full((k_n, 4), np.nan)

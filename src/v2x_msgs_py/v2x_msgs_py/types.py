@@ -15,7 +15,7 @@ from typing import Any, TypeVar
 import numpy as np
 import numpy.typing as npt
 
-from .core.constants import SPEED_OF_LIGHT_MPS, db_to_lin, dbm_to_w
+from .core.constants import NOISE_PSD_REF_DBM_HZ, SPEED_OF_LIGHT_MPS, db_to_lin, dbm_to_w
 from .core.schema import setting
 from .errors import PhysicalRangeError, ValueCheckError
 
@@ -104,7 +104,8 @@ class SystemConfig:
     n_subcarriers: int = setting(288, "subcarriers S", unit="1", lo=4, hi=65536, group="radio")
     n_symbols: int = setting(12, "OFDM symbols averaged N_sym", unit="1", lo=1, hi=65536, group="radio")
     tx_power_dbm: float = setting(10.0, "total transmit power P_T", unit="dBm", lo=-100.0, hi=100.0, group="radio")
-    noise_psd_dbm_hz: float = setting(-174.0, "noise density N_0", unit="dBm/Hz", lo=-250.0, hi=0.0, group="radio")
+    noise_psd_dbm_hz: float = setting(NOISE_PSD_REF_DBM_HZ, "noise density N_0", unit="dBm/Hz", lo=-250.0, hi=0.0,
+                                      group="radio")
     noise_figure_db: float = setting(8.0, "receiver noise figure NF", unit="dB", lo=0.0, hi=60.0, group="radio")
     n_z: int = setting(2, "array rows N_z", unit="1", lo=1, hi=256, group="array")
     n_x: int = setting(4, "array columns N_x", unit="1", lo=1, hi=256, group="array")

@@ -14,12 +14,9 @@ front-to-back ratio is A_max = 30 dB.
 
 from __future__ import annotations
 
-from typing import Literal
-
 import numpy as np
 import numpy.typing as npt
 
-PatternName = Literal["iso", "tr38901"]
 PATTERNS: tuple[str, ...] = ("iso", "tr38901")
 
 TR38901_MAX_GAIN_DBI = 8.0

@@ -228,20 +228,6 @@ def _delay_head(delay_s: float, geom: Geometry, n_aug: int) -> ComplexArray:
     return np.asarray(np.exp(-2j * math.pi * geom.subcarrier_spacing_hz * delay_s * np.arange(n_aug + 1)))
 
 
-def _sa_z(el: FloatArray, delay_s: float, geom: Geometry, n_z_aug: int) -> ComplexArray:
-    """a_z(el) kron d(tau)[0:n_z'+1] for each el [G, N_z (n_z'+1)]."""
-    az_ = np.exp(1j * geom.kd_z * np.outer(np.sin(el), np.arange(geom.n_z)))
-    dd = np.exp(-2j * math.pi * geom.subcarrier_spacing_hz * delay_s * np.arange(n_z_aug + 1))
-    return np.asarray((az_[:, :, None] * dd[None, None, :]).reshape(el.shape[0], -1), dtype=np.complex128)
-
-
-def _sa_x(az: FloatArray, el: float, delay_s: float, geom: Geometry, n_x_aug: int) -> ComplexArray:
-    """a_x(az, el) kron d(tau)[0:n_x'+1] for each az [G, N_x (n_x'+1)]."""
-    ax_ = np.exp(1j * geom.kd_x * math.cos(el) * np.outer(np.sin(az), np.arange(geom.n_x)))
-    dd = np.exp(-2j * math.pi * geom.subcarrier_spacing_hz * delay_s * np.arange(n_x_aug + 1))
-    return np.asarray((ax_[:, :, None] * dd[None, None, :]).reshape(az.shape[0], -1), dtype=np.complex128)
-
-
 #: Zoom levels and points per level of the refinement between the neighbours of the grid maximum.
 _ZOOM_LEVELS = 3
 _ZOOM_POINTS = 21

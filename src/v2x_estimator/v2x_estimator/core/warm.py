@@ -244,13 +244,6 @@ class SequentialEstimator:
         warm = extrapolate(older, last, stamp_ns, bandwidth_hz=self.bandwidth_hz) if older else last
         return warm, "", False
 
-    def warm_for(self, stamp_ns: int) -> PathSet | None:
-        """The warm start an observation stamped ``stamp_ns`` of the last link and shape gets
-        (None: cold start)."""
-        if self._last is None:
-            return None
-        return self._decide(Link(self._last.paths.link), int(stamp_ns), None)[0]
-
     def process(self, obs: Any) -> Any:
         """Estimate ``obs`` (a ChannelObservation) and remember the result for the next one."""
         warm, reason, restart = self._decide(Link(obs.link), int(obs.stamp_ns), tuple(obs.data.shape))

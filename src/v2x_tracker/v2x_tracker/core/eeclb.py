@@ -152,16 +152,10 @@ def _eig2(a: float, b: float, d: float) -> tuple[float, float]:
     return half_tr - rad, half_tr + rad
 
 
-def r_well_conditioned(cov_m2: FloatArray) -> bool:
-    """The switch criterion of :func:`eeclb_detail`: R = ``cov_m2`` [2, 2] is finite, positive
-    definite, lambda_max(R) <= SINGULAR_COVARIANCE_M2 and cond(R) = lambda_max / lambda_min
-    <= CONDITION_MAX."""
-    (a, b), (_, d) = np.asarray(cov_m2, dtype=np.float64).tolist()
-    return _well_conditioned(a, b, d)
-
-
 def _well_conditioned(a: float, b: float, d: float) -> bool:
-    """:func:`r_well_conditioned` of [[a, b], [b, d]] (scalars)."""
+    """The switch criterion of :func:`eeclb_detail`: R = [[a, b], [b, d]] [m^2] is finite,
+    positive definite, lambda_max(R) <= SINGULAR_COVARIANCE_M2 and
+    cond(R) = lambda_max / lambda_min <= CONDITION_MAX."""
     if not (math.isfinite(a) and math.isfinite(b) and math.isfinite(d)):
         return False
     lo, hi = _eig2(a, b, d)
@@ -258,7 +252,7 @@ def eeclb_detail(
     Joseph update) iff it is finite, positive definite, lambda_max(R_k) <= SINGULAR_COVARIANCE_M2
     (1e6 m^2) and cond(R_k) = lambda_max / lambda_min <= CONDITION_MAX (1e8), i.e. iff the
     information Y = R_k^-1 has lambda_min(Y) >= 1e-6 m^-2 and cond(Y) <= 1e8
-    (:func:`r_well_conditioned`). Otherwise (typically the CRU near the array's endfire, where
+    (:func:`_well_conditioned`). Otherwise (typically the CRU near the array's endfire, where
     the lateral position has almost no first-order information) Y is computed in information form
     (:func:`position_information`, no inversion of an ill-conditioned matrix); if Y is finite and
     positive semidefinite (eigenvalues >= -1e-10 lambda_max, then clipped at 0) with at least one

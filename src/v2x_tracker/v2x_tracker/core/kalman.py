@@ -36,7 +36,7 @@ with unit noise on the range of Y, and the Joseph update is run on it (C = L^T H
 S_w = C P C^T + I, K_w = P C^T S_w^-1, P+ = (I - K_w C) P (I - K_w C)^T + K_w K_w^T,
 m+ = m + K_w L^T nu); by the Woodbury identity this is P+ = (P^-1 + H^T Y H)^-1 and
 m+ = m + P+ H^T Y nu. S_w has eigenvalues >= 1 and I - K_w C is invertible, so P+ stays
-symmetric positive definite. The NIS is taken over the observed subspace (:func:`nis_observed`).
+symmetric positive definite. The NIS is taken over the observed subspace (:func:`_nis_from_eig`).
 """
 
 from __future__ import annotations
@@ -169,6 +169,15 @@ def _psd_eig(y: FloatArray) -> tuple[FloatArray, FloatArray]:
 
 def _nis_from_eig(nu: FloatArray, hph: FloatArray, lam: FloatArray, vec: FloatArray,
                   observed_variance_max_m2: float) -> tuple[float | None, int]:
+    """(NIS, dof) of an innovation nu [2] over the observed subspace of the information
+    Y = V diag(lambda) V^T [2, 2] (``lam``, ``vec``; ``hph`` = H P H^T).
+
+    The observed directions are the eigenvectors U with 1 / lambda <= observed_variance_max_m2
+    [m^2]; the measurement restricted to them, U^T z, has covariance diag(1 / lambda_U), so
+    NIS = (U^T nu)^T (U^T H P H^T U + diag(1 / lambda_U))^-1 (U^T nu), chi-square with
+    dof = len(U) under the model. dof = 2 gives the usual nu^T (H P H^T + Y^-1)^-1 nu;
+    (None, 0) when no direction is observed.
+    """
     seen = lam * observed_variance_max_m2 >= 1.0
     dof = int(np.count_nonzero(seen))
     if dof == 0:
@@ -179,21 +188,6 @@ def _nis_from_eig(nu: FloatArray, hph: FloatArray, lam: FloatArray, vec: FloatAr
     return float(nu_o @ np.linalg.solve(s_o, nu_o)), dof
 
 
-def nis_observed(
-    nu: FloatArray, hph: FloatArray, y: FloatArray, observed_variance_max_m2: float = OBSERVED_VARIANCE_MAX_M2
-) -> tuple[float | None, int]:
-    """(NIS, dof) of an innovation nu [2] over the observed subspace of the information Y [2, 2].
-
-    With Y = V diag(lambda) V^T, the observed directions are the eigenvectors U with
-    1 / lambda <= observed_variance_max_m2 [m^2]; the measurement restricted to them, U^T z, has
-    covariance diag(1 / lambda_U), so NIS = (U^T nu)^T (U^T H P H^T U + diag(1 / lambda_U))^-1
-    (U^T nu), chi-square with dof = len(U) under the model. dof = 2 gives the usual
-    nu^T (H P H^T + Y^-1)^-1 nu; (None, 0) when no direction is observed. ``hph`` = H P H^T.
-    """
-    lam, vec = _psd_eig(y)
-    return _nis_from_eig(nu, hph, lam, vec, observed_variance_max_m2)
-
-
 def update_information(
     m: FloatArray, p: FloatArray, z: FloatArray, y: FloatArray, *,
     observed_variance_max_m2: float = OBSERVED_VARIANCE_MAX_M2,
@@ -202,7 +196,7 @@ def update_information(
     Fisher information Y [2, 2] [1/m^2] (finite, PSD, possibly singular).
 
     Returns (m_{k|k} [4], P_{k|k} [4, 4], innovation nu [2], NIS, dof) with NIS and dof over
-    the observed subspace (:func:`nis_observed`; NIS None when dof = 0). Raises
+    the observed subspace (:func:`_nis_from_eig`; NIS None when dof = 0). Raises
     ``numpy.linalg.LinAlgError`` if Y is not finite PSD.
     """
     lam, vec = _psd_eig(y)

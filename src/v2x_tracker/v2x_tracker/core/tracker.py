@@ -311,7 +311,7 @@ class TrackStep:
     information used (the EECLB's Y, R_k^-1 in fixed and per-exchange modes; in snapshot and
     first-fix steps the EECLB's Y, while the state covariance takes the capped R_k; None when no
     measurement was used); nis_dof: degrees of freedom of ``nis`` (2 for a Joseph update, the
-    dimension of the observed subspace in information form, :func:`.kalman.nis_observed`; None
+    dimension of the observed subspace in information form, :func:`.kalman.update_information`; None
     without NIS).
 
     Initiation (:mod:`.initiation`): while there is no track, ``init_fixes`` is the number of

@@ -288,8 +288,6 @@ PASS1 = (
 )
 
 
-PASS1_KEYS = (*(f"{m}/{i}" for m, i in PASS1), DEFAULT_METHOD)
-
 
 def default_params(cfg: StudyConfig, scene: Scene, prior: tuple[FloatArray, FloatArray]) -> TrackerParams:
     """The default row's tracker: the shipped settings (``cfg.default_tracker``) with the study's

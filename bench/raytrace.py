@@ -17,6 +17,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np
+from machine_speed import reference_ms  # bench/ is on sys.path when run as a script
 from v2x_channel_sim.core.raytrace import trace
 from v2x_channel_sim.core.scene import default_scene
 from v2x_channel_sim.core.simulate import RunSimulator
@@ -57,6 +58,7 @@ def _time_exchange(repeats: int = 5) -> float:
 
 
 def main() -> None:
+    ref_start = reference_ms()
     rows = [_time_per_position(m) for m in (1, 2, 3)]
     exchange_ms = _time_exchange()
     out = {
@@ -67,6 +69,8 @@ def main() -> None:
         "machine": platform.machine(),
         "trace": rows,
         "exchange_ms_per_exchange": exchange_ms,
+        # bench/machine_speed.py: this VM's speed varies 2-3x; compare runs with it
+        "reference_workload_ms": {"start": ref_start, "end": reference_ms()},
     }
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(out, indent=2) + "\n")
@@ -77,6 +81,8 @@ def main() -> None:
             f"{r['mean_paths_per_position']:>10.2f}"
         )
     print(f"RunSimulator.exchange (both links, noise, traced geometry): {exchange_ms:.3f} ms per exchange")
+    ref = out["reference_workload_ms"]
+    print(f"reference workload {ref['start']:.3f} -> {ref['end']:.3f} ms")
     print(f"wrote {RESULTS}")
 
 

@@ -10,6 +10,8 @@ line on stderr naming the file or parameter and the value, and exit code 2; no t
   line (rcl's own log line is swallowed).
 - :func:`start_node` builds the node and turns a refusal into that one line.
 - :class:`ArgumentParser` is argparse with one-line usage errors (exit 2) for the CLIs.
+- :func:`quiet_interrupts_in_finalizers` (installed by :func:`init_or_exit`): a SIGINT that
+  lands inside a finalizer is not printed as an ignored traceback.
 """
 
 from __future__ import annotations
@@ -180,8 +182,35 @@ def _stderr_swallowed() -> Iterator[list[str]]:
             captured.append(tmp.read().decode("utf-8", "replace"))
 
 
+def _interrupt_hook(previous: Callable[[Any], object]) -> Callable[[Any], None]:
+    def hook(unraisable: Any) -> None:
+        exc_type = getattr(unraisable, "exc_type", None)
+        if isinstance(exc_type, type) and issubclass(exc_type, KeyboardInterrupt):
+            return
+        previous(unraisable)
+
+    hook.v2x_quiet_interrupts = True  # type: ignore[attr-defined]
+    return hook
+
+
+def quiet_interrupts_in_finalizers() -> None:
+    """Do not print a KeyboardInterrupt raised inside a finalizer.
+
+    A SIGINT (the way ``v2x-pipeline`` and a terminal stop a node) that arrives while the garbage
+    collector runs a finalizer, e.g. ``rclpy.task.Future.__del__``, raises KeyboardInterrupt
+    inside it; Python cannot propagate it from there and prints "Exception ignored in ...
+    Traceback ... KeyboardInterrupt" on stderr. The interrupt has done its work already: rclpy's
+    signal handler shut the context down before Python's handler raised, so the node's spin ends
+    and the node stops cleanly. Every other unraisable exception is reported as before (by the
+    hook that was installed). Idempotent."""
+    if getattr(sys.unraisablehook, "v2x_quiet_interrupts", False):
+        return
+    sys.unraisablehook = _interrupt_hook(sys.unraisablehook)
+
+
 def init_or_exit(prog: str, args: Sequence[str] | None = None) -> None:
-    """``rclpy.init(args=args)``, or one line and exit 2 when the ROS arguments are bad."""
+    """``rclpy.init(args=args)``, or one line and exit 2 when the ROS arguments are bad; installs
+    :func:`quiet_interrupts_in_finalizers`."""
     import rclpy
     from rclpy._rclpy_pybind11 import RCLError, UnknownROSArgsError
 
@@ -201,6 +230,7 @@ def init_or_exit(prog: str, args: Sequence[str] | None = None) -> None:
         refuse(prog, failure)
     if log and log[0]:
         sys.stderr.write(log[0])
+    quiet_interrupts_in_finalizers()
 
 
 def start_node(prog: str, factory: Callable[[], T]) -> T:
@@ -224,6 +254,7 @@ __all__ = [
     "ArgumentParser",
     "init_or_exit",
     "params_file_problem",
+    "quiet_interrupts_in_finalizers",
     "refuse",
     "ros_args_problem",
     "start_node",

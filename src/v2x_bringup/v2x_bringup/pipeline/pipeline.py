@@ -27,7 +27,7 @@ from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
 from v2x_msgs_py.errors import SettingError, V2xError  # noqa: E402
-from v2x_msgs_py.startup import ArgumentParser  # noqa: E402
+from v2x_msgs_py.startup import ArgumentParser, quiet_interrupts_in_finalizers  # noqa: E402
 
 from v2x_msgs_py import topics  # noqa: E402
 
@@ -601,6 +601,7 @@ def main(argv: list[str] | None = None) -> int:
     # Ctrl-C / SIGINT finishes the bag even when the harness was started as a background job
     # (which inherits SIGINT ignored, and Python then installs no KeyboardInterrupt handler).
     signal.signal(signal.SIGINT, signal.default_int_handler)
+    quiet_interrupts_in_finalizers()
     params = args.params if args.params is not None else (DEFAULT_PARAMS if DEFAULT_PARAMS.exists() else None)
     bag = default_bag_path(args.bag)
     if not (math.isfinite(args.rate_factor) and args.rate_factor > 0):

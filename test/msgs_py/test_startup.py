@@ -1,0 +1,41 @@
+"""v2x_msgs_py.startup: a SIGINT inside a finalizer prints no traceback; other errors still do."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+SCRIPT = """
+import gc, sys
+from v2x_msgs_py.startup import quiet_interrupts_in_finalizers
+quiet_interrupts_in_finalizers()
+quiet_interrupts_in_finalizers()  # idempotent: one hook, not two
+
+
+class Raises:
+    def __init__(self, exc):
+        self.exc = exc
+
+    def __del__(self):
+        raise self.exc
+
+
+Raises(KeyboardInterrupt())  # what a SIGINT inside rclpy's Future.__del__ raises
+gc.collect()
+Raises(ValueError("a real bug in a finalizer"))
+gc.collect()
+print("still running")
+"""
+
+
+@pytest.mark.timeout(60)
+def test_interrupt_in_a_finalizer_is_quiet_and_other_errors_are_reported() -> None:
+    proc = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "still running"
+    assert "KeyboardInterrupt" not in proc.stderr, proc.stderr
+    # the other unraisable exception goes to the previous hook: printed once, with its traceback
+    assert proc.stderr.count("Traceback") == 1, proc.stderr
+    assert "ValueError: a real bug in a finalizer" in proc.stderr, proc.stderr

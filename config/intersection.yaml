@@ -32,13 +32,20 @@ estimator_ul:                      # estimator_node -r csi:=/v2x/rsu/csi -r path
     cru_height_m: 1.5
     ground_z_m: 0.0
 
-estimator_dl:                      # estimator_node -r csi:=/v2x/cru/csi -r paths:=/v2x/cru/paths
+estimator_dl:                      # estimator_node -r csi:=/v2x/cru/csi -r paths:=/v2x/cru/paths -r ul_paths:=/v2x/rsu/paths
   ros__parameters:
     link: dl
     mode: ml
     max_paths: 6
     glrt_threshold: 25.0
     warm_start: true
+    # Joint UL/DL paths: fit the DL with the same exchange's UL paths (their delays shifted by one
+    # clock offset, their gains times one factor, plus DL-only paths by the GLRT), the DL-alone
+    # estimate the fallback. The single DL antenna merges the paths within 17 m of path length
+    # that the array separates (the ground bounce, the wall echoes at the lane ends); the RTT
+    # range error near the RSU p90 0.17-0.21 m -> 0.03-0.05 m (docs/estimator.md, "Joint DL").
+    joint_dl: true
+    ul_paths_timeout_s: 0.5        # longest wait for the UL paths (steady wall clock), then the DL alone [s]
     rsu_height_m: 10.0
     cru_height_m: 1.5
     ground_z_m: 0.0

@@ -84,25 +84,27 @@ def test_prior_draw_is_deterministic_and_has_p0_spread() -> None:
 
 
 def test_study_takes_every_estimator_setting_but_the_heights_from_a_parameter_file(tmp_path: Path) -> None:
-    """`v2x-study --params FILE` reads the estimator_ul and tracker sections: every
-    EstimatorParams field except the heights (which come from the scene), the tracker's
-    motion and gate settings (list values as tuples); node-only keys are ignored."""
+    """`v2x-study --params FILE` reads the estimator_ul, estimator_dl and tracker sections: every
+    EstimatorParams field except the heights (which come from the scene), per link, the
+    tracker's motion and gate settings (list values as tuples); node-only keys are ignored."""
     from v2x_bringup.study import _load_params
 
     f = tmp_path / "p.yaml"
     f.write_text(
         "estimator_ul:\n  ros__parameters:\n    mode: sa-cpd\n    lm_stall_tolerance: 0.0\n"
         "    rsu_height_m: 99.0\n    link: ul\n"
+        "estimator_dl:\n  ros__parameters:\n    link: dl\n    joint_dl: false\n    ul_paths_timeout_s: 2.0\n"
         "tracker:\n  ros__parameters:\n    sigma_a_mps2: 2.5\n    gate_floor_std: [1.0, 0.1, 0.2]\n"
         "    covariance_mode: fixed\n"
     )
     got = _load_params(f)
     assert got["estimator"] == {"mode": "sa-cpd", "lm_stall_tolerance": 0.0}
+    assert got["estimator_dl"] == {"joint_dl": False}
     assert got["tracker"] == {"sigma_a_mps2": 2.5, "gate_floor_std": (1.0, 0.1, 0.2)}
     # the default row takes the whole tracker section but the node-only settings
     assert got["default_tracker"] == {"sigma_a_mps2": 2.5, "gate_floor_std": (1.0, 0.1, 0.2),
                                       "covariance_mode": "fixed"}
-    assert _load_params(None) == {"estimator": {}, "tracker": {}, "default_tracker": {}}
+    assert _load_params(None) == {"estimator": {}, "estimator_dl": {}, "tracker": {}, "default_tracker": {}}
 
 
 def test_default_row_runs_the_shipped_tracker_section_with_the_study_prior() -> None:

@@ -180,3 +180,72 @@ def test_an_integer_for_a_float_parameter_is_that_float(ros_context: Any) -> Non
         assert node.get_parameter("glrt_threshold").value == 20.0
     finally:
         node.destroy_node()
+
+
+def test_dl_node_pairs_its_observations_with_the_ul_paths(ros_context: Any) -> None:
+    """estimator_node for the DL with joint_dl: an observation waits for the UL paths of its stamp
+    (either order of arrival) and is then estimated jointly, exactly as the core does; without
+    them it is estimated alone after ul_paths_timeout_s; a DL path set on ul_paths is refused
+    with a diagnostic; every report says how the exchange was paired."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from sensor_msgs.msg import Image, PointCloud2
+    from v2x_estimator.core.warm import SequentialEstimator
+    from v2x_estimator.node import EstimatorNode
+    from v2x_msgs_py.conversions import paths_to_ros
+
+    node = EstimatorNode(context=ros_context, cli_args=[
+        "--ros-args", "-r", "csi:=/v2x/cru/csi", "-r", "paths:=/v2x/cru/paths", "-r", "ul_paths:=/v2x/rsu/paths",
+        "-p", "link:=dl", "-p", "ul_paths_timeout_s:=0.3"])
+    probe = Node("estimator_dl_probe", context=ros_context)
+    got_paths: list[Any] = []
+    got_diag: list[Any] = []
+    pub = probe.create_publisher(Image, "/v2x/cru/csi", qos.DATA)
+    pub_ul = probe.create_publisher(PointCloud2, "/v2x/rsu/paths", qos.DATA)
+    probe.create_subscription(PointCloud2, "/v2x/cru/paths", got_paths.append, qos.DATA)
+    probe.create_subscription(DiagnosticArray, "/diagnostics", got_diag.append, qos.DATA)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    executor.add_node(probe)
+    try:
+        assert _spin_until(executor, lambda: pub.get_subscription_count() >= 1 and pub_ul.get_subscription_count() >= 1
+                           and node._pub_paths.get_subscription_count() >= 1)
+        rng = np.random.default_rng(3)
+        t0 = 1_700_000_000_000_000_000
+        scenes = [scenarios.scene(CFG, 60.0 - 1.4 * k, ("los", "ground"), clock_bias_s=1e-7, stamp_ns=t0 + k * 10**8)
+                  for k in range(3)]
+        obs = [scenarios.observe(CFG, s.dl, rng) for s in scenes]
+        reference = SequentialEstimator(ChannelEstimator(CFG))
+        expected = [reference.process(obs[0], scenes[0].ul), reference.process(obs[1], scenes[1].ul),
+                    reference.process(obs[2])]
+        # exchange 0: the observation first, then its UL paths
+        pub.publish(observation_to_ros(obs[0]))
+        executor.spin_once(timeout_sec=0.1)
+        assert not got_paths
+        pub_ul.publish(paths_to_ros(scenes[0].ul))
+        assert _spin_until(executor, lambda: len(got_paths) == 1)
+        # exchange 1: the UL paths first; a DL path set on the UL topic is refused
+        pub_ul.publish(paths_to_ros(scenes[1].dl))
+        pub_ul.publish(paths_to_ros(scenes[1].ul))
+        executor.spin_once(timeout_sec=0.1)
+        pub.publish(observation_to_ros(obs[1]))
+        assert _spin_until(executor, lambda: len(got_paths) == 2)
+        # exchange 2: no UL paths: estimated alone after the timeout
+        pub.publish(observation_to_ros(obs[2]))
+        assert _spin_until(executor, lambda: len(got_paths) == 3, timeout_s=10.0)
+        got = [paths_from_ros(m) for m in got_paths]
+        assert got == [e.paths for e in expected]
+        assert expected[0].joint and expected[1].joint and not expected[2].joint
+        assert _spin_until(executor, lambda: len(_diag_reports(got_diag)) >= 4)
+        reports = _diag_reports(got_diag)
+        refused = [r for r in reports if r.value("rejected") is not None]
+        assert len(refused) == 1 and "UL paths expected" in refused[0].message
+        done = [r for r in reports if r.value("ul_paths") is not None]
+        assert [r.value("ul_paths") for r in done][:2] == ["paired", "paired"]
+        assert (done[2].value("ul_paths") or "").startswith("timeout") and done[2].value("joint") == "false"
+        assert done[0].value("joint") == "true" and (done[0].value("joint_reason") or "").startswith("joint kept")
+    finally:
+        executor.shutdown()
+        probe.destroy_node()
+        node.destroy_node()

@@ -51,12 +51,13 @@ def test_graph_entities_and_serving_order(tmp_path: Path) -> None:
         assert set(params) <= set(info["services"]), (name, info["services"])
         assert info["n_pubs"] >= 1 and info["pub_handlers"] == 0, (name, info)
     # incompatible QoS and incompatible type, on every subscription of the chain; the chain runs
-    # on the simulator's clock (use_sim_time: rclpy's /clock subscription, with its handlers)
-    assert seen["estimator_ul"]["sub_handlers"] == [2, 2] and seen["estimator_dl"]["sub_handlers"] == [2, 2]
+    # on the simulator's clock (use_sim_time: rclpy's /clock subscription, with its handlers);
+    # estimator_dl also subscribes the UL paths (the joint DL's side information)
+    assert seen["estimator_ul"]["sub_handlers"] == [2, 2] and seen["estimator_dl"]["sub_handlers"] == [2, 2, 2]
     assert seen["tracker"]["sub_handlers"] == [2, 2, 2]
     assert seen["recorder"]["sub_handlers"] == [0] * 10
     # what is left of the event handlers: the chain's and rclpy's /parameter_events publishers'
-    assert sum(seen[n]["waitables"] for n in SERVING_ORDER) == 2 + 2 + 4 + 5 * 2 + 3 * 2
+    assert sum(seen[n]["waitables"] for n in SERVING_ORDER) == 2 + 2 + 2 + 4 + 5 * 2 + 3 * 2
 
 
 def test_pairing_buffer_spans_the_same_wall_time_at_any_rate(tmp_path: Path) -> None:
@@ -75,3 +76,6 @@ def test_pairing_buffer_spans_the_same_wall_time_at_any_rate(tmp_path: Path) -> 
     assert sizes[5000.0] == {"buffer_size": 10_000}
     explicit = RunOptions(PARAMS, tmp_path / "b", 50.0, extra={"tracker": {"buffer_size": 5}})
     assert explicit.overrides()["tracker"]["buffer_size"] == 5  # the caller's choice wins
+    # estimator_dl's observations waiting for their UL paths: the same scaling
+    assert RunOptions(PARAMS, tmp_path / "b", 2.5).overrides()["estimator_dl"]["ul_paths_buffer"] == 40
+    assert "ul_paths_buffer" not in RunOptions(PARAMS, tmp_path / "b", 1.0).overrides()["estimator_dl"]

@@ -43,7 +43,8 @@ class StartError(PipelineError):
 GRAPH: dict[str, tuple[str, str, tuple[str, ...]]] = {
     "channel_sim": ("v2x_channel_sim", "channel_sim_node", ()),
     "estimator_ul": ("v2x_estimator", "estimator_node", ("csi:=/v2x/rsu/csi", "paths:=/v2x/rsu/paths")),
-    "estimator_dl": ("v2x_estimator", "estimator_node", ("csi:=/v2x/cru/csi", "paths:=/v2x/cru/paths")),
+    "estimator_dl": ("v2x_estimator", "estimator_node",
+                     ("csi:=/v2x/cru/csi", "paths:=/v2x/cru/paths", "ul_paths:=/v2x/rsu/paths")),
     "tracker": ("v2x_tracker", "tracker_node", ()),
     "recorder": ("v2x_bringup", "recorder_node", ()),
 }
@@ -117,21 +118,24 @@ class RunOptions:
             out[node] = {"use_sim_time": True}
         if self.rate_factor > 1.0:
             out["tracker"]["buffer_size"] = self.pairing_buffer_size()
+            out["estimator_dl"]["ul_paths_buffer"] = self.pairing_buffer_size("estimator_dl", "ul_paths_buffer")
         for node, params in self.extra.items():
             out.setdefault(node, {}).update(params)
         return out
 
-    def pairing_buffer_size(self) -> int:
-        """The tracker's pairing buffer at this rate factor: the parameter file's (16 by
-        default) times the factor, so that it spans the same wall time as at 10 Hz (1.6 s).
-        With one process per node the DL paths (about 1 ms of estimation) run ahead of the
-        UL paths (about 4.5 ms) whenever the chain is near its capacity; once 16 exchanges
-        wait for their UL half, the tracker would give up every pair from then on. (The
-        pairing timeout is on the steady wall clock and needs no scaling.)"""
+    def pairing_buffer_size(self, node: str = "tracker", key: str = "buffer_size") -> int:
+        """A pairing buffer at this rate factor (the tracker's ``buffer_size``, or estimator_dl's
+        ``ul_paths_buffer``: its observations waiting for their UL paths): the parameter file's
+        (16 by default) times the factor, so that it spans the same wall time as at 10 Hz
+        (1.6 s). With one process per node the DL paths (about 1 ms of estimation) run ahead of
+        the UL paths (about 4.5 ms) whenever the chain is near its capacity; once 16 exchanges
+        wait for their UL half, the tracker would give up every pair from then on. (The pairing
+        timeouts are on the steady wall clock and need no scaling.)"""
+        from v2x_estimator.core.settings import EstimatorNodeSettings
         from v2x_tracker.core.settings import TrackerNodeSettings
 
-        default = TrackerNodeSettings().buffer_size
-        base = int(paramfile.section(self.params_file, "tracker").get("buffer_size", default))
+        default = getattr(TrackerNodeSettings() if node == "tracker" else EstimatorNodeSettings(), key)
+        base = int(paramfile.section(self.params_file, node).get(key, default))
         return min(10_000, math.ceil(base * max(1.0, self.rate_factor)))
 
 

@@ -106,16 +106,18 @@ def _ordered_map(
 
 
 def _load_params(path: Path | None) -> dict[str, Any]:
-    """Estimator and tracker settings from a ROS parameter file (the estimator_ul and tracker
-    sections, checked by the schemas: docs/parameters.md), so that the study and the graph run
-    the same configuration: every estimator setting but the heights (group ``geometry``, from
-    the scene); for the paper's rows the tracker's motion model and gate (groups ``motion``,
-    ``gate``; the study sets identification, covariance, prior and antenna height per method
+    """Estimator and tracker settings from a ROS parameter file (the estimator_ul, estimator_dl
+    and tracker sections, checked by the schemas: docs/parameters.md), so that the study and the
+    graph run the same configuration: every estimator setting but the heights (group
+    ``geometry``, from the scene), per link; for the paper's rows the tracker's motion model and
+    gate (groups ``motion``, ``gate``; the study sets identification, covariance, prior and antenna height per method
     itself, and the paper's gate rule); for the default row the whole tracker section but the
     prior (the study's) and the antenna height (the scene's)."""
     paramfile.load(path)  # the whole file, one line per problem
     return {
         "estimator": paramfile.values(path, "estimator_ul", EstimatorParams, exclude_groups=("geometry",)),
+        "estimator_dl": paramfile.values(path, "estimator_dl", EstimatorParams,
+                                         exclude_groups=("geometry",)),
         "tracker": paramfile.values(path, "tracker", TrackerParams, groups=("motion", "gate")),
         "default_tracker": paramfile.values(path, "tracker", TrackerParams, exclude_groups=("prior", "geometry")),
     }

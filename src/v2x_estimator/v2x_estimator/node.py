@@ -7,7 +7,14 @@ One executable, one instance per link by remapping::
 
 Subscribes ``csi`` (sensor_msgs/Image, 64FC2), publishes ``paths`` (sensor_msgs/PointCloud2,
 one point per path) with the observation's stamp, and ``/diagnostics`` (latency, model order,
-iterations, final cost). A malformed, non-finite, physically absurd (CSI magnitude beyond the
+iterations, final cost). The DL instance with ``joint_dl`` (ml mode) also subscribes
+``ul_paths`` (remap to /v2x/rsu/paths) and estimates each DL observation with the UL paths of
+the same stamp as side information (docs/estimator.md, "Joint DL"): an observation waits for
+them at most ``ul_paths_timeout_s`` on the steady wall clock (and while fewer than
+``ul_paths_buffer`` observations wait), then it is estimated alone; observations are always
+processed in stamp order, and /diagnostics says which (``joint``, ``joint_reason``,
+``ul_paths``: ``paired`` | ``timeout: ...`` | ``buffer full ...`` | ``a later exchange was paired
+first``). A malformed, non-finite, physically absurd (CSI magnitude beyond the
 link budget) or other-link observation gets an ERROR diagnostic naming the field and value and
 no output; a stamp the time policy rejects (far ahead of the node clock, backwards, duplicate)
 a WARN; every rejection is also logged and carries ``rejected`` on /diagnostics. A /clock jump
@@ -19,14 +26,23 @@ backwards starts a new sequence (cold start) with an INFO. The node keeps servin
 from __future__ import annotations
 
 import time
+from collections import OrderedDict
+from dataclasses import dataclass
 from typing import Any
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import Image, PointCloud2
-from v2x_msgs_py.conversions import diagnostics_to_ros, observation_from_ros, paths_to_ros, stamp_from_ros
+from v2x_msgs_py.conversions import (
+    diagnostics_to_ros,
+    observation_from_ros,
+    paths_from_ros,
+    paths_to_ros,
+    stamp_from_ros,
+)
 from v2x_msgs_py.core.timepolicy import StampCheck, StampGate, Verdict
 from v2x_msgs_py.errors import V2xError
 from v2x_msgs_py.params import declare_settings
@@ -39,6 +55,7 @@ from v2x_msgs_py.types import (
     DiagnosticLevel,
     DiagnosticReport,
     Link,
+    PathSet,
     PhysicalLimits,
 )
 
@@ -50,7 +67,17 @@ from .core.warm import SequentialEstimator
 from .errors import EstimatorError
 
 NODE_NAME = "estimator"
+#: The DL instance's side-information topic (relative; the graph remaps it to /v2x/rsu/paths).
+UL_PATHS_TOPIC = "ul_paths"
 
+
+@dataclass
+class _Waiting:
+    """A DL observation waiting for its UL paths: the observation, its arrival on the steady
+    clock [ns] and the perf_counter at arrival [s]."""
+
+    obs: ChannelObservation
+    arrived_ns: int
 
 class EstimatorNode(Node):
     """Estimate one link's paths from each observation (module doc)."""
@@ -83,13 +110,28 @@ class EstimatorNode(Node):
         self._pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.DATA, event_callbacks=ev)
         self._sub = self.create_subscription(Image, topics.CSI, self._on_csi, qos.DATA)
         self._diag_name = f"{self.get_name()}: {self.link.value} channel estimation"
+        # Joint DL (module docstring): observations waiting for their UL paths and UL paths
+        # waiting for their observation, both by stamp.
+        self.joint = self.link is Link.DL and self.params.joint_dl and self.params.mode == "ml"
+        self.ul_paths_timeout_s = node_settings.ul_paths_timeout_s
+        self.ul_paths_buffer = node_settings.ul_paths_buffer
+        self._waiting: OrderedDict[int, _Waiting] = OrderedDict()
+        self._ul_paths: OrderedDict[int, PathSet] = OrderedDict()
+        if self.joint:
+            self._sub_ul = self.create_subscription(PointCloud2, UL_PATHS_TOPIC, self._on_ul_paths, qos.DATA)
+            steady = Clock(clock_type=ClockType.STEADY_TIME)
+            self.create_timer(min(0.05, self.ul_paths_timeout_s / 4.0), self._on_wait_check, clock=steady)
 
     def _new_sequence(self) -> None:
-        """Forget the previous exchanges (warm start and time reference)."""
+        """Forget the previous exchanges (warm start, time reference, waiting observations and
+        UL paths)."""
         self.sequence = SequentialEstimator(
             self.estimator, warm_start=self.warm_start, warm_extrapolate=self.warm_extrapolate
         )
         self.gate.reset()
+        if hasattr(self, "_waiting"):
+            self._waiting.clear()
+            self._ul_paths.clear()
 
     def _on_clock_jump(self, what: str) -> None:
         self._new_sequence()
@@ -104,10 +146,11 @@ class EstimatorNode(Node):
                 f"estimates link={self.link.value!r} (frame {LINK_FRAMES[self.link]!r})"
             )
 
-    def process(self, obs: ChannelObservation) -> EstimationResult:
-        """Estimate the paths of one observation of this node's link (the callback's core)."""
+    def process(self, obs: ChannelObservation, ul_paths: PathSet | None = None) -> EstimationResult:
+        """Estimate the paths of one observation of this node's link (the callback's core);
+        ``ul_paths``: the same exchange's UL paths (DL only, docs/estimator.md, "Joint DL")."""
         self.check_link(obs)
-        return self.sequence.process(obs)
+        return self.sequence.process(obs, ul_paths if self.joint else None)
 
     def _diagnose(
         self, stamp_ns: int, level: DiagnosticLevel, message: str, values: tuple[tuple[str, str], ...]
@@ -135,45 +178,117 @@ class EstimatorNode(Node):
             stamp_ns = stamp_from_ros(msg.header.stamp)
         except Exception:  # a stamp that cannot be read at all
             stamp_ns = 0
-        t0 = time.perf_counter()
         try:
             obs = observation_from_ros(msg, n_z=self.cfg.n_z, limits=self.limits)
             self.check_link(obs)
+            if obs.stamp_ns in self._waiting:
+                self._reject(obs.stamp_ns, DiagnosticLevel.WARN, "duplicate",
+                             f"observation rejected: stamp_ns={obs.stamp_ns} is already waiting for its UL paths")
+                return
             check = self._admit(obs)
             if check.rejected:
                 self._reject(obs.stamp_ns, DiagnosticLevel.WARN, check.verdict.value,
                              f"observation rejected: {check.reason}")
                 return
-            result = self.process(obs)
         except V2xError as exc:
             self._reject(stamp_ns, DiagnosticLevel.ERROR, "malformed", f"observation rejected: {exc}")
             return
+        if not self.joint:
+            self._estimate(obs, None, "")
+            return
+        ul = self._ul_paths.pop(obs.stamp_ns, None)
+        if ul is not None:
+            self._flush_before(obs.stamp_ns)
+            self._estimate(obs, ul, "paired")
+            return
+        self._waiting[obs.stamp_ns] = _Waiting(obs, time.monotonic_ns())
+        if any(s > obs.stamp_ns for s in self._waiting):
+            self._waiting = OrderedDict(sorted(self._waiting.items()))
+        while len(self._waiting) > self.ul_paths_buffer:
+            _, old = self._waiting.popitem(last=False)
+            self._estimate(old.obs, None, f"buffer full ({self.ul_paths_buffer} observations waiting)")
+
+    def _on_ul_paths(self, msg: PointCloud2) -> None:
+        """The same exchange's UL paths (side information of the joint DL)."""
+        try:
+            paths = paths_from_ros(msg, limits=self.limits)
+        except Exception as exc:  # a bad side-information message never stops the node
+            stamp = 0
+            try:
+                stamp = max(0, stamp_from_ros(msg.header.stamp))
+            except Exception:  # no readable stamp
+                pass
+            self._reject(stamp, DiagnosticLevel.ERROR, "malformed", f"UL paths on {UL_PATHS_TOPIC} rejected: {exc}")
+            return
+        if paths.link is not Link.UL:
+            self._reject(paths.stamp_ns, DiagnosticLevel.ERROR, "invalid",
+                         f"{paths.link.value.upper()} path set received on {UL_PATHS_TOPIC} (UL paths expected); "
+                         "ignored")
+            return
+        stamp = paths.stamp_ns
+        if stamp in self._waiting:
+            self._flush_before(stamp)
+            waiting = self._waiting.pop(stamp)
+            self._estimate(waiting.obs, paths, "paired")
+            return
+        ref = self.gate.reference_ns
+        if ref is not None and stamp <= ref:
+            return  # its observation was estimated alone already (or never came): nothing to pair
+        self._ul_paths[stamp] = paths
+        while len(self._ul_paths) > self.ul_paths_buffer:
+            self._ul_paths.popitem(last=False)
+
+    def _flush_before(self, stamp_ns: int) -> None:
+        """Estimate (alone) every waiting observation older than ``stamp_ns``: in stamp order."""
+        for old in [s for s in self._waiting if s < stamp_ns]:
+            self._estimate(self._waiting.pop(old).obs, None, "a later exchange was paired first")
+
+    def _on_wait_check(self) -> None:
+        if not self._waiting:
+            return
+        now = time.monotonic_ns()
+        limit_ns = int(self.ul_paths_timeout_s * 1e9)
+        expired = [s for s, w in self._waiting.items() if now - w.arrived_ns > limit_ns]
+        if expired:
+            newest = max(expired)
+            for s in [s for s in self._waiting if s <= newest]:
+                why = f"timeout: no UL paths after {self.ul_paths_timeout_s:g} s"
+                self._estimate(self._waiting.pop(s).obs, None, why)
+
+    def _estimate(self, obs: ChannelObservation, ul_paths: PathSet | None, pairing: str) -> None:
+        """Estimate one admitted observation, publish its paths and its diagnostics."""
+        t0 = time.perf_counter()
+        try:
+            result = self.process(obs, ul_paths)
+        except V2xError as exc:
+            self._reject(obs.stamp_ns, DiagnosticLevel.ERROR, "malformed", f"observation rejected: {exc}")
+            return
         except Exception as exc:  # never crash on one observation
-            self._reject(stamp_ns, DiagnosticLevel.ERROR, "failed", f"estimation failed: {type(exc).__name__}: {exc}")
+            self._reject(obs.stamp_ns, DiagnosticLevel.ERROR, "failed",
+                         f"estimation failed: {type(exc).__name__}: {exc}")
             return
         self.gate.accept(obs.stamp_ns)
         latency_s = time.perf_counter() - t0
         self._pub_paths.publish(paths_to_ros(result.paths))
         level = DiagnosticLevel.OK if result.converged else DiagnosticLevel.WARN
         message = f"{result.model_order} paths" + ("" if result.converged else " (polish did not converge)")
-        self._diagnose(
-            obs.stamp_ns,
-            level,
-            message,
-            (
-                ("stamp_ns", str(obs.stamp_ns)),
-                ("latency_ms", f"{1e3 * latency_s:.3f}"),
-                ("model_order", str(result.model_order)),
-                ("n_iterations", str(result.n_iterations)),
-                ("cost_sigma2", f"{result.cost:.3f}"),
-                ("converged", str(result.converged).lower()),
-                ("warm_started", str(result.warm_started).lower()),
-                ("start", result.start),
-                ("start_reason", result.start_reason),
-                ("noise_variance_w", f"{result.noise_variance_w:.6g}"),
-                ("mode", self.params.mode),
-            ),
+        values: tuple[tuple[str, str], ...] = (
+            ("stamp_ns", str(obs.stamp_ns)),
+            ("latency_ms", f"{1e3 * latency_s:.3f}"),
+            ("model_order", str(result.model_order)),
+            ("n_iterations", str(result.n_iterations)),
+            ("cost_sigma2", f"{result.cost:.3f}"),
+            ("converged", str(result.converged).lower()),
+            ("warm_started", str(result.warm_started).lower()),
+            ("start", result.start),
+            ("start_reason", result.start_reason),
+            ("noise_variance_w", f"{result.noise_variance_w:.6g}"),
+            ("mode", self.params.mode),
         )
+        if self.joint:
+            values += (("joint", str(result.joint).lower()), ("joint_reason", result.joint_reason),
+                       ("ul_paths", pairing))
+        self._diagnose(obs.stamp_ns, level, message, values)
 
 
 def main(args: list[str] | None = None) -> None:
@@ -191,4 +306,4 @@ def main(args: list[str] | None = None) -> None:
             rclpy.shutdown()
 
 
-__all__ = ["NODE_NAME", "EstimatorNode", "main"]
+__all__ = ["NODE_NAME", "UL_PATHS_TOPIC", "EstimatorNode", "main"]

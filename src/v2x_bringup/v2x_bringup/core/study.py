@@ -197,22 +197,27 @@ def estimate_run(
     traced: Any = None,
     max_exchanges: int | None = None,
     warm_start: bool = True,
+    dl_params: EstimatorParams | None = None,
 ) -> RunEstimates:
     """Simulate one run and estimate both links at every exchange, warm-started as
-    estimator_node does (:class:`~v2x_estimator.core.warm.SequentialEstimator`)."""
+    estimator_node does (:class:`~v2x_estimator.core.warm.SequentialEstimator`); the DL with
+    ``dl_params`` (None: ``estimator_params``) and, when its ``joint_dl`` is on, with the same
+    exchange's UL paths as side information, as the graph's estimator_dl runs it
+    (docs/estimator.md, "Joint DL")."""
     cfg = scene.system
     sim = RunSimulator(scene, seed=seed, traced=traced)
     n = sim.n_exchanges if max_exchanges is None else min(sim.n_exchanges, max_exchanges)
-    est = {
-        link: SequentialEstimator(ChannelEstimator(cfg, estimator_params), warm_start=warm_start) for link in Link
-    }
+    params = {Link.UL: estimator_params, Link.DL: estimator_params if dl_params is None else dl_params}
+    est = {link: SequentialEstimator(ChannelEstimator(cfg, params[link]), warm_start=warm_start) for link in Link}
+    joint_dl = params[Link.DL].joint_dl
     stamps, states, ranges = [], [], []
     out: dict[Link, list[PathSet]] = {Link.UL: [], Link.DL: []}
     rsu = cfg.rsu_position
     for k in range(n):
         ex = sim.exchange(k)
-        for link, obs in ((Link.DL, ex.dl), (Link.UL, ex.ul)):
-            out[link].append(est[link].process(obs).paths)
+        ul = est[Link.UL].process(ex.ul).paths
+        out[Link.UL].append(ul)
+        out[Link.DL].append(est[Link.DL].process(ex.dl, ul if joint_dl else None).paths)
         t = ex.truth
         stamps.append(t.stamp_ns)
         states.append([t.position_m[0], t.position_m[1], t.velocity_mps[0], t.velocity_mps[1]])
@@ -275,6 +280,8 @@ class StudyConfig:
     seed: int = 1
     max_exchanges: int | None = None
     estimator: dict[str, Any] = field(default_factory=dict)
+    #: The DL estimator's settings (a parameter file's estimator_dl section); None: ``estimator``.
+    estimator_dl: dict[str, Any] | None = None
     tracker: dict[str, Any] = field(default_factory=dict)
     #: The default row's TrackerParams (a parameter file's tracker section without its prior and
     #: antenna height, v2x-study); empty = the TrackerParams defaults with gated identification and
@@ -294,6 +301,7 @@ class StudyConfig:
                 "scene": repr(scene),
                 "max_exchanges": self.max_exchanges,
                 "estimator": self.estimator,
+                "estimator_dl": self.estimator_dl,
                 "tracker": self.tracker,
                 "default_tracker": self.default_tracker,
                 "version": 2,
@@ -367,7 +375,8 @@ def pass1(scene: Scene, cfg: StudyConfig, run_index: int, traced: Any) -> dict[s
     """Estimate one run and run the data-driven trackers; returns plain arrays (cacheable)."""
     seed = cfg.seed + run_index
     est_params = estimator_params(scene, cfg.estimator)
-    run = estimate_run(scene, seed, est_params, traced=traced, max_exchanges=cfg.max_exchanges)
+    dl_params = None if cfg.estimator_dl is None else estimator_params(scene, cfg.estimator_dl)
+    run = estimate_run(scene, seed, est_params, traced=traced, max_exchanges=cfg.max_exchanges, dl_params=dl_params)
     prior = prior_for_run(run.truth_state[0], seed)
     out: dict[str, Any] = {"run": run}
     for method, ident in PASS1:

@@ -23,17 +23,19 @@ Everything is deterministic: the same input gives bit-identical output.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 from v2x_msgs_py.core.geometry import rotation_matrix
+from v2x_msgs_py.core.reciprocity import tied_paths
 from v2x_msgs_py.core.schema import setting
 from v2x_msgs_py.types import ChannelObservation, Link, PathSet, SystemConfig
 
 from ..errors import EstimatorError
-from . import cpd, delay, kernels, periodogram
+from . import cpd, delay, joint, kernels, periodogram
 from .alias import resolve_aliases
 from .glrt import GroundModel, OrderSettings, cell_distance, grow, prune, reseed_bounces
 from .noise import estimate_noise_variance
@@ -79,6 +81,9 @@ class EstimatorParams:
     GEVD start alone (exact for noise-free data; from it the polish reaches the same RMSE/CRB
     as from 5 or 50 sweeps, docs/estimator.md, "Speed (issue 11): where the time went, what
     changed").
+    joint_dl: the DL is estimated with the same exchange's UL paths as side information
+    (``core.joint``, docs/estimator.md, "Joint DL"; ml mode, through :meth:`ChannelEstimator.estimate_joint`);
+    off: the DL alone.
     The field metadata (unit, range, description) is the schema of estimator_node's
     parameters and of the parameter file's estimator sections (docs/parameters.md); a
     noise_variance_w of 0.0 there stands for None.
@@ -144,6 +149,10 @@ class EstimatorParams:
         0.5, "least share of the signal energy the warm start must explain to be polished", unit="1", lo=0.0,
         hi=1.0, group="warm",
     )
+    joint_dl: bool = setting(
+        True, "dl, ml: fit the DL with the same exchange's UL paths (one clock offset, reciprocal gains)",
+        group="joint",
+    )
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -193,7 +202,7 @@ class EstimatorParams:
             raise EstimatorError(f"rsu_height_m={self.rsu_height_m!r} must be above the ground plane")
         if self.cru_height_m <= 0:
             raise EstimatorError(f"cru_height_m={self.cru_height_m!r} must be above the ground plane")
-        for name in ("seed_ground_bounce", "estimate_noise", "endfire_mirror"):
+        for name in ("seed_ground_bounce", "estimate_noise", "endfire_mirror", "joint_dl"):
             if not isinstance(getattr(self, name), bool):
                 raise EstimatorError(f"{name}={getattr(self, name)!r} must be a bool")
 
@@ -207,7 +216,10 @@ class EstimationResult:
     the per-entry noise variance used [W] (configured or estimated); start: which start the
     reported fit came from, ``warm`` or ``cold``; start_reason: why (e.g. ``warm fit
     passed``, ``stamp gap 0.800 s > warm_max_gap_s 0.5 s``, ``degenerate pair: ...; cold
-    compared, cold kept``; ``core.warm`` module doc)."""
+    compared, cold kept``; ``core.warm`` module doc); joint: the DL paths are the joint UL/DL
+    model's (tied to the same exchange's UL paths, v2x_msgs_py.core.reciprocity;
+    :meth:`ChannelEstimator.estimate_joint`); joint_reason: why the joint fit was or was not kept
+    ('' when no UL paths were given)."""
 
     paths: PathSet
     model_order: int
@@ -218,6 +230,8 @@ class EstimationResult:
     noise_variance_w: float = math.nan
     start: str = "cold"
     start_reason: str = "no warm start given"
+    joint: bool = False
+    joint_reason: str = ""
 
 
 class ChannelEstimator:
@@ -426,6 +440,57 @@ class ChannelEstimator:
         theta0, n_als, _ = self._start(ymat, obs.data, geom, s2)
         fit, n = self._ml(ymat, theta0, geom, s2, cold=True)
         return self._result(obs, s2, fit, n + n_als, fit.converged, False, reason)
+
+    def estimate_joint(self, obs: ChannelObservation, ul_paths: PathSet, plain: EstimationResult | None = None
+                       ) -> EstimationResult:
+        """The DL paths of ``obs`` with the same exchange's UL paths ``ul_paths`` as side
+        information (``core.joint``; docs/estimator.md, "Joint DL"). ``plain``: the DL-alone
+        estimate of ``obs`` (None: estimated here, cold), the fallback.
+
+        The joint fit is kept when its GLRT-penalised cost, cost + threshold x (1 + extras) (the
+        offset and the complex factor count as one path), is at most the plain fit's,
+        cost + threshold x P, plus one threshold when the template explains the DL without
+        extras: the plain fit must then explain the data better by more than one path's worth to
+        replace UL paths that are known to exist (the UL's estimation errors make the template
+        fit a few sigma^2 worse than free delays would). A fit that needs extras gets no such
+        margin: side information from another exchange or geometry is fitted as a weak template
+        plus extras that redo the DL-alone fit, at about its cost. Otherwise, and
+        when ``joint_dl`` is off, the mode is not ml or the UL paths carry nothing, the plain
+        estimate is returned (``joint`` False, ``joint_reason`` says why). Raises EstimatorError
+        when ``obs`` is not a DL observation, ``ul_paths`` not UL paths, or their stamps differ."""
+        if obs.link is not Link.DL:
+            raise EstimatorError(f"estimate_joint estimates the DL; got an observation of link {obs.link.value!r}")
+        if Link(ul_paths.link) is not Link.UL:
+            raise EstimatorError(f"ul_paths.link={ul_paths.link.value!r}: the side information must be UL paths")
+        if int(ul_paths.stamp_ns) != int(obs.stamp_ns):
+            raise EstimatorError(f"ul_paths.stamp_ns={ul_paths.stamp_ns} differs from the observation's "
+                                 f"{obs.stamp_ns}: side information must be the same exchange's")
+        if plain is None:
+            plain = self.estimate(obs)
+        p = self.params
+        if not p.joint_dl:
+            return dataclasses.replace(plain, joint_reason="joint_dl off")
+        if p.mode != "ml":
+            return dataclasses.replace(plain, joint_reason=f"joint DL needs mode ml (mode {p.mode})")
+        geom = self._check(obs)
+        ymat = obs.data.reshape(geom.n_spatial, geom.n_subcarriers)
+        s2 = plain.noise_variance_w
+        finite = ul_paths.finite_mask()
+        keep = ul_paths if bool(np.all(finite)) else ul_paths.subset(np.flatnonzero(finite))
+        fit = joint.fit_joint(ymat, keep, geom, s2, self._settings, p.max_paths)
+        if fit is None:
+            return dataclasses.replace(plain, joint_reason="UL paths carry no finite path with energy")
+        thr = p.glrt_threshold
+        pen_j = fit.cost + thr * (1 + fit.n_extras)
+        pen_p = plain.cost + thr * plain.model_order + (thr if fit.n_extras == 0 else 0.0)
+        summary = (f"joint cost {fit.cost:.1f} ({len(keep)} UL paths, {fit.n_extras} extra) vs plain "
+                   f"{plain.cost:.1f} ({plain.model_order} paths)")
+        if pen_j > pen_p:
+            return dataclasses.replace(plain, joint_reason=f"plain kept: {summary}")
+        paths = tied_paths(keep, fit.offset_s, fit.scale, fit.extra_delay_s, fit.extra_gain, geom.delay_period_s)
+        return dataclasses.replace(plain, paths=paths, model_order=len(paths), cost=fit.cost,
+                                   n_iterations=plain.n_iterations + fit.n_iterations, converged=fit.converged,
+                                   joint=True, joint_reason=f"joint kept: {summary}")
 
     def _periodogram(self, ymat: ComplexArray, geom: Geometry, s2: float) -> Fit:
         theta = np.zeros((0, geom.n_theta))

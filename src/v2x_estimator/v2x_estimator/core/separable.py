@@ -30,6 +30,7 @@ with a Levenberg-Marquardt step on the delays and angles.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -465,10 +466,19 @@ def polish_numpy(
     start: Evaluation | None = None,
     stall_tolerance: float | None = None,
     stall_steps: int = 3,
+    evaluator: Callable[[FloatArray], Evaluation] | None = None,
 ) -> Fit:
-    """:func:`polish` in numpy (the oracle of the compiled kernel; same arguments)."""
+    """:func:`polish` in numpy (the oracle of the compiled kernel; same arguments).
+
+    ``evaluator``: the model's :class:`Evaluation` at a theta, for a model whose atoms are not
+    the plain path atoms but keep their structure (one nonlinear parameter per atom, the
+    derivative atom d' = d * (-j 2 pi df k) on the DL; v2x_estimator.core.joint's template);
+    default :func:`evaluate_numpy`."""
     theta = np.array(theta0, dtype=np.float64, copy=True).reshape(-1, geom.n_theta)
-    ev = evaluate_numpy(ymat, theta, geom, noise_variance_w) if start is None else start
+    if evaluator is None:
+        def evaluator(th: FloatArray) -> Evaluation:
+            return evaluate_numpy(ymat, th, geom, noise_variance_w)
+    ev = evaluator(theta) if start is None else start
     p = theta.shape[0]
     if p == 0:
         return Fit(theta, ev.gains, ev.cost, 0, True, ev.residual)
@@ -504,7 +514,7 @@ def polish_numpy(
             if z is None:
                 lam *= 10.0
                 continue
-            cand = evaluate_numpy(ymat, theta + (z / scale).reshape(theta.shape), geom, noise_variance_w)
+            cand = evaluator(theta + (z / scale).reshape(theta.shape))
             if cand.cost <= ev.cost:
                 recent.append(ev.cost - cand.cost)
                 theta, ev = cand.theta, cand

@@ -27,6 +27,14 @@ class EstimatorNodeSettings:
     warm_extrapolate: bool = setting(
         True, "ml: extrapolate the last two exchanges' paths linearly to the new stamp", group="node"
     )
+    ul_paths_timeout_s: float = setting(
+        0.5, "dl with joint_dl: longest wait (steady wall clock) for the same exchange's UL paths on ul_paths; "
+        "then the DL alone", unit="s", lo=1e-3, hi=60.0, group="node",
+    )
+    ul_paths_buffer: int = setting(
+        16, "dl with joint_dl: observations waiting for their UL paths (the oldest goes alone beyond it), and UL "
+        "path sets waiting for their observation", unit="exchanges", lo=1, hi=10000, group="node",
+    )
 
 
 #: Every schema whose settings are estimator_node parameters (one parameter-file section).

@@ -251,8 +251,14 @@ class SequentialEstimator:
             return None
         return self._decide(Link(self._last.paths.link), int(stamp_ns), None)[0]
 
-    def process(self, obs: Any) -> Any:
-        """Estimate ``obs`` (a ChannelObservation) and remember the result for the next one."""
+    def process(self, obs: Any, ul_paths: PathSet | None = None) -> Any:
+        """Estimate ``obs`` (a ChannelObservation) and remember the result for the next one.
+
+        ``ul_paths`` (DL only): the same exchange's UL paths as side information: the result is
+        ``estimator.estimate_joint`` of the DL-alone estimate (docs/estimator.md, "Joint DL").
+        The sequence (the next warm start) always continues from the DL-alone estimate, so that
+        an exchange whose UL paths are missing gets the same DL-alone result as without side
+        information."""
         warm, reason, restart = self._decide(Link(obs.link), int(obs.stamp_ns), tuple(obs.data.shape))
         result = self.estimator.estimate(obs, warm_start=warm)
         if warm is None and reason and hasattr(result, "start_reason"):
@@ -262,4 +268,6 @@ class SequentialEstimator:
             self._last = None
         self._older, self._last = self._last, result
         self._last_shape = tuple(obs.data.shape)
+        if ul_paths is not None:
+            return self.estimator.estimate_joint(obs, ul_paths, result)
         return result

@@ -53,11 +53,12 @@ import numpy as np
 import numpy.typing as npt
 from v2x_msgs_py.core import geometry, model
 from v2x_msgs_py.core.constants import SPEED_OF_LIGHT_MPS
+from v2x_msgs_py.core.reciprocity import Tie, find_tie
 from v2x_msgs_py.types import Link, PathSet, SystemConfig
 
 from ..errors import TrackerError
 from .fix import rsu_rotation
-from .nuisance import joint_dl_paths, los_information, resolution_cell
+from .nuisance import joint_dl_paths, joint_los_covariance, los_information, resolution_cell, spd_inverse
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -128,11 +129,12 @@ def channel_fim_in_length_units(f_eta_s: FloatArray) -> FloatArray:
     return np.asarray(f_eta_s * np.outer(_TAU_PER_LENGTH, _TAU_PER_LENGTH))
 
 
-def _without_axes(j_ul: FloatArray, aliased_axes: tuple[bool, bool]) -> FloatArray:
-    """The UL information of (tau, az, el) [3, 3] with az (x aliased) and/or el (z aliased)
-    unknown: each removed by a Schur complement, its row and column then zero."""
+def _without_axes(j_ul: FloatArray, aliased_axes: tuple[bool, bool], first: int = 1) -> FloatArray:
+    """The information of (..., az, el) with az (x aliased) and/or el (z aliased) unknown, az at
+    index ``first`` (1 in the UL's (tau, az, el) [3, 3], 2 in the joint model's eta [4, 4]): each
+    removed by a Schur complement, its row and column then zero."""
     out = np.array(j_ul, dtype=np.float64)
-    for axis, aliased in ((1, aliased_axes[0]), (2, aliased_axes[1])):
+    for axis, aliased in ((first, aliased_axes[0]), (first + 1, aliased_axes[1])):
         if aliased and out[axis, axis] > 0.0:
             out = out - np.outer(out[:, axis], out[axis, :]) / out[axis, axis]
             out[axis, :] = out[:, axis] = 0.0
@@ -316,9 +318,13 @@ def eeclb_detail(
             and cmath.isfinite(dl.gain[dl_index]) and cmath.isfinite(ul.gain[ul_index])):
         raise TrackerError(f"non-finite parameters in the LoS pair (dl_index={dl_index}, ul_index={ul_index})")
 
+    tie = None
     if mode == "los":
         idx_dl = idx_ul = None
         n_dl = n_ul = 1
+    elif mode == "joint" and (tie := find_tie(dl, ul, 1.0 / cfg.subcarrier_spacing_hz, cfg.bandwidth_hz)):
+        idx_dl = idx_ul = None  # the joint model: every path of both links
+        n_dl, n_ul = int(np.count_nonzero(dl.finite_mask())), int(np.count_nonzero(ul.finite_mask()))
     else:
         idx_ul = resolution_cell(ul, ul_index, cfg)
         if mode == "joint":
@@ -337,6 +343,9 @@ def eeclb_detail(
                 f"angles (az {az_g:.6f}, el {el_g:.6f} rad)")
     else:
         az_g, el_g = az_hat, el_hat
+    if tie is not None:
+        return _joint_eeclb(dl, ul, dl_index, ul_index, tie, pos, cfg, sigma2, aliased_axes, (az_g, el_g),
+                            on_boundary, note, n_dl, n_ul)
     scalar = n_dl == 1 and n_ul == 1
     if scalar:
         # LoS alone: the closed form, the delay decoupled from the angles.
@@ -394,7 +403,51 @@ def eeclb_detail(
             return EeclbResult(cov, cov3, channel_fim_in_length_units(f_eta), True, note, n_dl, n_ul, info,
                                False, on_boundary, None)
 
-    # Information route (docstring): Y without inverting an ill-conditioned matrix.
+    return _information_route(f_eta, pos, cfg, note, on_boundary, n_dl, n_ul)
+
+
+def _joint_eeclb(dl: PathSet, ul: PathSet, dl_index: int, ul_index: int, tie: Tie, pos: FloatArray,
+                 cfg: SystemConfig, sigma2: float, aliased_axes: tuple[bool, bool], angles: tuple[float, float],
+                 on_boundary: bool, note: str, n_dl: int, n_ul: int) -> EeclbResult:
+    """:func:`eeclb_detail` in the joint UL/DL model (``joint`` mode with a DL tied to the UL):
+    F_eta [4, 4] from :func:`.nuisance.joint_los_information` (the links coupled), then the same
+    covariance route, Sigma_q = L F_eta^-1 L^T with L = d[r, az, el] / d eta
+    (r = c (tau_DL + tau_UL) / 2), and the same switch to the information route."""
+    try:
+        f_eta = spd_inverse(joint_los_covariance(dl, dl_index, ul, ul_index, tie, cfg, sigma2, angles))
+    except np.linalg.LinAlgError as exc:
+        return _ill_posed(f"singular nuisance information ({exc})", n_dl, n_ul)
+    f_eta = _without_axes(f_eta, aliased_axes, first=2)
+    if not np.all(np.isfinite(f_eta)):
+        return _ill_posed(f"non-finite joint information {f_eta.tolist()}", n_dl, n_ul)
+    f_tau = float(f_eta[0, 0]), float(f_eta[1, 1])
+    if not (f_tau[0] > 0.0 and f_tau[1] > 0.0):
+        return _ill_posed(f"no delay information (DL {f_tau[0]!r}, UL {f_tau[1]!r})", n_dl, n_ul, f_eta)
+    half_c = 0.5 * SPEED_OF_LIGHT_MPS
+    lmat = np.array([[half_c, half_c, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+    diag = np.diag(f_eta)
+    scale = 1.0 / np.sqrt(np.where(diag > 0.0, diag, 1.0))
+    f_scaled = f_eta * np.outer(scale, scale)
+    if np.all(diag > 0.0) and (lam := np.linalg.eigvalsh(f_scaled))[0] > 1e-12 * lam[-1]:
+        cov_eta = np.linalg.inv(f_scaled) * np.outer(scale, scale)
+        cov_q = lmat @ cov_eta @ lmat.T
+        d = fix_jacobian(pos, cfg)
+        cov3 = d @ cov_q @ d.T
+        cov3 = 0.5 * (cov3 + cov3.T)
+        r00, r01, r11 = float(cov3[0, 0]), float(cov3[0, 1]), float(cov3[1, 1])
+        if _well_conditioned(r00, r01, r11):
+            cov = np.array([[r00, r01], [r01, r11]])
+            det = r00 * r11 - r01 * r01
+            info = np.array([[r11 / det, -r01 / det], [-r01 / det, r00 / det]])
+            return EeclbResult(cov, cov3, channel_fim_in_length_units(f_eta), True, note, n_dl, n_ul, info,
+                               False, on_boundary, None)
+    return _information_route(f_eta, pos, cfg, note, on_boundary, n_dl, n_ul)
+
+
+def _information_route(f_eta: FloatArray, pos: FloatArray, cfg: SystemConfig, note: str, on_boundary: bool,
+                       n_dl: int, n_ul: int) -> EeclbResult:
+    """:func:`eeclb_detail`'s information route (its docstring): Y without inverting an
+    ill-conditioned matrix."""
     f_len = channel_fim_in_length_units(f_eta)
     try:
         y2, y3 = position_information(f_len, pos, cfg)

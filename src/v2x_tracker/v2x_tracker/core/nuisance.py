@@ -37,6 +37,20 @@ tight: on the lane, fixes whose DL had one in-cell path and whose UL had two had
 (2 expected). The joint nuisance set adds, for every UL in-cell path that no DL in-cell path
 matches, a DL path at its DL delay with the UL gain scaled by the LoS gain ratio, so that the DL
 bound carries the paths the DL estimate merged.
+
+The joint model's information (:func:`joint_los_information`). When the DL paths are the joint
+UL/DL estimate (v2x_estimator's joint DL: every UL path i tied to a DL path at tau_UL,i + s
+with the gain c rho_UL,i, plus DL-only extras; recognised by
+v2x_msgs_py.core.reciprocity.find_tie), the DL contributes one offset s and one complex factor c
+for all tied paths instead of a free delay and gain per path. Both links are then one model:
+parameters psi = (eta, nuisance) with eta = (tau_DL of the DL path of the pair, tau_UL, az, el
+of the UL path of the pair) and the nuisance every UL path's delay, direction cosines and gain,
+c, the extras' delays and gains (and s when the pair's DL path is an extra). Its information is
+T_UL^T Xi_UL T_UL + T_DL^T Xi_DL T_DL, Xi_l the per-link Fisher information of the estimated
+paths (v2x_msgs_py.core.model.fisher_information) and T_l = d xi_l / d psi (a tied DL path k of
+UL path i: tau_DL,k = tau_UL,i + s with s = eta_0 - tau_UL,j for the pair's DL path tied to UL
+path j; Re/Im of c rho_i linear in rho_i and in c); its Schur complement on eta is the full
+[4, 4] F_eta (the links are no longer independent: the DL's delay depends on the UL's).
 """
 
 from __future__ import annotations
@@ -47,6 +61,7 @@ from collections.abc import Callable
 import numpy as np
 import numpy.typing as npt
 from v2x_msgs_py.core import model
+from v2x_msgs_py.core.reciprocity import Tie
 from v2x_msgs_py.types import Link, PathSet, SystemConfig
 
 FloatArray = npt.NDArray[np.float64]
@@ -188,3 +203,98 @@ def los_information(paths: PathSet, idx: npt.NDArray[np.intp], cfg: SystemConfig
             noise_variance_w)
     fim = model.fisher_information(*args, angle_jacobian=grad)
     return schur_complement(fim, n_keep, factor=lambda: model.whitened_jacobian(*args, angle_jacobian=grad))
+
+
+
+def _complex_map(z: complex) -> FloatArray:
+    """[[Re z, -Im z], [Im z, Re z]]: d(Re, Im)(z w) / d(Re, Im) w."""
+    return np.array([[z.real, -z.imag], [z.imag, z.real]])
+
+
+def joint_los_covariance(dl: PathSet, dl_index: int, ul: PathSet, ul_index: int, tie: Tie, cfg: SystemConfig,
+                         noise_variance_w: float, los_angles_rad: tuple[float, float] | None = None, *,
+                         two_step: bool = True) -> FloatArray:
+    """Sigma_eta [4, 4]: the first-order covariance of eta = (tau_DL,dl_index, tau_UL,ul_index, az, el)
+    in the joint UL/DL model (module docstring), every finite path of both links in the model.
+
+    Parameters: theta, every UL path's (tau, az, el | u_x, u_z, Re rho, Im rho) (the pair's UL
+    path in angles, at ``los_angles_rad`` as in :func:`los_information`, the others in direction
+    cosines), and phi = (s, Re c, Im c, then (t, Re g, Im g) per extra). F_U is the UL's Fisher
+    information of theta, D the DL's of (theta, phi) (v2x_msgs_py.core.model.fisher_information
+    of the DL paths, mapped by T_DL: a tied DL path k of UL path i has tau_DL,k = tau_UL,i + s and
+    the gain c rho_UL,i), and eta = M (theta, phi) (tau_DL of a tied pair = tau_UL,j + s).
+
+    ``two_step`` (the estimator's, v2x_estimator.core.joint): theta from the UL alone, then phi
+    from the DL with theta fixed at its estimate,
+
+        phi_hat - phi = D_pp^-1 score_p - K (theta_hat - theta),   K = D_pp^-1 D_pt,
+        Cov(theta) = F_U^-1,  Cov(phi) = D_pp^-1 + K F_U^-1 K^T,  Cov(phi, theta) = -K F_U^-1;
+
+    the UL's errors reach the DL's delay through the template, so that the RTT range carries the
+    UL LoS delay error once in each link. False: the joint model's bound M (F_U + D)^-1 M^T, what
+    an estimator would reach that also refined the UL paths with the DL (smaller). Raises
+    numpy.linalg.LinAlgError when an information block is not positive definite."""
+    u_idx = np.flatnonzero(ul.finite_mask())
+    d_idx = np.flatnonzero(dl.finite_mask())
+    if ul_index not in u_idx or dl_index not in d_idx:
+        raise np.linalg.LinAlgError(f"the pair (dl {dl_index}, ul {ul_index}) has a non-finite path")
+    pos_of = {int(i): r for r, i in enumerate(u_idx)}
+    ul_of_dl = {int(tie.dl_of_ul[i]): pos_of[int(i)] for i in u_idx if tie.dl_of_ul[i] >= 0}
+    extras = [int(k) for k in d_idx if int(k) not in ul_of_dl]
+    n_t = 5 * u_idx.shape[0]
+    n = n_t + 3 + 3 * len(extras)
+    c = complex(tie.scale)
+    t_dl = np.zeros((3 * d_idx.shape[0], n))
+    for r, k in enumerate(d_idx.tolist()):
+        if k in ul_of_dl:
+            i = ul_of_dl[k]
+            t_dl[3 * r, 5 * i] = t_dl[3 * r, n_t] = 1.0
+            t_dl[3 * r + 1:3 * r + 3, 5 * i + 3:5 * i + 5] = _complex_map(c)
+            t_dl[3 * r + 1:3 * r + 3, n_t + 1:n_t + 3] = _complex_map(complex(ul.gain[u_idx[i]]))
+        else:
+            e = n_t + 3 + 3 * extras.index(k)
+            t_dl[3 * r:3 * r + 3, e:e + 3] = np.eye(3)
+    grad = np.tile(np.array([1.0, 0.0, 1.0]), (u_idx.shape[0], 1))
+    lpos = pos_of[int(ul_index)]
+    if los_angles_rad is None:
+        los_angles_rad = (float(ul.azimuth_rad[ul_index]), float(ul.elevation_rad[ul_index]))
+    grad[lpos] = model.angle_jacobian_at(los_angles_rad[0], los_angles_rad[1])[0]
+    f_u = model.fisher_information(ul.delay_s[u_idx], ul.azimuth_rad[u_idx], ul.elevation_rad[u_idx],
+                                   ul.gain[u_idx], cfg, Link.UL, noise_variance_w, angle_jacobian=grad)
+    xi_dl = model.fisher_information(dl.delay_s[d_idx], dl.azimuth_rad[d_idx], dl.elevation_rad[d_idx],
+                                     dl.gain[d_idx], cfg, Link.DL, noise_variance_w)
+    d_info = t_dl.T @ xi_dl @ t_dl
+    if two_step:
+        cov_t = spd_inverse(f_u)
+        d_pp_inv = spd_inverse(d_info[n_t:, n_t:])
+        k_mat = d_pp_inv @ d_info[n_t:, :n_t]
+        cov = np.zeros((n, n))
+        cov[:n_t, :n_t] = cov_t
+        cov[n_t:, :n_t] = -k_mat @ cov_t
+        cov[:n_t, n_t:] = cov[n_t:, :n_t].T
+        cov[n_t:, n_t:] = d_pp_inv + k_mat @ cov_t @ k_mat.T
+    else:
+        full = np.array(d_info)
+        full[:n_t, :n_t] += f_u
+        cov = spd_inverse(full)
+    m = np.zeros((4, n))
+    if int(dl_index) in ul_of_dl:
+        m[0, 5 * ul_of_dl[int(dl_index)]] = m[0, n_t] = 1.0
+    else:
+        m[0, n_t + 3 + 3 * extras.index(int(dl_index))] = 1.0
+    m[1:, 5 * lpos:5 * lpos + 3] = np.eye(3)
+    out = m @ cov @ m.T
+    return np.asarray(0.5 * (out + out.T))
+
+
+def spd_inverse(info: FloatArray) -> FloatArray:
+    """Inverse of a symmetric positive definite information matrix, diagonally scaled (the entries
+    span 1e-20..1e20 in SI units) and by Cholesky; numpy.linalg.LinAlgError when it is not
+    numerically positive definite."""
+    d = np.diag(info)
+    if not np.all(d > 0.0):
+        raise np.linalg.LinAlgError("an information matrix with a zero or negative diagonal entry")
+    sc = 1.0 / np.sqrt(d)
+    chol = np.linalg.cholesky(info * np.outer(sc, sc))
+    inv_l = np.linalg.solve(chol, np.eye(chol.shape[0]))
+    return np.asarray((inv_l.T @ inv_l) * np.outer(sc, sc))

@@ -30,28 +30,28 @@ import hashlib
 import itertools
 import json
 import math
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from v2x_channel_sim.core.antenna import gain_lin
 from v2x_channel_sim.core.raytrace import RayPath, scene_faces, trace
 from v2x_channel_sim.core.scene import Scene
-from v2x_channel_sim.core.simulate import RunSimulator, trace_trajectory
+from v2x_channel_sim.core.simulate import RunSimulator, path_sets, trace_trajectory
 from v2x_estimator.core.estimator import ChannelEstimator, EstimatorParams
 from v2x_estimator.core.warm import SequentialEstimator
 from v2x_msgs_py.core import schema
 from v2x_msgs_py.core.constants import SPEED_OF_LIGHT_MPS
-from v2x_msgs_py.core.geometry import azel_from_local, rotation_matrix, rtt_range_m
+from v2x_msgs_py.core.geometry import rotation_matrix, rtt_range_m
 from v2x_msgs_py.types import Link, PathSet, SystemConfig
 from v2x_tracker.core import pcrb as bounds
 from v2x_tracker.core.tracker import Tracker, TrackerParams
 
 from ..errors import StudyError
 from . import metrics
+from .codeversion import code_version
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -59,6 +59,15 @@ FloatArray = npt.NDArray[np.float64]
 PRIOR_STREAM = 7919
 #: P_0 of SPEC section 6.
 PRIOR_COVARIANCE = np.diag([1.0, 1.0, 1.0, 1.0])
+
+
+#: The settings a study takes from a parameter file or a sweep grid, per block: (schema, groups
+#: taken (None: all), groups left out). The estimator's geometry comes from the scene; of the
+#: tracker the study takes the motion model and the gate, and sets the rest per method.
+STUDY_SETTING_GROUPS: dict[str, tuple[type, tuple[str, ...] | None, tuple[str, ...]]] = {
+    "estimator": (EstimatorParams, None, ("geometry",)),
+    "tracker": (TrackerParams, ("motion", "gate"), ()),
+}
 
 
 def los_range_tolerance_m(cfg: SystemConfig) -> float:
@@ -114,14 +123,8 @@ def bound_paths(scene: Scene, ray_paths: list[RayPath], *, cru_heading_rad: floa
     geometry = tuple(bounds.PathGeometry.from_reflections(faces.normal[list(p.faces[::-1])],
                                                            faces.offset[list(p.faces[::-1])])
                      if p.faces else bounds.PathGeometry.los() for p in ray_paths)
-    dep = np.array([p.departure_dir for p in ray_paths])
-    arr = np.array([p.arrival_dir for p in ray_paths])
-    az, el = azel_from_local(dep @ scene.rotation)
-    az_c, el_c = azel_from_local(arr @ rotation_matrix(0.0, 0.0, cru_heading_rad - math.pi / 2))
-    g = np.array([p.gain for p in ray_paths], dtype=np.complex128)
-    rho = math.sqrt(scene.system.tx_power_per_subcarrier_w) * g * np.sqrt(
-        gain_lin(scene.rsu_pattern, az, el) * gain_lin(scene.cru_pattern, az_c, el_c))
-    return geometry, rho
+    _, ul = path_sets(scene, ray_paths, 0, cru_rotation=rotation_matrix(0.0, 0.0, cru_heading_rad - math.pi / 2))
+    return geometry, np.asarray(ul.gain, dtype=np.complex128)
 
 
 def position_bound_information(scene: Scene, position_m: npt.ArrayLike, *, variant: str = "scene",
@@ -295,21 +298,29 @@ class StudyConfig:
             raise StudyError(f"max_exchanges={self.max_exchanges!r} must be >= 2 or None")
 
     def key(self, scene: Scene) -> str:
-        """Cache key of a run's pass-1 result: everything that changes it but the seed."""
+        """Cache key of a run's results: a hash of everything that changes them but the seed
+        and the number of runs (the scene, the resolved estimator settings, the tracker
+        settings, the truncation) and of the code (:func:`.codeversion.code_version`)."""
         blob = json.dumps(
             {
                 "scene": repr(scene),
                 "max_exchanges": self.max_exchanges,
-                "estimator": self.estimator,
-                "estimator_dl": self.estimator_dl,
+                "estimator": asdict(estimator_params(scene, self.estimator)),
+                "estimator_dl": (None if self.estimator_dl is None
+                                 else asdict(estimator_params(scene, self.estimator_dl))),
                 "tracker": self.tracker,
                 "default_tracker": self.default_tracker,
-                "version": 2,
+                "code": code_version(),
             },
             sort_keys=True,
-            default=str,
+            default=repr,
         )
-        return hashlib.sha256(blob.encode()).hexdigest()[:16]
+        return hashlib.sha256(blob.encode()).hexdigest()[:20]
+
+    @property
+    def seeds(self) -> range:
+        """Simulator seed of every run: ``seed + i``, i = 0..runs-1."""
+        return range(self.seed, self.seed + self.runs)
 
 
 def estimator_params(scene: Scene, overrides: dict[str, Any]) -> EstimatorParams:
@@ -403,6 +414,9 @@ def pass2(
              "gated": {"gate_selection": dflt.gate_selection, "gate_aliases": dflt.gate_aliases}}
     out: dict[str, TrackOutcome] = {}
     for ident in IDENTIFICATIONS:
+        if r_per_exchange[ident] is None:  # no run had a fix: the MSE benchmarks are undefined (NaN)
+            out[f"bm1-nonstationary-mse/{ident}"] = out[f"bm2-stationary-mse/{ident}"] = undefined_outcome(run)
+            continue
         p1 = tracker_params(cfg.tracker, scene, "per-exchange", ident, prior,
                             per_exchange_covariance_m2=r_per_exchange[ident], **gates[ident])
         out[f"bm1-nonstationary-mse/{ident}"] = track_run(scene.system, p1, run)
@@ -410,6 +424,20 @@ def pass2(
                             **gates[ident])
         out[f"bm2-stationary-mse/{ident}"] = track_run(scene.system, p2, run)
     return out
+
+
+def undefined_outcome(run: RunEstimates) -> TrackOutcome:
+    """A method that cannot run on this data: NaN everywhere, never updated."""
+    k_n = run.n_exchanges
+    return TrackOutcome(
+        track_state=np.full((k_n, 4), np.nan),
+        track_cov_xy=np.full((k_n, 2, 2), np.nan),
+        fix_xy=np.full((k_n, 2), np.nan),
+        fix_cov=np.full((k_n, 2, 2), np.nan),
+        fix_range_m=np.full(k_n, np.nan),
+        updated=np.zeros(k_n, dtype=bool),
+        nis=np.full(k_n, np.nan),
+    )
 
 
 def mse_covariances(fix_xy: FloatArray, truth_xy: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -489,7 +517,9 @@ def aggregate(
             range_rmse_k = np.sqrt(np.nanmean(range_err**2, axis=0))
         with np.errstate(invalid="ignore"):
             worst = np.nanmax(np.where(np.isfinite(err), err, -np.inf), axis=1)  # [M]
-            late = np.nanmax(np.where(np.isfinite(err[:, LOCK_EXCHANGES:]), err[:, LOCK_EXCHANGES:], -np.inf), axis=1)
+            tail = err[:, LOCK_EXCHANGES:]  # empty for runs truncated to LOCK_EXCHANGES or fewer
+            late = (np.nanmax(np.where(np.isfinite(tail), tail, -np.inf), axis=1) if tail.shape[1]
+                    else np.full(m_runs, -np.inf))
         i_worst = int(np.argmax(worst))
         entry = {
             "worst_run": {"seed": int(runs[i_worst].seed), "max_error_m": float(worst[i_worst])},
@@ -522,26 +552,42 @@ def aggregate(
     return result
 
 
-def run_study(
-    scene: Scene,
-    cfg: StudyConfig,
-    *,
-    traced: Any,
-    map_runs: Callable[[Callable[[Any], Any], Iterable[Any]], Iterable[Any]] = map,
-    cache_dir: Path | None = None,
-) -> tuple[list[RunEstimates], list[dict[str, TrackOutcome]], dict[str, Any]]:
-    """Both passes and the aggregation. ``map_runs(fn, indices)`` may be a process pool's map
-    (the functions are module-level so they pickle); ``cache_dir`` holds pass-1 results."""
-    pass1_results = list(map_runs(_Pass1Task(scene, cfg, traced, cache_dir), range(cfg.runs)))
-    runs = [p["run"] for p in pass1_results]
-    truth_xy = np.stack([r.truth_state[:, :2] for r in runs])
-    r_k: dict[str, FloatArray] = {}
-    r_fixed: dict[str, FloatArray] = {}
-    snapshot_source = SNAPSHOT_SOURCE
-    for ident, src in snapshot_source.items():
+def mse_from_pass1(pass1_results: list[dict[str, Any]]) -> tuple[dict[str, FloatArray], dict[str, FloatArray]]:
+    """BM1's R_k and BM2's R per identification from every run's pass-1 result (the fixes of
+    :data:`SNAPSHOT_SOURCE`; :func:`mse_covariances`); None for an identification under which
+    no run produced a fix (a sweep cell can be that degenerate: BM1/BM2 are then NaN)."""
+    truth_xy = np.stack([p["run"].truth_state[:, :2] for p in pass1_results])
+    r_k: dict[str, Any] = {}
+    r_fixed: dict[str, Any] = {}
+    for ident, src in SNAPSHOT_SOURCE.items():
         fix_xy = np.stack([p[src].fix_xy for p in pass1_results])
+        if not np.any(np.all(np.isfinite(fix_xy), axis=2)):
+            r_k[ident] = r_fixed[ident] = None
+            continue
         r_k[ident], r_fixed[ident] = mse_covariances(fix_xy, truth_xy)
-    pass2_results = list(map_runs(_Pass2Task(scene, cfg, r_k, r_fixed), runs))
+    return r_k, r_fixed
+
+
+def study_pcrb(scene: Scene, cfg: StudyConfig, traced: Any = None) -> dict[str, FloatArray]:
+    """sqrt(trace) of the PCRB's position block along the (truncated) lane [K] [m] per variant
+    (:func:`lane_pcrb` with the study's motion model)."""
+    motion = {k: cfg.tracker[k] for k in ("sigma_a_mps2", "predict_step_s") if k in cfg.tracker}
+    paths = trace_trajectory(scene) if traced is None else traced
+    k_n = len(paths) if cfg.max_exchanges is None else min(len(paths), cfg.max_exchanges)
+    return {v: lane_pcrb(scene, paths, variant=v, **motion)[:k_n] for v in BOUND_VARIANTS}
+
+
+def combine(
+    scene: Scene,
+    pass1_results: list[dict[str, Any]],
+    pass2_results: list[dict[str, TrackOutcome]],
+    pcrb_m: dict[str, FloatArray] | None = None,
+) -> tuple[list[RunEstimates], list[dict[str, TrackOutcome]], dict[str, Any]]:
+    """Every run's outcomes of both passes and the aggregation (:func:`aggregate`; ``pcrb_m``:
+    :func:`study_pcrb`)."""
+    runs = [p["run"] for p in pass1_results]
+    _, r_fixed = mse_from_pass1(pass1_results)
+    snapshot_source = SNAPSHOT_SOURCE
     outcomes: list[dict[str, TrackOutcome]] = []
     for p1, p2 in zip(pass1_results, pass2_results, strict=True):
         merged = {k: v for k, v in p1.items() if k != "run"}
@@ -552,52 +598,40 @@ def run_study(
         merged["bm3-snapshot/gated"] = _snapshot_from_fixes(gated_fix)
         merged["bm4-dead-reckoning/gated"] = merged["bm4-dead-reckoning/earliest"]
         outcomes.append(merged)
-    motion = {k: cfg.tracker[k] for k in ("sigma_a_mps2", "predict_step_s") if k in cfg.tracker}
-    paths = trace_trajectory(scene) if traced is None else traced
-    pcrb_m = {v: lane_pcrb(scene, paths, variant=v, **motion)[: runs[0].n_exchanges] for v in BOUND_VARIANTS}
     summary = aggregate(runs, outcomes, snapshot_keys=snapshot_source,
                         los_tolerance_m=los_range_tolerance_m(scene.system), pcrb_m=pcrb_m)
-    summary["r_stationary_m2"] = {k: v.tolist() for k, v in r_fixed.items()}
+    summary["r_stationary_m2"] = {k: None if v is None else v.tolist() for k, v in r_fixed.items()}
     return runs, outcomes, summary
+
+
+def without_errors(summary: dict[str, Any]) -> dict[str, Any]:
+    """The summary without the per-error arrays (``errors_m``), as summary.json holds it."""
+    methods = {k: {n: v for n, v in e.items() if n != "errors_m"} for k, e in summary["methods"].items()}
+    return {**summary, "methods": methods}
+
+
+def run_study(
+    scene: Scene,
+    cfg: StudyConfig,
+    *,
+    engine: Any = None,
+    cache_dir: Path | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> tuple[list[RunEstimates], list[dict[str, TrackOutcome]], dict[str, Any]]:
+    """Both passes and the aggregation on ``engine`` (default: this process; the task graph
+    of :mod:`.engine`), with pass-1 and pass-2 results cached in ``cache_dir``."""
+    from .engine import SerialEngine, StudyJob, run_studies
+
+    done = run_studies(
+        engine if engine is not None else SerialEngine(), [StudyJob(scene, cfg)], cache_dir=cache_dir, progress=progress
+    )
+    return done[0].runs, done[0].outcomes, done[0].summary
 
 
 def _snapshot_from_fixes(o: TrackOutcome) -> TrackOutcome:
     state = np.full_like(o.track_state, np.nan)
     state[:, :2] = o.fix_xy
     return replace(o, track_state=state, track_cov_xy=o.fix_cov, updated=np.all(np.isfinite(o.fix_xy), axis=1))
-
-
-@dataclass
-class _Pass1Task:
-    scene: Scene
-    cfg: StudyConfig
-    traced: Any
-    cache_dir: Path | None
-
-    def __call__(self, run_index: int) -> dict[str, Any]:
-        path = None
-        if self.cache_dir is not None:
-            path = self.cache_dir / f"run_{self.cfg.key(self.scene)}_{self.cfg.seed + run_index:06d}.npz"
-            if path.exists():
-                try:
-                    return load_pass1(path)
-                except (OSError, ValueError, KeyError):
-                    path.unlink(missing_ok=True)  # a partial file from an interrupted write
-        result = pass1(self.scene, self.cfg, run_index, self.traced)
-        if path is not None:
-            save_pass1(path, result)
-        return result
-
-
-@dataclass
-class _Pass2Task:
-    scene: Scene
-    cfg: StudyConfig
-    r_k: dict[str, FloatArray]
-    r_fixed: dict[str, FloatArray]
-
-    def __call__(self, run: RunEstimates) -> dict[str, TrackOutcome]:
-        return pass2(self.scene, self.cfg, run, self.r_k, self.r_fixed)
 
 
 # --------------------------------------------------------------------------- cache
@@ -628,30 +662,43 @@ def _unpack_paths(link: Link, data: Any, prefix: str) -> tuple[PathSet, ...]:
     )
 
 
-def save_pass1(path: Path, result: dict[str, Any]) -> None:
+def _save_npz(path: Path, arrays: dict[str, npt.NDArray[Any]]) -> None:
     """Write atomically (temporary file + rename) so an interrupted study never leaves a
     truncated cache entry behind."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez(tmp, **arrays)  # type: ignore[arg-type]
+    tmp.replace(path)
+
+
+def _pack_outcomes(outcomes: dict[str, Any]) -> dict[str, npt.NDArray[Any]]:
+    return {f"{key}:{name}": value for key, oc in outcomes.items() for name, value in asdict(oc).items()}
+
+
+def _unpack_outcomes(data: Any) -> dict[str, TrackOutcome]:
+    keys = sorted({name.rsplit(":", 1)[0] for name in data.files if ":" in name})
+    return {key: TrackOutcome(**{n: data[f"{key}:{n}"] for n in TrackOutcome.__dataclass_fields__}) for key in keys}
+
+
+def save_pass1(path: Path, result: dict[str, Any], *, compute_s: float = float("nan")) -> None:
+    """One run's pass-1 result (estimates and the data-driven trackers) and the seconds it
+    took, as ``.npz`` (:func:`load_pass1` reads it back bit-identical)."""
     run: RunEstimates = result["run"]
     arrays: dict[str, npt.NDArray[Any]] = {
         "seed": np.array(run.seed),
         "stamps": run.stamps_ns,
         "truth": run.truth_state,
         "range": run.true_range_m,
+        "compute_s": np.array(compute_s),
     }
     for prefix, paths in (("dl_", run.dl), ("ul_", run.ul)):
         arrays.update({prefix + k: v for k, v in _pack_paths(paths).items()})
-    for key, oc in result.items():
-        if key == "run":
-            continue
-        for name, value in asdict(oc).items():
-            arrays[f"{key}:{name}"] = value
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, **arrays)  # type: ignore[arg-type]
-    tmp.replace(path)
+    arrays.update(_pack_outcomes({k: v for k, v in result.items() if k != "run"}))
+    _save_npz(path, arrays)
 
 
-def load_pass1(path: Path) -> dict[str, Any]:
+def load_pass1(path: Path) -> tuple[dict[str, Any], float]:
+    """(pass-1 result, seconds it took) from :func:`save_pass1`'s file."""
     with np.load(path) as data:
         run = RunEstimates(
             int(data["seed"]),
@@ -661,7 +708,15 @@ def load_pass1(path: Path) -> dict[str, Any]:
             _unpack_paths(Link.DL, data, "dl_"),
             _unpack_paths(Link.UL, data, "ul_"),
         )
-        out: dict[str, Any] = {"run": run}
-        for key in PASS1_KEYS:
-            out[key] = TrackOutcome(**{n: data[f"{key}:{n}"] for n in TrackOutcome.__dataclass_fields__})
-    return out
+        out: dict[str, Any] = {"run": run, **_unpack_outcomes(data)}
+        return out, float(data["compute_s"])
+
+
+def save_pass2(path: Path, outcomes: dict[str, TrackOutcome], *, compute_s: float = float("nan")) -> None:
+    """One run's pass-2 outcomes (BM1, BM2) and the seconds they took, as ``.npz``."""
+    _save_npz(path, {"compute_s": np.array(compute_s), **_pack_outcomes(outcomes)})
+
+
+def load_pass2(path: Path) -> tuple[dict[str, TrackOutcome], float]:
+    with np.load(path) as data:
+        return _unpack_outcomes(data), float(data["compute_s"])

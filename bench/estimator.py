@@ -20,12 +20,15 @@ In one run:
    start was kept and why (start_reason); then all four back to back through one estimator.
 5. UL latency through ROS (estimator_node as its own process, a probe publishing CSI and
    timing the paths): the ray-traced lane in order and the independent sequences.
+6. The joint DL (docs/estimator.md, "Joint DL"): the DL LoS delay and the RTT range on the
+   sequences of section 4, the DL alone and with the same exchange's UL paths, against the
+   per-link bound, the joint model's bound and the two-step estimator's covariance.
 
 Inputs are v2x_msgs_py.core.model.mu plus noise at the link budget (test/support/scenarios.py);
 one BLAS thread. Latency is wall time (perf_counter) and, robust to other jobs on a shared
 machine, the thread's CPU time (thread_time). Writes bench/results/estimator.json and prints
 tables. Takes a few minutes.
-Usage: python bench/estimator.py [--draws N] [--latency-only] [--sequences-only]
+Usage: python bench/estimator.py [--draws N] [--latency-only] [--sequences-only] [--joint-only]
 (--latency-only reruns sections 2 and 3, --sequences-only section 4, and replaces them in an
 existing JSON.)
 """
@@ -371,6 +374,104 @@ def _sequences(cfg: SystemConfig, n_positions: int = 120, seed: int = 11) -> dic
     return out
 
 
+def _joint_sequences(cfg: SystemConfig, n_positions: int = 120, seed: int = 11) -> dict[str, Any]:
+    """Section 6: the DL and the RTT range on the input sequences of section 4, the DL alone and
+    jointly with the same exchange's UL paths (docs/estimator.md, "Joint DL"). The DL truth is
+    the UL's paths with tau_DL = tau_UL + s, s = 2 b with a clock bias b ~ N(0, (100 ns)^2) drawn
+    per exchange, the same gains. Both links through SequentialEstimator (warm start on, as
+    estimator_node runs them). Errors of the LoS (the estimated path nearest the true LoS):
+    the DL delay and the RTT range r = c (tau_DL + tau_UL) / 2, normalised per exchange by three
+    bounds at the true paths: the per-link model (every path's delay and gain free on each link,
+    model.crb), the joint model's bound (both links one model, v2x_tracker.core.nuisance.
+    joint_los_covariance two_step=False) and the two-step estimator's covariance (two_step=True,
+    the EECLB of eeclb-joint)."""
+    from v2x_estimator.core.warm import SequentialEstimator
+    from v2x_msgs_py.core.constants import SPEED_OF_LIGHT_MPS as C
+    from v2x_msgs_py.core.reciprocity import find_tie, tied_paths
+    from v2x_tracker.core.nuisance import joint_los_covariance
+
+    period = 1.0 / cfg.subcarrier_spacing_hz
+    geom_dl = sp.Geometry.from_config(cfg, Link.DL)
+    out: dict[str, Any] = {"n_positions": n_positions, "seed": seed, "cases": {}}
+    for c_i, case in enumerate(scenarios.SEQUENCE_CASES):
+        truths = scenarios.sequence(cfg, case, n_positions, np.random.default_rng([seed, c_i]))
+        rng = np.random.default_rng([seed, c_i, 6])
+        est = ChannelEstimator(cfg)
+        seq = {"ul": SequentialEstimator(est), "dl": SequentialEstimator(est), "joint": SequentialEstimator(est)}
+        rows: dict[str, list[list[float]]] = {"dl": [], "joint": []}
+        bounds: list[list[float]] = []
+        metres: dict[str, list[list[float]]] = {"dl": [], "joint": []}
+        joint_kept = 0
+        for ul_true in truths:
+            s = 2.0 * float(rng.normal(0.0, 1e-7))
+            dl_true = tied_paths(ul_true, s, 1.0, [], [], period)
+            ul_res = seq["ul"].process(scenarios.observe(cfg, ul_true, rng))
+            obs_dl = scenarios.observe(cfg, dl_true, rng)
+            plain = seq["dl"].process(obs_dl)
+            joint = seq["joint"].process(obs_dl, ul_res.paths)
+            joint_kept += int(joint.joint)
+            tie = find_tie(dl_true, ul_true, period, cfg.bandwidth_hz)
+            assert tie is not None
+            j0 = int(tie.dl_of_ul[0])
+            sd = []
+            crb_dl = model.crb(dl_true.delay_s, dl_true.azimuth_rad, dl_true.elevation_rad, dl_true.gain, cfg, Link.DL,
+                               cfg.noise_variance_w)
+            crb_ul = model.crb(ul_true.delay_s, ul_true.azimuth_rad, ul_true.elevation_rad, ul_true.gain, cfg, Link.UL,
+                               cfg.noise_variance_w)
+            sd_per_link = (math.sqrt(crb_dl[3 * j0, 3 * j0]), 0.5 * C * math.sqrt(crb_dl[3 * j0, 3 * j0] + crb_ul[0, 0]))
+            sd.extend(sd_per_link)
+            for two_step in (False, True):
+                cov = joint_los_covariance(dl_true, j0, ul_true, 0, tie, cfg, cfg.noise_variance_w, two_step=two_step)
+                r = np.array([0.5 * C, 0.5 * C, 0.0, 0.0])
+                sd.extend([math.sqrt(cov[0, 0]), math.sqrt(float(r @ cov @ r))])
+            bounds.append(sd)
+            u_ix = _los_index(ul_res, ul_true, sp.Geometry.from_config(cfg, Link.UL))
+            for name, res in (("dl", plain), ("joint", joint)):
+                d_ix = _los_index(res, dl_true, geom_dl) if res.model_order else None
+                if d_ix is None or u_ix is None:
+                    rows[name].append([math.inf, math.inf])
+                    metres[name].append([math.inf, math.inf])
+                    continue
+                e_dl = float(res.paths.delay_s[d_ix] - dl_true.delay_s[j0])
+                e_r = 0.5 * C * (e_dl + float(ul_res.paths.delay_s[u_ix] - ul_true.delay_s[0]))
+                rows[name].append([e_dl, e_r])
+                metres[name].append([C * e_dl, e_r])
+        b = np.array(bounds)  # [K, 6]: per-link (dl, r), joint (dl, r), two-step (dl, r)
+        case_out: dict[str, Any] = {"joint_kept": joint_kept, "exchanges": len(truths),
+                                    "bound_median_m": {
+                                        f"{kind}_{q}": float(np.median(b[:, 2 * i + j]) * (C if j == 0 else 1.0))
+                                        for i, kind in enumerate(("per_link", "joint", "two_step"))
+                                        for j, q in enumerate(("dl_delay", "rtt_range"))}}
+        for name in ("dl", "joint"):
+            e = np.array(rows[name])
+            m_arr = np.abs(np.array(metres[name]))
+            ratios = {}
+            for i, kind in enumerate(("per_link", "joint", "two_step")):
+                z = e / b[:, 2 * i:2 * i + 2]
+                ratios[kind] = {"dl_delay": float(np.sqrt(np.mean(z[:, 0] ** 2))),
+                                "rtt_range": float(np.sqrt(np.mean(z[:, 1] ** 2)))}
+            case_out[name] = {"rmse_over_bound": ratios,
+                              "median_abs_m": {"dl_delay": float(np.median(m_arr[:, 0])),
+                                               "rtt_range": float(np.median(m_arr[:, 1]))},
+                              "p90_abs_m": {"dl_delay": float(np.percentile(m_arr[:, 0], 90)),
+                                            "rtt_range": float(np.percentile(m_arr[:, 1], 90))},
+                              "rmse_m": {"dl_delay": float(np.sqrt(np.mean(m_arr[:, 0] ** 2))),
+                                         "rtt_range": float(np.sqrt(np.mean(m_arr[:, 1] ** 2)))}}
+        out["cases"][case] = case_out
+    return out
+
+
+def _print_joint(jnt: dict[str, Any]) -> None:
+    for case, r in jnt["cases"].items():
+        for name in ("dl", "joint"):
+            q = r[name]["rmse_over_bound"]
+            print(f"joint {case:13s} {name:5s} RTT range RMSE / bound: per-link {q['per_link']['rtt_range']:6.2f}"
+                  f" joint {q['joint']['rtt_range']:6.2f} two-step {q['two_step']['rtt_range']:6.2f}"
+                  f" | DL delay / joint bound {q['joint']['dl_delay']:6.2f} | RTT range median"
+                  f" {r[name]['median_abs_m']['rtt_range']:.4f} p90 {r[name]['p90_abs_m']['rtt_range']:.4f} m"
+                  f" (joint kept {r['joint_kept']}/{r['exchanges']})")
+
+
 def _print_sequences(seq: dict[str, Any]) -> None:
     rows = [(case, label, r) for case, runs in seq["cases"].items() for label, r in runs.items()]
     rows += [(case, "chained", r) for case, r in seq["chained_warm"].items()]
@@ -589,6 +690,7 @@ def main() -> None:
     parser.add_argument("--sequences-only", action="store_true", help="rerun the input-sequence section only")
     parser.add_argument("--speed-only", action="store_true", help="print the lane / cold-call CPU times as JSON")
     parser.add_argument("--ros-only", action="store_true", help="rerun the UL latency through ROS (section 5)")
+    parser.add_argument("--joint-only", action="store_true", help="rerun the joint DL section (section 6)")
     args = parser.parse_args()
     cfg = SystemConfig()
     t_start = time.perf_counter()
@@ -600,6 +702,11 @@ def main() -> None:
         return
     if args.speed_only:
         print(json.dumps(_speed()))
+        return
+    if args.joint_only:
+        jnt = _joint_sequences(cfg)
+        _print_joint(jnt)
+        _update_results({"joint_dl": jnt}, "joint_dl", ref_start)
         return
     if args.sequences_only:
         seq = _sequences(cfg)
@@ -630,9 +737,10 @@ def main() -> None:
                         f"/{rec['latency_ms']['p90']:6.2f} ms",
                         flush=True,
                     )
-    drive, lane, seq = _drive(cfg), _lane(), _sequences(cfg)
+    drive, lane, seq, jnt = _drive(cfg), _lane(), _sequences(cfg), _joint_sequences(cfg)
     _print_latency(drive, lane)
     _print_sequences(seq)
+    _print_joint(jnt)
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(
         json.dumps(
@@ -652,6 +760,7 @@ def main() -> None:
                 "drive": drive,
                 "lane": lane,
                 "sequences": seq,
+                "joint_dl": jnt,
             },
             indent=1,
         )

@@ -318,13 +318,12 @@ def eeclb_detail(
             and cmath.isfinite(dl.gain[dl_index]) and cmath.isfinite(ul.gain[ul_index])):
         raise TrackerError(f"non-finite parameters in the LoS pair (dl_index={dl_index}, ul_index={ul_index})")
 
-    tie = None
+    tie, dl_given = None, dl
+    if mode == "joint":
+        tie = find_tie(dl, ul, 1.0 / cfg.subcarrier_spacing_hz, cfg.bandwidth_hz)
     if mode == "los":
         idx_dl = idx_ul = None
         n_dl = n_ul = 1
-    elif mode == "joint" and (tie := find_tie(dl, ul, 1.0 / cfg.subcarrier_spacing_hz, cfg.bandwidth_hz)):
-        idx_dl = idx_ul = None  # the joint model: every path of both links
-        n_dl, n_ul = int(np.count_nonzero(dl.finite_mask())), int(np.count_nonzero(ul.finite_mask()))
     else:
         idx_ul = resolution_cell(ul, ul_index, cfg)
         if mode == "joint":
@@ -344,8 +343,10 @@ def eeclb_detail(
     else:
         az_g, el_g = az_hat, el_hat
     if tie is not None:
-        return _joint_eeclb(dl, ul, dl_index, ul_index, tie, pos, cfg, sigma2, aliased_axes, (az_g, el_g),
-                            on_boundary, note, n_dl, n_ul)
+        joint_res = _joint_eeclb(dl_given, ul, dl_index, ul_index, tie, pos, cfg, sigma2, aliased_axes, (az_g, el_g),
+                                 on_boundary, note)
+        if joint_res is not None:
+            return joint_res
     scalar = n_dl == 1 and n_ul == 1
     if scalar:
         # LoS alone: the closed form, the delay decoupled from the angles.
@@ -408,15 +409,18 @@ def eeclb_detail(
 
 def _joint_eeclb(dl: PathSet, ul: PathSet, dl_index: int, ul_index: int, tie: Tie, pos: FloatArray,
                  cfg: SystemConfig, sigma2: float, aliased_axes: tuple[bool, bool], angles: tuple[float, float],
-                 on_boundary: bool, note: str, n_dl: int, n_ul: int) -> EeclbResult:
+                 on_boundary: bool, note: str) -> EeclbResult | None:
     """:func:`eeclb_detail` in the joint UL/DL model (``joint`` mode with a DL tied to the UL):
-    F_eta [4, 4] from :func:`.nuisance.joint_los_information` (the links coupled), then the same
-    covariance route, Sigma_q = L F_eta^-1 L^T with L = d[r, az, el] / d eta
-    (r = c (tau_DL + tau_UL) / 2), and the same switch to the information route."""
+    Sigma_eta [4, 4] of the two-step estimator from :func:`.nuisance.joint_los_covariance` (the
+    links coupled), F_eta = Sigma_eta^-1, then the same covariance route, Sigma_q = L Sigma_eta L^T
+    with L = d[r, az, el] / d eta (r = c (tau_DL + tau_UL) / 2), and the same switch to the
+    information route. None when the UL's information of all its paths is singular (two
+    components the UL alone cannot tell apart): the caller then takes the resolution cell."""
+    n_dl, n_ul = int(np.count_nonzero(dl.finite_mask())), int(np.count_nonzero(ul.finite_mask()))
     try:
         f_eta = spd_inverse(joint_los_covariance(dl, dl_index, ul, ul_index, tie, cfg, sigma2, angles))
-    except np.linalg.LinAlgError as exc:
-        return _ill_posed(f"singular nuisance information ({exc})", n_dl, n_ul)
+    except np.linalg.LinAlgError:
+        return None
     f_eta = _without_axes(f_eta, aliased_axes, first=2)
     if not np.all(np.isfinite(f_eta)):
         return _ill_posed(f"non-finite joint information {f_eta.tolist()}", n_dl, n_ul)

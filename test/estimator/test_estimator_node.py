@@ -240,7 +240,9 @@ def test_dl_node_pairs_its_observations_with_the_ul_paths(ros_context: Any) -> N
         assert _spin_until(executor, lambda: len(_diag_reports(got_diag)) >= 4)
         reports = _diag_reports(got_diag)
         refused = [r for r in reports if r.value("rejected") is not None]
-        assert len(refused) == 1 and "UL paths expected" in refused[0].message
+        assert len(refused) == 1 and refused[0].level is DiagnosticLevel.ERROR
+        assert "DL path set" in refused[0].message and "ul_paths" in refused[0].message, refused[0].message
+        assert refused[0].value("stamp_ns") == str(scenes[1].dl.stamp_ns) and refused[0].value("rejected") == "invalid"
         done = [r for r in reports if r.value("ul_paths") is not None]
         assert [r.value("ul_paths") for r in done][:2] == ["paired", "paired"]
         assert (done[2].value("ul_paths") or "").startswith("timeout") and done[2].value("joint") == "false"

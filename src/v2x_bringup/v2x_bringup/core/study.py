@@ -524,6 +524,7 @@ def aggregate(
         entry = {
             "worst_run": {"seed": int(runs[i_worst].seed), "max_error_m": float(worst[i_worst])},
             "runs_lost": [int(runs[i].seed) for i in np.flatnonzero(late > LOCK_ERROR_M)],
+            "worst_after_lock": {"seed": int(runs[int(np.argmax(late))].seed), "max_error_m": float(np.max(late))},
             "rmse_along_lane_m": rmse_k,
             "range_rmse_along_lane_m": range_rmse_k,
             "nees_along_lane": nees_k,

@@ -214,7 +214,7 @@ def _lane(seeds: tuple[int, ...] = (1, 2, 3), repeats: int = 3) -> dict[str, Any
     kept (the estimates are deterministic; the machine is shared). LoS errors: the estimated
     path nearest (in resolution cells) to the earliest true path.
     """
-    from v2x_bringup.core.study import estimator_params
+    from v2x_bringup.study.core.study import estimator_params
     from v2x_channel_sim.core.scene import default_scene
     from v2x_channel_sim.core.simulate import RunSimulator, trace_trajectory
     from v2x_estimator.core.warm import SequentialEstimator
@@ -418,7 +418,8 @@ def _joint_sequences(cfg: SystemConfig, n_positions: int = 120, seed: int = 11) 
                                cfg.noise_variance_w)
             crb_ul = model.crb(ul_true.delay_s, ul_true.azimuth_rad, ul_true.elevation_rad, ul_true.gain, cfg, Link.UL,
                                cfg.noise_variance_w)
-            sd_per_link = (math.sqrt(crb_dl[3 * j0, 3 * j0]), 0.5 * C * math.sqrt(crb_dl[3 * j0, 3 * j0] + crb_ul[0, 0]))
+            var_dl = crb_dl[3 * j0, 3 * j0]
+            sd_per_link = (math.sqrt(var_dl), 0.5 * C * math.sqrt(var_dl + crb_ul[0, 0]))
             sd.extend(sd_per_link)
             for two_step in (False, True):
                 cov = joint_los_covariance(dl_true, j0, ul_true, 0, tie, cfg, cfg.noise_variance_w, two_step=two_step)
@@ -494,7 +495,7 @@ def _speed(seeds: tuple[int, ...] = (1, 2), cold_every: int = 4, repeats: int = 
     whatever packages are importable, so that an older tree can be timed with the same code
     (``PYTHONPATH=<tree>/src/... python bench/estimator.py --speed-only``, alternated with
     the current tree)."""
-    from v2x_bringup.core.study import estimator_params
+    from v2x_bringup.study.core.study import estimator_params
     from v2x_channel_sim.core.scene import default_scene
     from v2x_channel_sim.core.simulate import RunSimulator, trace_trajectory
     from v2x_estimator.core.warm import SequentialEstimator

@@ -1,5 +1,6 @@
 """The tracker: LoS identification -> position fix + R_k -> Kalman filter, one ``step`` per
-exchange (paper Sec. III, SPEC sections 5 and 6). Push-style like Stone Soup's trackers:
+exchange (paper Sec. III, docs/conventions.md, "Position fix, EECLB and gating" and "Tracking
+filter"). Push-style like Stone Soup's trackers:
 ``step(stamp_ns, dl, ul) -> TrackStep``; the components are the pure functions of
 :mod:`.identify`, :mod:`.fix`, :mod:`.eeclb` and :mod:`.kalman`.
 
@@ -129,7 +130,8 @@ class TrackerParams:
     code only.
     """
 
-    identification: str = setting("earliest", "LoS identification (paper eq. gate for gated)",
+    identification: str = setting("earliest",
+                                  "LoS identification (gated: the gate (q - q_pred)^T U_k^-1 (q - q_pred) <= beta)",
                                   choices=IDENTIFICATIONS, ros_default="gated", group="identification")
     covariance_mode: str = setting(
         "eeclb-los", "measurement covariance R_k (module docstring; the node refuses per-exchange)",
@@ -309,7 +311,7 @@ class TrackStep:
     information used (the EECLB's Y, R_k^-1 in fixed and per-exchange modes; in snapshot and
     first-fix steps the EECLB's Y, while the state covariance takes the capped R_k; None when no
     measurement was used); nis_dof: degrees of freedom of ``nis`` (2 for a Joseph update, the
-    dimension of the observed subspace in information form, :func:`.kalman.nis_observed`; None
+    dimension of the observed subspace in information form, :func:`.kalman.update_information`; None
     without NIS).
 
     Initiation (:mod:`.initiation`): while there is no track, ``init_fixes`` is the number of

@@ -1,1 +1,0 @@
-"""Functional core of v2x_bringup (numpy/scipy and the standard library only; no ROS)."""

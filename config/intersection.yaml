@@ -61,11 +61,14 @@ tracker:
     # estimate of the LoS near endfire (u_x of the wrong sign, 0.03 away modulo 2) is used for
     # its range, without lateral information (docs/tracker.md, "Lock").
     gate_aliases: true
-    # eeclb-los | eeclb-nlos | eeclb-joint | fixed | snapshot | dead-reckoning. eeclb-joint is
-    # EECLB-NLOS whose DL resolution cell also holds the UL's in-cell paths the DL estimate
-    # merged (the same physical paths, shifted by twice the clock bias): where the DL saw one
-    # path and the UL two the NLOS fix NEES was 36, with the joint cell 1.9 (docs/tracker.md).
-    covariance_mode: eeclb-joint
+    # eeclb-los | eeclb-nlos | eeclb-joint | eeclb-joint-cell | fixed | snapshot | dead-reckoning.
+    # eeclb-joint-cell is EECLB-NLOS whose DL resolution cell also holds the UL's in-cell paths
+    # the DL estimate merged (the same physical paths, shifted by twice the clock bias): where the
+    # DL saw one path and the UL two the NLOS fix NEES was 36, with the joint cell 1.9.
+    # eeclb-joint takes the joint model's two-step covariance for a DL tied to the UL (the joint
+    # DL): study RMSE 0.53 instead of 0.73 m but NEES 5.3 instead of 3.1, optimistic at the
+    # lane ends (docs/tracker.md, "Why R was optimistic", point 4).
+    covariance_mode: eeclb-joint-cell
     sigma_a_mps2: 0.1              # acceleration noise std [m/s^2]
     predict_step_s: 0.01           # T [s]
     gate_probability: 0.99         # beta = chi2.ppf(p, 3)

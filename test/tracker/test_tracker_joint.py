@@ -174,3 +174,26 @@ def test_eeclb_joint_mode_takes_the_two_step_covariance_of_a_tied_dl() -> None:
     plain = PathSet(Link.DL, dl.stamp_ns, dl.delay_s[:1] + 1e-12, np.zeros(1), np.zeros(1), dl.gain[:1])
     res_plain = E.eeclb_detail(plain, ul, 0, 0, pos, CFG, mode="joint")
     assert res_plain.n_ul_in_cell < len(ul)
+
+
+def test_joint_cell_mode_ignores_the_tie() -> None:
+    """eeclb mode joint-cell with a tied DL = mode joint on the same paths with the tie broken (one
+    DL delay moved by 1e-6 of a delay cell, 1e3 x find_tie's tolerance, so that the completed cell is
+    the same to first order): the completed resolution cell, not the two-step covariance."""
+    pos = np.array([1.6, -30.0, 1.5])
+    dl, ul = _scene(tuple(pos))
+    tie = find_tie(dl, ul, PERIOD, CFG.bandwidth_hz)
+    assert tie is not None
+    j0 = int(tie.dl_of_ul[0])
+    delay = np.array(dl.delay_s)
+    other = (j0 + 1) % len(dl)
+    delay[other] += 1e-6 / CFG.bandwidth_hz
+    untied = PathSet(Link.DL, dl.stamp_ns, delay, dl.azimuth_rad, dl.elevation_rad, dl.gain)
+    assert find_tie(untied, ul, PERIOD, CFG.bandwidth_hz) is None
+    cell = E.eeclb_detail(dl, ul, j0, 0, pos, CFG, mode="joint-cell")
+    ref = E.eeclb_detail(untied, ul, j0, 0, pos, CFG, mode="joint")
+    assert cell.well_posed and ref.well_posed
+    scale = np.sqrt(np.outer(np.diag(ref.covariance_m2), np.diag(ref.covariance_m2)))
+    np.testing.assert_allclose(cell.covariance_m2 / scale, ref.covariance_m2 / scale, rtol=0, atol=1e-4)
+    two_step = E.eeclb_detail(dl, ul, j0, 0, pos, CFG, mode="joint")
+    assert not np.allclose(two_step.covariance_m2, cell.covariance_m2, rtol=1e-2, atol=0)

@@ -64,9 +64,11 @@ FloatArray = npt.NDArray[np.float64]
 
 #: ``los``: the LoS path alone per link; ``nlos``: the LoS and every estimated path in its
 #: resolution cell (all their parameters nuisance); ``joint``: ``nlos`` with the DL's cell
-#: completed by the UL's in-cell paths (module docstring, step 2).
-EeclbMode = Literal["los", "nlos", "joint"]
-EECLB_MODES: tuple[str, ...] = ("los", "nlos", "joint")
+#: completed by the UL's in-cell paths (module docstring, step 2), and for a DL tied to the UL
+#: (the joint DL estimate, v2x_msgs_py.core.reciprocity) the two-step covariance of the joint
+#: model; ``joint-cell``: ``joint`` with the completed cell for a tied DL as well (the tie ignored).
+EeclbMode = Literal["los", "nlos", "joint", "joint-cell"]
+EECLB_MODES: tuple[str, ...] = ("los", "nlos", "joint", "joint-cell")
 
 #: [m^2] (1 km)^2: the variance cap of an unobserved direction in the published R_k
 #: (information form), the largest variance R_k may have to be used in covariance form, and the
@@ -320,7 +322,7 @@ def eeclb_detail(
         n_dl = n_ul = 1
     else:
         idx_ul = resolution_cell(ul, ul_index, cfg)
-        if mode == "joint":
+        if mode in ("joint", "joint-cell"):
             dl, _ = joint_dl_paths(dl, dl_index, ul, ul_index, cfg, idx_ul)
         idx_dl = resolution_cell(dl, dl_index, cfg)
         n_dl, n_ul = int(idx_dl.shape[0]), int(idx_ul.shape[0])
@@ -485,7 +487,7 @@ def eeclb(
     noise_variance_w: float | None = None,
 ) -> FloatArray:
     """R_k [2, 2] [m^2]: EECLB-LOS (``mode="los"``), EECLB-NLOS (``"nlos"``) or EECLB-NLOS with
-    the joint UL/DL in-cell paths (``"joint"``).
+    the joint UL/DL in-cell paths (``"joint"``, ``"joint-cell"``: :data:`EeclbMode`).
 
     dl, ul: estimated paths of the two links; dl_index, ul_index: the identified LoS pair;
     predicted_position_m [3]: m_{k|k-1} (x, y, antenna height) [m]; noise_variance_w: the

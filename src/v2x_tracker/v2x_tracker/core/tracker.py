@@ -7,6 +7,10 @@ filter"). Push-style like Stone Soup's trackers:
 Covariance modes (``TrackerParams.covariance_mode``):
 - ``eeclb-los`` / ``eeclb-nlos``: R_k from :func:`.eeclb.eeclb_detail` at the estimated paths and
   the predicted position (at the fix itself when there is no prediction yet, first-fix prior);
+- ``eeclb-joint``: the same with the DL's resolution cell completed by the UL's in-cell paths and,
+  for a DL tied to the UL (the joint DL estimate), the joint model's two-step covariance;
+  ``eeclb-joint-cell``: the completed cell for a tied DL too (docs/tracker.md, "Why R was
+  optimistic, cause by cause", point 4);
 - ``fixed``: a given R (the paper's BM2, stationary MSE);
 - ``per-exchange``: a given R_k indexed by ``exchange_index`` (BM1, non-stationary MSE);
 - ``snapshot`` (BM3): the track is the fix itself: position from the fix with covariance R
@@ -70,7 +74,8 @@ from .measurement import CovarianceSource, EeclbCovariance, GivenCovariance, Mea
 FloatArray = npt.NDArray[np.float64]
 
 IDENTIFICATIONS = ("earliest", "gated")
-COVARIANCE_MODES = ("eeclb-los", "eeclb-nlos", "eeclb-joint", "fixed", "per-exchange", "snapshot", "dead-reckoning")
+COVARIANCE_MODES = ("eeclb-los", "eeclb-nlos", "eeclb-joint", "eeclb-joint-cell", "fixed", "per-exchange", "snapshot",
+                    "dead-reckoning")
 PRIORS = ("parameters", "first-fix")
 NS_PER_S = 1_000_000_000
 
@@ -428,7 +433,8 @@ def build_components(cfg: SystemConfig, params: TrackerParams) -> Components:
     elif mode == "per-exchange":
         covariance = GivenCovariance(np.array(params.per_exchange_covariance_m2), "per-exchange")
     else:
-        eeclb_mode: EeclbMode = {"eeclb-nlos": "nlos", "eeclb-joint": "joint"}.get(mode, "los")  # type: ignore[assignment]
+        eeclb_mode: EeclbMode = {"eeclb-nlos": "nlos", "eeclb-joint": "joint", "eeclb-joint-cell": "joint-cell"}.get(
+            mode, "los")  # type: ignore[assignment]
         covariance = EeclbCovariance(cfg, eeclb_mode, params.noise_variance_w)
     updater: StateUpdater
     if mode == "snapshot":

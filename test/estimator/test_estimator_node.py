@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -28,39 +29,43 @@ def _spin_until(executor: Any, cond: Callable[[], bool], timeout_s: float = 10.0
     return cond()
 
 
-@pytest.fixture
-def graph(ros_context: Any) -> Any:
+@contextmanager
+def _wired(ros_context: Any, side: str, *args: str) -> Iterator[tuple[Any, Any, Any, Any, list[Any], list[Any]]]:
+    """An estimator_node on ``side``'s topics (/v2x/<side>/csi -> /v2x/<side>/paths; ``args``: more
+    ROS arguments) and a probe publishing the CSI and collecting the paths and /diagnostics, matched;
+    yields (node, probe, csi publisher, executor, paths, diagnostics)."""
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from sensor_msgs.msg import Image, PointCloud2
     from v2x_estimator.node import EstimatorNode
 
-    node = EstimatorNode(
-        context=ros_context,
-        cli_args=["--ros-args", "-r", "csi:=/v2x/rsu/csi", "-r", "paths:=/v2x/rsu/paths", "-p", "link:=ul"],
-    )
-    probe = Node("estimator_probe", context=ros_context)
+    node = EstimatorNode(context=ros_context, cli_args=[
+        "--ros-args", "-r", f"csi:=/v2x/{side}/csi", "-r", f"paths:=/v2x/{side}/paths", *args])
+    probe = Node(f"estimator_probe_{side}", context=ros_context)
     got_paths: list[Any] = []
     got_diag: list[Any] = []
-    pub = probe.create_publisher(Image, "/v2x/rsu/csi", qos.DATA)
-    probe.create_subscription(PointCloud2, "/v2x/rsu/paths", got_paths.append, qos.DATA)
+    pub = probe.create_publisher(Image, f"/v2x/{side}/csi", qos.DATA)
+    probe.create_subscription(PointCloud2, f"/v2x/{side}/paths", got_paths.append, qos.DATA)
     probe.create_subscription(DiagnosticArray, "/diagnostics", got_diag.append, qos.DATA)
     executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(node)
     executor.add_node(probe)
-    assert _spin_until(
-        executor,
-        lambda: (
-            pub.get_subscription_count() >= 1
-            and node._pub_paths.get_subscription_count() >= 1
-            and node._pub_diag.get_subscription_count() >= 1
-        ),
-    )
-    yield node, pub, executor, got_paths, got_diag
-    executor.shutdown()
-    probe.destroy_node()
-    node.destroy_node()
+    try:
+        assert _spin_until(executor, lambda: pub.get_subscription_count() >= 1
+                           and node._pub_paths.get_subscription_count() >= 1
+                           and node._pub_diag.get_subscription_count() >= 1)
+        yield node, probe, pub, executor, got_paths, got_diag
+    finally:
+        executor.shutdown()
+        probe.destroy_node()
+        node.destroy_node()
+
+
+@pytest.fixture
+def graph(ros_context: Any) -> Any:
+    with _wired(ros_context, "rsu", "-p", "link:=ul") as (node, _probe, pub, executor, got_paths, got_diag):
+        yield node, pub, executor, got_paths, got_diag
 
 
 def _diag_reports(got_diag: list[Any]) -> list[Any]:
@@ -187,30 +192,14 @@ def test_dl_node_pairs_its_observations_with_the_ul_paths(ros_context: Any) -> N
     (either order of arrival) and is then estimated jointly, exactly as the core does; without
     them it is estimated alone after ul_paths_timeout_s; a DL path set on ul_paths is refused
     with a diagnostic; every report says how the exchange was paired."""
-    from diagnostic_msgs.msg import DiagnosticArray
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.node import Node
-    from sensor_msgs.msg import Image, PointCloud2
+    from sensor_msgs.msg import PointCloud2
     from v2x_estimator.core.warm import SequentialEstimator
-    from v2x_estimator.node import EstimatorNode
     from v2x_msgs_py.conversions import paths_to_ros
 
-    node = EstimatorNode(context=ros_context, cli_args=[
-        "--ros-args", "-r", "csi:=/v2x/cru/csi", "-r", "paths:=/v2x/cru/paths", "-r", "ul_paths:=/v2x/rsu/paths",
-        "-p", "link:=dl", "-p", "ul_paths_timeout_s:=0.3"])
-    probe = Node("estimator_dl_probe", context=ros_context)
-    got_paths: list[Any] = []
-    got_diag: list[Any] = []
-    pub = probe.create_publisher(Image, "/v2x/cru/csi", qos.DATA)
-    pub_ul = probe.create_publisher(PointCloud2, "/v2x/rsu/paths", qos.DATA)
-    probe.create_subscription(PointCloud2, "/v2x/cru/paths", got_paths.append, qos.DATA)
-    probe.create_subscription(DiagnosticArray, "/diagnostics", got_diag.append, qos.DATA)
-    executor = SingleThreadedExecutor(context=ros_context)
-    executor.add_node(node)
-    executor.add_node(probe)
-    try:
-        assert _spin_until(executor, lambda: pub.get_subscription_count() >= 1 and pub_ul.get_subscription_count() >= 1
-                           and node._pub_paths.get_subscription_count() >= 1)
+    with _wired(ros_context, "cru", "-r", "ul_paths:=/v2x/rsu/paths", "-p", "link:=dl",
+                "-p", "ul_paths_timeout_s:=0.3") as (_node, probe, pub, executor, got_paths, got_diag):
+        pub_ul = probe.create_publisher(PointCloud2, "/v2x/rsu/paths", qos.DATA)
+        assert _spin_until(executor, lambda: pub_ul.get_subscription_count() >= 1)
         rng = np.random.default_rng(3)
         t0 = 1_700_000_000_000_000_000
         scenes = [scenarios.scene(CFG, 60.0 - 1.4 * k, ("los", "ground"), clock_bias_s=1e-7, stamp_ns=t0 + k * 10**8)
@@ -247,7 +236,3 @@ def test_dl_node_pairs_its_observations_with_the_ul_paths(ros_context: Any) -> N
         assert [r.value("ul_paths") for r in done][:2] == ["paired", "paired"]
         assert (done[2].value("ul_paths") or "").startswith("timeout") and done[2].value("joint") == "false"
         assert done[0].value("joint") == "true" and (done[0].value("joint_reason") or "").startswith("joint kept")
-    finally:
-        executor.shutdown()
-        probe.destroy_node()
-        node.destroy_node()

@@ -386,21 +386,30 @@ def eeclb_detail(
             cov_q[0, 0] = half_c * half_c * (1.0 / f_dl + cov_ul[0, 0])
             cov_q[0, 1:] = cov_q[1:, 0] = half_c * cov_ul[0, 1:]
             cov_q[1:, 1:] = cov_ul[1:, 1:]
-    if cov_q is not None:
-        d = fix_jacobian(pos, cfg)
-        cov3 = d @ cov_q @ d.T
-        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = cov3.tolist()
-        r01 = 0.5 * (r01 + r10)
-        cov3 = np.array([[r00, r01, 0.5 * (r02 + r20)], [r01, r11, 0.5 * (r12 + r21)],
-                         [0.5 * (r02 + r20), 0.5 * (r12 + r21), r22]])
-        if _well_conditioned(r00, r01, r11):
-            cov = np.array([[r00, r01], [r01, r11]])
-            det = r00 * r11 - r01 * r01
-            info = np.array([[r11 / det, -r01 / det], [-r01 / det, r00 / det]])
-            return EeclbResult(cov, cov3, channel_fim_in_length_units(f_eta), True, note, n_dl, n_ul, info,
-                               False, on_boundary, None)
-
+    res = None if cov_q is None else _covariance_route(cov_q, f_eta, pos, cfg, note, on_boundary, n_dl, n_ul)
+    if res is not None:
+        return res
     return _information_route(f_eta, pos, cfg, note, on_boundary, n_dl, n_ul)
+
+
+def _covariance_route(cov_q: FloatArray, f_eta: FloatArray, pos: FloatArray, cfg: SystemConfig, note: str,
+                      on_boundary: bool, n_dl: int, n_ul: int) -> EeclbResult | None:
+    """:func:`eeclb_detail`'s covariance route: R_k = [D Sigma_q D^T]_{0:2, 0:2} (D =
+    :func:`fix_jacobian`, symmetrised), None when R_k is not well conditioned (the caller then
+    takes the information route)."""
+    d = fix_jacobian(pos, cfg)
+    cov3 = d @ cov_q @ d.T
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = cov3.tolist()
+    r01 = 0.5 * (r01 + r10)
+    cov3 = np.array([[r00, r01, 0.5 * (r02 + r20)], [r01, r11, 0.5 * (r12 + r21)],
+                     [0.5 * (r02 + r20), 0.5 * (r12 + r21), r22]])
+    if not _well_conditioned(r00, r01, r11):
+        return None
+    cov = np.array([[r00, r01], [r01, r11]])
+    det = r00 * r11 - r01 * r01
+    info = np.array([[r11 / det, -r01 / det], [-r01 / det, r00 / det]])
+    return EeclbResult(cov, cov3, channel_fim_in_length_units(f_eta), True, note, n_dl, n_ul, info, False,
+                       on_boundary, None)
 
 
 def _joint_eeclb(dl: PathSet, ul: PathSet, dl_index: int, ul_index: int, tie: Tie, pos: FloatArray,
@@ -430,17 +439,9 @@ def _joint_eeclb(dl: PathSet, ul: PathSet, dl_index: int, ul_index: int, tie: Ti
     f_scaled = f_eta * np.outer(scale, scale)
     if np.all(diag > 0.0) and (lam := np.linalg.eigvalsh(f_scaled))[0] > 1e-12 * lam[-1]:
         cov_eta = np.linalg.inv(f_scaled) * np.outer(scale, scale)
-        cov_q = lmat @ cov_eta @ lmat.T
-        d = fix_jacobian(pos, cfg)
-        cov3 = d @ cov_q @ d.T
-        cov3 = 0.5 * (cov3 + cov3.T)
-        r00, r01, r11 = float(cov3[0, 0]), float(cov3[0, 1]), float(cov3[1, 1])
-        if _well_conditioned(r00, r01, r11):
-            cov = np.array([[r00, r01], [r01, r11]])
-            det = r00 * r11 - r01 * r01
-            info = np.array([[r11 / det, -r01 / det], [-r01 / det, r00 / det]])
-            return EeclbResult(cov, cov3, channel_fim_in_length_units(f_eta), True, note, n_dl, n_ul, info,
-                               False, on_boundary, None)
+        res = _covariance_route(lmat @ cov_eta @ lmat.T, f_eta, pos, cfg, note, on_boundary, n_dl, n_ul)
+        if res is not None:
+            return res
     return _information_route(f_eta, pos, cfg, note, on_boundary, n_dl, n_ul)
 
 

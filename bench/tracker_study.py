@@ -8,8 +8,9 @@ average NEES, the fraction of lane positions within 1.5 x BM1 (gated, the same p
 oracle R), the worst run after exchange 10, the runs lost (> 5 m after exchange 10), and the
 gated / un-gated LoS-range RMSE along the lane (median, p90, max, positions above 0.5 m, the
 LoS identification rate). docs/tracker.md and docs/pipeline.md quote it.
-``--from DIR1 DIR2 DIR3``: read three finished study outputs instead of running them. Wall
-times are beside the reference workload (bench/machine_speed.py).
+``--from DIR1 DIR2 DIR3``: read three finished study outputs instead of running them;
+``--compare NAME DIR``: also record another finished study (e.g. another covariance mode) under
+``compare``. Wall times are beside the reference workload (bench/machine_speed.py).
 """
 
 from __future__ import annotations
@@ -82,6 +83,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--from", dest="dirs", nargs=3, type=Path, default=None,
                         help="finished study outputs (seeds 1-100, 101-200, sa-cpd 1-100)")
+    parser.add_argument("--compare", nargs=2, action="append", default=[], metavar=("NAME", "DIR"),
+                        help="another finished study output to record under compare/NAME")
     args = parser.parse_args()
     result: dict[str, Any] = {"benchmark": "tracker_study", "params": "config/intersection.yaml", "runs": 100,
                               "reference_workload_ms": {"start": reference_ms()}}
@@ -97,6 +100,8 @@ def main() -> None:
             result[key] = {"seed": seed, "mode": "sa-cpd" if sa_cpd else "ml", "wall_s": wall,
                            "study_wall_time_s": summary.get("wall_time_s"), **extract(summary)}
             print(key, json.dumps(result[key]["default"]["rmse_m"]), flush=True)
+    result["compare"] = {name: extract(json.loads((Path(out) / "summary.json").read_text()))
+                         for name, out in args.compare}
     result["reference_workload_ms"]["end"] = reference_ms()
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps(result, indent=2) + "\n")

@@ -164,8 +164,11 @@ class EstimatorNode(Node):
         """Report a rejected observation: /diagnostics (with ``rejected``) and the log."""
         self.n_rejected += 1
         self._diagnose(stamp_ns, level, message, (("stamp_ns", str(stamp_ns)), (REJECTED_KEY, kind)))
-        log = self.get_logger()
-        (log.warning if level is DiagnosticLevel.WARN else log.error)(message)
+        # one call site per severity: rclpy refuses a second severity from the same call site
+        if level is DiagnosticLevel.WARN:
+            self.get_logger().warning(message)
+        else:
+            self.get_logger().error(message)
 
     def _admit(self, obs: ChannelObservation) -> StampCheck:
         """The time policy (docs/reliability.md): judge the stamp, reset on a resync."""

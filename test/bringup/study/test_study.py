@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -128,3 +129,22 @@ def test_default_row_runs_the_shipped_tracker_section_with_the_study_prior() -> 
         sec["covariance_mode"], sec["identification"], sec["gate_selection"])
     assert p.reinit_after_misses == sec["reinit_after_misses"] and p.prior == "parameters"
     np.testing.assert_array_equal(p.prior_mean, prior[0])
+
+
+def test_an_interrupted_cache_write_stays_an_interrupt_and_leaves_no_file(tmp_path: Path, monkeypatch: Any) -> None:
+    """A SIGINT during np.savez: zipfile's cleanup raises ValueError while the KeyboardInterrupt is
+    handled; the cache write re-raises the interrupt (the CLIs exit 130) and leaves no file."""
+    from v2x_bringup.study.core import study as core
+
+    def interrupted_savez(file: Any, **arrays: Any) -> None:
+        Path(file).write_bytes(b"PK partial")
+        try:
+            raise KeyboardInterrupt("SIGINT")
+        except KeyboardInterrupt:
+            raise ValueError("Can't close the ZIP file while there is an open writing handle on it.") from None
+
+    monkeypatch.setattr(core.np, "savez", interrupted_savez)
+    target = tmp_path / "run.npz"
+    with pytest.raises(KeyboardInterrupt):
+        core._save_npz(target, {"a": np.zeros(3)})
+    assert list(tmp_path.iterdir()) == []

@@ -590,10 +590,19 @@ def _unpack_paths(link: Link, data: Any, prefix: str) -> tuple[PathSet, ...]:
 
 def _save_npz(path: Path, arrays: dict[str, npt.NDArray[Any]]) -> None:
     """Write atomically (temporary file + rename) so an interrupted study never leaves a
-    truncated cache entry behind."""
+    truncated cache entry behind. An interrupt (SIGINT/SIGTERM -> KeyboardInterrupt,
+    v2x_bringup.study.cluster.interrupts) during the write removes the temporary file and stays a
+    KeyboardInterrupt: zipfile's cleanup then raises a ValueError ("an open writing handle")
+    that would otherwise replace it, and the CLI would exit 1 instead of 130."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez(tmp, **arrays)  # type: ignore[arg-type]
+    try:
+        np.savez(tmp, **arrays)  # type: ignore[arg-type]
+    except BaseException as exc:
+        tmp.unlink(missing_ok=True)
+        if not isinstance(exc, KeyboardInterrupt) and isinstance(exc.__context__, KeyboardInterrupt):
+            raise exc.__context__ from exc
+        raise
     tmp.replace(path)
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -89,25 +90,27 @@ def test_prior_draw_is_deterministic_and_has_p0_spread() -> None:
 
 
 def test_study_takes_every_estimator_setting_but_the_heights_from_a_parameter_file(tmp_path: Path) -> None:
-    """`v2x-study --params FILE` reads the estimator_ul and tracker sections: every
-    EstimatorParams field except the heights (which come from the scene), the tracker's
-    motion and gate settings (list values as tuples); node-only keys are ignored."""
+    """`v2x-study --params FILE` reads the estimator_ul, estimator_dl and tracker sections: every
+    EstimatorParams field except the heights (which come from the scene), per link, the
+    tracker's motion and gate settings (list values as tuples); node-only keys are ignored."""
     from v2x_bringup.study import load_params
 
     f = tmp_path / "p.yaml"
     f.write_text(
         "estimator_ul:\n  ros__parameters:\n    mode: sa-cpd\n    lm_stall_tolerance: 0.0\n"
         "    rsu_height_m: 99.0\n    link: ul\n"
+        "estimator_dl:\n  ros__parameters:\n    link: dl\n    joint_dl: false\n    ul_paths_timeout_s: 2.0\n"
         "tracker:\n  ros__parameters:\n    sigma_a_mps2: 2.5\n    gate_floor_std: [1.0, 0.1, 0.2]\n"
         "    covariance_mode: fixed\n"
     )
     got = load_params(f)
     assert got["estimator"] == {"mode": "sa-cpd", "lm_stall_tolerance": 0.0}
+    assert got["estimator_dl"] == {"joint_dl": False}
     assert got["tracker"] == {"sigma_a_mps2": 2.5, "gate_floor_std": (1.0, 0.1, 0.2)}
     # the default row takes the whole tracker section but the node-only settings
     assert got["default_tracker"] == {"sigma_a_mps2": 2.5, "gate_floor_std": (1.0, 0.1, 0.2),
                                       "covariance_mode": "fixed"}
-    assert load_params(None) == {"estimator": {}, "tracker": {}, "default_tracker": {}}
+    assert load_params(None) == {"estimator": {}, "estimator_dl": {}, "tracker": {}, "default_tracker": {}}
 
 
 def test_default_row_runs_the_shipped_tracker_section_with_the_study_prior() -> None:
@@ -126,3 +129,22 @@ def test_default_row_runs_the_shipped_tracker_section_with_the_study_prior() -> 
         sec["covariance_mode"], sec["identification"], sec["gate_selection"])
     assert p.reinit_after_misses == sec["reinit_after_misses"] and p.prior == "parameters"
     np.testing.assert_array_equal(p.prior_mean, prior[0])
+
+
+def test_an_interrupted_cache_write_stays_an_interrupt_and_leaves_no_file(tmp_path: Path, monkeypatch: Any) -> None:
+    """A SIGINT during np.savez: zipfile's cleanup raises ValueError while the KeyboardInterrupt is
+    handled; the cache write re-raises the interrupt (the CLIs exit 130) and leaves no file."""
+    from v2x_bringup.study.core import study as core
+
+    def interrupted_savez(file: Any, **arrays: Any) -> None:
+        Path(file).write_bytes(b"PK partial")
+        try:
+            raise KeyboardInterrupt("SIGINT")
+        except KeyboardInterrupt:
+            raise ValueError("Can't close the ZIP file while there is an open writing handle on it.") from None
+
+    monkeypatch.setattr(core.np, "savez", interrupted_savez)
+    target = tmp_path / "run.npz"
+    with pytest.raises(KeyboardInterrupt):
+        core._save_npz(target, {"a": np.zeros(3)})
+    assert list(tmp_path.iterdir()) == []

@@ -63,17 +63,17 @@ BOUND_LABELS = {"los": "PCRB, LoS only", "scene": "PCRB, all paths (scene)", "fr
 
 
 def load_params(path: Path | None) -> dict[str, Any]:
-    """Estimator and tracker settings from a ROS parameter file (the estimator_ul and tracker
-    sections, checked by the schemas: docs/parameters.md), so that the study and the graph run
-    the same configuration: every estimator setting but the heights (group ``geometry``, from
-    the scene); for the paper's rows the tracker's motion model and gate (groups ``motion``,
-    ``gate``; the study sets identification, covariance, prior and antenna height per method
-    itself, and the paper's gate rule); for the default row the whole tracker section but the
-    prior (the study's) and the antenna height (the scene's)."""
+    """Estimator and tracker settings from a ROS parameter file (the estimator_ul, estimator_dl
+    and tracker sections, checked by the schemas: docs/parameters.md), so that the study and the
+    graph run the same configuration: every estimator setting but the heights (group
+    ``geometry``, from the scene), per link; for the paper's rows the tracker's motion model and
+    gate (groups ``motion``, ``gate``; the study sets identification, covariance, prior and
+    antenna height per method itself, and the paper's gate rule); for the default row the whole
+    tracker section but the prior (the study's) and the antenna height (the scene's)."""
     paramfile.load(path)  # the whole file, one line per problem
     out = {}
-    for block, section in (("estimator", "estimator_ul"), ("tracker", "tracker")):
-        cls, groups, excluded = STUDY_SETTING_GROUPS[block]
+    for block, section in (("estimator", "estimator_ul"), ("estimator_dl", "estimator_dl"), ("tracker", "tracker")):
+        cls, groups, excluded = STUDY_SETTING_GROUPS["estimator" if block == "estimator_dl" else block]
         out[block] = paramfile.values(path, section, cls, groups=groups, exclude_groups=excluded)
     out["default_tracker"] = paramfile.values(path, "tracker", TrackerParams, exclude_groups=("prior", "geometry"))
     return out

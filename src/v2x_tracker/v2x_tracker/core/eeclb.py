@@ -53,19 +53,22 @@ import numpy as np
 import numpy.typing as npt
 from v2x_msgs_py.core import geometry, model
 from v2x_msgs_py.core.constants import SPEED_OF_LIGHT_MPS
+from v2x_msgs_py.core.reciprocity import Tie, find_tie
 from v2x_msgs_py.types import Link, PathSet, SystemConfig
 
 from ..errors import TrackerError
 from .fix import rsu_rotation
-from .nuisance import joint_dl_paths, los_information, resolution_cell
+from .nuisance import joint_dl_paths, joint_los_covariance, los_information, resolution_cell, spd_inverse
 
 FloatArray = npt.NDArray[np.float64]
 
 #: ``los``: the LoS path alone per link; ``nlos``: the LoS and every estimated path in its
 #: resolution cell (all their parameters nuisance); ``joint``: ``nlos`` with the DL's cell
-#: completed by the UL's in-cell paths (module docstring, step 2).
-EeclbMode = Literal["los", "nlos", "joint"]
-EECLB_MODES: tuple[str, ...] = ("los", "nlos", "joint")
+#: completed by the UL's in-cell paths (module docstring, step 2), and for a DL tied to the UL
+#: (the joint DL estimate, v2x_msgs_py.core.reciprocity) the two-step covariance of the joint
+#: model; ``joint-cell``: ``joint`` with the completed cell for a tied DL as well (the tie ignored).
+EeclbMode = Literal["los", "nlos", "joint", "joint-cell"]
+EECLB_MODES: tuple[str, ...] = ("los", "nlos", "joint", "joint-cell")
 
 #: [m^2] (1 km)^2: the variance cap of an unobserved direction in the published R_k
 #: (information form), the largest variance R_k may have to be used in covariance form, and the
@@ -128,11 +131,12 @@ def channel_fim_in_length_units(f_eta_s: FloatArray) -> FloatArray:
     return np.asarray(f_eta_s * np.outer(_TAU_PER_LENGTH, _TAU_PER_LENGTH))
 
 
-def _without_axes(j_ul: FloatArray, aliased_axes: tuple[bool, bool]) -> FloatArray:
-    """The UL information of (tau, az, el) [3, 3] with az (x aliased) and/or el (z aliased)
-    unknown: each removed by a Schur complement, its row and column then zero."""
+def _without_axes(j_ul: FloatArray, aliased_axes: tuple[bool, bool], first: int = 1) -> FloatArray:
+    """The information of (..., az, el) with az (x aliased) and/or el (z aliased) unknown, az at
+    index ``first`` (1 in the UL's (tau, az, el) [3, 3], 2 in the joint model's eta [4, 4]): each
+    removed by a Schur complement, its row and column then zero."""
     out = np.array(j_ul, dtype=np.float64)
-    for axis, aliased in ((1, aliased_axes[0]), (2, aliased_axes[1])):
+    for axis, aliased in ((first, aliased_axes[0]), (first + 1, aliased_axes[1])):
         if aliased and out[axis, axis] > 0.0:
             out = out - np.outer(out[:, axis], out[axis, :]) / out[axis, axis]
             out[axis, :] = out[:, axis] = 0.0
@@ -310,12 +314,15 @@ def eeclb_detail(
             and cmath.isfinite(dl.gain[dl_index]) and cmath.isfinite(ul.gain[ul_index])):
         raise TrackerError(f"non-finite parameters in the LoS pair (dl_index={dl_index}, ul_index={ul_index})")
 
+    tie, dl_given = None, dl
+    if mode == "joint":
+        tie = find_tie(dl, ul, 1.0 / cfg.subcarrier_spacing_hz, cfg.bandwidth_hz)
     if mode == "los":
         idx_dl = idx_ul = None
         n_dl = n_ul = 1
     else:
         idx_ul = resolution_cell(ul, ul_index, cfg)
-        if mode == "joint":
+        if mode in ("joint", "joint-cell"):
             dl, _ = joint_dl_paths(dl, dl_index, ul, ul_index, cfg, idx_ul)
         idx_dl = resolution_cell(dl, dl_index, cfg)
         n_dl, n_ul = int(idx_dl.shape[0]), int(idx_ul.shape[0])
@@ -331,6 +338,11 @@ def eeclb_detail(
                 f"angles (az {az_g:.6f}, el {el_g:.6f} rad)")
     else:
         az_g, el_g = az_hat, el_hat
+    if tie is not None:
+        joint_res = _joint_eeclb(dl_given, ul, dl_index, ul_index, tie, pos, cfg, sigma2, aliased_axes, (az_g, el_g),
+                                 on_boundary, note)
+        if joint_res is not None:
+            return joint_res
     scalar = n_dl == 1 and n_ul == 1
     if scalar:
         # LoS alone: the closed form, the delay decoupled from the angles.
@@ -374,21 +386,69 @@ def eeclb_detail(
             cov_q[0, 0] = half_c * half_c * (1.0 / f_dl + cov_ul[0, 0])
             cov_q[0, 1:] = cov_q[1:, 0] = half_c * cov_ul[0, 1:]
             cov_q[1:, 1:] = cov_ul[1:, 1:]
-    if cov_q is not None:
-        d = fix_jacobian(pos, cfg)
-        cov3 = d @ cov_q @ d.T
-        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = cov3.tolist()
-        r01 = 0.5 * (r01 + r10)
-        cov3 = np.array([[r00, r01, 0.5 * (r02 + r20)], [r01, r11, 0.5 * (r12 + r21)],
-                         [0.5 * (r02 + r20), 0.5 * (r12 + r21), r22]])
-        if _well_conditioned(r00, r01, r11):
-            cov = np.array([[r00, r01], [r01, r11]])
-            det = r00 * r11 - r01 * r01
-            info = np.array([[r11 / det, -r01 / det], [-r01 / det, r00 / det]])
-            return EeclbResult(cov, cov3, channel_fim_in_length_units(f_eta), True, note, n_dl, n_ul, info,
-                               False, on_boundary, None)
+    res = None if cov_q is None else _covariance_route(cov_q, f_eta, pos, cfg, note, on_boundary, n_dl, n_ul)
+    if res is not None:
+        return res
+    return _information_route(f_eta, pos, cfg, note, on_boundary, n_dl, n_ul)
 
-    # Information route (docstring): Y without inverting an ill-conditioned matrix.
+
+def _covariance_route(cov_q: FloatArray, f_eta: FloatArray, pos: FloatArray, cfg: SystemConfig, note: str,
+                      on_boundary: bool, n_dl: int, n_ul: int) -> EeclbResult | None:
+    """:func:`eeclb_detail`'s covariance route: R_k = [D Sigma_q D^T]_{0:2, 0:2} (D =
+    :func:`fix_jacobian`, symmetrised), None when R_k is not well conditioned (the caller then
+    takes the information route)."""
+    d = fix_jacobian(pos, cfg)
+    cov3 = d @ cov_q @ d.T
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = cov3.tolist()
+    r01 = 0.5 * (r01 + r10)
+    cov3 = np.array([[r00, r01, 0.5 * (r02 + r20)], [r01, r11, 0.5 * (r12 + r21)],
+                     [0.5 * (r02 + r20), 0.5 * (r12 + r21), r22]])
+    if not _well_conditioned(r00, r01, r11):
+        return None
+    cov = np.array([[r00, r01], [r01, r11]])
+    det = r00 * r11 - r01 * r01
+    info = np.array([[r11 / det, -r01 / det], [-r01 / det, r00 / det]])
+    return EeclbResult(cov, cov3, channel_fim_in_length_units(f_eta), True, note, n_dl, n_ul, info, False,
+                       on_boundary, None)
+
+
+def _joint_eeclb(dl: PathSet, ul: PathSet, dl_index: int, ul_index: int, tie: Tie, pos: FloatArray,
+                 cfg: SystemConfig, sigma2: float, aliased_axes: tuple[bool, bool], angles: tuple[float, float],
+                 on_boundary: bool, note: str) -> EeclbResult | None:
+    """:func:`eeclb_detail` in the joint UL/DL model (``joint`` mode with a DL tied to the UL):
+    Sigma_eta [4, 4] of the two-step estimator from :func:`.nuisance.joint_los_covariance` (the
+    links coupled), F_eta = Sigma_eta^-1, then the same covariance route, Sigma_q = L Sigma_eta L^T
+    with L = d[r, az, el] / d eta (r = c (tau_DL + tau_UL) / 2), and the same switch to the
+    information route. None when the UL's information of all its paths is singular (two
+    components the UL alone cannot tell apart): the caller then takes the resolution cell."""
+    n_dl, n_ul = int(np.count_nonzero(dl.finite_mask())), int(np.count_nonzero(ul.finite_mask()))
+    try:
+        f_eta = spd_inverse(joint_los_covariance(dl, dl_index, ul, ul_index, tie, cfg, sigma2, angles))
+    except np.linalg.LinAlgError:
+        return None
+    f_eta = _without_axes(f_eta, aliased_axes, first=2)
+    if not np.all(np.isfinite(f_eta)):
+        return _ill_posed(f"non-finite joint information {f_eta.tolist()}", n_dl, n_ul)
+    f_tau = float(f_eta[0, 0]), float(f_eta[1, 1])
+    if not (f_tau[0] > 0.0 and f_tau[1] > 0.0):
+        return _ill_posed(f"no delay information (DL {f_tau[0]!r}, UL {f_tau[1]!r})", n_dl, n_ul, f_eta)
+    half_c = 0.5 * SPEED_OF_LIGHT_MPS
+    lmat = np.array([[half_c, half_c, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+    diag = np.diag(f_eta)
+    scale = 1.0 / np.sqrt(np.where(diag > 0.0, diag, 1.0))
+    f_scaled = f_eta * np.outer(scale, scale)
+    if np.all(diag > 0.0) and (lam := np.linalg.eigvalsh(f_scaled))[0] > 1e-12 * lam[-1]:
+        cov_eta = np.linalg.inv(f_scaled) * np.outer(scale, scale)
+        res = _covariance_route(lmat @ cov_eta @ lmat.T, f_eta, pos, cfg, note, on_boundary, n_dl, n_ul)
+        if res is not None:
+            return res
+    return _information_route(f_eta, pos, cfg, note, on_boundary, n_dl, n_ul)
+
+
+def _information_route(f_eta: FloatArray, pos: FloatArray, cfg: SystemConfig, note: str, on_boundary: bool,
+                       n_dl: int, n_ul: int) -> EeclbResult:
+    """:func:`eeclb_detail`'s information route (its docstring): Y without inverting an
+    ill-conditioned matrix."""
     f_len = channel_fim_in_length_units(f_eta)
     try:
         y2, y3 = position_information(f_len, pos, cfg)
@@ -428,7 +488,7 @@ def eeclb(
     noise_variance_w: float | None = None,
 ) -> FloatArray:
     """R_k [2, 2] [m^2]: EECLB-LOS (``mode="los"``), EECLB-NLOS (``"nlos"``) or EECLB-NLOS with
-    the joint UL/DL in-cell paths (``"joint"``).
+    the joint UL/DL in-cell paths (``"joint"``, ``"joint-cell"``: :data:`EeclbMode`).
 
     dl, ul: estimated paths of the two links; dl_index, ul_index: the identified LoS pair;
     predicted_position_m [3]: m_{k|k-1} (x, y, antenna height) [m]; noise_variance_w: the

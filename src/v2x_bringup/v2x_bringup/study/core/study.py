@@ -127,22 +127,27 @@ def estimate_run(
     traced: Any = None,
     max_exchanges: int | None = None,
     warm_start: bool = True,
+    dl_params: EstimatorParams | None = None,
 ) -> RunEstimates:
     """Simulate one run and estimate both links at every exchange, warm-started as
-    estimator_node does (:class:`~v2x_estimator.core.warm.SequentialEstimator`)."""
+    estimator_node does (:class:`~v2x_estimator.core.warm.SequentialEstimator`); the DL with
+    ``dl_params`` (None: ``estimator_params``) and, when its ``joint_dl`` is on, with the same
+    exchange's UL paths as side information, as the graph's estimator_dl runs it
+    (docs/estimator.md, "Joint DL")."""
     cfg = scene.system
     sim = RunSimulator(scene, seed=seed, traced=traced)
     n = sim.n_exchanges if max_exchanges is None else min(sim.n_exchanges, max_exchanges)
-    est = {
-        link: SequentialEstimator(ChannelEstimator(cfg, estimator_params), warm_start=warm_start) for link in Link
-    }
+    params = {Link.UL: estimator_params, Link.DL: estimator_params if dl_params is None else dl_params}
+    est = {link: SequentialEstimator(ChannelEstimator(cfg, params[link]), warm_start=warm_start) for link in Link}
+    joint_dl = params[Link.DL].joint_dl
     stamps, states, ranges = [], [], []
     out: dict[Link, list[PathSet]] = {Link.UL: [], Link.DL: []}
     rsu = cfg.rsu_position
     for k in range(n):
         ex = sim.exchange(k)
-        for link, obs in ((Link.DL, ex.dl), (Link.UL, ex.ul)):
-            out[link].append(est[link].process(obs).paths)
+        ul = est[Link.UL].process(ex.ul).paths
+        out[Link.UL].append(ul)
+        out[Link.DL].append(est[Link.DL].process(ex.dl, ul if joint_dl else None).paths)
         t = ex.truth
         stamps.append(t.stamp_ns)
         states.append([t.position_m[0], t.position_m[1], t.velocity_mps[0], t.velocity_mps[1]])
@@ -205,6 +210,8 @@ class StudyConfig:
     seed: int = 1
     max_exchanges: int | None = None
     estimator: dict[str, Any] = field(default_factory=dict)
+    #: The DL estimator's settings (a parameter file's estimator_dl section); None: ``estimator``.
+    estimator_dl: dict[str, Any] | None = None
     tracker: dict[str, Any] = field(default_factory=dict)
     #: The default row's TrackerParams (a parameter file's tracker section without its prior and
     #: antenna height, v2x-study); empty = the TrackerParams defaults with gated identification and
@@ -226,6 +233,8 @@ class StudyConfig:
                 "scene": repr(scene),
                 "max_exchanges": self.max_exchanges,
                 "estimator": asdict(estimator_params(scene, self.estimator)),
+                "estimator_dl": (None if self.estimator_dl is None
+                                 else asdict(estimator_params(scene, self.estimator_dl))),
                 "tracker": self.tracker,
                 "default_tracker": self.default_tracker,
                 "code": code_version(),
@@ -292,7 +301,7 @@ PASS1 = (
 def default_params(cfg: StudyConfig, scene: Scene, prior: tuple[FloatArray, FloatArray]) -> TrackerParams:
     """The default row's tracker: the shipped settings (``cfg.default_tracker``) with the study's
     prior and the scene's antenna height."""
-    kw: dict[str, Any] = {"identification": "gated", "covariance_mode": "eeclb-joint"}
+    kw: dict[str, Any] = {"identification": "gated", "covariance_mode": "eeclb-joint-cell"}
     kw.update(cfg.default_tracker)
     mode, ident = kw.pop("covariance_mode"), kw.pop("identification")
     return tracker_params(kw, scene, mode, ident, prior)
@@ -302,7 +311,8 @@ def pass1(scene: Scene, cfg: StudyConfig, run_index: int, traced: Any) -> dict[s
     """Estimate one run and run the data-driven trackers; returns plain arrays (cacheable)."""
     seed = cfg.seed + run_index
     est_params = estimator_params(scene, cfg.estimator)
-    run = estimate_run(scene, seed, est_params, traced=traced, max_exchanges=cfg.max_exchanges)
+    dl_params = None if cfg.estimator_dl is None else estimator_params(scene, cfg.estimator_dl)
+    run = estimate_run(scene, seed, est_params, traced=traced, max_exchanges=cfg.max_exchanges, dl_params=dl_params)
     prior = prior_for_run(run.truth_state[0], seed)
     out: dict[str, Any] = {"run": run}
     for method, ident in PASS1:
@@ -439,6 +449,7 @@ def aggregate(
         entry = {
             "worst_run": {"seed": int(runs[i_worst].seed), "max_error_m": float(worst[i_worst])},
             "runs_lost": [int(runs[i].seed) for i in np.flatnonzero(late > LOCK_ERROR_M)],
+            "worst_after_lock": {"seed": int(runs[int(np.argmax(late))].seed), "max_error_m": float(np.max(late))},
             "rmse_along_lane_m": rmse_k,
             "range_rmse_along_lane_m": range_rmse_k,
             "nees_along_lane": nees_k,
@@ -579,10 +590,19 @@ def _unpack_paths(link: Link, data: Any, prefix: str) -> tuple[PathSet, ...]:
 
 def _save_npz(path: Path, arrays: dict[str, npt.NDArray[Any]]) -> None:
     """Write atomically (temporary file + rename) so an interrupted study never leaves a
-    truncated cache entry behind."""
+    truncated cache entry behind. An interrupt (SIGINT/SIGTERM -> KeyboardInterrupt,
+    v2x_bringup.study.cluster.interrupts) during the write removes the temporary file and stays a
+    KeyboardInterrupt: zipfile's cleanup then raises a ValueError ("an open writing handle")
+    that would otherwise replace it, and the CLI would exit 1 instead of 130."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez(tmp, **arrays)  # type: ignore[arg-type]
+    try:
+        np.savez(tmp, **arrays)  # type: ignore[arg-type]
+    except BaseException as exc:
+        tmp.unlink(missing_ok=True)
+        if not isinstance(exc, KeyboardInterrupt) and isinstance(exc.__context__, KeyboardInterrupt):
+            raise exc.__context__ from exc
+        raise
     tmp.replace(path)
 
 

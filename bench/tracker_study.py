@@ -10,7 +10,8 @@ gated / un-gated LoS-range RMSE along the lane (median, p90, max, positions abov
 LoS identification rate). docs/tracker.md and docs/pipeline.md quote it.
 ``--from DIR1 DIR2 DIR3``: read three finished study outputs instead of running them;
 ``--compare NAME DIR``: also record another finished study (e.g. another covariance mode) under
-``compare``. Wall times are beside the reference workload (bench/machine_speed.py).
+``compare``; ``--keep DIR``: write the three study outputs (report.md, figures) under DIR instead
+of a temporary directory. Wall times are beside the reference workload (bench/machine_speed.py).
 """
 
 from __future__ import annotations
@@ -85,10 +86,13 @@ def main() -> None:
                         help="finished study outputs (seeds 1-100, 101-200, sa-cpd 1-100)")
     parser.add_argument("--compare", nargs=2, action="append", default=[], metavar=("NAME", "DIR"),
                         help="another finished study output to record under compare/NAME")
+    parser.add_argument("--keep", type=Path, default=None, help="write the study outputs under this directory")
     args = parser.parse_args()
     result: dict[str, Any] = {"benchmark": "tracker_study", "params": "config/intersection.yaml", "runs": 100,
                               "reference_workload_ms": {"start": reference_ms()}}
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp_dir:
+        tmp = str(args.keep) if args.keep is not None else tmp_dir
+        Path(tmp).mkdir(parents=True, exist_ok=True)
         for i, (key, seed, sa_cpd) in enumerate(CASES):
             if args.dirs is None:
                 params = sa_cpd_params(Path(tmp) / "sa_cpd.yaml") if sa_cpd else PARAMS

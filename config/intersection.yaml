@@ -41,10 +41,12 @@ estimator_dl:                      # estimator_node -r csi:=/v2x/cru/csi -r path
     warm_start: true
     # Joint UL/DL paths: fit the DL with the same exchange's UL paths (their delays shifted by one
     # clock offset, their gains times one factor, plus DL-only paths by the GLRT), the DL-alone
-    # estimate the fallback. The single DL antenna merges the paths within 17 m of path length
-    # that the array separates (the ground bounce, the wall echoes at the lane ends); the RTT
-    # range error near the RSU p90 0.17-0.21 m -> 0.03-0.05 m (docs/estimator.md, "Joint DL").
-    joint_dl: true
+    # estimate the fallback. Off here: near the RSU it takes the ground bounce the single DL
+    # antenna merges from the UL (RTT range p90 0.17-0.21 m -> 0.03-0.05 m), but at the endfire
+    # lane ends it inherits the UL's merged LoS + bounce (LoS-range p90 over the lane 0.50 -> 0.69
+    # m); the study's default row with it is not better (docs/estimator.md, "Joint DL";
+    # docs/tracker.md). On: also remap ul_paths:=/v2x/rsu/paths (v2x-pipeline does).
+    joint_dl: false
     ul_paths_timeout_s: 0.5        # longest wait for the UL paths (steady wall clock), then the DL alone [s]
     rsu_height_m: 10.0
     cru_height_m: 1.5
@@ -62,13 +64,12 @@ tracker:
     # its range, without lateral information (docs/tracker.md, "Lock").
     gate_aliases: true
     # eeclb-los | eeclb-nlos | eeclb-joint | eeclb-joint-cell | fixed | snapshot | dead-reckoning.
-    # eeclb-joint-cell is EECLB-NLOS whose DL resolution cell also holds the UL's in-cell paths
-    # the DL estimate merged (the same physical paths, shifted by twice the clock bias): where the
-    # DL saw one path and the UL two the NLOS fix NEES was 36, with the joint cell 1.9.
-    # eeclb-joint takes the joint model's two-step covariance for a DL tied to the UL (the joint
-    # DL): study RMSE 0.53 instead of 0.73 m but NEES 5.3 instead of 3.1, optimistic at the
-    # lane ends (docs/tracker.md, "Why R was optimistic", point 4).
-    covariance_mode: eeclb-joint-cell
+    # eeclb-joint is EECLB-NLOS whose DL resolution cell also holds the UL's in-cell paths the DL
+    # estimate merged (the same physical paths, shifted by twice the clock bias): where the DL
+    # saw one path and the UL two the NLOS fix NEES was 36, with the joint cell 1.9; for a DL
+    # tied to the UL (joint_dl above) it takes the joint model's two-step covariance, which
+    # eeclb-joint-cell replaces by the completed cell (docs/tracker.md).
+    covariance_mode: eeclb-joint
     sigma_a_mps2: 0.1              # acceleration noise std [m/s^2]
     predict_step_s: 0.01           # T [s]
     gate_probability: 0.99         # beta = chi2.ppf(p, 3)

@@ -18,6 +18,7 @@ from v2x_msgs_py.core.reciprocity import find_tie, wrap_delay
 from v2x_msgs_py.types import ChannelObservation, Link, PathSet, SystemConfig
 
 CFG = SystemConfig()
+JOINT = EstimatorParams(joint_dl=True)  # off by default (docs/estimator.md, "Joint DL")
 PERIOD = 1.0 / CFG.subcarrier_spacing_hz
 BIAS_S = 1.3e-7  # the CRU clock bias of the scenes: s = 2 b
 
@@ -39,7 +40,7 @@ def _offset_information(ul: PathSet, scale: complex) -> float:
 
 def test_noise_free_dl_is_recovered_exactly_with_the_ul_paths() -> None:
     sc = _scene(70.0, ("los", "ground", "wall"))
-    est = ChannelEstimator(CFG)
+    est = ChannelEstimator(CFG, JOINT)
     obs = scenarios.observe(CFG, sc.dl, None)
     res = est.estimate_joint(obs, sc.ul)
     assert res.joint and res.joint_reason.startswith("joint kept")
@@ -58,7 +59,7 @@ def test_joint_dl_is_unbiased_at_its_bound_where_the_dl_alone_merges_the_bounce(
     Monte Carlo limits (100 draws: the ratio of an efficient estimator is inside 0.8..1.2 with
     probability > 0.99), mean error within 3 standard errors of zero."""
     sc = _scene(70.0, ("los", "ground"))
-    est = ChannelEstimator(CFG)
+    est = ChannelEstimator(CFG, JOINT)
     rng = np.random.default_rng(2024)
     sd = 1.0 / math.sqrt(_offset_information(sc.ul, 1.0))
     err_joint, err_plain = [], []
@@ -82,7 +83,7 @@ def test_a_dl_only_path_is_added_by_the_glrt() -> None:
     (free delay and gain) at its delay."""
     sc = _scene(30.0, ("los", "ground", "wall"))
     ul = sc.ul.subset([0, 1])
-    est = ChannelEstimator(CFG)
+    est = ChannelEstimator(CFG, JOINT)
     obs = scenarios.observe(CFG, sc.dl, np.random.default_rng(7))
     res = est.estimate_joint(obs, ul)
     assert res.joint and "1 extra" in res.joint_reason
@@ -98,7 +99,7 @@ def test_ul_paths_that_do_not_explain_the_dl_leave_the_dl_alone_estimate() -> No
     returned, flagged."""
     sc = _scene(30.0, ("los", "wall"))
     other = scenarios.scene(CFG, 10.0, ("los", "wall2"), clock_bias_s=BIAS_S, stamp_ns=5).ul
-    est = ChannelEstimator(CFG)
+    est = ChannelEstimator(CFG, JOINT)
     obs = scenarios.observe(CFG, sc.dl, np.random.default_rng(8))
     plain = est.estimate(obs)
     res = est.estimate_joint(obs, other, plain)
@@ -111,9 +112,9 @@ def test_switches_and_argument_errors() -> None:
     obs = scenarios.observe(CFG, sc.dl, None)
     off = ChannelEstimator(CFG, EstimatorParams(joint_dl=False)).estimate_joint(obs, sc.ul)
     assert not off.joint and off.joint_reason == "joint_dl off"
-    paper = ChannelEstimator(CFG, EstimatorParams(mode="sa-cpd")).estimate_joint(obs, sc.ul)
+    paper = ChannelEstimator(CFG, EstimatorParams(mode="sa-cpd", joint_dl=True)).estimate_joint(obs, sc.ul)
     assert not paper.joint and "mode ml" in paper.joint_reason
-    est = ChannelEstimator(CFG)
+    est = ChannelEstimator(CFG, JOINT)
     with pytest.raises(EstimatorError, match="stamp_ns"):
         est.estimate_joint(obs, PathSet(Link.UL, 6, sc.ul.delay_s, sc.ul.azimuth_rad, sc.ul.elevation_rad,
                                         sc.ul.gain))
@@ -128,7 +129,7 @@ def test_switches_and_argument_errors() -> None:
 def test_the_sequence_continues_from_the_dl_alone_estimates() -> None:
     """Side information changes the published DL paths, not the warm-start chain: a DL sequence
     with the UL paths on some exchanges gives, on the others, exactly the DL-alone results."""
-    est = ChannelEstimator(CFG)
+    est = ChannelEstimator(CFG, JOINT)
     rng = np.random.default_rng(4)
     scenes = [scenarios.scene(CFG, 30.0 + 1.4 * k, ("los", "ground"), clock_bias_s=BIAS_S,
                               stamp_ns=k * scenarios.SEQUENCE_STEP_NS) for k in range(6)]

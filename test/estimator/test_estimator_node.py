@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import pytest
 from support import scenarios
-from v2x_estimator.core.estimator import ChannelEstimator
+from v2x_estimator.core.estimator import ChannelEstimator, EstimatorParams
 from v2x_estimator.errors import EstimatorError
 from v2x_msgs_py.conversions import diagnostics_from_ros, observation_to_ros, paths_from_ros, stamp_from_ros
 from v2x_msgs_py.types import DiagnosticLevel, Link, SystemConfig
@@ -196,8 +196,9 @@ def test_dl_node_pairs_its_observations_with_the_ul_paths(ros_context: Any) -> N
     from v2x_estimator.core.warm import SequentialEstimator
     from v2x_msgs_py.conversions import paths_to_ros
 
-    with _wired(ros_context, "cru", "-r", "ul_paths:=/v2x/rsu/paths", "-p", "link:=dl",
-                "-p", "ul_paths_timeout_s:=0.3") as (_node, probe, pub, executor, got_paths, got_diag):
+    joint_args = ("-r", "ul_paths:=/v2x/rsu/paths", "-p", "link:=dl", "-p", "joint_dl:=true",
+                  "-p", "ul_paths_timeout_s:=0.3")
+    with _wired(ros_context, "cru", *joint_args) as (_node, probe, pub, executor, got_paths, got_diag):
         pub_ul = probe.create_publisher(PointCloud2, "/v2x/rsu/paths", qos.DATA)
         assert _spin_until(executor, lambda: pub_ul.get_subscription_count() >= 1)
         rng = np.random.default_rng(3)
@@ -205,7 +206,7 @@ def test_dl_node_pairs_its_observations_with_the_ul_paths(ros_context: Any) -> N
         scenes = [scenarios.scene(CFG, 60.0 - 1.4 * k, ("los", "ground"), clock_bias_s=1e-7, stamp_ns=t0 + k * 10**8)
                   for k in range(3)]
         obs = [scenarios.observe(CFG, s.dl, rng) for s in scenes]
-        reference = SequentialEstimator(ChannelEstimator(CFG))
+        reference = SequentialEstimator(ChannelEstimator(CFG, EstimatorParams(joint_dl=True)))
         expected = [reference.process(obs[0], scenes[0].ul), reference.process(obs[1], scenes[1].ul),
                     reference.process(obs[2])]
         # exchange 0: the observation first, then its UL paths

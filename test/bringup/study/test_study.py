@@ -99,13 +99,13 @@ def test_study_takes_every_estimator_setting_but_the_heights_from_a_parameter_fi
     f.write_text(
         "estimator_ul:\n  ros__parameters:\n    mode: sa-cpd\n    lm_stall_tolerance: 0.0\n"
         "    rsu_height_m: 99.0\n    link: ul\n"
-        "estimator_dl:\n  ros__parameters:\n    link: dl\n    joint_dl: false\n    ul_paths_timeout_s: 2.0\n"
+        "estimator_dl:\n  ros__parameters:\n    link: dl\n    joint_dl: true\n    ul_paths_timeout_s: 2.0\n"
         "tracker:\n  ros__parameters:\n    sigma_a_mps2: 2.5\n    gate_floor_std: [1.0, 0.1, 0.2]\n"
         "    covariance_mode: fixed\n"
     )
     got = load_params(f)
     assert got["estimator"] == {"mode": "sa-cpd", "lm_stall_tolerance": 0.0}
-    assert got["estimator_dl"] == {"joint_dl": False}
+    assert got["estimator_dl"] == {"joint_dl": True}
     assert got["tracker"] == {"sigma_a_mps2": 2.5, "gate_floor_std": (1.0, 0.1, 0.2)}
     # the default row takes the whole tracker section but the node-only settings
     assert got["default_tracker"] == {"sigma_a_mps2": 2.5, "gate_floor_std": (1.0, 0.1, 0.2),

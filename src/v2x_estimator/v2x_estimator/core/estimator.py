@@ -156,7 +156,9 @@ class EstimatorParams:
         hi=1.0, group="warm",
     )
     joint_dl: bool = setting(
-        True, "dl, ml: fit the DL with the same exchange's UL paths (one clock offset, reciprocal gains)",
+        False, "dl, ml: fit the DL with the same exchange's UL paths (one clock offset, reciprocal gains); off by "
+        "default: better near the RSU and on independent sequences, worse at the endfire lane ends "
+        "(docs/estimator.md, Joint DL)",
         group="joint",
     )
 

@@ -301,7 +301,7 @@ PASS1 = (
 def default_params(cfg: StudyConfig, scene: Scene, prior: tuple[FloatArray, FloatArray]) -> TrackerParams:
     """The default row's tracker: the shipped settings (``cfg.default_tracker``) with the study's
     prior and the scene's antenna height."""
-    kw: dict[str, Any] = {"identification": "gated", "covariance_mode": "eeclb-joint-cell"}
+    kw: dict[str, Any] = {"identification": "gated", "covariance_mode": "eeclb-joint"}
     kw.update(cfg.default_tracker)
     mode, ident = kw.pop("covariance_mode"), kw.pop("identification")
     return tracker_params(kw, scene, mode, ident, prior)

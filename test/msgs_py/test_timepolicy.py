@@ -3,7 +3,7 @@ moving on accept, the resync after consecutive older stamps, and reset."""
 
 from __future__ import annotations
 
-from v2x_msgs_py.core.timepolicy import NS_PER_S, StampGate, StampPolicy, Verdict
+from v2x_msgs_py.core.timepolicy import NS_PER_S, StampGate, StampPolicy, Verdict, expired_stamps
 
 S = NS_PER_S
 
@@ -41,3 +41,17 @@ def test_a_lone_old_stamp_does_not_resync_and_an_accept_clears_the_candidates() 
     g.accept(101 * S)
     assert g.check(60 * S, None).verdict is Verdict.BACKWARDS  # cleared by the accept
     assert g.check(61 * S, None).verdict is Verdict.RESYNC
+
+
+def test_expired_stamps_flush_everything_up_to_the_newest_expired_in_buffer_order() -> None:
+    """A pairing buffer gives up on every stamp up to the newest that waited longer than the
+    timeout (an older one never waits on after a newer one gave up); nothing expired: nothing."""
+    t = NS_PER_S
+    arrived = {30: 5 * t, 10: 1 * t, 20: 4 * t, 40: 9 * t}  # stamp -> arrival (buffer order)
+    # at 10 s the stamps have waited 5, 9, 6 and 1 s
+    assert expired_stamps(arrived, 10 * t, 9.0) == []  # waited exactly 9 s is not over 9 s
+    assert expired_stamps(arrived, 10 * t, 8.0) == [10]
+    assert expired_stamps(arrived, 10 * t, 5.5) == [10, 20]  # 20 gave up: 10 with it, in buffer order
+    assert expired_stamps(arrived, 10 * t, 4.5) == [30, 10, 20]  # 30 expired: everything older goes
+    assert expired_stamps(arrived, 20 * t, 0.5) == [30, 10, 20, 40]
+    assert expired_stamps({}, 20 * t, 0.5) == []

@@ -45,7 +45,7 @@ from v2x_msgs_py.conversions import (
     paths_to_ros,
     stamp_from_ros,
 )
-from v2x_msgs_py.core.timepolicy import StampCheck, StampGate, Verdict
+from v2x_msgs_py.core.timepolicy import StampCheck, StampGate, Verdict, expired_stamps
 from v2x_msgs_py.errors import V2xError
 from v2x_msgs_py.params import declare_settings
 from v2x_msgs_py.startup import init_or_exit, start_node
@@ -249,16 +249,10 @@ class EstimatorNode(Node):
             self._estimate(self._waiting.pop(old).obs, None, "a later exchange was paired first")
 
     def _on_wait_check(self) -> None:
-        if not self._waiting:
-            return
-        now = time.monotonic_ns()
-        limit_ns = int(self.ul_paths_timeout_s * 1e9)
-        expired = [s for s, w in self._waiting.items() if now - w.arrived_ns > limit_ns]
-        if expired:
-            newest = max(expired)
-            for s in [s for s in self._waiting if s <= newest]:
-                why = f"timeout: no UL paths after {self.ul_paths_timeout_s:g} s"
-                self._estimate(self._waiting.pop(s).obs, None, why)
+        arrived = {s: w.arrived_ns for s, w in self._waiting.items()}
+        for s in expired_stamps(arrived, time.monotonic_ns(), self.ul_paths_timeout_s):
+            why = f"timeout: no UL paths after {self.ul_paths_timeout_s:g} s"
+            self._estimate(self._waiting.pop(s).obs, None, why)
 
     def _estimate(self, obs: ChannelObservation, ul_paths: PathSet | None, pairing: str) -> None:
         """Estimate one admitted observation, publish its paths and its diagnostics."""

@@ -47,7 +47,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 from v2x_msgs_py.conversions import diagnostics_to_ros, fix_to_ros, paths_from_ros, stamp_from_ros, track_to_ros
-from v2x_msgs_py.core.timepolicy import StampGate, Verdict
+from v2x_msgs_py.core.timepolicy import StampGate, Verdict, expired_stamps
 from v2x_msgs_py.errors import MessageError, PhysicalRangeError, V2xError
 from v2x_msgs_py.params import declare_settings
 from v2x_msgs_py.startup import init_or_exit, start_node
@@ -297,15 +297,9 @@ class TrackerNode(Node):
             self._flush(old, old_entry, f"buffer of {self.buffer_size} exchanges full")
 
     def _on_timeout_check(self) -> None:
-        if not self._pending:
-            return
-        now = time.monotonic_ns()
-        limit_ns = int(self.pairing_timeout_s * 1e9)
-        expired = [s for s, e in self._pending.items() if now - e.first_seen_ns > limit_ns]
-        if expired:
-            newest = max(expired)
-            for s in [s for s in self._pending if s <= newest]:  # older ones first, never out of order
-                self._flush(s, self._pending.pop(s), f"no pair after {self.pairing_timeout_s:g} s")
+        arrived = {s: e.first_seen_ns for s, e in self._pending.items()}
+        for s in expired_stamps(arrived, time.monotonic_ns(), self.pairing_timeout_s):  # older ones first
+            self._flush(s, self._pending.pop(s), f"no pair after {self.pairing_timeout_s:g} s")
 
     def _on_predict_timer(self) -> None:
         last = self.tracker.last_stamp_ns

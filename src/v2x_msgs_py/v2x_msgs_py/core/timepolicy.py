@@ -16,11 +16,15 @@ and takes that stamp as the first of a new sequence, so that no input can stall 
 good. A /clock jump backwards resets the sequence state at once (the node's ROS shell calls
 :meth:`StampGate.reset`), as ROS time-jump handling does.
 
+Pairing buffers (the tracker pairs the two links of an exchange, the joint DL estimator waits
+for the UL paths of its exchange) give up waiting by :func:`expired_stamps`.
+
 Pure logic, no clock of its own: the node passes its clock reading in (time is an argument).
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import StrEnum
 
@@ -127,4 +131,16 @@ class StampGate:
         self._candidates.clear()
 
 
-__all__ = ["NS_PER_S", "StampCheck", "StampGate", "StampPolicy", "Verdict"]
+def expired_stamps(arrived_ns: Mapping[int, int], now_ns: int, timeout_s: float) -> list[int]:
+    """The stamps of a pairing buffer to stop waiting for: with t_s the arrival time of stamp s
+    (a steady clock [ns]), every s <= max{s : now - t_s > timeout}, in the buffer's order; so an
+    older entry never waits on after a newer one has given up. Empty when none has expired."""
+    limit_ns = int(timeout_s * NS_PER_S)
+    expired = [s for s, t in arrived_ns.items() if now_ns - t > limit_ns]
+    if not expired:
+        return []
+    newest = max(expired)
+    return [s for s in arrived_ns if s <= newest]
+
+
+__all__ = ["NS_PER_S", "StampCheck", "StampGate", "StampPolicy", "Verdict", "expired_stamps"]

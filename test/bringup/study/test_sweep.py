@@ -290,15 +290,20 @@ def test_a_background_sweep_stops_on_sigint_and_resumes(tmp_path: Path) -> None:
     cmd = [sys.executable, "-m", "v2x_bringup.study.sweep", str(grid), "--workers", "0", "--out", str(out)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+
+    def finished_results() -> int:
+        """Results written whole: a write in progress (or cut by the signal) is only its temporary
+        file, which does not count (waiting on every *.npz raced with a write in progress)."""
+        return len([f for f in (out / "cache").glob("*.npz") if not f.name.endswith(".tmp.npz")])
+
     deadline = time.monotonic() + 150
-    while len(list((out / "cache").glob("*.npz"))) < 3 and proc.poll() is None and time.monotonic() < deadline:
+    while finished_results() < 3 and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.05)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err.decode()[-2000:]
     assert "interrupted; finished runs are cached" in err.decode()
-    # results written whole (a write cut by the signal leaves only its temporary file behind)
-    finished = len([f for f in (out / "cache").glob("*.npz") if not f.name.endswith(".tmp.npz")])
+    finished = finished_results()
     assert 3 <= finished < 24
 
     class Submitted(Exception):  # the graph as a resumed sweep submits it, then stop

@@ -40,6 +40,9 @@ def test_short_pass_records_and_scores(tmp_path: Path, processes: bool) -> None:
     opts = RunOptions(PARAMS, bag, rate_factor=5.0, seed=3, max_exchanges=N, processes=processes)
     opts.extra["tracker"] = study_prior_params(opts)  # a state from the first exchange on
     opts.extra["tracker"]["pairing_timeout_s"] = 20.0  # a loaded CI machine must not split pairs
+    # nor stop the harness early: with one process per node and the whole suite plus a CPU hog on
+    # the 2 cores, no track had arrived 10 s (the default) after the last exchange once in 5 runs
+    opts.drain_timeout_s = 60.0
     counts = run_processes(opts) if processes else run_in_process(opts)
     for topic in (topics.RSU_CSI, topics.CRU_CSI, topics.TRUTH, topics.RSU_PATHS, topics.CRU_PATHS, topics.TRACK):
         assert counts.get(topic, 0) == N, (topic, counts)

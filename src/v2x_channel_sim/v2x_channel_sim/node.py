@@ -20,17 +20,15 @@ from __future__ import annotations
 import time
 from typing import Any
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Image
 from v2x_msgs_py.errors import V2xError
 from v2x_msgs_py.params import declare_settings
-from v2x_msgs_py.startup import init_or_exit, start_node
+from v2x_msgs_py.startup import init_or_exit, serve, start_node
 from v2x_msgs_py.types import DiagnosticLevel, DiagnosticReport
 from visualization_msgs.msg import MarkerArray
 
@@ -182,22 +180,9 @@ class ChannelSimNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    """Entry point of ``channel_sim_node``: spin until finished (or interrupted)."""
+    """Entry point of ``channel_sim_node``: spin until finished (or interrupted), then linger
+    briefly so that reliable subscribers receive the last exchange."""
     init_or_exit("channel_sim_node", args)
     node = start_node("channel_sim_node", ChannelSimNode)
-    try:
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        while rclpy.ok() and not node.finished:
-            executor.spin_once(timeout_sec=0.1)
-        # linger briefly so that reliable subscribers receive the last exchange
-        deadline = time.monotonic() + 0.5
-        while rclpy.ok() and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.05)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+    serve(node, lambda: node.finished, linger_s=0.5)
     return 0

@@ -32,10 +32,8 @@ from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import Image, PointCloud2
 from v2x_msgs_py.conversions import (
@@ -48,7 +46,7 @@ from v2x_msgs_py.conversions import (
 from v2x_msgs_py.core.timepolicy import StampCheck, StampGate, Verdict, expired_stamps
 from v2x_msgs_py.errors import V2xError
 from v2x_msgs_py.params import declare_settings
-from v2x_msgs_py.startup import init_or_exit, start_node
+from v2x_msgs_py.startup import init_or_exit, serve, start_node
 from v2x_msgs_py.timing import clock_now_ns, on_clock_jump_back
 from v2x_msgs_py.types import (
     LINK_FRAMES,
@@ -104,6 +102,10 @@ class EstimatorNode(Node):
         self.limits = PhysicalLimits.for_config(self.cfg)
         self.gate = StampGate(policy)
         self.n_rejected = 0
+        # Joint DL (module docstring): observations waiting for their UL paths and UL paths
+        # waiting for their observation, both by stamp.
+        self._waiting: OrderedDict[int, _Waiting] = OrderedDict()
+        self._ul_paths: OrderedDict[int, PathSet] = OrderedDict()
         self._new_sequence()
         self._jump_handle = on_clock_jump_back(self, self._on_clock_jump)
 
@@ -112,13 +114,9 @@ class EstimatorNode(Node):
         self._pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.DATA, event_callbacks=ev)
         self._sub = self.create_subscription(Image, topics.CSI, self._on_csi, qos.DATA)
         self._diag_name = f"{self.get_name()}: {self.link.value} channel estimation"
-        # Joint DL (module docstring): observations waiting for their UL paths and UL paths
-        # waiting for their observation, both by stamp.
         self.joint = self.link is Link.DL and self.params.joint_dl and self.params.mode == "ml"
         self.ul_paths_timeout_s = node_settings.ul_paths_timeout_s
         self.ul_paths_buffer = node_settings.ul_paths_buffer
-        self._waiting: OrderedDict[int, _Waiting] = OrderedDict()
-        self._ul_paths: OrderedDict[int, PathSet] = OrderedDict()
         if self.joint:
             self._sub_ul = self.create_subscription(PointCloud2, UL_PATHS_TOPIC, self._on_ul_paths, qos.DATA)
             steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -131,9 +129,8 @@ class EstimatorNode(Node):
             self.estimator, warm_start=self.warm_start, warm_extrapolate=self.warm_extrapolate
         )
         self.gate.reset()
-        if hasattr(self, "_waiting"):
-            self._waiting.clear()
-            self._ul_paths.clear()
+        self._waiting.clear()
+        self._ul_paths.clear()
 
     def _on_clock_jump(self, what: str) -> None:
         self._new_sequence()
@@ -292,17 +289,7 @@ class EstimatorNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     init_or_exit("estimator_node", args)
-    node = start_node("estimator_node", EstimatorNode)
-    try:
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+    serve(start_node("estimator_node", EstimatorNode))
 
 
 __all__ = ["NODE_NAME", "UL_PATHS_TOPIC", "EstimatorNode", "main"]

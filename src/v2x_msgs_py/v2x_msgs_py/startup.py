@@ -12,6 +12,8 @@ line on stderr naming the file or parameter and the value, and exit code 2; no t
 - :class:`ArgumentParser` is argparse with one-line usage errors (exit 2) for the CLIs.
 - :func:`quiet_interrupts_in_finalizers` (installed by :func:`init_or_exit`): a SIGINT that
   lands inside a finalizer is not printed as an ignored traceback.
+- :func:`serve` runs a started node to its end (the executor loop, the interrupts that end it
+  quietly, the clean-up), the same for every node executable.
 """
 
 from __future__ import annotations
@@ -249,6 +251,47 @@ def start_node(prog: str, factory: Callable[[], T]) -> T:
         refuse(prog, message)
 
 
+def serve(
+    node: Any,
+    done: Callable[[], bool] | None = None,
+    *,
+    linger_s: float = 0.0,
+    on_exit: Callable[[], None] | None = None,
+) -> None:
+    """Serve ``node`` on a SingleThreadedExecutor until ``done()`` is true or the context shuts
+    down (rclpy's SIGINT handler), then ``linger_s`` more seconds so that reliable subscribers
+    take the last messages; then ``on_exit()`` (however serving ended), destroy the node and
+    shut rclpy down. KeyboardInterrupt, ExternalShutdownException and an RCLError raised while
+    the context goes away under SIGINT end it quietly; any other error propagates after the
+    clean-up."""
+    import time
+
+    import rclpy
+    from rclpy._rclpy_pybind11 import RCLError
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        while rclpy.ok() and not (done is not None and done()):
+            executor.spin_once(timeout_sec=0.1)
+        end = time.monotonic() + linger_s
+        while rclpy.ok() and time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except RCLError:
+        if rclpy.ok():  # a genuine failure, not the context going away under SIGINT
+            raise
+    finally:
+        if on_exit is not None:
+            on_exit()
+        executor.remove_node(node)
+        node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+
+
 __all__ = [
     "EXIT_USAGE",
     "ArgumentParser",
@@ -257,5 +300,6 @@ __all__ = [
     "quiet_interrupts_in_finalizers",
     "refuse",
     "ros_args_problem",
+    "serve",
     "start_node",
 ]

@@ -38,19 +38,17 @@ from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 from v2x_msgs_py.conversions import diagnostics_to_ros, fix_to_ros, paths_from_ros, stamp_from_ros, track_to_ros
 from v2x_msgs_py.core.timepolicy import StampGate, Verdict, expired_stamps
 from v2x_msgs_py.errors import MessageError, PhysicalRangeError, V2xError
 from v2x_msgs_py.params import declare_settings
-from v2x_msgs_py.startup import init_or_exit, start_node
+from v2x_msgs_py.startup import init_or_exit, serve, start_node
 from v2x_msgs_py.timing import clock_now_ns, on_clock_jump_back
 from v2x_msgs_py.types import REJECTED_KEY, DiagnosticLevel, DiagnosticReport, Link, PathSet, PhysicalLimits
 
@@ -327,18 +325,7 @@ class TrackerNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     init_or_exit("tracker_node", args)
-    node = start_node("tracker_node", TrackerNode)
-    executor = SingleThreadedExecutor()
-    try:
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        executor.remove_node(node)
-        node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+    serve(start_node("tracker_node", TrackerNode))
 
 
 if __name__ == "__main__":

@@ -23,14 +23,12 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any, cast
 
-import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.publisher import Publisher
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import Connection, ConnectionExtRosbag2, Qos, QosDurability, QosReliability
 from v2x_msgs_py.params import declare_settings
-from v2x_msgs_py.startup import init_or_exit, start_node
+from v2x_msgs_py.startup import init_or_exit, serve, start_node
 
 from v2x_msgs_py import conversions, qos, topics
 
@@ -233,26 +231,15 @@ class PlayerNode(Node):
 
 
 def main(args: Sequence[str] | None = None) -> None:
-    """Replay until the end of the bag (or SIGINT with ``loop``), then exit."""
+    """Replay until the end of the bag (or SIGINT with ``loop``), then exit (after 0.5 s, so that
+    reliable subscribers take the last messages before the publishers go away)."""
     init_or_exit("player_node", list(args) if args is not None else None)
     node = start_node("player_node", PlayerNode)
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    try:
-        while rclpy.ok() and not node.finished:
-            executor.spin_once(timeout_sec=0.1)
-        # Let reliable subscribers take the last messages before the publishers go away.
-        end = time.monotonic() + 0.5
-        while rclpy.ok() and time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.05)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
+
+    def report() -> None:
         print(f"player_node: published {node.published} messages from {node.bag_path}", flush=True)
-        executor.remove_node(node)
-        node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+
+    serve(node, lambda: node.finished, linger_s=0.5, on_exit=report)
 
 
 if __name__ == "__main__":

@@ -36,16 +36,13 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import rclpy
-from rclpy._rclpy_pybind11 import RCLError
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSCompatibility, QoSProfile, qos_check_compatible
 from rclpy.subscription import Subscription
 from rosbags.interfaces import Connection, Qos
 from v2x_msgs_py.params import declare_settings
-from v2x_msgs_py.startup import init_or_exit, start_node
+from v2x_msgs_py.startup import init_or_exit, serve, start_node
 from v2x_msgs_py.timing import on_clock_jump_back
 
 from v2x_msgs_py import DiagnosticLevel, DiagnosticReport, conversions, qos, topics
@@ -423,8 +420,8 @@ def main(args: Sequence[str] | None = None) -> None:
     node = start_node("recorder_node", RecorderNode)
     # rclpy's handlers shut the context down on SIGINT; do the same on SIGTERM explicitly so
     # that spin returns and the bag is finished whatever rclpy's signal options are.
-    # SIGTERM only sets a flag: the loop below then stops between two callbacks, so a message
-    # being written is never cut (shutting the context down from the handler raced with the
+    # SIGTERM only sets a flag: serving then stops between two callbacks, so a message being
+    # written is never cut (shutting the context down from the handler raced with the
     # executor creating its next wait set).
     previous = signal.getsignal(signal.SIGTERM)
     stop = {"term": False}
@@ -432,25 +429,13 @@ def main(args: Sequence[str] | None = None) -> None:
     def on_term(signum: int, frame: Any) -> None:
         stop["term"] = True
 
-    signal.signal(signal.SIGTERM, on_term)
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    try:
-        while rclpy.ok() and not stop["term"]:
-            executor.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except RCLError:
-        if rclpy.ok():  # a genuine failure, not the context going away under SIGINT
-            raise
-    finally:
+    def finish() -> None:
         signal.signal(signal.SIGTERM, previous)
         counts = node.close()
         print(f"recorder_node: wrote {node.bag_path}:\n{format_counts(counts)}", flush=True)
-        executor.remove_node(node)
-        node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+
+    signal.signal(signal.SIGTERM, on_term)
+    serve(node, lambda: stop["term"], on_exit=finish)
 
 
 if __name__ == "__main__":

@@ -70,6 +70,14 @@ tracker:
     # tied to the UL (joint_dl above) it takes the joint model's two-step covariance, which
     # eeclb-joint-cell replaces by the completed cell (docs/tracker.md).
     covariance_mode: eeclb-joint
+    # estimate (the paper's plug-in) | position: the EECLB's angular derivatives at the angles of
+    # the position it is evaluated at. With the plug-in, near the array's endfire the lateral
+    # information scales with cos^2 of the ESTIMATED azimuth, so the fixes nearer the axis
+    # count less and the track averaged a biased sample (lane start: +1.7 m lateral in every run,
+    # NEES 5.7); with position the study's RMSE fell 0.74 -> 0.49 m, NEES 3.35 -> 1.99
+    # (docs/tracker.md, "Linearisation point").
+    eeclb_angles: position
+    relinearise_updates: 1         # iterated update: the EECLB again at the posterior, once
     sigma_a_mps2: 0.1              # acceleration noise std [m/s^2]
     predict_step_s: 0.01           # T [s]
     gate_probability: 0.99         # beta = chi2.ppf(p, 3)

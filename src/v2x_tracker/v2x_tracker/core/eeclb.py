@@ -69,6 +69,11 @@ FloatArray = npt.NDArray[np.float64]
 #: model; ``joint-cell``: ``joint`` with the completed cell for a tied DL as well (the tie ignored).
 EeclbMode = Literal["los", "nlos", "joint", "joint-cell"]
 EECLB_MODES: tuple[str, ...] = ("los", "nlos", "joint", "joint-cell")
+#: Where the FIM's angular derivatives are taken (:func:`eeclb_detail`, "Linearisation point of
+#: the angles"): ``estimate`` (the plug-in, the paper; the position's angles only on the endfire
+#: boundary) or ``position`` (always the angles of the position the EECLB is evaluated at).
+AnglesAt = Literal["estimate", "position"]
+ANGLES_AT: tuple[str, ...] = ("estimate", "position")
 
 #: [m^2] (1 km)^2: the variance cap of an unobserved direction in the published R_k
 #: (information form), the largest variance R_k may have to be used in covariance form, and the
@@ -98,8 +103,9 @@ class EeclbResult:
     information_m2inv [2, 2] [1/m^2]: Y, the Fisher information of the horizontal position with
     z and b marginalised (R_k^-1 when R_k is well conditioned; zeros when not well posed);
     information_form: R_k is ill-conditioned (criterion in :func:`eeclb_detail`): the filter must
-    use Y (information-form update), not R_k; angles_from_prediction: the UL azimuth estimate was
-    on the endfire boundary and the angular derivatives were evaluated at the predicted angles
+    use Y (information-form update), not R_k; angles_from_prediction: the angular derivatives
+    were evaluated at the angles of the given (predicted) position, because the UL azimuth
+    estimate was on the endfire boundary or because ``angles_at='position'``
     (:func:`eeclb_detail`). ``reason`` also carries a note in these two cases ("" otherwise).
     fix_information_m2inv [3, 3] [1/m^2]: in information form the information Y_3 of the 3-D fix
     (b marginalised; :func:`position_information`), the quantity the capped
@@ -238,6 +244,7 @@ def eeclb_detail(
     mode: EeclbMode = "los",
     noise_variance_w: float | None = None,
     aliased_axes: tuple[bool, bool] = (False, False),
+    angles_at: AnglesAt = "estimate",
 ) -> EeclbResult:
     """EECLB with diagnostics (module docstring); see :func:`eeclb`.
 
@@ -294,7 +301,20 @@ def eeclb_detail(
     clipped estimate like a winsorised one. In ``nlos`` mode the other in-cell (nuisance) paths are parametrised
     by (u_x, u_z) anyway (:func:`.nuisance.los_information`), so a bounce on the boundary cannot make the
     nuisance block singular.
+
+    Linearisation point of the angles (``angles_at``; docs/tracker.md, "Linearisation point").
+    ``estimate`` is the paper's plug-in: G = d(u_x, u_z)/d(az, el) at the estimated angles, except on
+    the boundary (above). ``position`` takes G at the angles of ``predicted_position_m`` always, so
+    the LoS information of the position is Y = (d u / d p)^T J_u (d u / d p) with J_u the
+    information of the spatial frequencies at the estimate (gains, delays, the other paths) and
+    d u / d p = G(az(p), el(p)) d(az, el)/d p taken at ONE point p. With the plug-in, near endfire
+    the lateral information is proportional to cos^2(az_hat): it depends on the estimate's own
+    lateral error (an estimate nearer the axis claims less), so the filter weights the fixes by
+    their error and averages a biased sample (docs/tracker.md). ``angles_from_prediction`` is
+    then True for every result evaluated at a position other than the estimate.
     """
+    if angles_at not in ANGLES_AT:
+        raise TrackerError(f"angles_at={angles_at!r} must be one of {list(ANGLES_AT)}")
     if mode not in EECLB_MODES:
         raise TrackerError(f"mode={mode!r} must be one of {list(EECLB_MODES)}")
     if dl.link is not Link.DL or ul.link is not Link.UL:
@@ -332,15 +352,17 @@ def eeclb_detail(
     az_hat, el_hat = float(ul.azimuth_rad[ul_index]), float(ul.elevation_rad[ul_index])
     on_boundary = abs(abs(az_hat) - 0.5 * math.pi) <= AZIMUTH_BOUNDARY_TOL_RAD
     note = ""
-    if on_boundary:
+    at_position = on_boundary or angles_at == "position"
+    if at_position:
         _, az_g, el_g = geometry.range_azel(pos, rsu, rsu_rotation(cfg)).tolist()
-        note = (f"azimuth estimate {az_hat:.6f} rad on the endfire boundary: angular derivatives at the predicted "
-                f"angles (az {az_g:.6f}, el {el_g:.6f} rad)")
+        if on_boundary:
+            note = (f"azimuth estimate {az_hat:.6f} rad on the endfire boundary: angular derivatives at the "
+                    f"predicted angles (az {az_g:.6f}, el {el_g:.6f} rad)")
     else:
         az_g, el_g = az_hat, el_hat
     if tie is not None:
         joint_res = _joint_eeclb(dl_given, ul, dl_index, ul_index, tie, pos, cfg, sigma2, aliased_axes, (az_g, el_g),
-                                 on_boundary, note)
+                                 at_position, note)
         if joint_res is not None:
             return joint_res
     scalar = n_dl == 1 and n_ul == 1
@@ -386,14 +408,14 @@ def eeclb_detail(
             cov_q[0, 0] = half_c * half_c * (1.0 / f_dl + cov_ul[0, 0])
             cov_q[0, 1:] = cov_q[1:, 0] = half_c * cov_ul[0, 1:]
             cov_q[1:, 1:] = cov_ul[1:, 1:]
-    res = None if cov_q is None else _covariance_route(cov_q, f_eta, pos, cfg, note, on_boundary, n_dl, n_ul)
+    res = None if cov_q is None else _covariance_route(cov_q, f_eta, pos, cfg, note, at_position, n_dl, n_ul)
     if res is not None:
         return res
-    return _information_route(f_eta, pos, cfg, note, on_boundary, n_dl, n_ul)
+    return _information_route(f_eta, pos, cfg, note, at_position, n_dl, n_ul)
 
 
 def _covariance_route(cov_q: FloatArray, f_eta: FloatArray, pos: FloatArray, cfg: SystemConfig, note: str,
-                      on_boundary: bool, n_dl: int, n_ul: int) -> EeclbResult | None:
+                      at_position: bool, n_dl: int, n_ul: int) -> EeclbResult | None:
     """:func:`eeclb_detail`'s covariance route: R_k = [D Sigma_q D^T]_{0:2, 0:2} (D =
     :func:`fix_jacobian`, symmetrised), None when R_k is not well conditioned (the caller then
     takes the information route)."""
@@ -409,12 +431,12 @@ def _covariance_route(cov_q: FloatArray, f_eta: FloatArray, pos: FloatArray, cfg
     det = r00 * r11 - r01 * r01
     info = np.array([[r11 / det, -r01 / det], [-r01 / det, r00 / det]])
     return EeclbResult(cov, cov3, channel_fim_in_length_units(f_eta), True, note, n_dl, n_ul, info, False,
-                       on_boundary, None)
+                       at_position, None)
 
 
 def _joint_eeclb(dl: PathSet, ul: PathSet, dl_index: int, ul_index: int, tie: Tie, pos: FloatArray,
                  cfg: SystemConfig, sigma2: float, aliased_axes: tuple[bool, bool], angles: tuple[float, float],
-                 on_boundary: bool, note: str) -> EeclbResult | None:
+                 at_position: bool, note: str) -> EeclbResult | None:
     """:func:`eeclb_detail` in the joint UL/DL model (``joint`` mode with a DL tied to the UL):
     Sigma_eta [4, 4] of the two-step estimator from :func:`.nuisance.joint_los_covariance` (the
     links coupled), F_eta = Sigma_eta^-1, then the same covariance route, Sigma_q = L Sigma_eta L^T
@@ -439,13 +461,13 @@ def _joint_eeclb(dl: PathSet, ul: PathSet, dl_index: int, ul_index: int, tie: Ti
     f_scaled = f_eta * np.outer(scale, scale)
     if np.all(diag > 0.0) and (lam := np.linalg.eigvalsh(f_scaled))[0] > 1e-12 * lam[-1]:
         cov_eta = np.linalg.inv(f_scaled) * np.outer(scale, scale)
-        res = _covariance_route(lmat @ cov_eta @ lmat.T, f_eta, pos, cfg, note, on_boundary, n_dl, n_ul)
+        res = _covariance_route(lmat @ cov_eta @ lmat.T, f_eta, pos, cfg, note, at_position, n_dl, n_ul)
         if res is not None:
             return res
-    return _information_route(f_eta, pos, cfg, note, on_boundary, n_dl, n_ul)
+    return _information_route(f_eta, pos, cfg, note, at_position, n_dl, n_ul)
 
 
-def _information_route(f_eta: FloatArray, pos: FloatArray, cfg: SystemConfig, note: str, on_boundary: bool,
+def _information_route(f_eta: FloatArray, pos: FloatArray, cfg: SystemConfig, note: str, at_position: bool,
                        n_dl: int, n_ul: int) -> EeclbResult:
     """:func:`eeclb_detail`'s information route (its docstring): Y without inverting an
     ill-conditioned matrix."""
@@ -473,7 +495,7 @@ def _information_route(f_eta: FloatArray, pos: FloatArray, cfg: SystemConfig, no
            f"information form, unobserved variance capped at {SINGULAR_COVARIANCE_M2:g} m^2")
     reason = f"{note}; {why}" if note else why
     return EeclbResult(capped_covariance(y2), capped_covariance(y3), f_len, True, reason, n_dl, n_ul, y2, True,
-                       on_boundary, y3)
+                       at_position, y3)
 
 
 def eeclb(

@@ -8,7 +8,8 @@ Y_k = R_k^-1 [1/m^2] the filter uses, and whether the fix is usable at all. Sour
 
 - :class:`EeclbCovariance`: the EECLB of the identified pair (``los``, ``nlos``, ``joint``;
   v2x_tracker.core.eeclb), evaluated at ``at_position_m`` (the prediction, or the fix itself
-  without one);
+  without one, or the posterior of a re-linearised update); the angular derivatives at the
+  estimate (the paper) or at that position (``angles_at``);
 - :class:`GivenCovariance`: one given R (the paper's BM2, stationary MSE) or a given R_k per
   exchange index (BM1, non-stationary MSE).
 """
@@ -22,7 +23,7 @@ import numpy as np
 import numpy.typing as npt
 from v2x_msgs_py.types import PathSet, SystemConfig
 
-from .eeclb import EeclbMode, EeclbResult, eeclb_detail
+from .eeclb import AnglesAt, EeclbMode, EeclbResult, eeclb_detail
 from .identify import Identification
 
 FloatArray = npt.NDArray[np.float64]
@@ -64,11 +65,13 @@ def _given(r_m2: FloatArray, label: str) -> Measurement:
 
 @dataclass(frozen=True, eq=False)
 class EeclbCovariance:
-    """The EECLB of the identified pair (v2x_tracker.core.eeclb.eeclb_detail)."""
+    """The EECLB of the identified pair (v2x_tracker.core.eeclb.eeclb_detail), its angular
+    derivatives at the estimate or at ``at_position_m`` (``angles_at``)."""
 
     cfg: SystemConfig
     mode: EeclbMode = "los"
     noise_variance_w: float | None = None
+    angles_at: AnglesAt = "estimate"
 
     @property
     def label(self) -> str:
@@ -78,7 +81,8 @@ class EeclbCovariance:
                 exchange_index: int) -> Measurement:
         assert ident.dl_index is not None and ident.ul_index is not None
         res = eeclb_detail(dl, ul, ident.dl_index, ident.ul_index, at_position_m, self.cfg, mode=self.mode,
-                           noise_variance_w=self.noise_variance_w, aliased_axes=(ident.aliased_x, ident.aliased_z))
+                           noise_variance_w=self.noise_variance_w, aliased_axes=(ident.aliased_x, ident.aliased_z),
+                           angles_at=self.angles_at)
         reason = "" if res.well_posed else f"EECLB ill-posed: {res.reason}"
         return Measurement(np.array(res.covariance_m2), np.array(res.information_m2inv), res.information_form,
                            res.well_posed, reason, self.label, res)

@@ -40,7 +40,14 @@ cond(R_k) > 1e8 or a variance > 1e6 m^2, typically the CRU near the array's endf
 information-form update with the EECLB's information Y (:func:`.kalman.update_information`): the
 fix's range is used and the lateral direction it does not observe keeps the prior. ``TrackStep``
 reports the form, the information used and the NIS with its dof (over the observed subspace).
-A gated pair inside the gate is used whatever the conditioning of its EECLB. In ``snapshot`` mode
+A gated pair inside the gate is used whatever the conditioning of its EECLB.
+
+Iterated update (``relinearise_updates`` = n > 0, with an EECLB source): the EECLB depends on
+the position it is evaluated at; after the update with the EECLB at the prediction it is
+evaluated again at the posterior (x, y, antenna height) and the update is made again from the
+prediction with it, n times (an iterated Kalman update whose measurement is linear, H = [I_2 0],
+and whose R_k depends on the state; docs/tracker.md, "Linearisation point"). The published fix
+carries the R_k of the last update; a re-evaluation that is ill-posed keeps the previous one. In ``snapshot`` mode
 and for a first-fix start the state covariance takes the published R_k, whose unobserved
 variance is capped at 1e6 m^2 (finite, SPD).
 
@@ -64,7 +71,7 @@ from v2x_msgs_py.types import Link, PathSet, PositionFix, SystemConfig, TrackEst
 from ..errors import StampError, TrackerError
 from . import kalman
 from .deletion import MissCounter
-from .eeclb import EeclbMode, EeclbResult
+from .eeclb import ANGLES_AT, EeclbMode, EeclbResult
 from .filters import DeadReckoning, KalmanFilter, Posterior, PreviousFix, SnapshotFilter, StateUpdater
 from .fix import position_fix
 from .identify import DEFAULT_GATE_FLOOR_STD, SELECTIONS, Identification, identify_los
@@ -163,6 +170,16 @@ class TrackerParams:
         None, "R of covariance_mode fixed, row-major 2x2", unit="m^2", kind=Kind.FLOATS, shape=(2, 2),
         ros_default=[1.0, 0.0, 0.0, 1.0], when=("covariance_mode", "fixed"), group="covariance",
     )
+    eeclb_angles: str = setting(
+        "estimate", "where the EECLB's angular derivatives are taken: estimate (the paper's plug-in) or position "
+        "(the angles of the position it is evaluated at, the prediction; docs/tracker.md, Linearisation point)",
+        choices=ANGLES_AT, group="covariance",
+    )
+    relinearise_updates: int = setting(
+        0, "iterated update: evaluate the EECLB again at the posterior and update again from the prediction, "
+        "this many times (docs/tracker.md, Linearisation point); 0 = the EECLB at the prediction only",
+        unit="1", lo=0, hi=10, group="covariance",
+    )
     per_exchange_covariance_m2: Any = None
     antenna_height_m: float = setting(1.5, "known CRU antenna height", unit="m", lo=-100.0, hi=1000.0,
                                       group="geometry")
@@ -219,6 +236,7 @@ class TrackerParams:
             raise TrackerError(f"gate_aliases={self.gate_aliases!r} must be a bool")
         object.__setattr__(self, "gate_aliases", bool(self.gate_aliases))
         choice("covariance_mode", COVARIANCE_MODES)
+        choice("eeclb_angles", ANGLES_AT)
         choice("prior", PRIORS)
         positive("sigma_a_mps2")
         positive("predict_step_s")
@@ -236,7 +254,7 @@ class TrackerParams:
             positive("noise_variance_w")
         if self.init_max_std_m is not None:
             positive("init_max_std_m")
-        for name, lo in (("init_confirm_fixes", 1), ("reinit_after_misses", 0)):
+        for name, lo in (("init_confirm_fixes", 1), ("reinit_after_misses", 0), ("relinearise_updates", 0)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
                 raise TrackerError(f"{name}={v!r} must be an int >= {lo}")
@@ -422,6 +440,7 @@ class Components:
     updater: StateUpdater
     initiator: FixInitiator
     deletion: MissCounter
+    relinearise: int = 0
 
 
 def build_components(cfg: SystemConfig, params: TrackerParams) -> Components:
@@ -435,7 +454,7 @@ def build_components(cfg: SystemConfig, params: TrackerParams) -> Components:
     else:
         eeclb_mode: EeclbMode = {"eeclb-nlos": "nlos", "eeclb-joint": "joint", "eeclb-joint-cell": "joint-cell"}.get(
             mode, "los")  # type: ignore[assignment]
-        covariance = EeclbCovariance(cfg, eeclb_mode, params.noise_variance_w)
+        covariance = EeclbCovariance(cfg, eeclb_mode, params.noise_variance_w, params.eeclb_angles)  # type: ignore[arg-type]
     updater: StateUpdater
     if mode == "snapshot":
         updater = SnapshotFilter(params.velocity_prior_m2ps2())
@@ -447,8 +466,8 @@ def build_components(cfg: SystemConfig, params: TrackerParams) -> Components:
                              params.sigma_a_mps2, params.predict_step_s, params.gate_probability)
     return Components(params.sigma_a_mps2, params.predict_step_s, params.identification, params.gate_probability,
                       params.gate_floor_std, params.gate_selection, params.gate_aliases, covariance, updater,
-                      initiator,
-                      MissCounter(params.reinit_after_misses))
+                      initiator, MissCounter(params.reinit_after_misses),
+                      params.relinearise_updates if isinstance(covariance, EeclbCovariance) else 0)
 
 
 class Tracker:
@@ -592,6 +611,15 @@ class Tracker:
                 assert predicted is not None
                 try:
                     post = c.updater.update(predicted, stamp_ns, z, meas, self._prev_fix)
+                    for _ in range(c.relinearise):  # iterated update (module docstring)
+                        again = c.covariance.measure(dl_f, ul_f, ident,  # type: ignore[arg-type]
+                                                     np.array([post.mean[0], post.mean[1], h]), exchange_index)
+                        if not again.usable:
+                            break
+                        post, meas = c.updater.update(predicted, stamp_ns, z, again, self._prev_fix), again
+                    if c.relinearise:
+                        fix = _position_fix(stamp_ns, fix.position_m, meas.covariance_m2, fix.dl_index,
+                                            fix.ul_index, meas.label)
                 except np.linalg.LinAlgError as exc:
                     reason = f"update failed: {exc}"
         updated = post is not None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import signal
 import subprocess
@@ -129,8 +130,8 @@ def test_first_fix_start_of_the_parameter_file_equals_the_core_and_stops_promptl
     est = pass1(scene, StudyConfig(runs=1, seed=seed, max_exchanges=n), 0, trace_trajectory(scene))["run"]
     sec = yaml.safe_load(PARAMS.read_text())["tracker"]["ros__parameters"]
     assert sec["prior"] == "first-fix" and sec["init_confirm_fixes"] > 1
-    keys = ("identification", "covariance_mode", "sigma_a_mps2", "predict_step_s", "gate_probability",
-            "antenna_height_m", "prior", "init_max_std_m", "init_confirm_fixes", "reinit_after_misses")
+    keys = {f.name for f in dataclasses.fields(TrackerParams)} & set(sec)  # every tracker setting of the file
+    assert {"covariance_mode", "eeclb_angles", "relinearise_updates", "init_confirm_fixes"} <= keys
     core = Tracker(scene.system, TrackerParams(**{k: sec[k] for k in keys}))
     want = [s.track for k in range(n) if (s := core.step(int(est.stamps_ns[k]), est.dl[k], est.ul[k])).track]
     tracks = [cv.track_from_ros(m) for m in _read(bag, topics.TRACK)]

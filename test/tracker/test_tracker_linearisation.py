@@ -184,3 +184,29 @@ def test_relinearise_zero_and_estimate_are_the_paper_tracker() -> None:
         sa, sb = a.step(stamp, dl, ul), b.step(stamp, dl, ul)
         assert sa.track is not None and sb.track is not None
         np.testing.assert_array_equal(sa.track.state, sb.track.state)
+
+
+def test_native_information_mapped_by_g_is_the_information_in_the_angles() -> None:
+    """The Schur complement commutes with a reparametrisation of the kept parameters: the LoS's
+    (tau, az, el) information with the nuisance removed equals M^T J_native M, M the Jacobian of
+    (tau, u_x, u_z) in (tau, az, el), at any angles (what the iterated update reuses,
+    v2x_tracker.core.eeclb.EeclbTerms); compared whitened by the direct one."""
+    from v2x_tracker.core import nuisance
+
+    rng = np.random.default_rng(21)
+    sigma2 = CFG.noise_variance_w
+    for _ in range(6):
+        truth = np.array([rng.uniform(-20, 20), rng.uniform(-60, 60), 1.5])
+        wall = truth + np.array([rng.uniform(5, 15), rng.uniform(-5, 5), 0.0])
+        _, ul = syn.path_sets(truth, CFG, extra=[syn.ExtraPath(syn.ground_image(truth), -0.5),
+                                                 syn.ExtraPath(tuple(wall), 0.3)])
+        idx = np.arange(len(ul))
+        native = nuisance.los_information(ul, idx, CFG, sigma2, native=True)
+        for az, el in ((rng.uniform(-1.4, 1.4), rng.uniform(-0.6, 0.0)), (np.pi / 2 - 1e-3, -0.1)):
+            direct = nuisance.los_information(ul, idx, CFG, sigma2, (az, el))
+            mapped = E._native_to_angles(native, az, el)
+            ell = np.linalg.cholesky(np.linalg.inv(direct[[0, 2]][:, [0, 2]]))  # tau and el: well conditioned
+            np.testing.assert_allclose(ell.T @ mapped[[0, 2]][:, [0, 2]] @ ell, np.eye(2), atol=1e-7)
+            np.testing.assert_allclose(mapped, direct, rtol=1e-7, atol=1e-9 * float(np.max(np.abs(direct))))
+    with pytest.raises(ValueError, match="native"):
+        nuisance.los_information(ul, idx[:1], CFG, sigma2, native=True)

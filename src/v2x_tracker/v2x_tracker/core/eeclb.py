@@ -30,6 +30,11 @@ Chain, per exchange:
 Paths outside the LoS resolution cell (:func:`.nuisance.resolution_cell`, direction cosines
 compared modulo their period) are omitted (paper).
 
+Steps 1-2 do not depend on the position (with ``angles_at='position'`` the UL LoS information is
+kept in (tau, u_x, u_z) and mapped with G at the position's angles): :func:`eeclb_terms` computes
+them once and :func:`eeclb_at` does the rest at a position, so the tracker's iterated update
+re-evaluates the bound at the posterior cheaply; :func:`eeclb_detail` is the two in one call.
+
 Ill-conditioned information (near the array's endfire). With the array's horizontal axis
 along the lane, a CRU far down the lane arrives close to |az| = 90 deg, where the lateral
 position has almost no first-order information while the range is excellent. R_k is then
@@ -313,6 +318,54 @@ def eeclb_detail(
     their error and averages a biased sample (docs/tracker.md). ``angles_from_prediction`` is
     then True for every result evaluated at a position other than the estimate.
     """
+    terms = eeclb_terms(dl, ul, dl_index, ul_index, cfg, mode=mode, noise_variance_w=noise_variance_w,
+                        aliased_axes=aliased_axes, angles_at=angles_at)
+    return eeclb_at(terms, predicted_position_m)
+
+
+@dataclass(frozen=True, eq=False)
+class EeclbTerms:
+    """What :func:`eeclb_detail` takes from the paths alone, independent of the position it is
+    evaluated at (:func:`eeclb_terms`), so that an iterated update re-evaluates the bound at
+    another position without recomputing them (:func:`eeclb_at`): the validated inputs, the
+    reciprocity tie, the resolution cells (the DL's completed in ``joint`` mode), the DL's LoS
+    delay information, and with ``angles_at='position'`` the UL LoS information in the native
+    parameters (tau, u_x, u_z) with every nuisance removed (its angles enter only through G,
+    :func:`eeclb_detail`, "Linearisation point of the angles")."""
+
+    dl: PathSet
+    dl_given: PathSet
+    ul: PathSet
+    dl_index: int
+    ul_index: int
+    cfg: SystemConfig
+    sigma2: float
+    aliased_axes: tuple[bool, bool]
+    angles_at: AnglesAt
+    tie: Tie | None
+    idx_dl: npt.NDArray[np.intp] | None
+    idx_ul: npt.NDArray[np.intp] | None
+    n_dl: int
+    n_ul: int
+    j_dl: FloatArray | None = None
+    j_ul_native: FloatArray | None = None
+    failure: str = ""
+
+
+def eeclb_terms(
+    dl: PathSet,
+    ul: PathSet,
+    dl_index: int,
+    ul_index: int,
+    cfg: SystemConfig,
+    *,
+    mode: EeclbMode = "los",
+    noise_variance_w: float | None = None,
+    aliased_axes: tuple[bool, bool] = (False, False),
+    angles_at: AnglesAt = "estimate",
+) -> EeclbTerms:
+    """The position-independent part of :func:`eeclb_detail` (:class:`EeclbTerms`); raises
+    TrackerError naming the bad argument."""
     if angles_at not in ANGLES_AT:
         raise TrackerError(f"angles_at={angles_at!r} must be one of {list(ANGLES_AT)}")
     if mode not in EECLB_MODES:
@@ -323,9 +376,6 @@ def eeclb_detail(
         raise TrackerError(f"dl_index={dl_index!r} outside the {len(dl)} paths of the DL")
     if not 0 <= ul_index < len(ul):
         raise TrackerError(f"ul_index={ul_index!r} outside the {len(ul)} paths of the UL")
-    pos = np.asarray(predicted_position_m, dtype=np.float64)
-    if pos.shape != (3,) or not (math.isfinite(pos[0]) and math.isfinite(pos[1]) and math.isfinite(pos[2])):
-        raise TrackerError(f"predicted_position_m={pos!r} must be 3 finite numbers")
     sigma2 = cfg.noise_variance_w if noise_variance_w is None else float(noise_variance_w)
     if not (sigma2 > 0 and math.isfinite(sigma2)):
         raise TrackerError(f"noise_variance_w={noise_variance_w!r} must be positive and finite")
@@ -346,13 +396,43 @@ def eeclb_detail(
             dl, _ = joint_dl_paths(dl, dl_index, ul, ul_index, cfg, idx_ul)
         idx_dl = resolution_cell(dl, dl_index, cfg)
         n_dl, n_ul = int(idx_dl.shape[0]), int(idx_ul.shape[0])
+    j_dl = j_ul_native = None
+    failure = ""
+    if not (n_dl == 1 and n_ul == 1):
+        assert idx_dl is not None and idx_ul is not None
+        try:
+            j_dl = los_information(dl, idx_dl, cfg, sigma2)
+            if angles_at == "position" and n_ul > 1:
+                j_ul_native = los_information(ul, idx_ul, cfg, sigma2, native=True)
+        except np.linalg.LinAlgError as exc:
+            failure = f"singular nuisance information ({exc})"
+    return EeclbTerms(dl, dl_given, ul, dl_index, ul_index, cfg, sigma2, aliased_axes, angles_at, tie, idx_dl, idx_ul,
+                      n_dl, n_ul, j_dl, j_ul_native, failure)
+
+
+def _native_to_angles(j_native: FloatArray, az: float, el: float) -> FloatArray:
+    """The (tau, az, el) information M^T J M of the native (tau, u_x, u_z) one, M = d(tau, u_x, u_z) /
+    d(tau, az, el) = [[1, 0, 0], [0, g0, g1], [0, 0, g2]] with (g0, g1, g2) =
+    v2x_msgs_py.core.model.angle_jacobian_at(az, el) (d u_z / d az = 0)."""
+    g0, g1, g2 = model.angle_jacobian_at(az, el)[0].tolist()
+    m = np.array([[1.0, 0.0, 0.0], [0.0, g0, g1], [0.0, 0.0, g2]])
+    return np.asarray(m.T @ j_native @ m)
+
+
+def eeclb_at(terms: EeclbTerms, predicted_position_m: npt.ArrayLike) -> EeclbResult:
+    """:func:`eeclb_detail` from its position-independent terms, at ``predicted_position_m`` [3]."""
+    pos = np.asarray(predicted_position_m, dtype=np.float64)
+    if pos.shape != (3,) or not (math.isfinite(pos[0]) and math.isfinite(pos[1]) and math.isfinite(pos[2])):
+        raise TrackerError(f"predicted_position_m={pos!r} must be 3 finite numbers")
+    dl, ul, dl_index, ul_index, cfg = terms.dl, terms.ul, terms.dl_index, terms.ul_index, terms.cfg
+    sigma2, aliased_axes, n_dl, n_ul = terms.sigma2, terms.aliased_axes, terms.n_dl, terms.n_ul
     rsu = cfg.rsu_position
     if math.hypot(float(pos[0] - rsu[0]), float(pos[1] - rsu[1])) < 1e-6:
         return _ill_posed("predicted position straight below the RSU (azimuth undefined)", n_dl, n_ul)
     az_hat, el_hat = float(ul.azimuth_rad[ul_index]), float(ul.elevation_rad[ul_index])
     on_boundary = abs(abs(az_hat) - 0.5 * math.pi) <= AZIMUTH_BOUNDARY_TOL_RAD
     note = ""
-    at_position = on_boundary or angles_at == "position"
+    at_position = on_boundary or terms.angles_at == "position"
     if at_position:
         _, az_g, el_g = geometry.range_azel(pos, rsu, rsu_rotation(cfg)).tolist()
         if on_boundary:
@@ -360,9 +440,9 @@ def eeclb_detail(
                     f"predicted angles (az {az_g:.6f}, el {el_g:.6f} rad)")
     else:
         az_g, el_g = az_hat, el_hat
-    if tie is not None:
-        joint_res = _joint_eeclb(dl_given, ul, dl_index, ul_index, tie, pos, cfg, sigma2, aliased_axes, (az_g, el_g),
-                                 at_position, note)
+    if terms.tie is not None:
+        joint_res = _joint_eeclb(terms.dl_given, ul, dl_index, ul_index, terms.tie, pos, cfg, sigma2, aliased_axes,
+                                 (az_g, el_g), at_position, note)
         if joint_res is not None:
             return joint_res
     scalar = n_dl == 1 and n_ul == 1
@@ -375,13 +455,17 @@ def eeclb_detail(
         j_ul = _without_axes(j_ul, aliased_axes)
         f_tau, a_, b_, c_ = float(j_ul[0, 0]), float(j_ul[1, 1]), float(j_ul[1, 2]), float(j_ul[2, 2])
     else:
-        assert idx_dl is not None and idx_ul is not None
-        try:
-            j_dl = los_information(dl, idx_dl, cfg, sigma2)
-            j_ul = los_information(ul, idx_ul, cfg, sigma2, (az_g, el_g))
-        except np.linalg.LinAlgError as exc:
-            return _ill_posed(f"singular nuisance information ({exc})", n_dl, n_ul)
-        f_dl = float(j_dl[0, 0])
+        if terms.failure:
+            return _ill_posed(terms.failure, n_dl, n_ul)
+        assert terms.j_dl is not None and terms.idx_ul is not None
+        if terms.j_ul_native is not None:
+            j_ul = _native_to_angles(terms.j_ul_native, az_g, el_g)
+        else:
+            try:
+                j_ul = los_information(ul, terms.idx_ul, cfg, sigma2, (az_g, el_g))
+            except np.linalg.LinAlgError as exc:
+                return _ill_posed(f"singular nuisance information ({exc})", n_dl, n_ul)
+        f_dl = float(terms.j_dl[0, 0])
         j_ul = _without_axes(0.5 * (j_ul + j_ul.T), aliased_axes)
         f_tau = float(j_ul[0, 0])
     if not (f_dl > 0.0 and f_tau > 0.0 and math.isfinite(f_dl) and math.isfinite(f_tau)):

@@ -16,14 +16,16 @@ Y_k = R_k^-1 [1/m^2] the filter uses, and whether the fix is usable at all. Sour
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from typing import Protocol
 
 import numpy as np
 import numpy.typing as npt
 from v2x_msgs_py.types import PathSet, SystemConfig
 
-from .eeclb import AnglesAt, EeclbMode, EeclbResult, eeclb_detail
+from .eeclb import AnglesAt, EeclbMode, EeclbResult, EeclbTerms, eeclb_at, eeclb_terms
 from .identify import Identification
 
 FloatArray = npt.NDArray[np.float64]
@@ -34,7 +36,9 @@ class Measurement:
     """What a covariance source says about one fix: covariance_m2 [2, 2] (published; capped
     in information form), information_m2inv [2, 2] (Y, what the filter uses), information_form
     (R_k is ill-conditioned: update with Y), usable (False: skip the update, ``reason`` says
-    why), label (the fix's covariance_mode), eeclb (the EECLB details or None)."""
+    why), label (the fix's covariance_mode), eeclb (the EECLB details or None), at_position
+    (the same source's Measurement of the same pair at another position [3], for the iterated
+    update; None when it does not depend on the position)."""
 
     covariance_m2: FloatArray
     information_m2inv: FloatArray
@@ -43,6 +47,7 @@ class Measurement:
     reason: str
     label: str
     eeclb: EeclbResult | None = None
+    at_position: Callable[[FloatArray], Measurement] | None = None
 
 
 class CovarianceSource(Protocol):
@@ -80,12 +85,17 @@ class EeclbCovariance:
     def measure(self, dl: PathSet, ul: PathSet, ident: Identification, at_position_m: FloatArray,
                 exchange_index: int) -> Measurement:
         assert ident.dl_index is not None and ident.ul_index is not None
-        res = eeclb_detail(dl, ul, ident.dl_index, ident.ul_index, at_position_m, self.cfg, mode=self.mode,
-                           noise_variance_w=self.noise_variance_w, aliased_axes=(ident.aliased_x, ident.aliased_z),
-                           angles_at=self.angles_at)
+        terms = eeclb_terms(dl, ul, ident.dl_index, ident.ul_index, self.cfg, mode=self.mode,
+                            noise_variance_w=self.noise_variance_w, aliased_axes=(ident.aliased_x, ident.aliased_z),
+                            angles_at=self.angles_at)
+        return self._at(terms, at_position_m)
+
+    def _at(self, terms: EeclbTerms, at_position_m: FloatArray) -> Measurement:
+        """The Measurement of eeclb_at(terms, at_position_m), able to re-evaluate itself elsewhere."""
+        res = eeclb_at(terms, at_position_m)
         reason = "" if res.well_posed else f"EECLB ill-posed: {res.reason}"
         return Measurement(np.array(res.covariance_m2), np.array(res.information_m2inv), res.information_form,
-                           res.well_posed, reason, self.label, res)
+                           res.well_posed, reason, self.label, res, partial(self._at, terms))
 
 
 @dataclass(frozen=True, eq=False)

@@ -176,7 +176,7 @@ def schur_complement(information: FloatArray, n_keep: int, *,
 
 
 def los_information(paths: PathSet, idx: npt.NDArray[np.intp], cfg: SystemConfig, noise_variance_w: float,
-                    los_angles_rad: tuple[float, float] | None = None) -> FloatArray:
+                    los_angles_rad: tuple[float, float] | None = None, *, native: bool = False) -> FloatArray:
     """Equivalent FIM of the LoS path idx[0]'s (tau, az, el) [3, 3] on the UL, tau [1, 1] on the
     DL, with its gain and every parameter of the other paths idx[1:] as nuisance.
 
@@ -187,10 +187,17 @@ def los_information(paths: PathSet, idx: npt.NDArray[np.intp], cfg: SystemConfig
     reparametrisation of the nuisance, and (u_x, u_z) stays regular at endfire where (az, el)
     does not (a nuisance path estimated on the boundary would otherwise make the block singular).
     One path: the closed form v2x_msgs_py.core.model.single_path_information.
+
+    ``native`` (UL, more than one path): the LoS's information in (tau, u_x, u_z) instead of
+    (tau, az, el), i.e. without G. The Schur complement commutes with a reparametrisation of the
+    kept parameters, so the (tau, az, el) information at any angles is M^T J_native M
+    (v2x_tracker.core.eeclb, ``EeclbTerms``).
     """
     i0 = int(idx[0])
     if los_angles_rad is None:
         los_angles_rad = (float(paths.azimuth_rad[i0]), float(paths.elevation_rad[i0]))
+    if native and (paths.link is not Link.UL or idx.shape[0] == 1):
+        raise ValueError("native=True needs an UL path set with more than one path in the cell")
     if idx.shape[0] == 1:
         return model.single_path_information(float(paths.delay_s[i0]), los_angles_rad[0], los_angles_rad[1],
                                              complex(paths.gain[i0]), cfg, paths.link, noise_variance_w)
@@ -198,7 +205,8 @@ def los_information(paths: PathSet, idx: npt.NDArray[np.intp], cfg: SystemConfig
     grad = None
     if paths.link is Link.UL:
         grad = np.tile(np.array([1.0, 0.0, 1.0]), (idx.shape[0], 1))
-        grad[0] = model.angle_jacobian_at(los_angles_rad[0], los_angles_rad[1])[0]
+        if not native:
+            grad[0] = model.angle_jacobian_at(los_angles_rad[0], los_angles_rad[1])[0]
     args = (paths.delay_s[idx], paths.azimuth_rad[idx], paths.elevation_rad[idx], paths.gain[idx], cfg, paths.link,
             noise_variance_w)
     fim = model.fisher_information(*args, angle_jacobian=grad)

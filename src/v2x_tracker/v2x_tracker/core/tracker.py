@@ -612,8 +612,9 @@ class Tracker:
                 try:
                     post = c.updater.update(predicted, stamp_ns, z, meas, self._prev_fix)
                     for _ in range(c.relinearise):  # iterated update (module docstring)
-                        again = c.covariance.measure(dl_f, ul_f, ident,  # type: ignore[arg-type]
-                                                     np.array([post.mean[0], post.mean[1], h]), exchange_index)
+                        if meas.at_position is None:
+                            break
+                        again = meas.at_position(np.array([post.mean[0], post.mean[1], h]))
                         if not again.usable:
                             break
                         post, meas = c.updater.update(predicted, stamp_ns, z, again, self._prev_fix), again

@@ -24,7 +24,9 @@ gated EECLB-LOS tracker from a prior drawn from N(truth, I), 40 runs. Reported: 
 of boundary estimates, of information-form updates and of skipped updates, position RMSE per
 axis, the largest error and the mean 2-D NEES (2 for a consistent filter at k = 1), for the
 default boundary handling and for the ablation without it (plug-in at the boundary, i.e. no
-lateral information, AZIMUTH_BOUNDARY_TOL_RAD < 0).
+lateral information, AZIMUTH_BOUNDARY_TOL_RAD < 0), and for the shipped linearisation
+(``position-iterated``: eeclb_angles position, relinearise_updates 1; docs/tracker.md,
+"Linearisation point"): independent input sequences for that change.
 
 Writes bench/results/tracker.json and prints a table. Times in microseconds: median and p90
 over all samples, and the best per-block median (the machine is shared with other jobs; the
@@ -151,7 +153,9 @@ def _endfire_quality() -> dict[str, dict[str, float]]:
     for k_crb in (1.0, 3.0):
         for lateral in (1.6, 0.5):
             lanes = [_endfire_lane(np.random.default_rng(run), k_crb, lateral) for run in range(QUALITY_RUNS)]
-            for handling, tol in (("predicted-angles", default_tol), ("plug-in", -1.0)):
+            for handling, tol, extra in (("predicted-angles", default_tol, {}), ("plug-in", -1.0, {}),
+                                         ("position-iterated", default_tol,
+                                          {"eeclb_angles": "position", "relinearise_updates": 1})):
                 E.AZIMUTH_BOUNDARY_TOL_RAD = tol  # ablation switch (restored below)
                 err, nees = [], []
                 n_bnd = n_info = n_skip = 0
@@ -160,7 +164,7 @@ def _endfire_quality() -> dict[str, dict[str, float]]:
                     prior_mean = [lateral + rng.normal(), -70.0 + rng.normal(), rng.normal(), 14.0 + rng.normal()]
                     tracker = Tracker(CFG, TrackerParams(identification="gated", covariance_mode="eeclb-los",
                                                          prior_stamp_ns=0, prior_mean=prior_mean,
-                                                         prior_covariance=np.eye(4)))
+                                                         prior_covariance=np.eye(4), **extra))
                     for stamp, pos, dl, ul in lane:
                         step = tracker.step(stamp, dl, ul)
                         assert step.track is not None

@@ -142,3 +142,27 @@ def test_bad_observation_is_named_and_the_next_good_one_is_estimated(
     out = paths_from_ros(graph.paths[-1])
     assert out.stamp_ns == good.stamp_ns and len(out) >= 1
     assert graph.est.n_rejected == len(graph.rejections())
+
+
+def test_an_interrupt_inside_a_compiled_kernel_stops_the_node_and_an_error_does_not(
+        graph: Graph, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A SIGINT that lands in a numba kernel reaches the node as a SystemError caused by the
+    KeyboardInterrupt ("... returned a result with an exception set"): the node re-raises the
+    interrupt (the run stops, as asked) instead of rejecting the observation; any other error
+    stays one rejected observation."""
+
+    def interrupted(*_: Any) -> Any:
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as ki:
+            raise SystemError("CPUDispatcher(<function _polish>) returned a result with an exception set") from ki
+
+    def broken(*_: Any) -> Any:
+        raise RuntimeError("kernel bug")
+
+    obs = graph.good()
+    monkeypatch.setattr(graph.est, "process", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        graph.est._estimate(obs, None, "test")
+    monkeypatch.setattr(graph.est, "process", broken)
+    graph.est._estimate(obs, None, "test")  # no raise: one rejected observation

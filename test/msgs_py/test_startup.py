@@ -39,3 +39,27 @@ def test_interrupt_in_a_finalizer_is_quiet_and_other_errors_are_reported() -> No
     # the other unraisable exception goes to the previous hook: printed once, with its traceback
     assert proc.stderr.count("Traceback") == 1, proc.stderr
     assert "ValueError: a real bug in a finalizer" in proc.stderr, proc.stderr
+
+
+def test_raised_by_interrupt_follows_causes_and_contexts() -> None:
+    from v2x_msgs_py.startup import raised_by_interrupt
+
+    def chained(explicit: bool) -> BaseException:
+        try:
+            try:
+                raise KeyboardInterrupt
+            except KeyboardInterrupt as ki:
+                if explicit:
+                    raise SystemError("returned a result with an exception set") from ki
+                raise ValueError("during handling")  # noqa: B904 - the implicit context is the subject
+        except Exception as exc:
+            return exc
+        raise AssertionError("unreachable")
+
+    assert raised_by_interrupt(KeyboardInterrupt())
+    assert raised_by_interrupt(chained(True)) and raised_by_interrupt(chained(False))
+    assert not raised_by_interrupt(ValueError("plain"))
+    loop = ValueError("a")
+    other = ValueError("b")
+    loop.__context__, other.__context__ = other, loop  # a cycle ends the walk
+    assert not raised_by_interrupt(loop)

@@ -46,7 +46,7 @@ from v2x_msgs_py.conversions import (
 from v2x_msgs_py.core.timepolicy import StampCheck, StampGate, Verdict, expired_stamps
 from v2x_msgs_py.errors import V2xError
 from v2x_msgs_py.params import declare_settings
-from v2x_msgs_py.startup import init_or_exit, serve, start_node
+from v2x_msgs_py.startup import init_or_exit, raised_by_interrupt, serve, start_node
 from v2x_msgs_py.timing import clock_now_ns, on_clock_jump_back
 from v2x_msgs_py.types import (
     LINK_FRAMES,
@@ -260,6 +260,8 @@ class EstimatorNode(Node):
             self._reject(obs.stamp_ns, DiagnosticLevel.ERROR, "malformed", f"observation rejected: {exc}")
             return
         except Exception as exc:  # never crash on one observation
+            if raised_by_interrupt(exc):  # a SIGINT inside a compiled kernel: stop, as asked
+                raise KeyboardInterrupt from exc
             self._reject(obs.stamp_ns, DiagnosticLevel.ERROR, "failed",
                          f"estimation failed: {type(exc).__name__}: {exc}")
             return

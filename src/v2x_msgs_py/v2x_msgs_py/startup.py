@@ -195,6 +195,24 @@ def _interrupt_hook(previous: Callable[[Any], object]) -> Callable[[Any], None]:
     return hook
 
 
+def raised_by_interrupt(exc: BaseException) -> bool:
+    """True when a KeyboardInterrupt is in ``exc``'s chain of causes and contexts (``exc``
+    itself included).
+
+    A SIGINT that lands inside compiled code (a numba-compiled kernel of the estimator) raises
+    KeyboardInterrupt there, and the caller sees a SystemError ("... returned a result with an
+    exception set") whose cause is the interrupt. A node that turns every Exception of one input
+    into a diagnostic ("never crash on one observation") must stop instead: the user asked it to."""
+    seen: set[int] = set()
+    cur: BaseException | None = exc
+    while cur is not None and id(cur) not in seen:
+        if isinstance(cur, KeyboardInterrupt):
+            return True
+        seen.add(id(cur))
+        cur = cur.__cause__ if cur.__cause__ is not None else cur.__context__
+    return False
+
+
 def quiet_interrupts_in_finalizers() -> None:
     """Do not print a KeyboardInterrupt raised inside a finalizer.
 

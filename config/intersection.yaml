@@ -73,7 +73,7 @@ tracker:
     # estimate (the paper's plug-in) | position: the EECLB's angular derivatives at the angles of
     # the position it is evaluated at. With the plug-in, near the array's endfire the lateral
     # information scales with cos^2 of the ESTIMATED azimuth, so the fixes nearer the axis
-    # count less and the track averaged a biased sample (lane start: +1.7 m lateral in every run,
+    # count less and the track averaged a biased sample (lane start: a lateral bias of +1.7 m,
     # NEES 5.7); with position the study's RMSE fell 0.74 -> 0.49 m, NEES 3.35 -> 1.99
     # (docs/tracker.md, "Linearisation point").
     eeclb_angles: position

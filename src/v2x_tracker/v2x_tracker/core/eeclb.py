@@ -343,7 +343,6 @@ class EeclbTerms:
     aliased_axes: tuple[bool, bool]
     angles_at: AnglesAt
     tie: Tie | None
-    idx_dl: npt.NDArray[np.intp] | None
     idx_ul: npt.NDArray[np.intp] | None
     n_dl: int
     n_ul: int
@@ -406,7 +405,7 @@ def eeclb_terms(
                 j_ul_native = los_information(ul, idx_ul, cfg, sigma2, native=True)
         except np.linalg.LinAlgError as exc:
             failure = f"singular nuisance information ({exc})"
-    return EeclbTerms(dl, dl_given, ul, dl_index, ul_index, cfg, sigma2, aliased_axes, angles_at, tie, idx_dl, idx_ul,
+    return EeclbTerms(dl, dl_given, ul, dl_index, ul_index, cfg, sigma2, aliased_axes, angles_at, tie, idx_ul,
                       n_dl, n_ul, j_dl, j_ul_native, failure)
 
 

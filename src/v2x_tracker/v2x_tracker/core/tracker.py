@@ -466,8 +466,7 @@ def build_components(cfg: SystemConfig, params: TrackerParams) -> Components:
                              params.sigma_a_mps2, params.predict_step_s, params.gate_probability)
     return Components(params.sigma_a_mps2, params.predict_step_s, params.identification, params.gate_probability,
                       params.gate_floor_std, params.gate_selection, params.gate_aliases, covariance, updater,
-                      initiator, MissCounter(params.reinit_after_misses),
-                      params.relinearise_updates if isinstance(covariance, EeclbCovariance) else 0)
+                      initiator, MissCounter(params.reinit_after_misses), params.relinearise_updates)
 
 
 class Tracker:
@@ -611,14 +610,15 @@ class Tracker:
                 assert predicted is not None
                 try:
                     post = c.updater.update(predicted, stamp_ns, z, meas, self._prev_fix)
+                    first = meas
                     for _ in range(c.relinearise):  # iterated update (module docstring)
-                        if meas.at_position is None:
-                            break
-                        again = meas.at_position(np.array([post.mean[0], post.mean[1], h]))
-                        if not again.usable:
+                        # a source that does not depend on the position has no at_position
+                        again = None if meas.at_position is None else meas.at_position(
+                            np.array([post.mean[0], post.mean[1], h]))
+                        if again is None or not again.usable:
                             break
                         post, meas = c.updater.update(predicted, stamp_ns, z, again, self._prev_fix), again
-                    if c.relinearise:
+                    if meas is not first:  # publish the R_k of the last update
                         fix = _position_fix(stamp_ns, fix.position_m, meas.covariance_m2, fix.dl_index,
                                             fix.ul_index, meas.label)
                 except np.linalg.LinAlgError as exc:

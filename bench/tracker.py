@@ -24,7 +24,7 @@ gated EECLB-LOS tracker from a prior drawn from N(truth, I), 40 runs. Reported: 
 of boundary estimates, of information-form updates and of skipped updates, position RMSE per
 axis, the largest error and the mean 2-D NEES (2 for a consistent filter at k = 1), for the
 default boundary handling and for the ablation without it (plug-in at the boundary, i.e. no
-lateral information, AZIMUTH_BOUNDARY_TOL_RAD < 0), and for the shipped linearisation
+lateral information, ENDFIRE_EDGE_TOL < 0), and for the shipped linearisation
 (``position-iterated``: eeclb_angles position, relinearise_updates 1; docs/tracker.md,
 "Linearisation point"): independent input sequences for that change.
 
@@ -149,14 +149,14 @@ def _endfire_lane(
 
 def _endfire_quality() -> dict[str, dict[str, float]]:
     out: dict[str, dict[str, float]] = {}
-    default_tol = E.AZIMUTH_BOUNDARY_TOL_RAD
+    default_tol = E.ENDFIRE_EDGE_TOL
     for k_crb in (1.0, 3.0):
         for lateral in (1.6, 0.5):
             lanes = [_endfire_lane(np.random.default_rng(run), k_crb, lateral) for run in range(QUALITY_RUNS)]
             for handling, tol, extra in (("predicted-angles", default_tol, {}), ("plug-in", -1.0, {}),
                                          ("position-iterated", default_tol,
                                           {"eeclb_angles": "position", "relinearise_updates": 1})):
-                E.AZIMUTH_BOUNDARY_TOL_RAD = tol  # ablation switch (restored below)
+                E.ENDFIRE_EDGE_TOL = tol  # ablation switch (restored below)
                 err, nees = [], []
                 n_bnd = n_info = n_skip = 0
                 for run, lane in enumerate(lanes):
@@ -168,13 +168,14 @@ def _endfire_quality() -> dict[str, dict[str, float]]:
                     for stamp, pos, dl, ul in lane:
                         step = tracker.step(stamp, dl, ul)
                         assert step.track is not None
-                        n_bnd += int(abs(abs(float(ul.azimuth_rad[0])) - np.pi / 2) <= 1e-9)
+                        u_x = np.cos(ul.elevation_rad[0]) * np.sin(ul.azimuth_rad[0])
+                        n_bnd += int(1.0 - np.hypot(u_x, np.sin(ul.elevation_rad[0])) <= default_tol)
                         n_info += int(step.update_form == "information")
                         n_skip += int(not step.updated)
                         e = step.track.state[:2] - pos[:2]
                         err.append(e)
                         nees.append(float(e @ np.linalg.solve(step.track.covariance[:2, :2], e)))
-                E.AZIMUTH_BOUNDARY_TOL_RAD = default_tol
+                E.ENDFIRE_EDGE_TOL = default_tol
                 ea = np.array(err)
                 n = ea.shape[0]
                 out[f"k{k_crb:g}_x{lateral:g}m_{handling}"] = {

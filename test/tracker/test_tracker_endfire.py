@@ -3,8 +3,10 @@ azimuth, capped R_k, NIS over the observed subspace, gated / snapshot / NLOS mod
 
 Geometry of the default scene: RSU at (0, 0, 10) m, yaw -90 deg, so the array's horizontal axis
 lies along the lane (map y) and a CRU at (1.6, -60, 1.5) arrives 88.5 deg off boresight. The
-azimuth estimate is forced to exactly pi/2 (an ML estimate on the model's boundary) or just below
-it (pi/2 - 1e-6: a plug-in Fisher information with almost no lateral information).
+azimuth estimate is forced to exactly pi/2 (an ML estimate on the model's boundary), to the
+estimator's projection onto the visible disk (radius 1 - 1e-12: pi/2 - 1.4e-6, the boundary too) or
+below it (pi/2 - 1e-4: off the boundary, a plug-in Fisher information with almost no lateral
+information).
 """
 
 from __future__ import annotations
@@ -24,7 +26,10 @@ CFG = SystemConfig()
 TRUTH = np.array([1.6, -60.0, 1.5])
 PERIOD_NS = 100_000_000
 BOUNDARY = np.pi / 2
-JUST_BELOW = np.pi / 2 - 1e-6
+JUST_BELOW = np.pi / 2 - 1e-4
+#: On the boundary by the rule (the estimator's projection is pi/2 - 1.4e-6), used with the rule off
+#: (ENDFIRE_EDGE_TOL < 0): a plug-in whose lateral information is cos(az)^2 = 1e-12 of the range's.
+NO_LATERAL = np.pi / 2 - 1e-6
 H = np.hstack([np.eye(2), np.zeros((2, 2))])
 
 
@@ -156,11 +161,36 @@ def test_boundary_azimuth_evaluates_the_angular_information_at_the_prediction() 
     below = E.eeclb_detail(dl, _with_azimuth(ul, JUST_BELOW), 0, 0, pred, CFG)
     assert below.well_posed and below.information_form and not below.angles_from_prediction
     lam = np.linalg.eigvalsh(below.information_m2inv)
-    assert lam[0] < 1e-6 < 1e3 < lam[1]
-    np.testing.assert_allclose(np.linalg.eigvalsh(below.covariance_m2)[1], E.SINGULAR_COVARIANCE_M2, rtol=1e-9)
+    assert lam[0] < 1e-3 < 1e3 < lam[1]  # lateral std above 30 m (cos(az) = 1e-4), range to cm
+    # below the cap, the published R_k is the inverse of the information (capped_covariance)
+    np.testing.assert_allclose(np.linalg.eigvalsh(below.covariance_m2)[1], 1.0 / lam[0], rtol=1e-6)
     # The observed direction carries the range information of the well-posed bound.
     good = E.eeclb_detail(dl, ul, 0, 0, pred, CFG)
     np.testing.assert_allclose(lam[1], np.linalg.eigvalsh(good.information_m2inv)[1], rtol=1e-2)
+
+
+def _projected_azimuth(el: float) -> float:
+    """The azimuth of a direction the estimator put on the radius 1 - 1e-12 of the visible disk
+    (v2x_estimator.core.alias), with u_z = sin(el): |az| = pi/2 - 1.4e-6 rad."""
+    u_x = np.sqrt((1.0 - 1e-12) ** 2 - np.sin(el) ** 2)
+    return float(np.arcsin(u_x / np.cos(el)))
+
+
+def test_the_estimators_projection_onto_the_visible_disk_is_on_the_boundary() -> None:
+    dl, ul = syn.path_sets(TRUTH, CFG)
+    el = float(ul.elevation_rad[0])
+    az = _projected_azimuth(el)
+    assert 1e-6 < np.pi / 2 - az < 2e-6  # not within 1e-9 rad of pi/2: the old criterion missed it
+    for a in (np.pi / 2, -np.pi / 2, az, -az):
+        assert E.on_endfire_boundary(a, el)
+    for a in (JUST_BELOW, 1.2, 0.0, -JUST_BELOW):
+        assert not E.on_endfire_boundary(a, el)
+    pred = TRUTH + np.array([0.5, 0.8, 0.0])
+    res = E.eeclb_detail(dl, _with_azimuth(ul, az), 0, 0, pred, CFG)
+    exact = E.eeclb_detail(dl, _with_azimuth(ul, BOUNDARY), 0, 0, pred, CFG)
+    assert res.angles_from_prediction and "endfire boundary" in res.reason and not res.information_form
+    # one path: the bound sees the angles only through G, taken at the prediction in both cases
+    np.testing.assert_array_equal(res.covariance_m2, exact.covariance_m2)
 
 
 def test_boundary_with_the_prediction_on_the_axis_is_rank_one_information() -> None:
@@ -183,9 +213,12 @@ def _prior(offset: tuple[float, float] = (0.5, 0.8)) -> dict[str, object]:
     return dict(prior_mean=[TRUTH[0] + offset[0], TRUTH[1] + offset[1], 0.0, 14.0], prior_covariance=np.eye(4))
 
 
-@pytest.mark.parametrize(("az", "form"), [(BOUNDARY, "joseph"), (JUST_BELOW, "information")])
+@pytest.mark.parametrize(("az", "form"), [(BOUNDARY, "joseph"), (NO_LATERAL, "information")])
 @pytest.mark.parametrize("identification", ["earliest", "gated"])
-def test_endfire_update_happens_and_uses_the_range(az: float, form: str, identification: str) -> None:
+def test_endfire_update_happens_and_uses_the_range(az: float, form: str, identification: str,
+                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    if az == NO_LATERAL:  # the plug-in there (boundary rule off): no lateral information
+        monkeypatch.setattr(E, "ENDFIRE_EDGE_TOL", -1.0)
     dl, ul = syn.path_sets(TRUTH, CFG, stamp_ns=PERIOD_NS, clock_bias_s=2e-7)
     ul = _with_azimuth(ul, az)
     tracker = Tracker(CFG, TrackerParams(identification=identification, **_prior()))  # type: ignore[arg-type]

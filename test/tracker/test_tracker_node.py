@@ -246,9 +246,10 @@ def test_no_candidate_in_gate_is_diagnosed_and_the_prediction_published(ros_cont
 
 
 def test_endfire_fix_is_used_in_information_form_and_published_capped(ros_context: Any) -> None:
-    # CRU at (1.6, -60, 1.5), 88.5 deg off boresight, the azimuth estimate just below the
-    # boundary: R_k ill-conditioned; the node updates (information form) and publishes a finite,
-    # capped fix covariance.
+    # CRU at (1.6, -60, 1.5), 88.5 deg off boresight, the azimuth estimate on the endfire boundary
+    # (the estimator's projection, pi/2 - 1.4e-6) and a prior on the array's axis (x = 0): the
+    # angular derivatives at the prediction give no lateral information, R_k is singular; the node
+    # updates (information form) and publishes a finite, capped fix covariance.
     from v2x_msgs_py.conversions import paths_from_ros
     from v2x_msgs_py.types import Link, PathSet
     from v2x_tracker.core import eeclb as E
@@ -256,13 +257,13 @@ def test_endfire_fix_is_used_in_information_form_and_published_capped(ros_contex
     h = _Harness(ros_context, [
         Parameter("identification", value="gated"),
         Parameter("prior", value="parameters"),
-        Parameter("prior_mean", Parameter.Type.DOUBLE_ARRAY, [1.9, -59.5, 0.0, 14.0]),
+        Parameter("prior_mean", Parameter.Type.DOUBLE_ARRAY, [0.0, -59.5, 0.0, 14.0]),
         Parameter("prior_covariance_diag", Parameter.Type.DOUBLE_ARRAY, [1.0, 1.0, 1.0, 1.0]),
     ])
     try:
         pos = np.array([1.6, -60.0, 1.5])
         dl, ul = syn.path_sets(pos, CFG, stamp_ns=PERIOD_NS, clock_bias_s=2e-7)
-        ul = PathSet(Link.UL, PERIOD_NS, ul.delay_s, [np.pi / 2 - 1e-6], ul.elevation_rad, ul.gain)
+        ul = PathSet(Link.UL, PERIOD_NS, ul.delay_s, [np.pi / 2 - 1.4e-6], ul.elevation_rad, ul.gain)
         h.dl_pub.publish(paths_to_ros(dl))
         h.ul_pub.publish(paths_to_ros(ul))
         assert h.spin_until(lambda: len(h.tracks) == 1 and len(h.fixes) == 1 and len(h.reports()) >= 1)

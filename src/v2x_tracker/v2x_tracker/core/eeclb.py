@@ -42,8 +42,9 @@ position has almost no first-order information while the range is excellent. R_k
 the position information Y = R_k^-1 in information form (:func:`position_information`, Schur
 complements of the well-conditioned z and b pivots, no ill-conditioned inverse) and flags
 ``information_form``: the filter updates with Y (exact where Y is singular), the published R_k
-has the unobserved variance capped at SINGULAR_COVARIANCE_M2. An azimuth estimate exactly on the
-model's boundary |az| = pi/2 has its angular derivatives evaluated at the predicted angles
+has the unobserved variance capped at SINGULAR_COVARIANCE_M2. An azimuth estimate on the model's
+boundary |az| = pi/2 (:func:`on_endfire_boundary`, which includes the estimator's projection onto the
+visible disk) has its angular derivatives evaluated at the predicted angles
 (``angles_from_prediction``); the criterion and the reasons are in :func:`eeclb_detail`.
 """
 
@@ -86,8 +87,11 @@ ANGLES_AT: tuple[str, ...] = ("estimate", "position")
 SINGULAR_COVARIANCE_M2 = 1.0e6
 #: Largest condition number of R_k kept in covariance form (eeclb_detail: the switch criterion).
 CONDITION_MAX = 1.0e8
-#: An UL azimuth within this of +-pi/2 is on the endfire boundary of the model [rad] (eeclb_detail).
-AZIMUTH_BOUNDARY_TOL_RAD = 1.0e-9
+#: An UL direction with 1 - |(u_x, u_z)| <= this is on the edge of the visible region, the endfire
+#: boundary |az| = pi/2 of the model (:func:`on_endfire_boundary`); the estimator puts a direction
+#: that noise carried outside the visible disk on the radius 1 - 1e-12 (v2x_estimator.core.alias,
+#: |az| = pi/2 - 1.4e-6 rad), and 1e-9 is cos(el) |cos(az)| <= 4.5e-5. Negative: never.
+ENDFIRE_EDGE_TOL = 1.0e-9
 
 @dataclass(frozen=True)
 class EeclbResult:
@@ -140,6 +144,15 @@ def channel_fim_in_length_units(f_eta_s: FloatArray) -> FloatArray:
     (delays in s): F_L = D F_eta D, D = diag(1/c, 1/c, 1, 1). Path lengths keep the entries
     O(1..1e6) (a delay information is O(1e18..1e20) s^-2)."""
     return np.asarray(f_eta_s * np.outer(_TAU_PER_LENGTH, _TAU_PER_LENGTH))
+
+
+def on_endfire_boundary(azimuth_rad: float, elevation_rad: float) -> bool:
+    """The UL direction (az, el) lies on the edge of the visible region, u_x^2 + u_z^2 = 1 with
+    u_x = cos(el) sin(az), u_z = sin(el) (|az| = pi/2), to within ENDFIRE_EDGE_TOL in the radius:
+    1 - hypot(u_x, u_z) <= ENDFIRE_EDGE_TOL. This holds for an estimate the estimator projected onto
+    the disk (radius 1 - 1e-12) as well as for |az| = pi/2 exactly."""
+    radius = math.hypot(math.cos(elevation_rad) * math.sin(azimuth_rad), math.sin(elevation_rad))
+    return 1.0 - radius <= ENDFIRE_EDGE_TOL
 
 
 def _without_axes(j_ul: FloatArray, aliased_axes: tuple[bool, bool], first: int = 1) -> FloatArray:
@@ -280,7 +293,9 @@ def eeclb_detail(
 
     Azimuth estimate on the endfire boundary (``angles_from_prediction``). The model's direction
     u_x = cos(el) sin(az) cannot exceed cos(el), so an ML estimate of a CRU near endfire often sits
-    exactly at |az| = pi/2 (here: within AZIMUTH_BOUNDARY_TOL_RAD = 1e-9 rad). The array measures
+    on |az| = pi/2: the estimator projects a direction outside the visible disk onto the radius
+    1 - 1e-12, i.e. |az| = pi/2 - 1.4e-6 rad (:func:`on_endfire_boundary`: within
+    ENDFIRE_EDGE_TOL = 1e-9 of the disk's edge in the radius). The array measures
     the spatial frequencies (u_x, u_z); their information does not depend on the angles (the
     one-path FIM is G^T J_u G with J_u constant and G = d(u_x, u_z)/d(az, el) =
     :func:`angle_jacobian_at`), and all the angular degeneracy at |az| = pi/2 sits in G
@@ -293,8 +308,10 @@ def eeclb_detail(
     makes the chain "information of u at the estimate, mapped to the position at the prediction"
     consistent. When the prediction is itself on the array axis (or is the fix, as in snapshot
     mode and for a first-fix start), G stays singular and the information form takes over. Off
-    the boundary (even 1e-6 rad below it) the plug-in is kept, as the paper defines the EECLB; a
-    near-singular plug-in then goes through the information form. The alternative, the plug-in at
+    the boundary (1 - hypot(u_x, u_z) > 1e-9, e.g. 1e-3 rad below it) the plug-in is kept, as the
+    paper defines the EECLB; a near-singular plug-in then goes through the information form. (Before
+    the criterion was taken in the radius, it was |az| within 1e-9 rad of pi/2, which the projected
+    estimates at pi/2 - 1.4e-6 rad never met: on the real chain the rule did not fire.) The alternative, the plug-in at
     the boundary (zero lateral information, handled exactly by the information form; it is
     continuous in the estimate, which this choice is not at |az| = pi/2), was measured and
     rejected (bench/tracker.py ``endfire_lane``, CRB-distributed errors in (u_x, u_z), azimuth
@@ -429,7 +446,7 @@ def eeclb_at(terms: EeclbTerms, predicted_position_m: npt.ArrayLike) -> EeclbRes
     if math.hypot(float(pos[0] - rsu[0]), float(pos[1] - rsu[1])) < 1e-6:
         return _ill_posed("predicted position straight below the RSU (azimuth undefined)", n_dl, n_ul)
     az_hat, el_hat = float(ul.azimuth_rad[ul_index]), float(ul.elevation_rad[ul_index])
-    on_boundary = abs(abs(az_hat) - 0.5 * math.pi) <= AZIMUTH_BOUNDARY_TOL_RAD
+    on_boundary = on_endfire_boundary(az_hat, el_hat)
     note = ""
     at_position = on_boundary or terms.angles_at == "position"
     if at_position:

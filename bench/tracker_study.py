@@ -6,7 +6,8 @@ tuned on the first hundred), seeds 1-100 with ``mode: sa-cpd`` for both estimato
 paper's estimator) and seeds 1-100 on another lane (the built-in scene with the lane at
 x = 3.2 m instead of 1.6 m: the check that nothing was tuned on the lane's geometry), and writes
 bench/results/tracker_study.json with, for the default row: RMSE, average NEES, the fraction of
-lane positions within 1.5 x BM1 (gated, the same pairs with the oracle R; and earliest), the worst run after exchange 10, the runs lost (> 5 m after exchange 10), and the
+lane positions within 1.5 x BM1 (gated, the same pairs with the oracle R; and earliest), the worst
+run after exchange 10, the runs lost (> 5 m after exchange 10), and the
 gated / un-gated LoS-range RMSE along the lane (median, p90, max, positions above 0.5 m, the
 LoS identification rate). docs/tracker.md and docs/pipeline.md quote it.
 ``--from DIR1 DIR2 DIR3 DIR4``: read four finished study outputs instead of running them;

@@ -148,3 +148,24 @@ def test_an_interrupted_cache_write_stays_an_interrupt_and_leaves_no_file(tmp_pa
     with pytest.raises(KeyboardInterrupt):
         core._save_npz(target, {"a": np.zeros(3)})
     assert list(tmp_path.iterdir()) == []
+
+
+def test_the_interrupt_message_counts_the_runs_that_resume(tmp_path: Path) -> None:
+    """v2x-study / v2x-sweep on SIGINT: how many of the runs' pass-1 results are cached (whole
+    files at the engine's cache paths), not a promise that some are."""
+    from v2x_bringup.study.core.engine import StudyJob, cache_paths, interrupted_message
+    from v2x_bringup.study.core.study import StudyConfig
+    from v2x_channel_sim.core.scene import default_scene
+
+    job = StudyJob(default_scene(), StudyConfig(runs=3, seed=5))
+    assert "nothing is cached (--no-cache)" in interrupted_message("v2x-study", None, [job])
+    cache = tmp_path / "cache"
+    msg = interrupted_message("v2x-study", cache, [job])  # no directory yet: nothing finished
+    assert msg.startswith("v2x-study: interrupted before any of the 3 runs finished")
+    cache.mkdir()
+    p1, p2 = cache_paths(cache, job)
+    p1[1].write_bytes(b"PK")
+    p2[0].write_bytes(b"PK")  # a pass-2 file is not a run
+    (cache / (p1[2].name + ".tmp.npz")).write_bytes(b"PK")  # a write cut by the signal
+    assert interrupted_message("v2x-sweep", cache, [job, job]) == (
+        f"v2x-sweep: interrupted; 2 of 6 runs are cached in {cache} and resume next time")

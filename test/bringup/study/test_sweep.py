@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import signal
 from collections.abc import Iterator
 from pathlib import Path
@@ -302,8 +303,13 @@ def test_a_background_sweep_stops_on_sigint_and_resumes(tmp_path: Path) -> None:
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err.decode()[-2000:]
-    assert "interrupted; finished runs are cached" in err.decode()
     finished = finished_results()
+    # the message counts this sweep's cached runs (pass-1 files; the pass-2 ones are beside them)
+    m = re.search(r"interrupted; (\d+) of (\d+) runs are cached in .* and resume next time", err.decode())
+    none = re.search(r"interrupted before any of the (\d+) runs finished", err.decode())
+    assert (m is None) != (none is None), err.decode()[-2000:]
+    cached, total = (int(m.group(1)), int(m.group(2))) if m else (0, int(none.group(1)))  # type: ignore[union-attr]
+    assert cached <= min(finished, total)
     assert 3 <= finished < 24
 
     class Submitted(Exception):  # the graph as a resumed sweep submits it, then stop

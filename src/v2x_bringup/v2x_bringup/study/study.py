@@ -36,6 +36,7 @@ from ..errors import StudyError  # noqa: E402
 from ..evaluation import BOUND_VARIANTS, metrics  # noqa: E402
 from ..outputs import jsonable  # noqa: E402
 from .cluster import Progress, add_engine_arguments, engine_from_args, engine_name, interrupts  # noqa: E402
+from .core.engine import StudyJob, interrupted_message  # noqa: E402
 from .core.study import (  # noqa: E402
     DEFAULT_METHOD,
     IDENTIFICATIONS,
@@ -284,7 +285,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"v2x-study: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"\nv2x-study: interrupted; finished runs are cached in {cache} and resume next time", file=sys.stderr)
+        print("\n" + interrupted_message("v2x-study", cache, [StudyJob(scene, cfg)]), file=sys.stderr)
         return 130
     wall_s = time.monotonic() - t0
     summary["wall_time_s"] = wall_s

@@ -37,7 +37,7 @@ from .cluster import Progress, add_engine_arguments, engine_from_args, engine_na
 from .core import boundmap as bm  # noqa: E402
 from .core import sweep as table  # noqa: E402
 from .core.codeversion import MAP_ROOTS, code_version  # noqa: E402
-from .core.engine import Engine, StudyDone, StudyJob, TaskCounts, run_studies  # noqa: E402
+from .core.engine import Engine, StudyDone, StudyJob, TaskCounts, interrupted_message, run_studies  # noqa: E402
 from .core.grid import Base, Cell, GridError, expand, scene_to_dict, swept_keys, value_label  # noqa: E402
 from .core.study import DEFAULT_METHOD, without_errors  # noqa: E402
 from .study import LABELS, load_params  # noqa: E402
@@ -289,7 +289,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"v2x-sweep: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"\nv2x-sweep: interrupted; finished runs are cached in {cache} and resume next time", file=sys.stderr)
+        jobs = [StudyJob(c.scene, c.cfg) for c in cells]
+        print("\n" + interrupted_message("v2x-sweep", cache, jobs), file=sys.stderr)
         return 130
     meta = {
         "engine": engine_name(args),

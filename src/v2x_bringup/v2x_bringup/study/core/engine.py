@@ -179,6 +179,21 @@ def cache_paths(cache_dir: Path, job: StudyJob) -> tuple[list[Path], list[Path]]
     return p1, p2
 
 
+def interrupted_message(prog: str, cache_dir: Path | None, jobs: Sequence[StudyJob]) -> str:
+    """What an interrupted study or sweep tells its user: how many of its runs' pass-1 results are
+    in the cache (whole files only; a write cut by the signal is its temporary file) and resume."""
+    if cache_dir is None:
+        return f"{prog}: interrupted; nothing is cached (--no-cache), a rerun starts again"
+    total = done = 0
+    for job in jobs:
+        p1, _ = cache_paths(cache_dir, job)
+        total += len(p1)
+        done += sum(1 for path in p1 if path.exists())
+    if done == 0:
+        return f"{prog}: interrupted before any of the {total} runs finished; nothing to resume in {cache_dir}"
+    return f"{prog}: interrupted; {done} of {total} runs are cached in {cache_dir} and resume next time"
+
+
 def _try_load(path: Path | None, loader: Callable[[Path], tuple[Any, float]]) -> Timed | None:
     if path is None or not path.exists():
         return None

@@ -118,7 +118,7 @@ def main() -> None:
                 out = Path(tmp) / key
                 wall = run_study(out, seed, params, scene)
             else:
-                out, wall = args.dirs[i], float("nan")
+                out, wall = args.dirs[i], None  # not run here: the study's own wall_time_s is beside it
             summary = json.loads((out / "summary.json").read_text())
             result[key] = {"seed": seed, "mode": "sa-cpd" if sa_cpd else "ml", "lane_x_m": lane_x_m or 1.6,
                            "wall_s": wall,

@@ -168,8 +168,8 @@ def _endfire_quality() -> dict[str, dict[str, float]]:
                     for stamp, pos, dl, ul in lane:
                         step = tracker.step(stamp, dl, ul)
                         assert step.track is not None
-                        u_x = np.cos(ul.elevation_rad[0]) * np.sin(ul.azimuth_rad[0])
-                        n_bnd += int(1.0 - np.hypot(u_x, np.sin(ul.elevation_rad[0])) <= default_tol)
+                        n_bnd += int(E.on_endfire_boundary(float(ul.azimuth_rad[0]), float(ul.elevation_rad[0]),
+                                                           tol=default_tol))  # counted with the rule on
                         n_info += int(step.update_form == "information")
                         n_skip += int(not step.updated)
                         e = step.track.state[:2] - pos[:2]

@@ -146,13 +146,13 @@ def channel_fim_in_length_units(f_eta_s: FloatArray) -> FloatArray:
     return np.asarray(f_eta_s * np.outer(_TAU_PER_LENGTH, _TAU_PER_LENGTH))
 
 
-def on_endfire_boundary(azimuth_rad: float, elevation_rad: float) -> bool:
+def on_endfire_boundary(azimuth_rad: float, elevation_rad: float, tol: float | None = None) -> bool:
     """The UL direction (az, el) lies on the edge of the visible region, u_x^2 + u_z^2 = 1 with
-    u_x = cos(el) sin(az), u_z = sin(el) (|az| = pi/2), to within ENDFIRE_EDGE_TOL in the radius:
-    1 - hypot(u_x, u_z) <= ENDFIRE_EDGE_TOL. This holds for an estimate the estimator projected onto
-    the disk (radius 1 - 1e-12) as well as for |az| = pi/2 exactly."""
+    u_x = cos(el) sin(az), u_z = sin(el) (|az| = pi/2), to within ``tol`` in the radius
+    (None: ENDFIRE_EDGE_TOL as it is at the call): 1 - hypot(u_x, u_z) <= tol. This holds for an
+    estimate the estimator projected onto the disk (radius 1 - 1e-12) as well as for |az| = pi/2."""
     radius = math.hypot(math.cos(elevation_rad) * math.sin(azimuth_rad), math.sin(elevation_rad))
-    return 1.0 - radius <= ENDFIRE_EDGE_TOL
+    return 1.0 - radius <= (ENDFIRE_EDGE_TOL if tol is None else tol)
 
 
 def _without_axes(j_ul: FloatArray, aliased_axes: tuple[bool, bool], first: int = 1) -> FloatArray:

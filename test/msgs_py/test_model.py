@@ -9,7 +9,7 @@ import pytest
 from support.fisher_oracle import jacobian_fisher_information, schur
 from v2x_msgs_py.core import geometry, model
 from v2x_msgs_py.core.constants import SPEED_OF_LIGHT_MPS
-from v2x_msgs_py.types import Link, SystemConfig
+from v2x_msgs_py.types import Link, PathSet, SystemConfig
 
 CFG = SystemConfig()
 SIGMA2 = CFG.noise_variance_w
@@ -225,3 +225,35 @@ def test_direction_cosines_are_compared_modulo_their_period() -> None:
                                atol=1e-12)
     # a general spacing: period 2 pi / kd
     assert float(model.wrap_direction_cosine(1.5, kd_rad=2.0 * np.pi)) == pytest.approx(-0.5)
+
+
+@pytest.mark.parametrize("link", [Link.UL, Link.DL])
+def test_delay_variance_is_the_diagonal_of_the_inverse_fisher_information(link: Link) -> None:
+    """[Xi^-1]_tau,tau by QR of the whitened Jacobian (u-parametrised angles) against the inverse of
+    the Jacobian-form FIM in (az, el) (support.fisher_oracle): a delay's bound does not depend on
+    an invertible reparametrisation of the other parameters. Three paths 0.2-0.6 cells apart, away
+    from endfire, so the inverse is good to ~1e-10; tolerance 1e-7."""
+    w = CFG.bandwidth_hz
+    tau = np.array([1e-7, 1e-7 + 0.2 / w, 1e-7 + 0.6 / w])
+    az, el = np.array([0.3, -0.2, 0.5]), np.array([-0.2, -0.35, 0.1])
+    if link is Link.DL:
+        az, el = np.zeros(3), np.zeros(3)
+    g = np.array([2e-6 + 1e-6j, -1e-6j, 5e-7 + 0j])
+    paths = PathSet(link, 0, tau, az, el, g)
+    fim = jacobian_fisher_information(tau, az, el, g, CFG, link, SIGMA2)
+    inv = np.linalg.inv(fim)
+    n = model.params_per_path(link)
+    for i in range(3):
+        assert model.delay_variance_s2(paths, i, CFG, SIGMA2) == pytest.approx(inv[i * n, i * n], rel=1e-7)
+
+
+def test_delay_variance_of_one_path_is_the_closed_form_and_of_a_double_path_infinite() -> None:
+    """One path: 1 / the closed-form information (the gain's Schur complement); two identical paths:
+    no information on either delay (inf); an index outside the set: ValueError."""
+    one = PathSet(Link.UL, 0, np.array([1e-7]), np.array([0.4]), np.array([-0.2]), np.array([1e-6 + 0j]))
+    j = model.single_path_information(1e-7, 0.4, -0.2, 1e-6 + 0j, CFG, Link.UL, SIGMA2)
+    assert model.delay_variance_s2(one, 0, CFG, SIGMA2) == pytest.approx(1.0 / j[0, 0], rel=1e-9)
+    double = PathSet(Link.DL, 0, np.array([1e-7, 1e-7]), np.zeros(2), np.zeros(2), np.array([1e-6, 2e-6 + 0j]))
+    assert model.delay_variance_s2(double, 0, CFG, SIGMA2) == np.inf
+    with pytest.raises(ValueError, match="index=2"):
+        model.delay_variance_s2(one, 2, CFG, SIGMA2)

@@ -49,7 +49,7 @@ from functools import lru_cache
 import numpy as np
 import numpy.typing as npt
 
-from ..types import Link, SystemConfig
+from ..types import Link, PathSet, SystemConfig
 
 FloatArray = npt.NDArray[np.float64]
 ComplexArray = npt.NDArray[np.complex128]
@@ -438,3 +438,58 @@ def crb(
     """Cramer-Rao bound Xi^{-1} [n P, n P] of all path parameters (gains included)."""
     fim = fisher_information(delay_s, azimuth_rad, elevation_rad, gain, cfg, link, noise_variance_w)
     return np.asarray(np.linalg.inv(fim), dtype=np.float64)
+
+
+def resolution_cell(paths: PathSet, index: int, cfg: SystemConfig) -> npt.NDArray[np.intp]:
+    """Indices of the paths of ``paths`` inside the LoS resolution cell of path ``index``,
+    ``index`` first (docs/tracker.md, "Lock"): an estimated path j lies in it when
+    |tau_j - tau_0| < 1 / W (W = S df) and, on the UL, the array cannot resolve it in angle:
+    with the normalised direction cosines u_x = (2 d_x / lambda) cos(el) sin(az) and
+    u_z = (2 d_z / lambda) sin(el), |u_x,j - u_x,0|_2 < 2 / N_x AND |u_z,j - u_z,0|_2 < 2 / N_z,
+    |.|_2 the distance modulo the grating period 2 (:func:`wrap_direction_cosine`: near endfire
+    a mirror component at -u_x is 2 - 2 |u_x| from u_x, an alias the array cannot resolve). The
+    DL has no array: the delay condition alone."""
+    inside = np.abs(paths.delay_s - paths.delay_s[index]) < 1.0 / cfg.bandwidth_hz
+    if paths.link is Link.UL:
+        kd_x = 2.0 * math.pi * cfg.d_x_m / cfg.wavelength_m
+        kd_z = 2.0 * math.pi * cfg.d_z_m / cfg.wavelength_m
+        ux = np.cos(paths.elevation_rad) * np.sin(paths.azimuth_rad)
+        uz = np.sin(paths.elevation_rad)
+        # in units of the Rayleigh cell 2 / N of the normalised cosine (kd u / pi)
+        inside &= np.abs(wrap_direction_cosine(ux - ux[index], kd_x)) * (kd_x / math.pi) < 2.0 / cfg.n_x
+        inside &= np.abs(wrap_direction_cosine(uz - uz[index], kd_z)) * (kd_z / math.pi) < 2.0 / cfg.n_z
+    inside[index] = False
+    return np.concatenate((np.array([index], dtype=np.intp), np.flatnonzero(inside)))
+
+
+def delay_variance_s2(paths: PathSet, index: int, cfg: SystemConfig, noise_variance_w: float) -> float:
+    """[Xi^-1] of path ``index``'s delay [s^2]: its CRB with every other parameter of ``paths``
+    unknown (its gain, the other paths' delays, gains and, on the UL, direction cosines (u_x, u_z),
+    which stay regular at endfire). From the QR factorisation A = Q R of the whitened Jacobian
+    (:func:`whitened_jacobian`, A^T A = Xi): [Xi^-1]_ii = ||R^-T e_i||^2, without forming Xi
+    (which squares the condition number of two near-coincident paths). inf when R is singular to
+    rounding (a pair the model cannot tell apart: no information on the delay)."""
+    n_paths = len(paths)
+    if not 0 <= index < n_paths:
+        raise ValueError(f"index={index} is not a path of a set of {n_paths}")
+    grad = np.tile(np.array([1.0, 0.0, 1.0]), (n_paths, 1)) if paths.link is Link.UL else None
+    a = whitened_jacobian(paths.delay_s, paths.azimuth_rad, paths.elevation_rad, paths.gain, cfg, paths.link,
+                          noise_variance_w, angle_jacobian=grad)
+    r: FloatArray = np.asarray(np.linalg.qr(a, mode="r"), dtype=np.float64)
+    diag = np.abs(np.diag(r))
+    if r.shape[0] < r.shape[1] or not np.all(np.isfinite(diag)) or diag.min() <= 1e-13 * diag.max():
+        return math.inf
+    e = np.zeros(r.shape[1])
+    e[index * params_per_path(paths.link)] = 1.0
+    x = _solve_upper_transposed(r, e)
+    v = float(x @ x)
+    return v if math.isfinite(v) and v > 0.0 else math.inf
+
+
+def _solve_upper_transposed(r: FloatArray, b: FloatArray) -> FloatArray:
+    """x with R^T x = b for upper-triangular R (forward substitution)."""
+    n = r.shape[1]
+    x = np.zeros(n)
+    for i in range(n):
+        x[i] = (b[i] - r[:i, i] @ x[:i]) / r[i, i]
+    return x

@@ -18,7 +18,8 @@ v2x_msgs_py.core.model.whitened_jacobian), nuisance columns first: with A = Q R 
 is exactly R_kk^T R_kk (R_kk the trailing block), PSD by construction and accurate to about
 1e-6 where the FIM route was off by 50 % (both against a 60-digit evaluation).
 
-The LoS resolution cell (:func:`resolution_cell`). An estimated path j of the same link lies in
+The LoS resolution cell (:func:`resolution_cell`, v2x_msgs_py.core.model's, shared with the estimator's
+joint-DL range test). An estimated path j of the same link lies in
 the cell of the LoS path 0 when |tau_j - tau_0| < 1 / W (W = S df) and, on the UL, it is not
 resolvable in angle by the array: with the normalised direction cosines
 u_x = (2 d_x / lambda) cos(el) sin(az) and u_z = (2 d_z / lambda) sin(el),
@@ -61,6 +62,7 @@ from collections.abc import Callable
 import numpy as np
 import numpy.typing as npt
 from v2x_msgs_py.core import model
+from v2x_msgs_py.core.model import resolution_cell
 from v2x_msgs_py.core.reciprocity import Tie
 from v2x_msgs_py.types import Link, PathSet, SystemConfig
 
@@ -76,22 +78,6 @@ NUISANCE_CONDITION_MAX = 1.0e8
 SAME_DELAY_FRACTION = 0.01
 #: A DL in-cell path within this fraction of 1/W of a UL path's DL delay is that path (4.3 m).
 MATCH_DELAY_FRACTION = 0.25
-
-
-def resolution_cell(paths: PathSet, index: int, cfg: SystemConfig) -> npt.NDArray[np.intp]:
-    """Indices of the paths of ``paths`` inside the LoS resolution cell of path ``index``
-    (module docstring), ``index`` first."""
-    inside = np.abs(paths.delay_s - paths.delay_s[index]) < 1.0 / cfg.bandwidth_hz
-    if paths.link is Link.UL:
-        kd_x = 2.0 * math.pi * cfg.d_x_m / cfg.wavelength_m
-        kd_z = 2.0 * math.pi * cfg.d_z_m / cfg.wavelength_m
-        ux = np.cos(paths.elevation_rad) * np.sin(paths.azimuth_rad)
-        uz = np.sin(paths.elevation_rad)
-        # in units of the Rayleigh cell 2 / N of the normalised cosine (kd u / pi)
-        inside &= np.abs(model.wrap_direction_cosine(ux - ux[index], kd_x)) * (kd_x / math.pi) < 2.0 / cfg.n_x
-        inside &= np.abs(model.wrap_direction_cosine(uz - uz[index], kd_z)) * (kd_z / math.pi) < 2.0 / cfg.n_z
-    inside[index] = False
-    return np.concatenate((np.array([index], dtype=np.intp), np.flatnonzero(inside)))
 
 
 def joint_dl_paths(dl: PathSet, dl_index: int, ul: PathSet, ul_index: int, cfg: SystemConfig,

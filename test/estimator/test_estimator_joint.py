@@ -18,7 +18,9 @@ from v2x_msgs_py.core.reciprocity import find_tie, wrap_delay
 from v2x_msgs_py.types import ChannelObservation, Link, PathSet, SystemConfig
 
 CFG = SystemConfig()
-JOINT = EstimatorParams(joint_dl=True)  # off by default (docs/estimator.md, "Joint DL")
+# off by default (docs/estimator.md, "Joint DL"); the range test is its own file (test_range_test.py):
+# these cases give the UL paths exactly, which the test, made for estimated UL paths, does not know
+JOINT = EstimatorParams(joint_dl=True, joint_dl_range_test=False)
 PERIOD = 1.0 / CFG.subcarrier_spacing_hz
 BIAS_S = 1.3e-7  # the CRU clock bias of the scenes: s = 2 b
 

@@ -44,6 +44,7 @@ from . import cpd, delay, joint, kernels, periodogram
 from .alias import resolve_aliases
 from .glrt import GroundModel, OrderSettings, cell_distance, grow, prune, reseed_bounces
 from .noise import estimate_noise_variance
+from .range_test import range_test
 from .separable import Fit, Geometry, evaluate, from_azel, normalise_theta, polish, to_azel
 from .warm import degenerate_pair, warm_fit_problem
 
@@ -90,6 +91,9 @@ class EstimatorParams:
     joint_dl: the DL is estimated with the same exchange's UL paths as side information
     (``core.joint``, docs/estimator.md, "Joint DL"; ml mode, through :meth:`ChannelEstimator.estimate_joint`);
     off: the DL alone.
+    joint_dl_range_test: the joint fit is kept only where the range test predicts it the better
+    round-trip range (``core.range_test``; docs/estimator.md, "The range test"); off: the cost
+    test alone.
     The field metadata (unit, range, description) is the schema of estimator_node's
     parameters and of the parameter file's estimator sections (docs/parameters.md); a
     noise_variance_w of 0.0 there stands for None.
@@ -157,8 +161,13 @@ class EstimatorParams:
     )
     joint_dl: bool = setting(
         False, "dl, ml: fit the DL with the same exchange's UL paths (one clock offset, reciprocal gains); off by "
-        "default: better near the RSU and on independent sequences, worse at the endfire lane ends "
+        "default (the node then needs ul_paths); config/intersection.yaml turns it on with the range test "
         "(docs/estimator.md, Joint DL)",
+        group="joint",
+    )
+    joint_dl_range_test: bool = setting(
+        True, "dl, joint: keep the joint fit only where its predicted round-trip range MSE is below the DL "
+        "alone's (the UL LoS delay bound with its partner at the ground image; docs/estimator.md, The range test)",
         group="joint",
     )
 
@@ -210,7 +219,7 @@ class EstimatorParams:
             raise EstimatorError(f"rsu_height_m={self.rsu_height_m!r} must be above the ground plane")
         if self.cru_height_m <= 0:
             raise EstimatorError(f"cru_height_m={self.cru_height_m!r} must be above the ground plane")
-        for name in ("seed_ground_bounce", "estimate_noise", "endfire_mirror", "joint_dl"):
+        for name in ("seed_ground_bounce", "estimate_noise", "endfire_mirror", "joint_dl", "joint_dl_range_test"):
             if not isinstance(getattr(self, name), bool):
                 raise EstimatorError(f"{name}={getattr(self, name)!r} must be a bool")
 
@@ -260,6 +269,7 @@ class ChannelEstimator:
         self._cpd_rank_cap = min(i_dim, j_dim, p.max_paths)
         kernels.warm_up()  # the compiled kernels loaded now, not on the first observation
         ground = GroundModel(rotation_matrix(*cfg.rsu_rpy_rad), p.rsu_height_m, p.cru_height_m)
+        self._ground = ground
         self._settings = OrderSettings(
             threshold=p.glrt_threshold,
             max_paths=p.max_paths,
@@ -462,7 +472,9 @@ class ChannelEstimator:
         replace UL paths that are known to exist (the UL's estimation errors make the template
         fit a few sigma^2 worse than free delays would). A fit that needs extras gets no such
         margin: side information from another exchange or geometry is fitted as a weak template
-        plus extras that redo the DL-alone fit, at about its cost. Otherwise, and
+        plus extras that redo the DL-alone fit, at about its cost. A joint fit that passes is then
+        kept only where it predicts the better round-trip range of the earliest pair
+        (``joint_dl_range_test``, :func:`.range_test.range_test`: 3 v_U + v_s < b^2 + v_P). Otherwise, and
         when ``joint_dl`` is off, the mode is not ml or the UL paths carry nothing, the plain
         estimate is returned (``joint`` False, ``joint_reason`` says why). Raises EstimatorError
         when ``obs`` is not a DL observation, ``ul_paths`` not UL paths, or their stamps differ."""
@@ -495,6 +507,13 @@ class ChannelEstimator:
                    f"{plain.cost:.1f} ({plain.model_order} paths)")
         if pen_j > pen_p:
             return dataclasses.replace(plain, joint_reason=f"plain kept: {summary}")
+        if p.joint_dl_range_test:
+            test = range_test(keep, plain.paths, self.cfg, self.noise_variance_w, self._ground)
+            if test is not None and not test.keep_joint:
+                reason = f"plain kept by the range test: {test.summary()}; {summary}"
+                return dataclasses.replace(plain, joint_reason=reason)
+            if test is not None:
+                summary = f"{summary}; {test.summary()}"
         paths = tied_paths(keep, fit.offset_s, fit.scale, fit.extra_delay_s, fit.extra_gain, geom.delay_period_s)
         return dataclasses.replace(plain, paths=paths, model_order=len(paths), cost=fit.cost,
                                    n_iterations=plain.n_iterations + fit.n_iterations, converged=fit.converged,

@@ -41,12 +41,13 @@ estimator_dl:                      # estimator_node -r csi:=/v2x/cru/csi -r path
     warm_start: true
     # Joint UL/DL paths: fit the DL with the same exchange's UL paths (their delays shifted by one
     # clock offset, their gains times one factor, plus DL-only paths by the GLRT), the DL-alone
-    # estimate the fallback. Off here: near the RSU it takes the ground bounce the single DL
-    # antenna merges from the UL (RTT range p90 0.17-0.21 m -> 0.03-0.05 m), but at the endfire
-    # lane ends it inherits the UL's merged LoS + bounce (LoS-range p90 over the lane 0.50 -> 0.69
-    # m); the study's default row with it is not better (docs/estimator.md, "Joint DL";
-    # docs/tracker.md). On: also remap ul_paths:=/v2x/rsu/paths (v2x-pipeline does).
-    joint_dl: false
+    # estimate the fallback. The range test keeps the joint fit only where it predicts the better
+    # round-trip range: near the RSU, where the UL resolves the ground bounce the single DL antenna
+    # merges (LoS range 0.1-0.9 m -> 1-4 cm RMS), not at the endfire lane ends, where the UL's
+    # LoS + bounce split is degenerate (docs/estimator.md, "The range test"). Needs the remap
+    # ul_paths:=/v2x/rsu/paths (v2x-pipeline does it).
+    joint_dl: true
+    joint_dl_range_test: true
     ul_paths_timeout_s: 0.5        # longest wait for the UL paths (steady wall clock), then the DL alone [s]
     rsu_height_m: 10.0
     cru_height_m: 1.5

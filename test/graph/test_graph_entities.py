@@ -52,12 +52,13 @@ def test_graph_entities_and_serving_order(tmp_path: Path) -> None:
         assert info["n_pubs"] >= 1 and info["pub_handlers"] == 0, (name, info)
     # incompatible QoS and incompatible type, on every subscription of the chain; the chain runs
     # on the simulator's clock (use_sim_time: rclpy's /clock subscription, with its handlers);
-    # (estimator_dl subscribes the UL paths too only with joint_dl, off in the parameter file)
-    assert seen["estimator_ul"]["sub_handlers"] == [2, 2] and seen["estimator_dl"]["sub_handlers"] == [2, 2]
+    # (estimator_dl subscribes the UL paths too: joint_dl, on in the parameter file)
+    assert seen["estimator_ul"]["sub_handlers"] == [2, 2] and seen["estimator_dl"]["sub_handlers"] == [2, 2, 2]
     assert seen["tracker"]["sub_handlers"] == [2, 2, 2]
     assert seen["recorder"]["sub_handlers"] == [0] * 10
     # what is left of the event handlers: the chain's and rclpy's /parameter_events publishers'
-    assert sum(seen[n]["waitables"] for n in SERVING_ORDER) == 2 + 2 + 4 + 5 * 2 + 3 * 2
+    # (+ 2: the DL estimator's ul_paths subscription, joint_dl)
+    assert sum(seen[n]["waitables"] for n in SERVING_ORDER) == 2 + 2 + 4 + 5 * 2 + 3 * 2 + 2
 
 
 def test_pairing_buffer_spans_the_same_wall_time_at_any_rate(tmp_path: Path) -> None:

@@ -32,6 +32,8 @@ N = 6
 def _read(bag: Path, topic: str) -> list[object]:
     with AnyReader([bag]) as reader:
         conns = [c for c in reader.connections if c.topic == topic]
+        if not conns:  # rosbags reads every connection for an empty list
+            return []
         return [reader.deserialize(raw, c.msgtype) for c, _t, raw in reader.messages(connections=conns)]
 
 
@@ -75,7 +77,9 @@ def test_sigint_leaves_a_readable_bag(tmp_path: Path) -> None:
     t_end = time.monotonic() + 60
     while time.monotonic() < t_end and not list(bag.glob("*.mcap")):
         time.sleep(0.2)
-    time.sleep(3.0)  # about 15 exchanges at half real time
+    # about 30 exchanges at half real time; on 2 loaded cores 3 s once gave 3 exchanges, fewer
+    # than the first-fix start needs for a track
+    time.sleep(6.0)
     proc.send_signal(signal.SIGINT)
     out, _ = proc.communicate(timeout=60)
     assert proc.returncode == 0, out.decode()[-2000:]

@@ -111,8 +111,8 @@ def load_run(bag_path: Path | str) -> RunData:
             raise BagError(f"{bag}: the bag holds no messages")
         run.counts = {c.topic: c.msgcount for c in reader.connections}
         conns = [c for c in reader.connections if c.topic in _SCORED]
-        try:
-            for conn, _t, data in reader.messages(connections=conns):
+        try:  # (rosbags reads every connection for an empty list: none of the scored topics reads none)
+            for conn, _t, data in (reader.messages(connections=conns) if conns else ()):
                 try:
                     msg = ts.deserialize_cdr(data, conn.msgtype)
                     _ingest(run, conn.topic, msg)

@@ -96,10 +96,11 @@ def test_a_weak_los_at_the_lane_end_keeps_the_dl_alone() -> None:
     assert not weak.keep_joint
 
 
-def test_the_bound_takes_the_partner_at_the_ground_image_not_where_it_was_estimated() -> None:
-    """A degenerate split (the partner estimated 0.05 cells and 0.03 in u_z off the bounce) gives
-    the same UL delay bound as the true bounce: the partner is moved to the LoS's ground image
-    (same gain)."""
+def test_the_ul_bound_is_the_larger_of_the_image_and_the_estimated_picture() -> None:
+    """A split whose partner was estimated 0.05 cells and 0.03 in u_z off the bounce: the bound
+    with the partner moved to the LoS's ground image (same gain) is that of the true bounce,
+    whatever the estimate; the bound at the estimates is computed from the paths as given; the
+    test takes the larger. At the true paths the two agree."""
     sc = scenarios.scene(CFG, 45.0, ("los", "ground"))
     image = ground_image(np.array([sc.ul.delay_s[0], math.cos(sc.ul.elevation_rad[0]) * math.sin(sc.ul.azimuth_rad[0]),
                                    math.sin(sc.ul.elevation_rad[0])]), GROUND)
@@ -112,7 +113,12 @@ def test_the_bound_takes_the_partner_at_the_ground_image_not_where_it_was_estima
     a = range_test(sc.ul, dl, CFG, CFG.noise_variance_w, GROUND)
     b = range_test(off, dl, CFG, CFG.noise_variance_w, GROUND)
     assert a is not None and b is not None
-    assert b.ul_delay_std_m == pytest.approx(a.ul_delay_std_m, rel=1e-6)
+    assert b.ul_image_std_m == pytest.approx(a.ul_image_std_m, rel=1e-6)
+    assert a.ul_estimate_std_m == pytest.approx(a.ul_image_std_m, rel=1e-6)
+    v_est = model.delay_variance_s2(off, 0, CFG, CFG.noise_variance_w)
+    assert b.ul_estimate_std_m == pytest.approx(C * math.sqrt(v_est), rel=1e-12)
+    assert b.ul_estimate_std_m > 1.2 * b.ul_image_std_m  # this split is the worse determined (4.7 vs 3.0 cm)
+    assert b.ul_delay_std_m == b.ul_estimate_std_m
 
 
 def test_a_ul_with_one_path_in_its_cell_adds_nothing() -> None:

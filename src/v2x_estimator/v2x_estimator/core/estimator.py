@@ -167,7 +167,8 @@ class EstimatorParams:
     )
     joint_dl_range_test: bool = setting(
         True, "dl, joint: keep the joint fit only where its predicted round-trip range MSE is below the DL "
-        "alone's (the UL LoS delay bound with its partner at the ground image; docs/estimator.md, The range test)",
+        "alone's (the UL LoS delay bound at the estimates and with its partner at the ground image, the larger; "
+        "docs/estimator.md, The range test)",
         group="joint",
     )
 

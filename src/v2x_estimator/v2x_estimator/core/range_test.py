@@ -14,13 +14,16 @@ delta_U the UL's LoS delay error:
 
 The joint fit is kept when MSE_J < MSE_P, i.e. 3 v_U + v_s < b^2 + v_P.
 
-v_U is the UL LoS delay's bound with every other UL path unknown, but with the in-cell path
-nearest the LoS's ground image (the image method, v2x_estimator.core.glrt.ground_image) moved
-onto that image. At the array's endfire lane ends the UL splits the merged LoS + bounce into two
-components 0.03-0.3 cells apart whose split is degenerate: the bound at the estimated split said
-0.06-0.14 m where the joint range's RMS error was 0.6-1.0 m, while the bound at the geometric
-bounce (0.035 cells, the same vertical beam) is metres or infinite. Near the RSU the estimated
-partner is the bounce and the two bounds agree. b is the one-path pseudo-true offset of the LoS
+v_U is the UL LoS delay's bound with every other UL path unknown, the larger of two: at the
+estimated paths, and with the in-cell path nearest the LoS's ground image (the image method,
+v2x_estimator.core.glrt.ground_image) moved onto that image. The template is no better than
+either picture of the UL. At the array's endfire lane ends the UL splits the merged LoS + bounce
+into two components 0.03-0.3 cells apart whose split is degenerate: the bound at the estimated
+split said 0.06-0.14 m where the joint range's RMS error was 0.6-1.0 m, while the bound at the
+geometric bounce (0.035 cells, the same vertical beam) is metres or infinite; where the estimated
+split is the worse determined (a partner far from the image that the UL cannot tell from the
+LoS), the bound at the estimates is the larger. Near the RSU the estimated partner is the bounce
+and the two bounds agree. b is the one-path pseudo-true offset of the LoS
 and that bounce (the partner's gain), argmax_t |d(t)^H (rho_0 d(tau_0) + rho_b d(tau_b))|^2 - tau_0.
 """
 
@@ -41,13 +44,17 @@ from .glrt import GroundModel, ground_image
 @dataclass(frozen=True)
 class RangeTest:
     """Predicted RTT-range MSE of the joint fit and of the DL alone [m^2] and their parts:
-    ul_delay_std_m (c sqrt(v_U)), merge_bias_m (c b / 2), plain_delay_std_m (c sqrt(v_P) / 2)."""
+    ul_delay_std_m (c sqrt(v_U), the larger of ul_image_std_m, the bound with the partner at the
+    ground image, and ul_estimate_std_m, the bound at the estimated paths), merge_bias_m (c b / 2),
+    plain_delay_std_m (c sqrt(v_P) / 2)."""
 
     joint_mse_m2: float
     plain_mse_m2: float
     ul_delay_std_m: float
     merge_bias_m: float
     plain_delay_std_m: float
+    ul_image_std_m: float
+    ul_estimate_std_m: float
 
     @property
     def keep_joint(self) -> bool:
@@ -109,7 +116,9 @@ def range_test(ul: PathSet, plain_dl: PathSet, cfg: SystemConfig, noise_variance
         if int(np.sum(np.abs(plain_dl.delay_s - np.min(plain_dl.delay_s)) < 1.0 / cfg.bandwidth_hz)) == 1:
             bias_s = merge_bias_s(float(ul.delay_s[i0]), complex(ul.gain[i0]), float(image[0]), complex(ul.gain[jb]),
                                   cfg)
-    v_u = model.delay_variance_s2(sub, i0, cfg, noise_variance_w)
+    v_image = model.delay_variance_s2(sub, i0, cfg, noise_variance_w)
+    v_estimate = v_image if sub is ul else model.delay_variance_s2(ul, i0, cfg, noise_variance_w)
+    v_u = max(v_image, v_estimate)
     j0 = int(np.argmin(plain_dl.delay_s))
     v_s = 1.0 / float(model.single_path_information(float(plain_dl.delay_s[j0]), 0.0, 0.0, complex(plain_dl.gain[j0]),
                                                      cfg, Link.DL, noise_variance_w)[0, 0])
@@ -121,4 +130,6 @@ def range_test(ul: PathSet, plain_dl: PathSet, cfg: SystemConfig, noise_variance
         ul_delay_std_m=SPEED_OF_LIGHT_MPS * math.sqrt(v_u),
         merge_bias_m=SPEED_OF_LIGHT_MPS * abs(bias_s) / 2.0,
         plain_delay_std_m=SPEED_OF_LIGHT_MPS * math.sqrt(v_p) / 2.0,
+        ul_image_std_m=SPEED_OF_LIGHT_MPS * math.sqrt(v_image),
+        ul_estimate_std_m=SPEED_OF_LIGHT_MPS * math.sqrt(v_estimate),
     )

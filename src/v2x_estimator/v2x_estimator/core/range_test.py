@@ -39,6 +39,7 @@ from v2x_msgs_py.core.constants import SPEED_OF_LIGHT_MPS
 from v2x_msgs_py.types import Link, PathSet, SystemConfig
 
 from .glrt import GroundModel, ground_image
+from .separable import Geometry, from_azel, to_azel
 
 
 @dataclass(frozen=True)
@@ -66,27 +67,14 @@ class RangeTest:
                 f"merge bias {self.merge_bias_m:.3g} m)")
 
 
-def _direction(paths: PathSet, i: int) -> tuple[float, float, float]:
-    el, az = float(paths.elevation_rad[i]), float(paths.azimuth_rad[i])
-    return float(paths.delay_s[i]), math.cos(el) * math.sin(az), math.sin(el)
-
-
-def _azel(u_x: float, u_z: float) -> tuple[float, float]:
-    el = math.asin(max(-1.0, min(1.0, u_z)))
-    ce = math.cos(el)
-    return (math.asin(max(-1.0, min(1.0, u_x / ce))) if ce > 0.0 else 0.0), el
-
-
 def merge_bias_s(tau0_s: float, gain0: complex, tau_b_s: float, gain_b: complex, cfg: SystemConfig) -> float:
     """One-path pseudo-true delay offset of two DL paths [s] (module docstring), searched within
     half a delay cell 1/W of tau0."""
-    k = np.arange(cfg.n_subcarriers, dtype=np.float64)
-    w0 = -2.0 * math.pi * cfg.subcarrier_spacing_hz
-    m = gain0 * np.exp(1j * w0 * k * tau0_s) + gain_b * np.exp(1j * w0 * k * tau_b_s)
+    m = np.array([gain0, gain_b]) @ model.delay_response([tau0_s, tau_b_s], cfg)
     half = 0.5 / cfg.bandwidth_hz
 
     def neg_power(t: float) -> float:
-        return -float(abs(np.vdot(np.exp(1j * w0 * k * t), m)) ** 2)
+        return -float(abs(np.vdot(model.delay_response(t, cfg)[0], m)) ** 2)
 
     res = minimize_scalar(neg_power, bounds=(tau0_s - half, tau0_s + half), method="bounded",
                           options={"xatol": 1e-6 / cfg.bandwidth_hz})
@@ -99,19 +87,20 @@ def range_test(ul: PathSet, plain_dl: PathSet, cfg: SystemConfig, noise_variance
     is empty (nothing to compare)."""
     if len(ul) == 0 or len(plain_dl) == 0:
         return None
+    geom = Geometry.from_config(cfg, Link.UL)
+    theta = from_azel(ul.delay_s, ul.azimuth_rad, ul.elevation_rad, geom)  # (tau, u_x, u_z) per path
     i0 = int(np.argmin(ul.delay_s))
     cell = model.resolution_cell(ul, i0, cfg)
-    row = np.array(_direction(ul, i0))
-    image = ground_image(row, ground)
+    image = ground_image(theta[i0], ground)
     sub, bias_s = ul, 0.0
     if image is not None and cell.shape[0] > 1:
-        others = np.array([_direction(ul, int(j)) for j in cell[1:]])
+        others = theta[cell[1:]]
         dist = np.hypot((others[:, 0] - image[0]) * cfg.bandwidth_hz,
                         np.hypot((others[:, 1] - image[1]) * cfg.n_x / 2.0, (others[:, 2] - image[2]) * cfg.n_z / 2.0))
         jb = int(cell[1:][int(np.argmin(dist))])
-        az_b, el_b = _azel(float(image[1]), float(image[2]))
+        tau_b, az_b, el_b = to_azel(image[None, :], geom)
         tau, az, el = (np.array(a, dtype=np.float64) for a in (ul.delay_s, ul.azimuth_rad, ul.elevation_rad))
-        tau[jb], az[jb], el[jb] = float(image[0]), az_b, el_b
+        tau[jb], az[jb], el[jb] = tau_b[0], az_b[0], el_b[0]
         sub = PathSet(Link.UL, ul.stamp_ns, tau, az, el, ul.gain)
         if int(np.sum(np.abs(plain_dl.delay_s - np.min(plain_dl.delay_s)) < 1.0 / cfg.bandwidth_hz)) == 1:
             bias_s = merge_bias_s(float(ul.delay_s[i0]), complex(ul.gain[i0]), float(image[0]), complex(ul.gain[jb]),

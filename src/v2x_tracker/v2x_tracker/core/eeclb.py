@@ -27,7 +27,7 @@ Chain, per exchange:
    that the filter receives, T^{-1} F_eta^{-1} T^{-T}. Conditioning on z would describe a
    different (height-constrained) estimator and understate the fix's error.
 
-Paths outside the LoS resolution cell (:func:`.nuisance.resolution_cell`, direction cosines
+Paths outside the LoS resolution cell (v2x_msgs_py.core.model.resolution_cell, direction cosines
 compared modulo their period) are omitted (paper).
 
 Steps 1-2 do not depend on the position (with ``angles_at='position'`` the UL LoS information is
@@ -64,7 +64,7 @@ from v2x_msgs_py.types import Link, PathSet, SystemConfig
 
 from ..errors import TrackerError
 from .fix import rsu_rotation
-from .nuisance import joint_dl_paths, joint_los_covariance, los_information, resolution_cell, spd_inverse
+from .nuisance import joint_dl_paths, joint_los_covariance, los_information, spd_inverse
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -407,10 +407,10 @@ def eeclb_terms(
         idx_dl = idx_ul = None
         n_dl = n_ul = 1
     else:
-        idx_ul = resolution_cell(ul, ul_index, cfg)
+        idx_ul = model.resolution_cell(ul, ul_index, cfg)
         if mode in ("joint", "joint-cell"):
             dl, _ = joint_dl_paths(dl, dl_index, ul, ul_index, cfg, idx_ul)
-        idx_dl = resolution_cell(dl, dl_index, cfg)
+        idx_dl = model.resolution_cell(dl, dl_index, cfg)
         n_dl, n_ul = int(idx_dl.shape[0]), int(idx_ul.shape[0])
     j_dl = j_ul_native = None
     failure = ""

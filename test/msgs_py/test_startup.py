@@ -63,3 +63,19 @@ def test_raised_by_interrupt_follows_causes_and_contexts() -> None:
     other = ValueError("b")
     loop.__context__, other.__context__ = other, loop  # a cycle ends the walk
     assert not raised_by_interrupt(loop)
+
+
+def test_ended_by_interrupt_takes_runtime_errors_only_after_the_context_went_down() -> None:
+    """A RuntimeError (RCLError, pybind11's failed conversion of a taken message) is the SIGINT's
+    doing once rclpy's handler shut the context down, a genuine failure while it is up; any error
+    with a KeyboardInterrupt in its chain is the interrupt's either way; other errors never are."""
+    from rclpy._rclpy_pybind11 import RCLError
+    from v2x_msgs_py.startup import ended_by_interrupt
+
+    cast = RuntimeError("Unable to convert call argument '0' to Python object")
+    assert ended_by_interrupt(cast, context_ok=False) and ended_by_interrupt(RCLError("x"), context_ok=False)
+    assert not ended_by_interrupt(cast, context_ok=True) and not ended_by_interrupt(RCLError("x"), context_ok=True)
+    assert not ended_by_interrupt(ValueError("a bug"), context_ok=False)
+    chained = ValueError("during handling")
+    chained.__context__ = KeyboardInterrupt()
+    assert ended_by_interrupt(chained, context_ok=True)

@@ -213,6 +213,17 @@ def raised_by_interrupt(exc: BaseException) -> bool:
     return False
 
 
+def ended_by_interrupt(exc: BaseException, context_ok: bool) -> bool:
+    """True when ``exc``, raised while serving, is the interrupt's doing: a KeyboardInterrupt in its
+    chain (:func:`raised_by_interrupt`), or a RuntimeError (rclpy's RCLError is one) raised after
+    the context went down (``context_ok`` False). rclpy's SIGINT handler shuts the context down
+    before Python's handler raises, so a wait or take under way fails: an RCLError, or, when the
+    KeyboardInterrupt lands inside the binding's conversion of a taken message, pybind11's
+    RuntimeError "Unable to convert call argument '0' to Python object" (seen in v2x-pipeline's
+    SIGINT test on a loaded machine, exit 1 instead of a finished bag)."""
+    return raised_by_interrupt(exc) or (isinstance(exc, RuntimeError) and not context_ok)
+
+
 def quiet_interrupts_in_finalizers() -> None:
     """Do not print a KeyboardInterrupt raised inside a finalizer.
 
@@ -279,13 +290,12 @@ def serve(
     """Serve ``node`` on a SingleThreadedExecutor until ``done()`` is true or the context shuts
     down (rclpy's SIGINT handler), then ``linger_s`` more seconds so that reliable subscribers
     take the last messages; then ``on_exit()`` (however serving ended), destroy the node and
-    shut rclpy down. KeyboardInterrupt, ExternalShutdownException and an RCLError raised while
-    the context goes away under SIGINT end it quietly; any other error propagates after the
+    shut rclpy down. KeyboardInterrupt, ExternalShutdownException and an error the interrupt
+    caused (:func:`ended_by_interrupt`) end it quietly; any other error propagates after the
     clean-up."""
     import time
 
     import rclpy
-    from rclpy._rclpy_pybind11 import RCLError
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
     executor = SingleThreadedExecutor()
@@ -298,8 +308,8 @@ def serve(
             executor.spin_once(timeout_sec=0.05)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except RCLError:
-        if rclpy.ok():  # a genuine failure, not the context going away under SIGINT
+    except Exception as exc:
+        if not ended_by_interrupt(exc, rclpy.ok()):  # a genuine failure, not the SIGINT's doing
             raise
     finally:
         if on_exit is not None:
@@ -313,6 +323,7 @@ def serve(
 __all__ = [
     "EXIT_USAGE",
     "ArgumentParser",
+    "ended_by_interrupt",
     "init_or_exit",
     "params_file_problem",
     "quiet_interrupts_in_finalizers",

@@ -183,6 +183,7 @@ def run_in_process(
     from rclpy.parameter import Parameter
     from v2x_channel_sim.node import ChannelSimNode
     from v2x_estimator.node import EstimatorNode
+    from v2x_msgs_py.startup import ended_by_interrupt
     from v2x_tracker.node import TrackerNode
 
     from ..recording import RecorderNode
@@ -248,6 +249,11 @@ def run_in_process(
         # until its counts stop growing for 0.2 s (at most drain_timeout_s).
         _drain(executor, recorder, context, opts.drain_timeout_s)
     except (KeyboardInterrupt, ExternalShutdownException):
+        opts.interrupted = True
+        print("v2x-pipeline: interrupted, finishing the bag", file=sys.stderr)
+    except Exception as exc:
+        if not ended_by_interrupt(exc, context.ok()):  # a genuine failure, not the SIGINT's doing
+            raise
         opts.interrupted = True
         print("v2x-pipeline: interrupted, finishing the bag", file=sys.stderr)
     finally:

@@ -257,3 +257,60 @@ def test_delay_variance_of_one_path_is_the_closed_form_and_of_a_double_path_infi
     assert model.delay_variance_s2(double, 0, CFG, SIGMA2) == np.inf
     with pytest.raises(ValueError, match="index=2"):
         model.delay_variance_s2(one, 2, CFG, SIGMA2)
+
+
+def _azel_to_u(az: float, el: float) -> np.ndarray:
+    """d (tau, u_x, u_z) / d (tau, az, el) of one path, u_x = cos(el) sin(az), u_z = sin(el)."""
+    return np.array([[1.0, 0.0, 0.0],
+                     [0.0, np.cos(el) * np.cos(az), -np.sin(el) * np.sin(az)],
+                     [0.0, 0.0, np.cos(el)]])
+
+
+@pytest.mark.parametrize("link", [Link.UL, Link.DL])
+def test_tied_delay_variance_is_the_bound_of_the_reparametrised_model(link: Link) -> None:
+    """Path 2's geometry tied to path 0's, d g_2 = D d g_0 (D in (tau, u_x, u_z) on the UL): the
+    bound of path 0's delay against the inverse of T^T Xi T, Xi the Jacobian-form FIM in
+    (tau, az, el, Re, Im) (support.fisher_oracle) and T the chain rule from the reduced
+    parameters (path 2's gain kept), D carried into (az, el) by the two paths' d u / d(az, el).
+    Three paths 0.2-0.6 cells apart away from endfire (inverse good to ~1e-10); tolerance 1e-7."""
+    w = CFG.bandwidth_hz
+    tau = np.array([1e-7, 1e-7 + 0.2 / w, 1e-7 + 0.6 / w])
+    az, el = np.array([0.3, -0.2, 0.5]), np.array([-0.2, -0.35, 0.1])
+    if link is Link.DL:
+        az, el = np.zeros(3), np.zeros(3)
+    g = np.array([2e-6 + 1e-6j, -1e-6j, 5e-7 + 0j])
+    paths = PathSet(link, 0, tau, az, el, g)
+    n = model.params_per_path(link)
+    n_geo = 3 if link is Link.UL else 1
+    d_u = np.array([[1.0, 0.0, 0.0], [2e-9, 0.9, 0.1], [-1e-9, 0.05, 1.1]]) if link is Link.UL else np.array([[0.7]])
+    d_azel = (np.linalg.solve(_azel_to_u(az[2], el[2]), d_u @ _azel_to_u(az[0], el[0]))
+              if link is Link.UL else d_u)
+    fim = jacobian_fisher_information(tau, az, el, g, CFG, link, SIGMA2)
+    keep = [c for c in range(3 * n) if not 2 * n <= c < 2 * n + n_geo]
+    t = np.zeros((3 * n, len(keep)))
+    for col, c in enumerate(keep):
+        t[c, col] = 1.0
+    t[2 * n : 2 * n + n_geo, :n_geo] = d_azel
+    inv = np.linalg.inv(t.T @ fim @ t)
+    got = model.tied_delay_variance_s2(paths, 0, [(0, 2, d_u)], CFG, SIGMA2)
+    assert got == pytest.approx(inv[0, 0], rel=1e-7)
+    # D = 0: path 2's geometry known, the FIM with its geometric rows and columns removed
+    known = np.linalg.inv(fim[np.ix_(keep, keep)])
+    assert model.tied_delay_variance_s2(paths, 0, [(0, 2, np.zeros((n_geo, n_geo)))], CFG, SIGMA2) == pytest.approx(
+        known[0, 0], rel=1e-7)
+    # no tie: the untied bound, and the tie can only add information
+    assert model.tied_delay_variance_s2(paths, 0, [], CFG, SIGMA2) == model.delay_variance_s2(paths, 0, CFG, SIGMA2)
+    assert got < model.delay_variance_s2(paths, 0, CFG, SIGMA2)
+
+
+def test_tied_delay_variance_refuses_a_bad_tie() -> None:
+    """A tie of the bounded path, a path tied twice, a D of the wrong shape or not finite, an index
+    outside the set: ValueError naming the tie."""
+    paths = PathSet(Link.DL, 0, np.array([1e-7, 1.1e-7, 1.2e-7]), np.zeros(3), np.zeros(3),
+                    np.array([1e-6, 2e-6, 1e-6 + 0j]))
+    one = np.ones((1, 1))
+    for ties, match in (([(1, 0, one)], "bounded"), ([(0, 1, one), (2, 1, one)], "tied twice"),
+                        ([(0, 1, np.ones((3, 3)))], "shape"), ([(0, 1, np.full((1, 1), np.nan))], "finite"),
+                        ([(0, 3, one)], r"tie \(0, 3\)")):
+        with pytest.raises(ValueError, match=match):
+            model.tied_delay_variance_s2(paths, 0, ties, CFG, SIGMA2)

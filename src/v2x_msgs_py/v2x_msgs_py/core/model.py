@@ -44,6 +44,7 @@ that period (:func:`wrap_direction_cosine`); near endfire a direction u and its 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from functools import lru_cache
 
 import numpy as np
@@ -472,15 +473,57 @@ def delay_variance_s2(paths: PathSet, index: int, cfg: SystemConfig, noise_varia
     n_paths = len(paths)
     if not 0 <= index < n_paths:
         raise ValueError(f"index={index} is not a path of a set of {n_paths}")
-    grad = np.tile(np.array([1.0, 0.0, 1.0]), (n_paths, 1)) if paths.link is Link.UL else None
-    a = whitened_jacobian(paths.delay_s, paths.azimuth_rad, paths.elevation_rad, paths.gain, cfg, paths.link,
-                          noise_variance_w, angle_jacobian=grad)
+    return _variance_of_column(_u_jacobian(paths, cfg, noise_variance_w), index * params_per_path(paths.link))
+
+
+def tied_delay_variance_s2(paths: PathSet, index: int, ties: Sequence[tuple[int, int, npt.ArrayLike]],
+                           cfg: SystemConfig, noise_variance_w: float) -> float:
+    """:func:`delay_variance_s2` with some paths' geometry following other paths': a tie
+    (i, j, D) makes path j's geometric parameters g_j (tau, u_x, u_z on the UL, tau on the DL) a
+    function of path i's with d g_j = D d g_i (D [3, 3] or [1, 1]; e.g. j the ground image of i,
+    docs/tracker.md, "The LoS range at the lane ends: the information limit"); j's gain stays unknown. The whitened
+    Jacobian's columns become A_i <- A_i + A_j D for each tie and j's geometric columns are
+    removed (the chain rule), then the bound is [(T^T Xi T)^-1] of path ``index``'s delay from
+    the QR factorisation, as :func:`delay_variance_s2`. ``index`` must not be a tied path j."""
+    n_paths = len(paths)
+    per = params_per_path(paths.link)
+    n_geo = 3 if paths.link is Link.UL else 1
+    a = _u_jacobian(paths, cfg, noise_variance_w)
+    dependent: set[int] = set()
+    for i, j, d in ties:
+        if not (0 <= i < n_paths and 0 <= j < n_paths) or i == j:
+            raise ValueError(f"tie ({i}, {j}) is not a pair of distinct paths of a set of {n_paths}")
+        if j in dependent or j == index:
+            raise ValueError(f"path {j} is tied twice or is the path whose delay is bounded ({index})")
+        dm = np.asarray(d, dtype=np.float64)
+        if dm.shape != (n_geo, n_geo) or not np.all(np.isfinite(dm)):
+            raise ValueError(f"tie ({i}, {j}): D has shape {dm.shape} (expected {(n_geo, n_geo)}) or is not finite")
+        a[:, i * per : i * per + n_geo] += a[:, j * per : j * per + n_geo] @ dm
+        dependent.add(j)
+    if not 0 <= index < n_paths:
+        raise ValueError(f"index={index} is not a path of a set of {n_paths}")
+    gone = {j * per + k for j in dependent for k in range(n_geo)}
+    keep = [c for c in range(a.shape[1]) if c not in gone]
+    column = index * per
+    return _variance_of_column(a[:, keep], keep.index(column))
+
+
+def _u_jacobian(paths: PathSet, cfg: SystemConfig, noise_variance_w: float) -> FloatArray:
+    """:func:`whitened_jacobian` of a path set with the direction cosines (u_x, u_z) as the UL's
+    angle parameters."""
+    grad = np.tile(np.array([1.0, 0.0, 1.0]), (len(paths), 1)) if paths.link is Link.UL else None
+    return whitened_jacobian(paths.delay_s, paths.azimuth_rad, paths.elevation_rad, paths.gain, cfg, paths.link,
+                             noise_variance_w, angle_jacobian=grad)
+
+
+def _variance_of_column(a: FloatArray, column: int) -> float:
+    """[(A^T A)^-1]_cc = ||R^-T e_c||^2 from A = Q R; inf when R is singular to rounding."""
     r: FloatArray = np.asarray(np.linalg.qr(a, mode="r"), dtype=np.float64)
     diag = np.abs(np.diag(r))
     if r.shape[0] < r.shape[1] or not np.all(np.isfinite(diag)) or diag.min() <= 1e-13 * diag.max():
         return math.inf
     e = np.zeros(r.shape[1])
-    e[index * params_per_path(paths.link)] = 1.0
+    e[column] = 1.0
     x = _solve_upper_transposed(r, e)
     v = float(x @ x)
     return v if math.isfinite(v) and v > 0.0 else math.inf

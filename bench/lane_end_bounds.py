@@ -1,0 +1,159 @@
+"""What the per-link path model can know about the LoS range along the lane, four models of the
+ground bounces (docs/tracker.md, "The LoS range at the lane ends: the information limit").
+
+``python bench/lane_end_bounds.py`` traces the default scene's lane (x = 1.6 m) and the same lane
+at x = 3.2 m (the study's off-lane check) at every exchange position and evaluates, from the TRUE
+ray-traced paths (both links, the simulator's gains, no clock bias), the CRB of the LoS delay on
+each link and of the round-trip range r = c (tau_DL + tau_UL) / 2,
+c / 2 sqrt(v_DL + v_UL), under four models of the same observation:
+
+- ``one_path``: the LoS alone (what a fit that merged its in-cell paths into it claims; the
+  estimator's merged LoS is biased instead, docs/estimator.md, "Known limitations");
+- ``tied_images``: every path whose ground bounce is traced carries it as its image (the image
+  method with the configured heights, ``v2x_estimator.core.glrt.ground_image``: on the UL its
+  (tau, u_x, u_z) are a function of the path's own, on the DL its delay is the path's delay plus
+  the known image offset), with a FREE complex gain; every other path free;
+- ``free``: every path's delay, direction (UL) and gain unknown
+  (``v2x_msgs_py.core.model.delay_variance_s2``);
+- ``joint_tied``: the joint DL's model (docs/estimator.md, "Joint DL": the DL is the UL's paths
+  moved by one offset s with one complex factor, so the DL carries no gain or delay of its own)
+  with the UL's images tied: r - r_true = c (2 delta_U + delta_s) / 2, the bound
+  c / 2 sqrt(4 v_U,tied + v_s), v_s the DL's one-path delay bound (the range test's MSE_J).
+
+The tied bound is ``v2x_msgs_py.core.model.tied_delay_variance_s2``: the whitened Jacobian of all
+paths with each image's (tau, u_x, u_z) columns chained into its path's, A_i <- A_i + A_image D_i,
+D_i = d image / d theta_i (here central differences of the closed-form image map, step 1e-7 in u
+and 1e-12 s in tau), the image's parameter columns removed and its gain columns kept (inf where
+singular). Writes bench/results/lane_end_bounds.json (per position and the lane-end
+summary, |y| >= 30 m) and prints the summary. Deterministic; a few seconds.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+from v2x_channel_sim.core.raytrace import trace
+from v2x_channel_sim.core.scene import Scene, default_scene
+from v2x_channel_sim.core.simulate import path_sets
+from v2x_estimator.core.glrt import GroundModel, ground_image
+from v2x_estimator.core.separable import Geometry, from_azel
+from v2x_msgs_py.core import model
+from v2x_msgs_py.core.constants import SPEED_OF_LIGHT_MPS
+from v2x_msgs_py.core.geometry import rotation_matrix
+from v2x_msgs_py.types import Link, PathSet
+
+ROOT = Path(__file__).resolve().parent.parent
+OUT = ROOT / "bench" / "results" / "lane_end_bounds.json"
+LANES_X_M = (1.6, 3.2)
+LANE_END_M = 30.0
+HEIGHTS_M = (10.0, 1.5)  # config/intersection.yaml: rsu_height_m, cru_height_m
+TARGET_M = 0.25  # the issue's gated LoS-range p90 target
+EXCHANGE_PERIOD_S = 0.1  # the study's exchange period (101 positions 1.4 m apart)
+
+
+def _image_pairs(theta: npt.NDArray[np.float64], ground: GroundModel) -> list[tuple[int, int]]:
+    """(path, its traced ground image) pairs: the image of path i is the path j whose
+    (tau, u_x, u_z) equals ground_image(theta_i) (to 1e-9 of a cell: the tracer's "X+ground")."""
+    pairs = []
+    for i, row in enumerate(theta):
+        img = ground_image(row, ground)
+        if img is None:
+            continue
+        err = np.abs(theta - img[None, :]) / np.array([1e-9, 1.0, 1.0])
+        j = int(np.argmin(err.max(axis=1)))
+        if j != i and err[j].max() < 1e-6:
+            pairs.append((i, j))
+    return pairs
+
+
+def _image_derivative(row: npt.NDArray[np.float64], ground: GroundModel) -> npt.NDArray[np.float64]:
+    """D = d ground_image / d (tau, u_x, u_z) [3, 3] by central differences."""
+    steps = np.array([1e-12, 1e-7, 1e-7])
+    d = np.empty((3, 3))
+    for k in range(3):
+        e = np.zeros(3)
+        e[k] = steps[k]
+        hi, lo = ground_image(row + e, ground), ground_image(row - e, ground)
+        assert hi is not None and lo is not None
+        d[:, k] = (hi - lo) / (2.0 * steps[k])
+    return d
+
+
+def _ties(paths: PathSet, theta: npt.NDArray[np.float64], pairs: list[tuple[int, int]],
+          ground: GroundModel) -> list[tuple[int, int, npt.NDArray[np.float64]]]:
+    """(path, image, D) for model.tied_delay_variance_s2: D the image map's derivative on the UL,
+    1 on the DL (the image's delay is the path's plus a known offset)."""
+    if paths.link is Link.UL:
+        return [(i, j, _image_derivative(theta[i], ground)) for i, j in pairs]
+    return [(i, j, np.ones((1, 1))) for i, j in pairs]
+
+
+def lane_bounds(scene: Scene, x_m: float, ground: GroundModel) -> dict[str, list[float]]:
+    cfg = scene.system
+    s2 = cfg.noise_variance_w
+    geom = Geometry.from_config(cfg, Link.UL)
+    traj = scene.trajectory
+    n = round((traj.y_end_m - traj.y_start_m) / (traj.speed_mps * EXCHANGE_PERIOD_S)) + 1
+    out: dict[str, list[float]] = {"y_m": [], "one_path_m": [], "tied_images_m": [], "free_m": [],
+                                   "joint_tied_m": [], "ul_tied_m": [], "dl_tied_m": []}
+    c = SPEED_OF_LIGHT_MPS
+    for y in np.linspace(traj.y_start_m, traj.y_end_m, n):
+        rays = trace(scene, scene.rsu_position, np.array([x_m, y, traj.height_m]), max_order=2)
+        dl, ul = path_sets(scene, rays, 0, cru_rotation=rotation_matrix(0.0, 0.0, 0.0))
+        theta = from_azel(np.asarray(ul.delay_s), np.asarray(ul.azimuth_rad), np.asarray(ul.elevation_rad), geom)
+        pairs = _image_pairs(theta, ground)
+        links = ((Link.UL, ul), (Link.DL, dl))
+        v1 = {link: 1.0 / float(model.single_path_information(
+            float(p.delay_s[0]), float(p.azimuth_rad[0]), float(p.elevation_rad[0]), complex(p.gain[0]), cfg, link,
+            s2)[0, 0]) for link, p in links}
+        vt = {link: model.tied_delay_variance_s2(p, 0, _ties(p, theta, pairs, ground), cfg, s2) for link, p in links}
+        vf = {link: model.delay_variance_s2(p, 0, cfg, s2) for link, p in links}
+        out["y_m"].append(float(y))
+        out["one_path_m"].append(c / 2.0 * math.sqrt(v1[Link.UL] + v1[Link.DL]))
+        out["tied_images_m"].append(c / 2.0 * math.sqrt(vt[Link.UL] + vt[Link.DL]))
+        out["free_m"].append(c / 2.0 * math.sqrt(vf[Link.UL] + vf[Link.DL]))
+        out["joint_tied_m"].append(c / 2.0 * math.sqrt(4.0 * vt[Link.UL] + v1[Link.DL]))
+        out["ul_tied_m"].append(c * math.sqrt(vt[Link.UL]))
+        out["dl_tied_m"].append(c * math.sqrt(vt[Link.DL]))
+    return out
+
+
+def _summary(b: dict[str, list[float]]) -> dict[str, object]:
+    y = np.asarray(b["y_m"])
+    ends = np.abs(y) >= LANE_END_M
+    res: dict[str, object] = {"lane_end_positions": int(ends.sum())}
+    for key in ("one_path_m", "tied_images_m", "free_m", "joint_tied_m"):
+        v = np.asarray(b[key])[ends]
+        fin = v[np.isfinite(v)]
+        res[key] = {"median": float(np.median(v)), "p90": float(np.percentile(v, 90)),
+                    "whole_lane_p90": float(np.percentile(np.asarray(b[key]), 90)),
+                    "min": float(fin.min()) if fin.size else math.inf,
+                    "above_target": int(np.sum(v > TARGET_M)), "infinite": int(np.sum(~np.isfinite(v)))}
+    return res
+
+
+def main() -> None:
+    base = default_scene()
+    cfg = base.system
+    ground = GroundModel(rotation_matrix(*cfg.rsu_rpy_rad), *HEIGHTS_M)
+    result: dict[str, object] = {
+        "what": "CRB of the round-trip LoS range c/2 sqrt(v_DL + v_UL) [m] from the true ray-traced paths, "
+                "four models of the ground bounces (module doc); summary over |y| >= 30 m (and the whole lane's p90)",
+        "target_m": TARGET_M,
+        "lanes": {},
+    }
+    lanes: dict[str, object] = {}
+    for x in LANES_X_M:
+        b = lane_bounds(base, x, ground)
+        lanes[f"x={x}"] = {"summary": _summary(b), "along_lane": b}
+        print(f"lane x = {x} m:", json.dumps(_summary(b), indent=1))
+    result["lanes"] = lanes
+    OUT.write_text(json.dumps(result, indent=1, allow_nan=True) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -227,19 +227,24 @@ def test_direction_cosines_are_compared_modulo_their_period() -> None:
     assert float(model.wrap_direction_cosine(1.5, kd_rad=2.0 * np.pi)) == pytest.approx(-0.5)
 
 
+def _three_paths(link: Link) -> PathSet:
+    """Three paths 0.2-0.6 cells apart, away from endfire (azimuth and elevation 0 on the DL)."""
+    w = CFG.bandwidth_hz
+    tau = np.array([1e-7, 1e-7 + 0.2 / w, 1e-7 + 0.6 / w])
+    az, el = np.array([0.3, -0.2, 0.5]), np.array([-0.2, -0.35, 0.1])
+    if link is Link.DL:
+        az, el = np.zeros(3), np.zeros(3)
+    return PathSet(link, 0, tau, az, el, np.array([2e-6 + 1e-6j, -1e-6j, 5e-7 + 0j]))
+
+
 @pytest.mark.parametrize("link", [Link.UL, Link.DL])
 def test_delay_variance_is_the_diagonal_of_the_inverse_fisher_information(link: Link) -> None:
     """[Xi^-1]_tau,tau by QR of the whitened Jacobian (u-parametrised angles) against the inverse of
     the Jacobian-form FIM in (az, el) (support.fisher_oracle): a delay's bound does not depend on
     an invertible reparametrisation of the other parameters. Three paths 0.2-0.6 cells apart, away
     from endfire, so the inverse is good to ~1e-10; tolerance 1e-7."""
-    w = CFG.bandwidth_hz
-    tau = np.array([1e-7, 1e-7 + 0.2 / w, 1e-7 + 0.6 / w])
-    az, el = np.array([0.3, -0.2, 0.5]), np.array([-0.2, -0.35, 0.1])
-    if link is Link.DL:
-        az, el = np.zeros(3), np.zeros(3)
-    g = np.array([2e-6 + 1e-6j, -1e-6j, 5e-7 + 0j])
-    paths = PathSet(link, 0, tau, az, el, g)
+    paths = _three_paths(link)
+    tau, az, el, g = paths.delay_s, paths.azimuth_rad, paths.elevation_rad, paths.gain
     fim = jacobian_fisher_information(tau, az, el, g, CFG, link, SIGMA2)
     inv = np.linalg.inv(fim)
     n = model.params_per_path(link)
@@ -273,13 +278,8 @@ def test_tied_delay_variance_is_the_bound_of_the_reparametrised_model(link: Link
     (tau, az, el, Re, Im) (support.fisher_oracle) and T the chain rule from the reduced
     parameters (path 2's gain kept), D carried into (az, el) by the two paths' d u / d(az, el).
     Three paths 0.2-0.6 cells apart away from endfire (inverse good to ~1e-10); tolerance 1e-7."""
-    w = CFG.bandwidth_hz
-    tau = np.array([1e-7, 1e-7 + 0.2 / w, 1e-7 + 0.6 / w])
-    az, el = np.array([0.3, -0.2, 0.5]), np.array([-0.2, -0.35, 0.1])
-    if link is Link.DL:
-        az, el = np.zeros(3), np.zeros(3)
-    g = np.array([2e-6 + 1e-6j, -1e-6j, 5e-7 + 0j])
-    paths = PathSet(link, 0, tau, az, el, g)
+    paths = _three_paths(link)
+    tau, az, el, g = paths.delay_s, paths.azimuth_rad, paths.elevation_rad, paths.gain
     n = model.params_per_path(link)
     n_geo = 3 if link is Link.UL else 1
     d_u = np.array([[1.0, 0.0, 0.0], [2e-9, 0.9, 0.1], [-1e-9, 0.05, 1.1]]) if link is Link.UL else np.array([[0.7]])

@@ -57,7 +57,7 @@ EXCHANGE_PERIOD_S = 0.1  # the study's exchange period (101 positions 1.4 m apar
 
 def _image_pairs(theta: npt.NDArray[np.float64], ground: GroundModel) -> list[tuple[int, int]]:
     """(path, its traced ground image) pairs: the image of path i is the path j whose
-    (tau, u_x, u_z) equals ground_image(theta_i) (to 1e-9 of a cell: the tracer's "X+ground")."""
+    (tau, u_x, u_z) equals ground_image(theta_i) (to 1e-15 s and 1e-6: the tracer's "X+ground")."""
     pairs = []
     for i, row in enumerate(theta):
         img = ground_image(row, ground)
@@ -78,7 +78,8 @@ def _image_derivative(row: npt.NDArray[np.float64], ground: GroundModel) -> npt.
         e = np.zeros(3)
         e[k] = steps[k]
         hi, lo = ground_image(row + e, ground), ground_image(row - e, ground)
-        assert hi is not None and lo is not None
+        if hi is None or lo is None:
+            raise ValueError(f"path {row.tolist()} looks up: no ground image to differentiate")
         d[:, k] = (hi - lo) / (2.0 * steps[k])
     return d
 

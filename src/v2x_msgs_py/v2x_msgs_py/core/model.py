@@ -480,12 +480,15 @@ def tied_delay_variance_s2(paths: PathSet, index: int, ties: Sequence[tuple[int,
                            cfg: SystemConfig, noise_variance_w: float) -> float:
     """:func:`delay_variance_s2` with some paths' geometry following other paths': a tie
     (i, j, D) makes path j's geometric parameters g_j (tau, u_x, u_z on the UL, tau on the DL) a
-    function of path i's with d g_j = D d g_i (D [3, 3] or [1, 1]; e.g. j the ground image of i,
-    docs/tracker.md, "The LoS range at the lane ends: the information limit"); j's gain stays unknown. The whitened
-    Jacobian's columns become A_i <- A_i + A_j D for each tie and j's geometric columns are
-    removed (the chain rule), then the bound is [(T^T Xi T)^-1] of path ``index``'s delay from
-    the QR factorisation, as :func:`delay_variance_s2`. ``index`` must not be a tied path j."""
+    function of path i's with d g_j = D d g_i (D [3, 3] or [1, 1]; e.g. j the ground image of i:
+    docs/tracker.md, "The LoS range at the lane ends: the information limit"); j's gain stays
+    unknown. The whitened Jacobian's columns become A_i <- A_i + A_j D for each tie and j's
+    geometric columns are removed (the chain rule, A T), then the bound is [(T^T Xi T)^-1] of path
+    ``index``'s delay from the QR factorisation, as :func:`delay_variance_s2`. ``index`` must not
+    be a tied path j."""
     n_paths = len(paths)
+    if not 0 <= index < n_paths:
+        raise ValueError(f"index={index} is not a path of a set of {n_paths}")
     per = params_per_path(paths.link)
     n_geo = 3 if paths.link is Link.UL else 1
     a = _u_jacobian(paths, cfg, noise_variance_w)
@@ -500,8 +503,6 @@ def tied_delay_variance_s2(paths: PathSet, index: int, ties: Sequence[tuple[int,
             raise ValueError(f"tie ({i}, {j}): D has shape {dm.shape} (expected {(n_geo, n_geo)}) or is not finite")
         a[:, i * per : i * per + n_geo] += a[:, j * per : j * per + n_geo] @ dm
         dependent.add(j)
-    if not 0 <= index < n_paths:
-        raise ValueError(f"index={index} is not a path of a set of {n_paths}")
     gone = {j * per + k for j in dependent for k in range(n_geo)}
     keep = [c for c in range(a.shape[1]) if c not in gone]
     column = index * per

@@ -1,11 +1,11 @@
-"""What the per-link path model can know about the LoS range along the lane, four models of the
+"""What the per-link path model can know about the LoS range along the lane, six models of the
 ground bounces (docs/tracker.md, "The LoS range at the lane ends: the information limit").
 
 ``python bench/lane_end_bounds.py`` traces the default scene's lane (x = 1.6 m) and the same lane
 at x = 3.2 m (the study's off-lane check) at every exchange position and evaluates, from the TRUE
 ray-traced paths (both links, the simulator's gains, no clock bias), the CRB of the LoS delay on
 each link and of the round-trip range r = c (tau_DL + tau_UL) / 2,
-c / 2 sqrt(v_DL + v_UL), under four models of the same observation:
+c / 2 sqrt(v_DL + v_UL), under six models of the same observation:
 
 - ``one_path``: the LoS alone (what a fit that merged its in-cell paths into it claims; the
   estimator's merged LoS is biased instead, docs/estimator.md, "Known limitations");
@@ -18,7 +18,13 @@ c / 2 sqrt(v_DL + v_UL), under four models of the same observation:
 - ``joint_tied``: the joint DL's model (docs/estimator.md, "Joint DL": the DL is the UL's paths
   moved by one offset s with one complex factor, so the DL carries no gain or delay of its own)
   with the UL's images tied: r - r_true = c (2 delta_U + delta_s) / 2, the bound
-  c / 2 sqrt(4 v_U,tied + v_s), v_s the DL's one-path delay bound (the range test's MSE_J).
+  c / 2 sqrt(4 v_U,tied + v_s), v_s the DL's one-path delay bound (the range test's MSE_J);
+- ``joint_known_ratio`` / ``joint_known_magnitude``: the same with each image's gain ratio to its
+  path, kappa = rho_image / rho_path, known (the ground's reflection coefficient, the patterns and
+  the spreading, taken here from the simulator's gains and held constant: its dependence on the
+  path's parameters is neglected) / with only |kappa| known and its phase unknown (the bounce's
+  carrier phase 2 pi f_c dL / c moves by a radian for millimetres of path difference, so it
+  cannot be known from the configured heights).
 
 The tied bound is ``v2x_msgs_py.core.model.tied_delay_variance_s2``: the whitened Jacobian of all
 paths with each image's (tau, u_x, u_z) columns chained into its path's, A_i <- A_i + A_image D_i,
@@ -85,12 +91,30 @@ def _image_derivative(row: npt.NDArray[np.float64], ground: GroundModel) -> npt.
 
 
 def _ties(paths: PathSet, theta: npt.NDArray[np.float64], pairs: list[tuple[int, int]],
-          ground: GroundModel) -> list[tuple[int, int, npt.NDArray[np.float64]]]:
-    """(path, image, D) for model.tied_delay_variance_s2: D the image map's derivative on the UL,
-    1 on the DL (the image's delay is the path's plus a known offset)."""
-    if paths.link is Link.UL:
-        return [(i, j, _image_derivative(theta[i], ground)) for i, j in pairs]
-    return [(i, j, np.ones((1, 1))) for i, j in pairs]
+          ground: GroundModel, gain: str = "free") -> list[model.Tie]:
+    """Ties for model.tied_delay_variance_s2: the geometry block the image map's derivative on the
+    UL, 1 on the DL (the image's delay is the path's plus a known offset); ``gain`` "free" (the
+    image's gain unknown), "known" (rho_j = kappa rho_i) or "magnitude" (kappa's phase unknown)."""
+    n_geo = 3 if paths.link is Link.UL else 1
+    per = model.params_per_path(paths.link)
+    ties: list[model.Tie] = []
+    for i, j in pairs:
+        geo = _image_derivative(theta[i], ground) if paths.link is Link.UL else np.ones((1, 1))
+        if gain == "free":
+            ties.append((i, j, geo))
+            continue
+        k = complex(paths.gain[j] / paths.gain[i])
+        d = np.zeros((per, per))
+        d[:n_geo, :n_geo] = geo
+        d[n_geo:, n_geo:] = [[k.real, -k.imag], [k.imag, k.real]]
+        if gain == "known":
+            ties.append((i, j, d))
+        else:
+            w = 1j * complex(paths.gain[j])
+            e = np.zeros((per, 1))
+            e[n_geo:, 0] = [w.real, w.imag]
+            ties.append((i, j, d, e))
+    return ties
 
 
 def lane_bounds(scene: Scene, x_m: float, ground: GroundModel) -> dict[str, list[float]]:
@@ -100,7 +124,8 @@ def lane_bounds(scene: Scene, x_m: float, ground: GroundModel) -> dict[str, list
     traj = scene.trajectory
     n = round((traj.y_end_m - traj.y_start_m) / (traj.speed_mps * EXCHANGE_PERIOD_S)) + 1
     out: dict[str, list[float]] = {"y_m": [], "one_path_m": [], "tied_images_m": [], "free_m": [],
-                                   "joint_tied_m": [], "ul_tied_m": [], "dl_tied_m": []}
+                                   "joint_tied_m": [], "joint_known_ratio_m": [], "joint_known_magnitude_m": [],
+                                   "ul_tied_m": [], "dl_tied_m": []}
     c = SPEED_OF_LIGHT_MPS
     for y in np.linspace(traj.y_start_m, traj.y_end_m, n):
         rays = trace(scene, scene.rsu_position, np.array([x_m, y, traj.height_m]), max_order=2)
@@ -118,6 +143,9 @@ def lane_bounds(scene: Scene, x_m: float, ground: GroundModel) -> dict[str, list
         out["tied_images_m"].append(c / 2.0 * math.sqrt(vt[Link.UL] + vt[Link.DL]))
         out["free_m"].append(c / 2.0 * math.sqrt(vf[Link.UL] + vf[Link.DL]))
         out["joint_tied_m"].append(c / 2.0 * math.sqrt(4.0 * vt[Link.UL] + v1[Link.DL]))
+        for key, gain in (("joint_known_ratio_m", "known"), ("joint_known_magnitude_m", "magnitude")):
+            v_u = model.tied_delay_variance_s2(ul, 0, _ties(ul, theta, pairs, ground, gain), cfg, s2)
+            out[key].append(c / 2.0 * math.sqrt(4.0 * v_u + v1[Link.DL]))
         out["ul_tied_m"].append(c * math.sqrt(vt[Link.UL]))
         out["dl_tied_m"].append(c * math.sqrt(vt[Link.DL]))
     return out
@@ -127,7 +155,8 @@ def _summary(b: dict[str, list[float]]) -> dict[str, object]:
     y = np.asarray(b["y_m"])
     ends = np.abs(y) >= LANE_END_M
     res: dict[str, object] = {"lane_end_positions": int(ends.sum())}
-    for key in ("one_path_m", "tied_images_m", "free_m", "joint_tied_m"):
+    for key in ("one_path_m", "tied_images_m", "free_m", "joint_tied_m", "joint_known_ratio_m",
+                "joint_known_magnitude_m"):
         v = np.asarray(b[key])[ends]
         fin = v[np.isfinite(v)]
         res[key] = {"median": float(np.median(v)), "p90": float(np.percentile(v, 90)),
@@ -143,7 +172,7 @@ def main() -> None:
     ground = GroundModel(rotation_matrix(*cfg.rsu_rpy_rad), *HEIGHTS_M)
     result: dict[str, object] = {
         "what": "CRB of the round-trip LoS range c/2 sqrt(v_DL + v_UL) [m] from the true ray-traced paths, "
-                "four models of the ground bounces (module doc); summary over |y| >= 30 m (and the whole lane's p90)",
+                "six models of the ground bounces (module doc); summary over |y| >= 30 m (and the whole lane's p90)",
         "target_m": TARGET_M,
         "lanes": {},
     }

@@ -304,13 +304,49 @@ def test_tied_delay_variance_is_the_bound_of_the_reparametrised_model(link: Link
 
 
 def test_tied_delay_variance_refuses_a_bad_tie() -> None:
-    """A tie of the bounded path, a path tied twice, a D of the wrong shape or not finite, an index
-    outside the set: ValueError naming the tie."""
+    """A tie of the bounded path, a path tied twice, a D or E of the wrong shape or not finite, an
+    index outside the set: ValueError naming the tie."""
     paths = PathSet(Link.DL, 0, np.array([1e-7, 1.1e-7, 1.2e-7]), np.zeros(3), np.zeros(3),
                     np.array([1e-6, 2e-6, 1e-6 + 0j]))
     one = np.ones((1, 1))
     for ties, match in (([(1, 0, one)], "bounded"), ([(0, 1, one), (2, 1, one)], "tied twice"),
-                        ([(0, 1, np.ones((3, 3)))], "shape"), ([(0, 1, np.full((1, 1), np.nan))], "finite"),
-                        ([(0, 3, one)], r"tie \(0, 3\)")):
+                        ([(0, 1, np.ones((2, 2)))], "shape"), ([(0, 1, np.full((1, 1), np.nan))], "finite"),
+                        ([(0, 3, one)], r"tie \(0, 3\)"), ([(0, 1, one, np.ones(3))], "E has shape")):
         with pytest.raises(ValueError, match=match):
             model.tied_delay_variance_s2(paths, 0, ties, CFG, SIGMA2)
+
+
+@pytest.mark.parametrize("link", [Link.UL, Link.DL])
+def test_tied_delay_variance_with_a_known_gain_ratio_and_an_unknown_phase(link: Link) -> None:
+    """Path 2 tied to path 0 in all its parameters, rho_2 = kappa rho_0 (D [n, n] with the gain
+    block of kappa), then the same with kappa's phase unknown (one appended column E = d p_2 /
+    d phi): against the inverse of T^T Xi T of the Jacobian-form FIM (T the chain rule, E its
+    last column). The known ratio adds information to the free-gain tie, the unknown phase takes
+    part of it back. Tolerance 1e-7 (as above)."""
+    paths = _three_paths(link)
+    tau, az, el, g = paths.delay_s, paths.azimuth_rad, paths.elevation_rad, paths.gain
+    n = model.params_per_path(link)
+    n_geo = 3 if link is Link.UL else 1
+    d_u = np.array([[1.0, 0.0, 0.0], [2e-9, 0.9, 0.1], [-1e-9, 0.05, 1.1]]) if link is Link.UL else np.array([[0.7]])
+    d_azel = (np.linalg.solve(_azel_to_u(az[2], el[2]), d_u @ _azel_to_u(az[0], el[0]))
+              if link is Link.UL else d_u)
+    kappa = complex(g[2] / g[0])
+    gain_block = np.array([[kappa.real, -kappa.imag], [kappa.imag, kappa.real]])
+    d_full_u, d_full_azel = np.zeros((n, n)), np.zeros((n, n))
+    d_full_u[:n_geo, :n_geo], d_full_azel[:n_geo, :n_geo] = d_u, d_azel
+    d_full_u[n_geo:, n_geo:] = d_full_azel[n_geo:, n_geo:] = gain_block
+    e_phase = np.zeros((n, 1))
+    e_phase[n_geo:, 0] = [(1j * g[2]).real, (1j * g[2]).imag]
+    fim = jacobian_fisher_information(tau, az, el, g, CFG, link, SIGMA2)
+    t = np.zeros((3 * n, 2 * n + 1))
+    t[: 2 * n, : 2 * n] = np.eye(2 * n)
+    t[2 * n :, :n] = d_full_azel
+    t[2 * n :, 2 * n :] = e_phase
+    known = np.linalg.inv(t[:, : 2 * n].T @ fim @ t[:, : 2 * n])[0, 0]
+    phase = np.linalg.inv(t.T @ fim @ t)[0, 0]
+    got_known = model.tied_delay_variance_s2(paths, 0, [(0, 2, d_full_u)], CFG, SIGMA2)
+    got_phase = model.tied_delay_variance_s2(paths, 0, [(0, 2, d_full_u, e_phase)], CFG, SIGMA2)
+    assert got_known == pytest.approx(known, rel=1e-7)
+    assert got_phase == pytest.approx(phase, rel=1e-7)
+    free_gain = model.tied_delay_variance_s2(paths, 0, [(0, 2, d_u)], CFG, SIGMA2)
+    assert got_known < got_phase <= free_gain * (1 + 1e-9)

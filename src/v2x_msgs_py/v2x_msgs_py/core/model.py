@@ -476,14 +476,24 @@ def delay_variance_s2(paths: PathSet, index: int, cfg: SystemConfig, noise_varia
     return _variance_of_column(_u_jacobian(paths, cfg, noise_variance_w), index * params_per_path(paths.link))
 
 
-def tied_delay_variance_s2(paths: PathSet, index: int, ties: Sequence[tuple[int, int, npt.ArrayLike]],
-                           cfg: SystemConfig, noise_variance_w: float) -> float:
-    """:func:`delay_variance_s2` with some paths' geometry following other paths': a tie
-    (i, j, D) makes path j's geometric parameters g_j (tau, u_x, u_z on the UL, tau on the DL) a
-    function of path i's with d g_j = D d g_i (D [3, 3] or [1, 1]; e.g. j the ground image of i:
-    docs/tracker.md, "The LoS range at the lane ends: the information limit"); j's gain stays
-    unknown. The whitened Jacobian's columns become A_i <- A_i + A_j D for each tie and j's
-    geometric columns are removed (the chain rule, A T), then the bound is [(T^T Xi T)^-1] of path
+Tie = tuple[int, int, npt.ArrayLike] | tuple[int, int, npt.ArrayLike, npt.ArrayLike]
+
+
+def tied_delay_variance_s2(paths: PathSet, index: int, ties: Sequence[Tie], cfg: SystemConfig,
+                           noise_variance_w: float) -> float:
+    """:func:`delay_variance_s2` with some paths' parameters following other paths' (e.g. j the
+    ground image of i: docs/tracker.md, "The LoS range at the lane ends: the information limit").
+    A tie (i, j, D[, E]) with n_p = n (tau, u_x, u_z, Re rho, Im rho on the UL, tau, Re rho, Im rho
+    on the DL) and n_g = 3 (UL) or 1 (DL) geometric parameters:
+
+    - D [n_g, n_g]: path j's geometry a function of path i's, d g_j = D d g_i; j's gain unknown;
+    - D [n_p, n_p]: all of path j's parameters a function of path i's, d p_j = D d p_i (a known
+      complex gain ratio rho_j = kappa rho_i is the gain block [[Re k, -Im k], [Im k, Re k]]);
+    - E [n_p, m] (optional): m new unknowns that move path j, d p_j = E d e (e.g. an unknown
+      phase of that ratio, E = (0, .., 0, Re(j rho_j), Im(j rho_j))^T).
+
+    The whitened Jacobian's columns become A_i <- A_i + A_j D, the columns A_j E are appended and
+    j's tied columns removed (the chain rule, A T); the bound is [(T^T Xi T)^-1] of path
     ``index``'s delay from the QR factorisation, as :func:`delay_variance_s2`. ``index`` must not
     be a tied path j."""
     n_paths = len(paths)
@@ -492,21 +502,32 @@ def tied_delay_variance_s2(paths: PathSet, index: int, ties: Sequence[tuple[int,
     per = params_per_path(paths.link)
     n_geo = 3 if paths.link is Link.UL else 1
     a = _u_jacobian(paths, cfg, noise_variance_w)
+    extra: list[FloatArray] = []
+    gone: set[int] = set()
     dependent: set[int] = set()
-    for i, j, d in ties:
+    for tie in ties:
+        i, j, d = tie[0], tie[1], tie[2]
         if not (0 <= i < n_paths and 0 <= j < n_paths) or i == j:
             raise ValueError(f"tie ({i}, {j}) is not a pair of distinct paths of a set of {n_paths}")
         if j in dependent or j == index:
             raise ValueError(f"path {j} is tied twice or is the path whose delay is bounded ({index})")
         dm = np.asarray(d, dtype=np.float64)
-        if dm.shape != (n_geo, n_geo) or not np.all(np.isfinite(dm)):
-            raise ValueError(f"tie ({i}, {j}): D has shape {dm.shape} (expected {(n_geo, n_geo)}) or is not finite")
-        a[:, i * per : i * per + n_geo] += a[:, j * per : j * per + n_geo] @ dm
+        if dm.shape not in ((n_geo, n_geo), (per, per)) or not np.all(np.isfinite(dm)):
+            raise ValueError(f"tie ({i}, {j}): D has shape {dm.shape} (expected {(n_geo, n_geo)} or {(per, per)}) "
+                             "or is not finite")
+        n_t = dm.shape[0]
+        a_j = a[:, j * per : (j + 1) * per].copy()
+        a[:, i * per : i * per + n_t] += a_j[:, :n_t] @ dm
+        if len(tie) == 4:
+            em = np.asarray(tie[3], dtype=np.float64)
+            if em.ndim != 2 or em.shape[0] != per or not np.all(np.isfinite(em)):
+                raise ValueError(f"tie ({i}, {j}): E has shape {em.shape} (expected ({per}, m)) or is not finite")
+            extra.append(a_j @ em)
         dependent.add(j)
-    gone = {j * per + k for j in dependent for k in range(n_geo)}
+        gone.update(range(j * per, j * per + n_t))
     keep = [c for c in range(a.shape[1]) if c not in gone]
-    column = index * per
-    return _variance_of_column(a[:, keep], keep.index(column))
+    column = keep.index(index * per)
+    return _variance_of_column(np.concatenate([a[:, keep], *extra], axis=1), column)
 
 
 def _u_jacobian(paths: PathSet, cfg: SystemConfig, noise_variance_w: float) -> FloatArray:

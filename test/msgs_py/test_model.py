@@ -271,6 +271,17 @@ def _azel_to_u(az: float, el: float) -> np.ndarray:
                      [0.0, 0.0, np.cos(el)]])
 
 
+def _geometry_tie(paths: PathSet) -> tuple[int, int, np.ndarray, np.ndarray]:
+    """(n, n_g, D in (tau, u_x, u_z) or tau, the same D in (tau, az, el)) of a tie of path 2's
+    geometry to path 0's: D_azel = (d u / d(az, el) at path 2)^-1 D (d u / d(az, el) at path 0)."""
+    n = model.params_per_path(paths.link)
+    if paths.link is Link.DL:
+        return n, 1, np.array([[0.7]]), np.array([[0.7]])
+    az, el = paths.azimuth_rad, paths.elevation_rad
+    d_u = np.array([[1.0, 0.0, 0.0], [2e-9, 0.9, 0.1], [-1e-9, 0.05, 1.1]])
+    return n, 3, d_u, np.linalg.solve(_azel_to_u(az[2], el[2]), d_u @ _azel_to_u(az[0], el[0]))
+
+
 @pytest.mark.parametrize("link", [Link.UL, Link.DL])
 def test_tied_delay_variance_is_the_bound_of_the_reparametrised_model(link: Link) -> None:
     """Path 2's geometry tied to path 0's, d g_2 = D d g_0 (D in (tau, u_x, u_z) on the UL): the
@@ -280,11 +291,7 @@ def test_tied_delay_variance_is_the_bound_of_the_reparametrised_model(link: Link
     Three paths 0.2-0.6 cells apart away from endfire (inverse good to ~1e-10); tolerance 1e-7."""
     paths = _three_paths(link)
     tau, az, el, g = paths.delay_s, paths.azimuth_rad, paths.elevation_rad, paths.gain
-    n = model.params_per_path(link)
-    n_geo = 3 if link is Link.UL else 1
-    d_u = np.array([[1.0, 0.0, 0.0], [2e-9, 0.9, 0.1], [-1e-9, 0.05, 1.1]]) if link is Link.UL else np.array([[0.7]])
-    d_azel = (np.linalg.solve(_azel_to_u(az[2], el[2]), d_u @ _azel_to_u(az[0], el[0]))
-              if link is Link.UL else d_u)
+    n, n_geo, d_u, d_azel = _geometry_tie(paths)
     fim = jacobian_fisher_information(tau, az, el, g, CFG, link, SIGMA2)
     keep = [c for c in range(3 * n) if not 2 * n <= c < 2 * n + n_geo]
     t = np.zeros((3 * n, len(keep)))
@@ -325,11 +332,7 @@ def test_tied_delay_variance_with_a_known_gain_ratio_and_an_unknown_phase(link: 
     part of it back. Tolerance 1e-7 (as above)."""
     paths = _three_paths(link)
     tau, az, el, g = paths.delay_s, paths.azimuth_rad, paths.elevation_rad, paths.gain
-    n = model.params_per_path(link)
-    n_geo = 3 if link is Link.UL else 1
-    d_u = np.array([[1.0, 0.0, 0.0], [2e-9, 0.9, 0.1], [-1e-9, 0.05, 1.1]]) if link is Link.UL else np.array([[0.7]])
-    d_azel = (np.linalg.solve(_azel_to_u(az[2], el[2]), d_u @ _azel_to_u(az[0], el[0]))
-              if link is Link.UL else d_u)
+    n, n_geo, d_u, d_azel = _geometry_tie(paths)
     kappa = complex(g[2] / g[0])
     gain_block = np.array([[kappa.real, -kappa.imag], [kappa.imag, kappa.real]])
     d_full_u, d_full_azel = np.zeros((n, n)), np.zeros((n, n))

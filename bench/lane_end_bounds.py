@@ -26,12 +26,13 @@ c / 2 sqrt(v_DL + v_UL), under six models of the same observation:
   carrier phase 2 pi f_c dL / c moves by a radian for millimetres of path difference, so it
   cannot be known from the configured heights).
 
-The tied bound is ``v2x_msgs_py.core.model.tied_delay_variance_s2``: the whitened Jacobian of all
-paths with each image's (tau, u_x, u_z) columns chained into its path's, A_i <- A_i + A_image D_i,
-D_i = d image / d theta_i (here central differences of the closed-form image map, step 1e-7 in u
-and 1e-12 s in tau), the image's parameter columns removed and its gain columns kept (inf where
-singular). Writes bench/results/lane_end_bounds.json (per position and the lane-end
-summary, |y| >= 30 m) and prints the summary. Deterministic; a few seconds.
+The tied bounds are ``v2x_msgs_py.core.model.tied_delay_variance_s2``: the whitened Jacobian of
+all paths with each image's tied columns chained into its path's, A_i <- A_i + A_image D_i, and
+removed (inf where singular). D_i's geometric block is d image / d theta_i (here central
+differences of the closed-form image map, step 1e-7 in u and 1e-12 s in tau; 1 on the DL); with a
+known ratio its gain block is kappa's, and the unknown phase is one appended column. Writes
+bench/results/lane_end_bounds.json (per position and the lane-end summary, |y| >= 30 m) and prints
+the summary. Deterministic; a few seconds.
 """
 
 from __future__ import annotations
@@ -154,7 +155,7 @@ def lane_bounds(scene: Scene, x_m: float, ground: GroundModel) -> dict[str, list
 def _summary(b: dict[str, list[float]]) -> dict[str, object]:
     y = np.asarray(b["y_m"])
     ends = np.abs(y) >= LANE_END_M
-    res: dict[str, object] = {"lane_end_positions": int(ends.sum())}
+    res: dict[str, object] = {"lane_end_positions": int(ends.sum())}  # above_target: of those positions
     for key in ("one_path_m", "tied_images_m", "free_m", "joint_tied_m", "joint_known_ratio_m",
                 "joint_known_magnitude_m"):
         v = np.asarray(b[key])[ends]
@@ -174,7 +175,6 @@ def main() -> None:
         "what": "CRB of the round-trip LoS range c/2 sqrt(v_DL + v_UL) [m] from the true ray-traced paths, "
                 "six models of the ground bounces (module doc); summary over |y| >= 30 m (and the whole lane's p90)",
         "target_m": TARGET_M,
-        "lanes": {},
     }
     lanes: dict[str, object] = {}
     for x in LANES_X_M:

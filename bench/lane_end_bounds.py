@@ -24,7 +24,16 @@ c / 2 sqrt(v_DL + v_UL), under six models of the same observation:
   the spreading, taken here from the simulator's gains and held constant: its dependence on the
   path's parameters is neglected) / with only |kappa| known and its phase unknown (the bounce's
   carrier phase 2 pi f_c dL / c moves by a radian for millimetres of path difference, so it
-  cannot be known from the configured heights).
+  cannot be known from the configured heights);
+- ``kappa_error``: how well |kappa| must be known. The UL LoS delay's bias when the fitted
+  two-ray model's |kappa| is (1 + eps) times the true one (eps = 5, 10, 20 %; phase unknown), to
+  first order b = A^+ r: A the whitened tied Jacobian (``model.mu_jacobian`` chained as above, its
+  columns normalised), r the model's error -eps rho_image a_image for every image; with the joint
+  DL the range's error is c b (r_J - r = c (2 delta_U + delta_s) / 2), reported beside the
+  known-|kappa| bound as sqrt((c b)^2 + bound^2). Checked against a noise-free nonlinear fit of
+  the two-ray model with every primary path (x = 1.6 m, eps = 10 %, started at the truth): at
+  y = -56 / -47.6 / +47.6 m the fit's bias is 0.97 / 0.58 / 0.77 of the first-order one, so the
+  figure errs on the large side where the bias is large.
 
 The tied bounds are ``v2x_msgs_py.core.model.tied_delay_variance_s2``: the whitened Jacobian of
 all paths with each image's tied columns chained into its path's, A_i <- A_i + A_image D_i, and
@@ -51,7 +60,7 @@ from v2x_estimator.core.separable import Geometry, from_azel
 from v2x_msgs_py.core import model
 from v2x_msgs_py.core.constants import SPEED_OF_LIGHT_MPS
 from v2x_msgs_py.core.geometry import rotation_matrix
-from v2x_msgs_py.types import Link, PathSet
+from v2x_msgs_py.types import Link, PathSet, SystemConfig
 
 ROOT = Path(__file__).resolve().parent.parent
 OUT = ROOT / "bench" / "results" / "lane_end_bounds.json"
@@ -59,6 +68,7 @@ LANES_X_M = (1.6, 3.2)
 LANE_END_M = 30.0
 HEIGHTS_M = (10.0, 1.5)  # config/intersection.yaml: rsu_height_m, cru_height_m
 TARGET_M = 0.25  # the issue's gated LoS-range p90 target
+KAPPA_ERRORS = (0.05, 0.1, 0.2)
 EXCHANGE_PERIOD_S = 0.1  # the study's exchange period (101 positions 1.4 m apart)
 
 
@@ -118,6 +128,47 @@ def _ties(paths: PathSet, theta: npt.NDArray[np.float64], pairs: list[tuple[int,
     return ties
 
 
+def _azel_to_u(azimuth_rad: float, elevation_rad: float) -> npt.NDArray[np.float64]:
+    """d (tau, u_x, u_z) / d (tau, az, el), u_x = cos(el) sin(az), u_z = sin(el)."""
+    ce, se = math.cos(elevation_rad), math.sin(elevation_rad)
+    return np.array([[1.0, 0.0, 0.0], [0.0, ce * math.cos(azimuth_rad), -se * math.sin(azimuth_rad)],
+                     [0.0, 0.0, ce]])
+
+
+def kappa_error_bias_s(ul: PathSet, theta: npt.NDArray[np.float64], pairs: list[tuple[int, int]], cfg: SystemConfig,
+                       noise_variance_w: float, ground: GroundModel, eps: float) -> float:
+    """First-order bias [s] of path 0's UL delay when the two-ray model's |kappa| is (1 + eps)
+    times the true one (module doc, ``kappa_error``)."""
+    az, el = np.asarray(ul.azimuth_rad), np.asarray(ul.elevation_rad)
+    w = math.sqrt(2.0 / noise_variance_w)
+    jac = model.mu_jacobian(ul.delay_s, az, el, ul.gain, cfg, Link.UL) * w
+    atoms = model.path_atoms(ul.delay_s, az, el, cfg, Link.UL).reshape(len(ul), -1) * w
+    a = np.concatenate([jac.real, jac.imag], axis=0)
+    per = model.params_per_path(Link.UL)
+    extra: list[npt.NDArray[np.float64]] = []
+    gone: set[int] = set()
+    resid = np.zeros(a.shape[0])
+    for i, j in pairs:
+        d_u = _image_derivative(theta[i], ground)
+        d_geo = np.linalg.solve(_azel_to_u(az[j], el[j]), d_u @ _azel_to_u(az[i], el[i]))
+        k = complex(ul.gain[j] / ul.gain[i])
+        d = np.zeros((per, per))
+        d[:3, :3] = d_geo
+        d[3:, 3:] = [[k.real, -k.imag], [k.imag, k.real]]
+        a_j = a[:, j * per : (j + 1) * per].copy()
+        a[:, i * per : (i + 1) * per] += a_j @ d
+        phase = 1j * complex(ul.gain[j])
+        extra.append(a_j[:, 3:] @ np.array([phase.real, phase.imag]))
+        gone.update(range(j * per, (j + 1) * per))
+        err = -eps * complex(ul.gain[j]) * atoms[j]
+        resid += np.concatenate([err.real, err.imag])
+    keep = [c for c in range(a.shape[1]) if c not in gone]
+    mat = np.concatenate([a[:, keep], *(e[:, None] for e in extra)], axis=1)
+    norms = np.linalg.norm(mat, axis=0)
+    q, r = np.linalg.qr(mat / norms)
+    return float(np.linalg.solve(r, q.T @ resid)[0] / norms[0])
+
+
 def lane_bounds(scene: Scene, x_m: float, ground: GroundModel) -> dict[str, list[float]]:
     cfg = scene.system
     s2 = cfg.noise_variance_w
@@ -126,7 +177,8 @@ def lane_bounds(scene: Scene, x_m: float, ground: GroundModel) -> dict[str, list
     n = round((traj.y_end_m - traj.y_start_m) / (traj.speed_mps * EXCHANGE_PERIOD_S)) + 1
     out: dict[str, list[float]] = {"y_m": [], "one_path_m": [], "tied_images_m": [], "free_m": [],
                                    "joint_tied_m": [], "joint_known_ratio_m": [], "joint_known_magnitude_m": [],
-                                   "ul_tied_m": [], "dl_tied_m": []}
+                                   "ul_tied_m": [], "dl_tied_m": [],
+                                   **{f"kappa_error_{e:g}_m": [] for e in KAPPA_ERRORS}}
     c = SPEED_OF_LIGHT_MPS
     for y in np.linspace(traj.y_start_m, traj.y_end_m, n):
         rays = trace(scene, scene.rsu_position, np.array([x_m, y, traj.height_m]), max_order=2)
@@ -147,6 +199,9 @@ def lane_bounds(scene: Scene, x_m: float, ground: GroundModel) -> dict[str, list
         for key, gain in (("joint_known_ratio_m", "known"), ("joint_known_magnitude_m", "magnitude")):
             v_u = model.tied_delay_variance_s2(ul, 0, _ties(ul, theta, pairs, ground, gain), cfg, s2)
             out[key].append(c / 2.0 * math.sqrt(4.0 * v_u + v1[Link.DL]))
+        for e in KAPPA_ERRORS:
+            b = c * kappa_error_bias_s(ul, theta, pairs, cfg, s2, ground, e)
+            out[f"kappa_error_{e:g}_m"].append(math.hypot(b, out["joint_known_magnitude_m"][-1]))
         out["ul_tied_m"].append(c * math.sqrt(vt[Link.UL]))
         out["dl_tied_m"].append(c * math.sqrt(vt[Link.DL]))
     return out
@@ -157,7 +212,7 @@ def _summary(b: dict[str, list[float]]) -> dict[str, object]:
     ends = np.abs(y) >= LANE_END_M
     res: dict[str, object] = {"lane_end_positions": int(ends.sum())}  # above_target: of those positions
     for key in ("one_path_m", "tied_images_m", "free_m", "joint_tied_m", "joint_known_ratio_m",
-                "joint_known_magnitude_m"):
+                "joint_known_magnitude_m", *(f"kappa_error_{e:g}_m" for e in KAPPA_ERRORS)):
         v = np.asarray(b[key])[ends]
         fin = v[np.isfinite(v)]
         res[key] = {"median": float(np.median(v)), "p90": float(np.percentile(v, 90)),

@@ -27,8 +27,8 @@ c / 2 sqrt(v_DL + v_UL), under six models of the same observation:
   cannot be known from the configured heights);
 - ``kappa_error``: how well |kappa| must be known. The UL LoS delay's bias when the fitted
   two-ray model's |kappa| is (1 + eps) times the true one (eps = 5, 10, 20 %; phase unknown), to
-  first order b = A^+ r: A the whitened tied Jacobian (``model.mu_jacobian`` chained as above, its
-  columns normalised), r the model's error -eps rho_image a_image for every image; with the joint
+  first order (``model.tied_delay_bias_s``: b = A^+ r, A the tied Jacobian, r the model's error
+  -eps rho_image a_image for every image); with the joint
   DL the range's error is c b (r_J - r = c (2 delta_U + delta_s) / 2), reported beside the
   known-|kappa| bound as sqrt((c b)^2 + bound^2). Checked against a noise-free nonlinear fit of
   the two-ray model with every primary path (x = 1.6 m, eps = 10 %, started at the truth): at
@@ -52,6 +52,8 @@ from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
+from v2x_bringup.study.core.study import estimator_params
+from v2x_bringup.study.study import load_params
 from v2x_channel_sim.core.raytrace import trace
 from v2x_channel_sim.core.scene import Scene, default_scene
 from v2x_channel_sim.core.simulate import path_sets
@@ -60,16 +62,14 @@ from v2x_estimator.core.separable import Geometry, from_azel
 from v2x_msgs_py.core import model
 from v2x_msgs_py.core.constants import SPEED_OF_LIGHT_MPS
 from v2x_msgs_py.core.geometry import rotation_matrix
-from v2x_msgs_py.types import Link, PathSet, SystemConfig
+from v2x_msgs_py.types import Link, PathSet
 
 ROOT = Path(__file__).resolve().parent.parent
 OUT = ROOT / "bench" / "results" / "lane_end_bounds.json"
 LANES_X_M = (1.6, 3.2)
 LANE_END_M = 30.0
-HEIGHTS_M = (10.0, 1.5)  # config/intersection.yaml: rsu_height_m, cru_height_m
 TARGET_M = 0.25  # the issue's gated LoS-range p90 target
 KAPPA_ERRORS = (0.05, 0.1, 0.2)
-EXCHANGE_PERIOD_S = 0.1  # the study's exchange period (101 positions 1.4 m apart)
 
 
 def _image_pairs(theta: npt.NDArray[np.float64], ground: GroundModel) -> list[tuple[int, int]]:
@@ -128,60 +128,19 @@ def _ties(paths: PathSet, theta: npt.NDArray[np.float64], pairs: list[tuple[int,
     return ties
 
 
-def _azel_to_u(azimuth_rad: float, elevation_rad: float) -> npt.NDArray[np.float64]:
-    """d (tau, u_x, u_z) / d (tau, az, el), u_x = cos(el) sin(az), u_z = sin(el)."""
-    ce, se = math.cos(elevation_rad), math.sin(elevation_rad)
-    return np.array([[1.0, 0.0, 0.0], [0.0, ce * math.cos(azimuth_rad), -se * math.sin(azimuth_rad)],
-                     [0.0, 0.0, ce]])
-
-
-def kappa_error_bias_s(ul: PathSet, theta: npt.NDArray[np.float64], pairs: list[tuple[int, int]], cfg: SystemConfig,
-                       noise_variance_w: float, ground: GroundModel, eps: float) -> float:
-    """First-order bias [s] of path 0's UL delay when the two-ray model's |kappa| is (1 + eps)
-    times the true one (module doc, ``kappa_error``)."""
-    az, el = np.asarray(ul.azimuth_rad), np.asarray(ul.elevation_rad)
-    w = math.sqrt(2.0 / noise_variance_w)
-    jac = model.mu_jacobian(ul.delay_s, az, el, ul.gain, cfg, Link.UL) * w
-    atoms = model.path_atoms(ul.delay_s, az, el, cfg, Link.UL).reshape(len(ul), -1) * w
-    a = np.concatenate([jac.real, jac.imag], axis=0)
-    per = model.params_per_path(Link.UL)
-    extra: list[npt.NDArray[np.float64]] = []
-    gone: set[int] = set()
-    resid = np.zeros(a.shape[0])
-    for i, j in pairs:
-        d_u = _image_derivative(theta[i], ground)
-        d_geo = np.linalg.solve(_azel_to_u(az[j], el[j]), d_u @ _azel_to_u(az[i], el[i]))
-        k = complex(ul.gain[j] / ul.gain[i])
-        d = np.zeros((per, per))
-        d[:3, :3] = d_geo
-        d[3:, 3:] = [[k.real, -k.imag], [k.imag, k.real]]
-        a_j = a[:, j * per : (j + 1) * per].copy()
-        a[:, i * per : (i + 1) * per] += a_j @ d
-        phase = 1j * complex(ul.gain[j])
-        extra.append(a_j[:, 3:] @ np.array([phase.real, phase.imag]))
-        gone.update(range(j * per, (j + 1) * per))
-        err = -eps * complex(ul.gain[j]) * atoms[j]
-        resid += np.concatenate([err.real, err.imag])
-    keep = [c for c in range(a.shape[1]) if c not in gone]
-    mat = np.concatenate([a[:, keep], *(e[:, None] for e in extra)], axis=1)
-    norms = np.linalg.norm(mat, axis=0)
-    q, r = np.linalg.qr(mat / norms)
-    return float(np.linalg.solve(r, q.T @ resid)[0] / norms[0])
-
-
 def lane_bounds(scene: Scene, x_m: float, ground: GroundModel) -> dict[str, list[float]]:
     cfg = scene.system
     s2 = cfg.noise_variance_w
     geom = Geometry.from_config(cfg, Link.UL)
-    traj = scene.trajectory
-    n = round((traj.y_end_m - traj.y_start_m) / (traj.speed_mps * EXCHANGE_PERIOD_S)) + 1
+    positions = np.array(scene.build_trajectory().positions_m, dtype=np.float64)
+    positions[:, 0] = x_m
     out: dict[str, list[float]] = {"y_m": [], "one_path_m": [], "tied_images_m": [], "free_m": [],
                                    "joint_tied_m": [], "joint_known_ratio_m": [], "joint_known_magnitude_m": [],
                                    "ul_tied_m": [], "dl_tied_m": [],
                                    **{f"kappa_error_{e:g}_m": [] for e in KAPPA_ERRORS}}
     c = SPEED_OF_LIGHT_MPS
-    for y in np.linspace(traj.y_start_m, traj.y_end_m, n):
-        rays = trace(scene, scene.rsu_position, np.array([x_m, y, traj.height_m]), max_order=2)
+    for position in positions:
+        rays = trace(scene, scene.rsu_position, position, max_order=2)
         dl, ul = path_sets(scene, rays, 0, cru_rotation=rotation_matrix(0.0, 0.0, 0.0))
         theta = from_azel(np.asarray(ul.delay_s), np.asarray(ul.azimuth_rad), np.asarray(ul.elevation_rad), geom)
         pairs = _image_pairs(theta, ground)
@@ -191,7 +150,7 @@ def lane_bounds(scene: Scene, x_m: float, ground: GroundModel) -> dict[str, list
             s2)[0, 0]) for link, p in links}
         vt = {link: model.tied_delay_variance_s2(p, 0, _ties(p, theta, pairs, ground), cfg, s2) for link, p in links}
         vf = {link: model.delay_variance_s2(p, 0, cfg, s2) for link, p in links}
-        out["y_m"].append(float(y))
+        out["y_m"].append(float(position[1]))
         out["one_path_m"].append(c / 2.0 * math.sqrt(v1[Link.UL] + v1[Link.DL]))
         out["tied_images_m"].append(c / 2.0 * math.sqrt(vt[Link.UL] + vt[Link.DL]))
         out["free_m"].append(c / 2.0 * math.sqrt(vf[Link.UL] + vf[Link.DL]))
@@ -200,7 +159,8 @@ def lane_bounds(scene: Scene, x_m: float, ground: GroundModel) -> dict[str, list
             v_u = model.tied_delay_variance_s2(ul, 0, _ties(ul, theta, pairs, ground, gain), cfg, s2)
             out[key].append(c / 2.0 * math.sqrt(4.0 * v_u + v1[Link.DL]))
         for e in KAPPA_ERRORS:
-            b = c * kappa_error_bias_s(ul, theta, pairs, cfg, s2, ground, e)
+            misfit = [(j, np.array([0.0, 0.0, 0.0, -e * ul.gain[j].real, -e * ul.gain[j].imag])) for _, j in pairs]
+            b = c * model.tied_delay_bias_s(ul, 0, _ties(ul, theta, pairs, ground, "magnitude"), misfit, cfg, s2)
             out[f"kappa_error_{e:g}_m"].append(math.hypot(b, out["joint_known_magnitude_m"][-1]))
         out["ul_tied_m"].append(c * math.sqrt(vt[Link.UL]))
         out["dl_tied_m"].append(c * math.sqrt(vt[Link.DL]))
@@ -225,7 +185,8 @@ def _summary(b: dict[str, list[float]]) -> dict[str, object]:
 def main() -> None:
     base = default_scene()
     cfg = base.system
-    ground = GroundModel(rotation_matrix(*cfg.rsu_rpy_rad), *HEIGHTS_M)
+    est = estimator_params(base, load_params(ROOT / "config" / "intersection.yaml").get("estimator", {}))
+    ground = GroundModel(rotation_matrix(*cfg.rsu_rpy_rad), est.rsu_height_m, est.cru_height_m)
     result: dict[str, object] = {
         "what": "CRB of the round-trip LoS range c/2 sqrt(v_DL + v_UL) [m] from the true ray-traced paths, "
                 "six models of the ground bounces (module doc); summary over |y| >= 30 m (and the whole lane's p90)",

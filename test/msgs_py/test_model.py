@@ -265,10 +265,9 @@ def test_delay_variance_of_one_path_is_the_closed_form_and_of_a_double_path_infi
 
 
 def _azel_to_u(az: float, el: float) -> np.ndarray:
-    """d (tau, u_x, u_z) / d (tau, az, el) of one path, u_x = cos(el) sin(az), u_z = sin(el)."""
-    return np.array([[1.0, 0.0, 0.0],
-                     [0.0, np.cos(el) * np.cos(az), -np.sin(el) * np.sin(az)],
-                     [0.0, 0.0, np.cos(el)]])
+    """d (tau, u_x, u_z) / d (tau, az, el) of one path (model.angle_jacobian_at)."""
+    g = model.angle_jacobian_at(az, el)[0]
+    return np.array([[1.0, 0.0, 0.0], [0.0, g[0], g[1]], [0.0, 0.0, g[2]]])
 
 
 def _geometry_tie(paths: PathSet) -> tuple[int, int, np.ndarray, np.ndarray]:
@@ -353,3 +352,37 @@ def test_tied_delay_variance_with_a_known_gain_ratio_and_an_unknown_phase(link: 
     assert got_phase == pytest.approx(phase, rel=1e-7)
     free_gain = model.tied_delay_variance_s2(paths, 0, [(0, 2, d_u)], CFG, SIGMA2)
     assert got_known < got_phase <= free_gain * (1 + 1e-9)
+
+
+@pytest.mark.parametrize("link", [Link.UL, Link.DL])
+def test_tied_delay_bias_is_the_least_squares_step_of_the_misfit(link: Link) -> None:
+    """tied_delay_bias_s against (T^T Xi T)^-1 T^T J^T r with the explicit Jacobian J of
+    model.mu_jacobian in (tau, az, el, Re, Im) (rel 1e-6), for path 2 tied to path 0 with a known
+    gain ratio and a misfit of path 2's gain ratio by +10 %; and the closed form: a misfit that is a
+    move of path 0's delay by delta in the tied model (its image moved by D with it) is a bias of
+    exactly delta (rel 1e-9); a bad misfit: ValueError."""
+    paths = _three_paths(link)
+    tau, az, el, g = paths.delay_s, paths.azimuth_rad, paths.elevation_rad, paths.gain
+    n, n_geo, d_u, d_azel = _geometry_tie(paths)
+    kappa = complex(g[2] / g[0])
+    gain_block = np.array([[kappa.real, -kappa.imag], [kappa.imag, kappa.real]])
+    d_full_u, d_full_azel = np.zeros((n, n)), np.zeros((n, n))
+    d_full_u[:n_geo, :n_geo], d_full_azel[:n_geo, :n_geo] = d_u, d_azel
+    d_full_u[n_geo:, n_geo:] = d_full_azel[n_geo:, n_geo:] = gain_block
+    v = np.zeros(n)
+    v[n_geo:] = [-0.1 * g[2].real, -0.1 * g[2].imag]
+    jac = model.mu_jacobian(tau, az, el, g, CFG, link) * np.sqrt(2.0 / SIGMA2)
+    a = np.concatenate([jac.real, jac.imag])
+    t = np.zeros((3 * n, 2 * n))
+    t[: 2 * n, : 2 * n] = np.eye(2 * n)
+    t[2 * n :, :n] = d_full_azel
+    at = a @ t
+    ref = np.linalg.solve(at.T @ at, at.T @ (a[:, 2 * n : 3 * n] @ v))[0]
+    got = model.tied_delay_bias_s(paths, 0, [(0, 2, d_full_u)], [(2, v)], CFG, SIGMA2)
+    assert got == pytest.approx(ref, rel=1e-6)
+    shift = np.zeros(n)
+    shift[0] = 3e-11  # path 0's delay moved in the tied model: its image moves by D along with it
+    misfit = [(0, shift), (2, d_full_u @ shift)]
+    assert model.tied_delay_bias_s(paths, 0, [(0, 2, d_full_u)], misfit, CFG, SIGMA2) == pytest.approx(3e-11, rel=1e-9)
+    with pytest.raises(ValueError, match="misfit of path 2"):
+        model.tied_delay_bias_s(paths, 0, [], [(2, np.ones(n + 1))], CFG, SIGMA2)

@@ -496,12 +496,44 @@ def tied_delay_variance_s2(paths: PathSet, index: int, ties: Sequence[Tie], cfg:
     j's tied columns removed (the chain rule, A T); the bound is [(T^T Xi T)^-1] of path
     ``index``'s delay from the QR factorisation, as :func:`delay_variance_s2`. ``index`` must not
     be a tied path j."""
+    reduced, column, _ = _tied_jacobian(paths, index, ties, cfg, noise_variance_w)
+    return _variance_of_column(reduced, column)
+
+
+def tied_delay_bias_s(paths: PathSet, index: int, ties: Sequence[Tie], misfit: Sequence[tuple[int, npt.ArrayLike]],
+                      cfg: SystemConfig, noise_variance_w: float) -> float:
+    """First-order bias [s] of path ``index``'s delay in the tied model of
+    :func:`tied_delay_variance_s2` when the observation differs from that model by
+    r = sum_j A_j v_j (``misfit``: pairs (j, v_j), v_j [n_p] a direction in path j's parameters
+    at the true values; e.g. a fitted gain ratio (1 + eps) times too large is
+    v_j = -eps (0, .., 0, Re rho_j, Im rho_j)): the least-squares step b = (A_t^T A_t)^-1 A_t^T r
+    of the reduced Jacobian A_t, by QR of its normalised columns (docs/tracker.md, "The LoS range
+    at the lane ends: the information limit")."""
+    reduced, column, full = _tied_jacobian(paths, index, ties, cfg, noise_variance_w)
+    per = params_per_path(paths.link)
+    r = np.zeros(full.shape[0])
+    for j, v in misfit:
+        if not 0 <= j < len(paths):
+            raise ValueError(f"misfit path {j} is not a path of a set of {len(paths)}")
+        vm = np.asarray(v, dtype=np.float64)
+        if vm.shape != (per,) or not np.all(np.isfinite(vm)):
+            raise ValueError(f"misfit of path {j}: v has shape {vm.shape} (expected ({per},)) or is not finite")
+        r += full[:, j * per : (j + 1) * per] @ vm
+    norms = np.linalg.norm(reduced, axis=0)
+    q, rr = np.linalg.qr(reduced / norms)
+    return float(np.linalg.solve(rr, q.T @ r)[column] / norms[column])
+
+
+def _tied_jacobian(paths: PathSet, index: int, ties: Sequence[Tie], cfg: SystemConfig, noise_variance_w: float
+                   ) -> tuple[FloatArray, int, FloatArray]:
+    """(A T, the column of path ``index``'s delay in it, A) for :func:`tied_delay_variance_s2`."""
     n_paths = len(paths)
     if not 0 <= index < n_paths:
         raise ValueError(f"index={index} is not a path of a set of {n_paths}")
     per = params_per_path(paths.link)
     n_geo = 3 if paths.link is Link.UL else 1
-    a = _u_jacobian(paths, cfg, noise_variance_w)
+    full = _u_jacobian(paths, cfg, noise_variance_w)
+    a = full.copy()
     extra: list[FloatArray] = []
     gone: set[int] = set()
     dependent: set[int] = set()
@@ -526,8 +558,7 @@ def tied_delay_variance_s2(paths: PathSet, index: int, ties: Sequence[Tie], cfg:
         dependent.add(j)
         gone.update(range(j * per, j * per + n_t))
     keep = [c for c in range(a.shape[1]) if c not in gone]
-    column = keep.index(index * per)
-    return _variance_of_column(np.concatenate([a[:, keep], *extra], axis=1), column)
+    return np.concatenate([a[:, keep], *extra], axis=1), keep.index(index * per), full
 
 
 def _u_jacobian(paths: PathSet, cfg: SystemConfig, noise_variance_w: float) -> FloatArray:

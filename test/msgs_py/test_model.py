@@ -322,6 +322,17 @@ def test_tied_delay_variance_refuses_a_bad_tie() -> None:
             model.tied_delay_variance_s2(paths, 0, ties, CFG, SIGMA2)
 
 
+def _ratio_tie(paths: PathSet) -> tuple[int, int, np.ndarray, np.ndarray]:
+    """:func:`_geometry_tie` with path 2's gain tied too, rho_2 = kappa rho_0 (kappa of the set):
+    (n, n_g, D [n, n] in u, the same in (az, el))."""
+    n, n_geo, d_u, d_azel = _geometry_tie(paths)
+    kappa = complex(paths.gain[2] / paths.gain[0])
+    d_full_u, d_full_azel = np.zeros((n, n)), np.zeros((n, n))
+    d_full_u[:n_geo, :n_geo], d_full_azel[:n_geo, :n_geo] = d_u, d_azel
+    d_full_u[n_geo:, n_geo:] = d_full_azel[n_geo:, n_geo:] = [[kappa.real, -kappa.imag], [kappa.imag, kappa.real]]
+    return n, n_geo, d_full_u, d_full_azel
+
+
 @pytest.mark.parametrize("link", [Link.UL, Link.DL])
 def test_tied_delay_variance_with_a_known_gain_ratio_and_an_unknown_phase(link: Link) -> None:
     """Path 2 tied to path 0 in all its parameters, rho_2 = kappa rho_0 (D [n, n] with the gain
@@ -331,12 +342,7 @@ def test_tied_delay_variance_with_a_known_gain_ratio_and_an_unknown_phase(link: 
     part of it back. Tolerance 1e-7 (as above)."""
     paths = _three_paths(link)
     tau, az, el, g = paths.delay_s, paths.azimuth_rad, paths.elevation_rad, paths.gain
-    n, n_geo, d_u, d_azel = _geometry_tie(paths)
-    kappa = complex(g[2] / g[0])
-    gain_block = np.array([[kappa.real, -kappa.imag], [kappa.imag, kappa.real]])
-    d_full_u, d_full_azel = np.zeros((n, n)), np.zeros((n, n))
-    d_full_u[:n_geo, :n_geo], d_full_azel[:n_geo, :n_geo] = d_u, d_azel
-    d_full_u[n_geo:, n_geo:] = d_full_azel[n_geo:, n_geo:] = gain_block
+    n, n_geo, d_full_u, d_full_azel = _ratio_tie(paths)
     e_phase = np.zeros((n, 1))
     e_phase[n_geo:, 0] = [(1j * g[2]).real, (1j * g[2]).imag]
     fim = jacobian_fisher_information(tau, az, el, g, CFG, link, SIGMA2)
@@ -350,7 +356,7 @@ def test_tied_delay_variance_with_a_known_gain_ratio_and_an_unknown_phase(link: 
     got_phase = model.tied_delay_variance_s2(paths, 0, [(0, 2, d_full_u, e_phase)], CFG, SIGMA2)
     assert got_known == pytest.approx(known, rel=1e-7)
     assert got_phase == pytest.approx(phase, rel=1e-7)
-    free_gain = model.tied_delay_variance_s2(paths, 0, [(0, 2, d_u)], CFG, SIGMA2)
+    free_gain = model.tied_delay_variance_s2(paths, 0, [(0, 2, d_full_u[:n_geo, :n_geo])], CFG, SIGMA2)
     assert got_known < got_phase <= free_gain * (1 + 1e-9)
 
 
@@ -363,12 +369,7 @@ def test_tied_delay_bias_is_the_least_squares_step_of_the_misfit(link: Link) -> 
     exactly delta (rel 1e-9); a bad misfit: ValueError."""
     paths = _three_paths(link)
     tau, az, el, g = paths.delay_s, paths.azimuth_rad, paths.elevation_rad, paths.gain
-    n, n_geo, d_u, d_azel = _geometry_tie(paths)
-    kappa = complex(g[2] / g[0])
-    gain_block = np.array([[kappa.real, -kappa.imag], [kappa.imag, kappa.real]])
-    d_full_u, d_full_azel = np.zeros((n, n)), np.zeros((n, n))
-    d_full_u[:n_geo, :n_geo], d_full_azel[:n_geo, :n_geo] = d_u, d_azel
-    d_full_u[n_geo:, n_geo:] = d_full_azel[n_geo:, n_geo:] = gain_block
+    n, n_geo, d_full_u, d_full_azel = _ratio_tie(paths)
     v = np.zeros(n)
     v[n_geo:] = [-0.1 * g[2].real, -0.1 * g[2].imag]
     jac = model.mu_jacobian(tau, az, el, g, CFG, link) * np.sqrt(2.0 / SIGMA2)
